@@ -1,0 +1,469 @@
+//! Case files: TOML in SI units, one typed table per concern.
+//!
+//! Unknown keys are rejected, values are range-checked, and every error is
+//! one line naming the file, the key (or line) and what to change.
+
+// `!(x > 0.0)` is deliberate: it also rejects NaN.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
+use crate::expr::Expr;
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Case {
+    pub problem: Problem,
+    #[serde(default)]
+    pub constants: BTreeMap<String, f64>,
+    pub mesh: MeshSection,
+    #[serde(default)]
+    pub materials: BTreeMap<String, Material>,
+    #[serde(default)]
+    pub boundary: Vec<Boundary>,
+    #[serde(default)]
+    pub initial: Initial,
+    #[serde(default)]
+    pub time: Time,
+    #[serde(default)]
+    pub solver: Solver,
+    #[serde(default)]
+    pub output: Output,
+    #[serde(default)]
+    pub verification: Option<Verification>,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Problem {
+    /// What is solved: "diffusion" (scalar diffusion–reaction).
+    pub kind: String,
+    #[serde(default)]
+    pub description: String,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MeshSection {
+    /// "box" (built-in block-structured) or "gmsh" (MSH 4.1 file).
+    pub kind: String,
+    /// Gmsh file, relative to the case file.
+    pub file: Option<PathBuf>,
+    pub x: Option<AxisSection>,
+    pub y: Option<AxisSection>,
+    pub z: Option<AxisSection>,
+    /// Each refinement halves every cell of a box mesh.
+    #[serde(default)]
+    pub refine: u32,
+    #[serde(default = "default_region")]
+    pub default_region: String,
+    #[serde(default = "default_interface")]
+    pub interface: String,
+    #[serde(default)]
+    pub region: Vec<BoxSection>,
+    #[serde(default)]
+    pub hole: Vec<BoxSection>,
+}
+
+fn default_region() -> String {
+    "domain".into()
+}
+fn default_interface() -> String {
+    "interface".into()
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AxisSection {
+    pub points: Vec<f64>,
+    pub cells: Vec<usize>,
+    #[serde(default)]
+    pub grading: Vec<f64>,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BoxSection {
+    pub name: String,
+    pub min: Vec<f64>,
+    pub max: Vec<f64>,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Material {
+    /// m²/s
+    pub diffusivity: f64,
+    /// First-order rate κ in κ·u (1/s).
+    #[serde(default)]
+    pub reaction_rate: f64,
+    /// Volume source (expression in x, y, z, t).
+    #[serde(default = "zero_expr")]
+    pub source: String,
+}
+
+fn zero_expr() -> String {
+    "0".into()
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Boundary {
+    pub tags: Vec<String>,
+    /// "dirichlet": u = value; "neumann": D∇u·n = value (inflow positive);
+    /// "robin": D∇u·n = coefficient·(value − u).
+    #[serde(rename = "type")]
+    pub kind: String,
+    pub value: String,
+    #[serde(default)]
+    pub coefficient: f64,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Initial {
+    #[serde(default = "zero_expr")]
+    pub value: String,
+}
+
+impl Default for Initial {
+    fn default() -> Self {
+        Initial { value: zero_expr() }
+    }
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Time {
+    #[serde(default = "yes")]
+    pub steady: bool,
+    #[serde(default)]
+    pub t_end: f64,
+    #[serde(default)]
+    pub dt: f64,
+    #[serde(default = "default_theta")]
+    pub theta: f64,
+}
+
+fn yes() -> bool {
+    true
+}
+fn default_theta() -> f64 {
+    0.66
+}
+
+impl Default for Time {
+    fn default() -> Self {
+        Time {
+            steady: true,
+            t_end: 0.0,
+            dt: 0.0,
+            theta: default_theta(),
+        }
+    }
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+pub struct Solver {
+    /// PETSc options (with their prefixes, e.g. "-transport_ksp_rtol 1e-10");
+    /// the command line wins over these.
+    #[serde(default)]
+    pub options: String,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Output {
+    /// Write fields every this many steps (0 = only the last).
+    #[serde(default = "one")]
+    pub every: usize,
+    #[serde(default = "yes")]
+    pub fields: bool,
+}
+
+fn one() -> usize {
+    1
+}
+
+impl Default for Output {
+    fn default() -> Self {
+        Output { every: 1, fields: true }
+    }
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Verification {
+    /// Exact solution; L2 and H1 errors go to summary.json.
+    pub exact: String,
+}
+
+/// A case with its location and parsed expressions.
+#[derive(Debug, Clone)]
+pub struct LoadedCase {
+    pub case: Case,
+    pub path: PathBuf,
+    pub dir: PathBuf,
+}
+
+pub type CaseError = String;
+
+/// Read, apply `--set key=value` overrides, parse and validate.
+pub fn load(path: &Path, overrides: &[String]) -> Result<LoadedCase, CaseError> {
+    let file = path.display().to_string();
+    let text = std::fs::read_to_string(path).map_err(|e| format!("{file}: cannot read case file: {e}"))?;
+    let mut value: toml::Table = toml::from_str(&text).map_err(|e| toml_error(&file, &text, &e))?;
+    for o in overrides {
+        apply_override(&mut value, o).map_err(|e| format!("{file}: --set {o}: {e}"))?;
+    }
+    let case: Case = if overrides.is_empty() {
+        toml::from_str(&text).map_err(|e| toml_error(&file, &text, &e))?
+    } else {
+        let merged = toml::to_string(&value).map_err(|e| format!("{file}: {e}"))?;
+        toml::from_str(&merged).map_err(|e| format!("{file} (after --set): {}", one_line(e.message())))?
+    };
+    let dir = path
+        .parent()
+        .map(Path::to_path_buf)
+        .unwrap_or_else(|| PathBuf::from("."));
+    let loaded = LoadedCase {
+        case,
+        path: path.to_path_buf(),
+        dir,
+    };
+    validate(&loaded)?;
+    Ok(loaded)
+}
+
+fn one_line(s: &str) -> String {
+    s.split_whitespace().collect::<Vec<_>>().join(" ")
+}
+
+fn toml_error(file: &str, text: &str, e: &toml::de::Error) -> String {
+    let msg = one_line(e.message());
+    match e.span() {
+        Some(span) => {
+            let line = text[..span.start.min(text.len())].matches('\n').count() + 1;
+            let src = text.lines().nth(line - 1).unwrap_or("").trim();
+            format!("{file}:{line}: {msg} (at `{src}`)")
+        }
+        None => format!("{file}: {msg}"),
+    }
+}
+
+/// `a.b.c=value`: value parsed as TOML (number, bool, array, quoted
+/// string), else taken as a plain string.
+fn apply_override(root: &mut toml::Table, o: &str) -> Result<(), String> {
+    let (key, raw) = o.split_once('=').ok_or("expected key=value")?;
+    let parsed: toml::Value = match toml::from_str::<toml::Table>(&format!("v = {raw}")) {
+        Ok(mut t) => t.remove("v").unwrap(),
+        Err(_) => toml::Value::String(raw.to_owned()),
+    };
+    let parts: Vec<&str> = key.trim().split('.').collect();
+    let mut cur = root;
+    for p in &parts[..parts.len() - 1] {
+        cur = cur
+            .entry(p.to_string())
+            .or_insert_with(|| toml::Value::Table(toml::Table::new()))
+            .as_table_mut()
+            .ok_or_else(|| format!("`{p}` is not a table"))?;
+    }
+    cur.insert(parts[parts.len() - 1].to_owned(), parsed);
+    Ok(())
+}
+
+impl LoadedCase {
+    pub fn file(&self) -> String {
+        self.path.display().to_string()
+    }
+
+    pub fn expr(&self, key: &str, s: &str) -> Result<Expr, CaseError> {
+        Expr::parse(s, &self.case.constants).map_err(|e| format!("{}: {key}: {e}", self.file()))
+    }
+
+    pub fn dim(&self) -> usize {
+        if self.case.mesh.z.is_some() {
+            3
+        } else {
+            2
+        }
+    }
+
+    pub fn mesh_file(&self) -> Option<PathBuf> {
+        self.case.mesh.file.as_ref().map(|f| self.dir.join(f))
+    }
+}
+
+fn validate(lc: &LoadedCase) -> Result<(), CaseError> {
+    let c = &lc.case;
+    let file = lc.file();
+    let bad = |key: &str, msg: &str| Err(format!("{file}: {key}: {msg}"));
+    if c.problem.kind != "diffusion" {
+        return bad(
+            "problem.kind",
+            &format!("`{}` is not a problem kind; use \"diffusion\"", c.problem.kind),
+        );
+    }
+    match c.mesh.kind.as_str() {
+        "box" => {
+            if c.mesh.x.is_none() || c.mesh.y.is_none() {
+                return bad("mesh", "a box mesh needs [mesh.x] and [mesh.y] (and [mesh.z] in 3D)");
+            }
+            let dim = lc.dim();
+            for (name, axis) in [("x", &c.mesh.x), ("y", &c.mesh.y), ("z", &c.mesh.z)] {
+                let Some(a) = axis else { continue };
+                let key = format!("mesh.{name}");
+                if a.points.len() < 2 || a.cells.len() != a.points.len() - 1 {
+                    return bad(&key, "give n+1 `points` and n `cells` (one count per segment)");
+                }
+                if a.points.windows(2).any(|w| w[1] <= w[0]) {
+                    return bad(&format!("{key}.points"), "points must increase strictly");
+                }
+                if a.cells.contains(&0) {
+                    return bad(&format!("{key}.cells"), "every segment needs at least one cell");
+                }
+                if !a.grading.is_empty() && a.grading.len() != a.cells.len() {
+                    return bad(
+                        &format!("{key}.grading"),
+                        "give one grading ratio per segment (or none)",
+                    );
+                }
+                if a.grading.iter().any(|g| *g <= 0.0) {
+                    return bad(&format!("{key}.grading"), "grading ratios must be > 0");
+                }
+            }
+            if c.mesh.refine > 6 {
+                return bad(
+                    "mesh.refine",
+                    "at most 6 refinements (each multiplies the cells by 2^dim)",
+                );
+            }
+            for (what, list) in [("region", &c.mesh.region), ("hole", &c.mesh.hole)] {
+                for (i, b) in list.iter().enumerate() {
+                    if b.min.len() != dim || b.max.len() != dim {
+                        return bad(
+                            &format!("mesh.{what}[{i}]"),
+                            &format!("min and max need {dim} coordinates"),
+                        );
+                    }
+                    if b.min.iter().zip(&b.max).any(|(a, b)| a >= b) {
+                        return bad(&format!("mesh.{what}[{i}]"), "min must be below max in every direction");
+                    }
+                }
+            }
+        }
+        "gmsh" => {
+            let Some(f) = lc.mesh_file() else {
+                return bad(
+                    "mesh.file",
+                    "a gmsh mesh needs `file = \"path.msh\"` (relative to the case file)",
+                );
+            };
+            if !f.exists() {
+                return bad(
+                    "mesh.file",
+                    &format!(
+                        "mesh file {} does not exist; check the path (relative to the case file)",
+                        f.display()
+                    ),
+                );
+            }
+        }
+        k => {
+            return bad(
+                "mesh.kind",
+                &format!("`{k}` is not a mesh kind; use \"box\" or \"gmsh\""),
+            )
+        }
+    }
+    for (name, m) in &c.materials {
+        let key = format!("materials.{name}");
+        if !(m.diffusivity > 0.0 && m.diffusivity.is_finite()) {
+            return bad(
+                &format!("{key}.diffusivity"),
+                &format!("{} must be a positive number (m^2/s)", m.diffusivity),
+            );
+        }
+        if m.reaction_rate < 0.0 || !m.reaction_rate.is_finite() {
+            return bad(&format!("{key}.reaction_rate"), "must be >= 0 (1/s)");
+        }
+        lc.expr(&format!("{key}.source"), &m.source)?;
+    }
+    for (i, b) in c.boundary.iter().enumerate() {
+        let key = format!("boundary[{i}]");
+        if !["dirichlet", "neumann", "robin"].contains(&b.kind.as_str()) {
+            return bad(
+                &format!("{key}.type"),
+                &format!("`{}` is not a condition; use dirichlet, neumann or robin", b.kind),
+            );
+        }
+        if b.kind == "robin" && !(b.coefficient > 0.0) {
+            return bad(
+                &format!("{key}.coefficient"),
+                "a robin condition needs a coefficient > 0",
+            );
+        }
+        if b.tags.is_empty() {
+            return bad(&format!("{key}.tags"), "name at least one boundary tag");
+        }
+        lc.expr(&format!("{key}.value"), &b.value)?;
+    }
+    lc.expr("initial.value", &c.initial.value)?;
+    let t = &c.time;
+    if !(t.theta >= 0.5 && t.theta <= 1.0) {
+        return bad(
+            "time.theta",
+            &format!("{} is outside [0.5, 1] (0.5 Crank–Nicolson, 1 backward Euler)", t.theta),
+        );
+    }
+    if !t.steady {
+        if !(t.dt > 0.0) {
+            return bad("time.dt", "a transient run needs dt > 0 (s)");
+        }
+        if !(t.t_end > 0.0) {
+            return bad("time.t_end", "a transient run needs t_end > 0 (s)");
+        }
+        if t.t_end / t.dt > 1e8 {
+            return bad("time.dt", "more than 1e8 steps; increase dt or decrease t_end");
+        }
+    }
+    crate::petsc::options::parse_option_string(&c.solver.options)
+        .map_err(|e| format!("{file}: solver.options: {}", e.message))?;
+    if let Some(v) = &c.verification {
+        lc.expr("verification.exact", &v.exact)?;
+    }
+    Ok(())
+}
+
+/// Checks that need the mesh: materials for every region, boundary tags.
+pub fn validate_against_mesh(lc: &LoadedCase, regions: &[String], boundaries: &[String]) -> Result<(), CaseError> {
+    let file = lc.file();
+    for r in regions {
+        if !lc.case.materials.contains_key(r) {
+            return Err(format!(
+                "{file}: materials: the mesh has region `{r}` but the case has no [materials.{r}]; add it"
+            ));
+        }
+    }
+    for name in lc.case.materials.keys() {
+        if !regions.contains(name) {
+            return Err(format!(
+                "{file}: materials.{name}: the mesh has no region `{name}` (regions: {}); rename the table",
+                regions.join(", ")
+            ));
+        }
+    }
+    for (i, b) in lc.case.boundary.iter().enumerate() {
+        for t in &b.tags {
+            if !boundaries.contains(t) {
+                return Err(format!(
+                    "{file}: boundary[{i}].tags: the mesh has no boundary `{t}` (it has: {}); fix the tag",
+                    boundaries.join(", ")
+                ));
+            }
+        }
+    }
+    Ok(())
+}

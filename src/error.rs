@@ -1,0 +1,72 @@
+//! The program's error: one line of text that says what went wrong and,
+//! for user input, what to change.
+
+use std::fmt;
+
+/// `Input`: bad case, mesh or command line; every rank finds it the same
+/// way, so all ranks stop cleanly. `Runtime`: a failure during the solve,
+/// possibly on one rank only, which aborts the communicator.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ErrorKind {
+    Input,
+    Runtime,
+}
+
+#[derive(Debug, Clone)]
+pub struct Error(pub String, pub ErrorKind);
+
+impl Error {
+    pub fn input(msg: impl Into<String>) -> Error {
+        Error(msg.into(), ErrorKind::Input)
+    }
+    pub fn runtime(msg: impl Into<String>) -> Error {
+        Error(msg.into(), ErrorKind::Runtime)
+    }
+}
+
+pub type Result<T> = std::result::Result<T, Error>;
+
+impl fmt::Display for Error {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+impl std::error::Error for Error {}
+
+impl From<String> for Error {
+    fn from(s: String) -> Self {
+        Error::input(s)
+    }
+}
+impl From<&str> for Error {
+    fn from(s: &str) -> Self {
+        Error::input(s)
+    }
+}
+impl From<crate::petsc::PetscError> for Error {
+    fn from(e: crate::petsc::PetscError) -> Self {
+        Error::runtime(e.to_string())
+    }
+}
+impl From<crate::io::hdf5::H5Error> for Error {
+    fn from(e: crate::io::hdf5::H5Error) -> Self {
+        Error::runtime(e.0)
+    }
+}
+impl From<crate::mesh::gmsh::MshError> for Error {
+    fn from(e: crate::mesh::gmsh::MshError) -> Self {
+        Error::input(e.0)
+    }
+}
+
+/// Attach context to any error: `.context("writing summary.json")?`.
+pub trait Context<T> {
+    fn context(self, what: impl fmt::Display) -> Result<T>;
+}
+
+impl<T, E: fmt::Display> Context<T> for std::result::Result<T, E> {
+    fn context(self, what: impl fmt::Display) -> Result<T> {
+        self.map_err(|e| Error::runtime(format!("{what}: {e}")))
+    }
+}

@@ -1,0 +1,7 @@
+//! Input and output: HDF5/XDMF fields, CSV time series, JSON summaries.
+
+pub mod hdf5;
+mod hdf5_sys;
+pub mod output;
+
+pub use output::{write_atomic, FieldWriter, TimeSeries};

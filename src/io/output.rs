@@ -1,0 +1,198 @@
+//! Results of a run: XDMF + HDF5 field time series, `summary.json`,
+//! `timeseries.csv` and the resolved case. Text files are written to a
+//! temporary name and renamed, so a killed run never leaves half a file.
+
+use super::hdf5::{H5Error, H5File};
+use crate::mesh::LocalMesh;
+use mpi::topology::SimpleCommunicator;
+use mpi::traits::*;
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+/// Write `text` to `path` atomically (temporary file, then rename).
+pub fn write_atomic(path: &Path, text: &str) -> std::io::Result<()> {
+    let tmp = path.with_extension(format!(
+        "{}.tmp",
+        path.extension().and_then(|e| e.to_str()).unwrap_or("")
+    ));
+    std::fs::write(&tmp, text)?;
+    std::fs::rename(&tmp, path)
+}
+
+struct StepEntry {
+    time: f64,
+    geometry: String,
+    fields: Vec<(String, usize, String)>,
+}
+
+/// XDMF/HDF5 time series of nodal fields on a (possibly moving) mesh.
+pub struct FieldWriter {
+    h5: H5File,
+    h5_name: String,
+    xdmf: PathBuf,
+    steps: Vec<StepEntry>,
+    dim: usize,
+    n_nodes: usize,
+    n_cells: usize,
+    node_offset: usize,
+    n_owned_nodes: usize,
+    geometry_version: usize,
+    current_geometry: String,
+    rank: usize,
+}
+
+impl FieldWriter {
+    /// Create `<dir>/fields.h5` and write the mesh.
+    pub fn create(dir: &Path, mesh: &LocalMesh, comm: &SimpleCommunicator) -> Result<FieldWriter, H5Error> {
+        let h5_name = "fields.h5".to_string();
+        let h5 = H5File::create(&dir.join(&h5_name), comm)?;
+        let rank = comm.rank() as usize;
+        let n_nodes = mesh.n_global_nodes();
+        let n_cells = mesh.n_global_cells();
+        let node_offset = mesh.node_offsets[rank];
+        let cell_offset = mesh.cell_offsets[rank];
+        let npc = mesh.nodes_per_cell();
+        let topo: Vec<i64> = mesh.cells.iter().map(|&l| mesh.node_global[l] as i64).collect();
+        h5.write_rows_i64("/mesh/topology", n_cells, npc, cell_offset, &topo)?;
+        let orig: Vec<i64> = mesh.node_original[..mesh.n_owned_nodes]
+            .iter()
+            .map(|&n| n as i64)
+            .collect();
+        h5.write_rows_i64("/mesh/original_node_id", n_nodes, 1, node_offset, &orig)?;
+        let corig: Vec<i64> = mesh.cell_original.iter().map(|&c| c as i64).collect();
+        h5.write_rows_i64("/mesh/original_cell_id", n_cells, 1, cell_offset, &corig)?;
+        let region: Vec<f64> = mesh.cell_region.iter().map(|&r| r as f64).collect();
+        h5.write_rows_f64("/mesh/region", n_cells, 1, cell_offset, &region)?;
+        let ranks: Vec<f64> = vec![rank as f64; mesh.n_cells()];
+        h5.write_rows_f64("/mesh/rank", n_cells, 1, cell_offset, &ranks)?;
+        let mut w = FieldWriter {
+            h5,
+            h5_name,
+            xdmf: dir.join("fields.xdmf"),
+            steps: Vec::new(),
+            dim: mesh.dim,
+            n_nodes,
+            n_cells,
+            node_offset,
+            n_owned_nodes: mesh.n_owned_nodes,
+            geometry_version: 0,
+            current_geometry: String::new(),
+            rank,
+        };
+        w.write_geometry(mesh)?;
+        Ok(w)
+    }
+
+    /// Write the node coordinates again (after the mesh moved).
+    pub fn write_geometry(&mut self, mesh: &LocalMesh) -> Result<(), H5Error> {
+        let name = format!("/mesh/geometry/{}", self.geometry_version);
+        let d = self.dim;
+        self.h5.write_rows_f64(
+            &name,
+            self.n_nodes,
+            d,
+            self.node_offset,
+            &mesh.coords[..self.n_owned_nodes * d],
+        )?;
+        self.geometry_version += 1;
+        self.current_geometry = name;
+        Ok(())
+    }
+
+    /// Write one output step. `fields`: (name, components, owned-node values,
+    /// node-major).
+    pub fn write_step(&mut self, time: f64, fields: &[(&str, usize, &[f64])]) -> Result<(), H5Error> {
+        let idx = self.steps.len();
+        let mut entry = StepEntry {
+            time,
+            geometry: self.current_geometry.clone(),
+            fields: Vec::new(),
+        };
+        for (name, ncomp, values) in fields {
+            let path = format!("/fields/{name}/{idx}");
+            self.h5
+                .write_rows_f64(&path, self.n_nodes, *ncomp, self.node_offset, values)?;
+            entry.fields.push((name.to_string(), *ncomp, path));
+        }
+        self.h5.flush()?;
+        self.steps.push(entry);
+        if self.rank == 0 {
+            write_atomic(&self.xdmf, &self.xdmf_text())
+                .map_err(|e| H5Error(format!("writing {}: {e}", self.xdmf.display())))?;
+        }
+        Ok(())
+    }
+
+    fn xdmf_text(&self) -> String {
+        let (topo, npc) = if self.dim == 2 {
+            ("Quadrilateral", 4)
+        } else {
+            ("Hexahedron", 8)
+        };
+        let geo = if self.dim == 2 { "XY" } else { "XYZ" };
+        let h5 = &self.h5_name;
+        let (nn, nc, d) = (self.n_nodes, self.n_cells, self.dim);
+        let mut s = String::new();
+        let _ = writeln!(s, "<?xml version=\"1.0\"?>\n<Xdmf Version=\"3.0\">\n<Domain>");
+        let _ = writeln!(
+            s,
+            "<Grid Name=\"fields\" GridType=\"Collection\" CollectionType=\"Temporal\">"
+        );
+        for (i, st) in self.steps.iter().enumerate() {
+            let _ = writeln!(
+                s,
+                "<Grid Name=\"step{i}\" GridType=\"Uniform\">\n<Time Value=\"{:.17e}\"/>",
+                st.time
+            );
+            let _ = writeln!(s, "<Topology TopologyType=\"{topo}\" NumberOfElements=\"{nc}\">\n<DataItem Dimensions=\"{nc} {npc}\" NumberType=\"Int\" Precision=\"8\" Format=\"HDF\">{h5}:/mesh/topology</DataItem>\n</Topology>");
+            let _ = writeln!(s, "<Geometry GeometryType=\"{geo}\">\n<DataItem Dimensions=\"{nn} {d}\" NumberType=\"Float\" Precision=\"8\" Format=\"HDF\">{h5}:{}</DataItem>\n</Geometry>", st.geometry);
+            for (cname, path) in [("region", "/mesh/region"), ("rank", "/mesh/rank")] {
+                let _ = writeln!(s, "<Attribute Name=\"{cname}\" AttributeType=\"Scalar\" Center=\"Cell\">\n<DataItem Dimensions=\"{nc} 1\" NumberType=\"Float\" Precision=\"8\" Format=\"HDF\">{h5}:{path}</DataItem>\n</Attribute>");
+            }
+            for (name, ncomp, path) in &st.fields {
+                let at = if *ncomp == 1 { "Scalar" } else { "Vector" };
+                let _ = writeln!(s, "<Attribute Name=\"{name}\" AttributeType=\"{at}\" Center=\"Node\">\n<DataItem Dimensions=\"{nn} {ncomp}\" NumberType=\"Float\" Precision=\"8\" Format=\"HDF\">{h5}:{path}</DataItem>\n</Attribute>");
+            }
+            let _ = writeln!(s, "</Grid>");
+        }
+        let _ = writeln!(s, "</Grid>\n</Domain>\n</Xdmf>");
+        s
+    }
+}
+
+/// `timeseries.csv`: one row per step, written on rank 0 and rewritten
+/// atomically at each flush.
+pub struct TimeSeries {
+    path: PathBuf,
+    columns: Vec<String>,
+    rows: Vec<Vec<f64>>,
+    rank: usize,
+}
+
+impl TimeSeries {
+    pub fn new(path: PathBuf, columns: &[&str], rank: usize) -> TimeSeries {
+        TimeSeries {
+            path,
+            columns: columns.iter().map(|c| c.to_string()).collect(),
+            rows: Vec::new(),
+            rank,
+        }
+    }
+    pub fn push(&mut self, row: Vec<f64>) {
+        debug_assert_eq!(row.len(), self.columns.len());
+        self.rows.push(row);
+    }
+    pub fn flush(&self) -> std::io::Result<()> {
+        if self.rank != 0 {
+            return Ok(());
+        }
+        let mut s = self.columns.join(",");
+        s.push('\n');
+        for r in &self.rows {
+            let line: Vec<String> = r.iter().map(|v| format!("{v:.12e}")).collect();
+            s.push_str(&line.join(","));
+            s.push('\n');
+        }
+        write_atomic(&self.path, &s)
+    }
+}

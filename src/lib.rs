@@ -1,0 +1,18 @@
+//! biofilm: multi-scale FSI, substrate transport and growth on PETSc.
+//!
+//! Dependency direction: `petsc` (all FFI) ← `mesh`, `fem` (no PETSc
+//! types beyond indices) ← `physics` (one module per field) ← `app`/`io`.
+
+// Index loops are the clearest form for small dense element arrays.
+#![allow(clippy::needless_range_loop)]
+
+pub mod app;
+pub mod case;
+pub mod error;
+pub mod expr;
+pub mod fem;
+pub mod io;
+pub mod log;
+pub mod mesh;
+pub mod petsc;
+pub mod physics;

@@ -1,0 +1,117 @@
+//! The `biofilm` command line.
+
+use biofilm::error::{Error, ErrorKind};
+use biofilm::{app, log, petsc};
+use clap::{Parser, Subcommand};
+use mpi::traits::*;
+use std::path::PathBuf;
+
+#[derive(Parser)]
+#[command(
+    name = "biofilm",
+    about = "Biofilm growth in flow: monolithic FSI, substrate transport and growth on PETSc",
+    disable_version_flag = true
+)]
+struct Cli {
+    /// Print the versions of biofilm, PETSc and MPI.
+    #[arg(short = 'V', long)]
+    version: bool,
+    #[command(subcommand)]
+    command: Option<Command>,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Run a case and write its results.
+    Run {
+        /// Case file (TOML).
+        case: PathBuf,
+        /// Output directory (default results/<case name>).
+        #[arg(short, long)]
+        output: Option<PathBuf>,
+        /// Override a case value, e.g. --set mesh.refine=2 (repeatable).
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        set: Vec<String>,
+        /// Log on every rank, not only rank 0... or nothing at all.
+        #[arg(short, long)]
+        quiet: bool,
+        /// PETSc options after `--`, e.g. -- -transport_ksp_monitor.
+        #[arg(last = true)]
+        petsc: Vec<String>,
+    },
+    /// Parse and validate a case, build and partition its mesh, print sizes.
+    Check {
+        case: PathBuf,
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        set: Vec<String>,
+    },
+}
+
+fn main() {
+    let cli = Cli::parse();
+    if cli.version {
+        println!("biofilm {}", env!("CARGO_PKG_VERSION"));
+        println!("PETSc   {}", petsc::version_string());
+        println!(
+            "MPI     {}",
+            mpi::environment::library_version()
+                .unwrap_or_else(|_| "unknown".into())
+                .lines()
+                .next()
+                .unwrap_or("")
+        );
+        return;
+    }
+    let Some(command) = cli.command else {
+        eprintln!("error: no command; try `biofilm run CASE.toml` or `biofilm --help`");
+        std::process::exit(2);
+    };
+    let petsc_args = match &command {
+        Command::Run { petsc, .. } => petsc.clone(),
+        Command::Check { .. } => vec![],
+    };
+    let petsc = match petsc::Petsc::initialize("biofilm", &petsc_args) {
+        Ok(p) => p,
+        Err(e) => {
+            eprintln!("error: {e}");
+            std::process::exit(3);
+        }
+    };
+    let world = petsc.world();
+    let rank = world.rank();
+    let quiet = matches!(command, Command::Run { quiet: true, .. });
+    log::init(rank as usize, quiet);
+    let result = match &command {
+        Command::Run { case, output, set, .. } => app::run(case, output.as_deref(), set, &world),
+        Command::Check { case, set } => app::check(case, set, &world),
+    };
+    if let Err(Error(msg, kind)) = result {
+        match kind {
+            ErrorKind::Input => {
+                // Every rank found the same problem: report once, stop cleanly.
+                if rank == 0 {
+                    eprintln!("error: {msg}");
+                }
+                drop(world);
+                drop(petsc);
+                std::process::exit(2);
+            }
+            ErrorKind::Runtime => {
+                eprintln!(
+                    "error{}: {msg}",
+                    if world.size() > 1 {
+                        format!(" on rank {rank}")
+                    } else {
+                        String::new()
+                    }
+                );
+                if world.size() > 1 {
+                    petsc::abort_world(3);
+                }
+                drop(world);
+                drop(petsc);
+                std::process::exit(3);
+            }
+        }
+    }
+}

@@ -1,0 +1,164 @@
+//! Meshes of Q1 cells (quadrilaterals in 2D, hexahedra in 3D).
+//!
+//! [`Mesh`] is the whole mesh as built or read (identical on every rank at
+//! set-up); [`partition::LocalMesh`] is one rank's part of it after METIS.
+
+pub mod generator;
+pub mod gmsh;
+pub mod partition;
+
+pub use partition::LocalMesh;
+
+/// Reference-element node order (Gmsh = VTK for first order): counter-
+/// clockwise in the plane, bottom layer then top layer in 3D.
+pub const QUAD_FACES: [[usize; 2]; 4] = [[0, 1], [1, 2], [2, 3], [3, 0]];
+pub const HEX_FACES: [[usize; 4]; 6] = [
+    [0, 3, 2, 1],
+    [4, 5, 6, 7],
+    [0, 1, 5, 4],
+    [1, 2, 6, 5],
+    [2, 3, 7, 6],
+    [3, 0, 4, 7],
+];
+
+pub fn nodes_per_cell(dim: usize) -> usize {
+    1 << dim
+}
+
+pub fn nodes_per_face(dim: usize) -> usize {
+    1 << (dim - 1)
+}
+
+/// Local faces of a cell as lists of local node positions.
+pub fn cell_faces(dim: usize) -> Vec<&'static [usize]> {
+    if dim == 2 {
+        QUAD_FACES.iter().map(|f| &f[..]).collect()
+    } else {
+        HEX_FACES.iter().map(|f| &f[..]).collect()
+    }
+}
+
+/// A whole mesh with named cell regions and named boundary faces.
+#[derive(Debug, Clone, Default)]
+pub struct Mesh {
+    pub dim: usize,
+    /// `n_nodes × dim`, node-major.
+    pub coords: Vec<f64>,
+    /// `n_cells × 2^dim` node indices in reference order.
+    pub cells: Vec<usize>,
+    /// Region id of each cell (index into `regions`).
+    pub cell_region: Vec<u32>,
+    pub regions: Vec<String>,
+    /// `n_faces × 2^(dim-1)` node indices of tagged faces (boundary or interface).
+    pub faces: Vec<usize>,
+    /// Boundary id of each face (index into `boundaries`).
+    pub face_tag: Vec<u32>,
+    /// A cell containing the face; normals point out of this cell.
+    pub face_cell: Vec<usize>,
+    pub boundaries: Vec<String>,
+}
+
+impl Mesh {
+    pub fn n_nodes(&self) -> usize {
+        self.coords.len() / self.dim
+    }
+    pub fn n_cells(&self) -> usize {
+        self.cell_region.len()
+    }
+    pub fn n_faces(&self) -> usize {
+        self.face_tag.len()
+    }
+    pub fn cell(&self, c: usize) -> &[usize] {
+        let n = nodes_per_cell(self.dim);
+        &self.cells[c * n..(c + 1) * n]
+    }
+    pub fn face(&self, f: usize) -> &[usize] {
+        let n = nodes_per_face(self.dim);
+        &self.faces[f * n..(f + 1) * n]
+    }
+    pub fn node(&self, i: usize) -> &[f64] {
+        &self.coords[i * self.dim..(i + 1) * self.dim]
+    }
+    pub fn region_id(&self, name: &str) -> Option<u32> {
+        self.regions.iter().position(|r| r == name).map(|i| i as u32)
+    }
+    pub fn boundary_id(&self, name: &str) -> Option<u32> {
+        self.boundaries.iter().position(|r| r == name).map(|i| i as u32)
+    }
+
+    /// Cells per region name, in region order.
+    pub fn region_cell_counts(&self) -> Vec<(String, usize)> {
+        let mut counts = vec![0usize; self.regions.len()];
+        for &r in &self.cell_region {
+            counts[r as usize] += 1;
+        }
+        self.regions.iter().cloned().zip(counts).collect()
+    }
+
+    pub fn boundary_face_counts(&self) -> Vec<(String, usize)> {
+        let mut counts = vec![0usize; self.boundaries.len()];
+        for &t in &self.face_tag {
+            counts[t as usize] += 1;
+        }
+        self.boundaries.iter().cloned().zip(counts).collect()
+    }
+
+    /// Smallest Jacobian determinant over the cell corners (≤ 0: inverted).
+    pub fn min_corner_jacobian(&self) -> f64 {
+        let mut min = f64::INFINITY;
+        for c in 0..self.n_cells() {
+            let x: Vec<&[f64]> = self.cell(c).iter().map(|&n| self.node(n)).collect();
+            min = min.min(corner_jacobian_min(self.dim, &x));
+        }
+        min
+    }
+}
+
+/// Minimum over the corners of the Q1 map's Jacobian determinant.
+pub fn corner_jacobian_min(dim: usize, x: &[&[f64]]) -> f64 {
+    let sub = |a: &[f64], b: &[f64]| -> [f64; 3] {
+        let mut d = [0.0; 3];
+        for k in 0..a.len() {
+            d[k] = a[k] - b[k];
+        }
+        d
+    };
+    let mut min = f64::INFINITY;
+    if dim == 2 {
+        for i in 0..4 {
+            let (prev, next) = ((i + 3) % 4, (i + 1) % 4);
+            let a = sub(x[next], x[i]);
+            let b = sub(x[prev], x[i]);
+            min = min.min(a[0] * b[1] - a[1] * b[0]);
+        }
+    } else {
+        // Corner i: edges to its three neighbours, ordered right-handed.
+        const NB: [[usize; 3]; 8] = [
+            [1, 3, 4],
+            [2, 0, 5],
+            [3, 1, 6],
+            [0, 2, 7],
+            [7, 5, 0],
+            [4, 6, 1],
+            [5, 7, 2],
+            [6, 4, 3],
+        ];
+        for (i, nb) in NB.iter().enumerate() {
+            let a = sub(x[nb[0]], x[i]);
+            let b = sub(x[nb[1]], x[i]);
+            let c = sub(x[nb[2]], x[i]);
+            let det = a[0] * (b[1] * c[2] - b[2] * c[1]) - a[1] * (b[0] * c[2] - b[2] * c[0])
+                + a[2] * (b[0] * c[1] - b[1] * c[0]);
+            min = min.min(det);
+        }
+    }
+    min
+}
+
+/// Key of a face independent of node order and orientation.
+pub(crate) fn face_key(nodes: &[usize]) -> [usize; 4] {
+    let mut k = [usize::MAX; 4];
+    k[..nodes.len()].copy_from_slice(nodes);
+    k[..nodes.len()].sort_unstable();
+    k
+}

@@ -1,0 +1,163 @@
+use super::{chk, raw_comm, sys, Int, Matrix, PetscError, Vector};
+use mpi::topology::SimpleCommunicator;
+use std::ffi::CString;
+
+/// A Krylov solver with its own options prefix (e.g. `transport_`), so every
+/// option reads `-transport_ksp_type`, `-transport_pc_type`, ...
+pub struct Ksp {
+    raw: sys::KSP,
+    prefix: String,
+}
+
+impl Drop for Ksp {
+    fn drop(&mut self) {
+        unsafe {
+            sys::KSPDestroy(&mut self.raw);
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ConvergedReason(pub i32);
+
+impl ConvergedReason {
+    #[track_caller]
+    pub fn converged(self) -> bool {
+        self.0 > 0
+    }
+}
+
+/// What one linear solve did.
+#[derive(Debug, Clone, Copy)]
+pub struct SolveStats {
+    pub iterations: usize,
+    pub reason: ConvergedReason,
+    pub residual_norm: f64,
+}
+
+impl Ksp {
+    #[track_caller]
+    pub fn new(comm: &SimpleCommunicator, prefix: &str) -> Result<Ksp, PetscError> {
+        let mut raw: sys::KSP = std::ptr::null_mut();
+        chk(unsafe { sys::KSPCreate(raw_comm(comm), &mut raw) })?;
+        let ksp = Ksp {
+            raw,
+            prefix: prefix.to_owned(),
+        };
+        let p = CString::new(prefix).map_err(|_| PetscError::other("NUL in prefix"))?;
+        chk(unsafe { sys::KSPSetOptionsPrefix(ksp.raw, p.as_ptr()) })?;
+        Ok(ksp)
+    }
+
+    #[track_caller]
+    pub fn prefix(&self) -> &str {
+        &self.prefix
+    }
+
+    #[track_caller]
+    pub fn set_operators(&mut self, a: &Matrix, p: &Matrix) -> Result<(), PetscError> {
+        chk(unsafe { sys::KSPSetOperators(self.raw, a.raw, p.raw) })
+    }
+
+    /// Read `-<prefix>ksp_*`/`-<prefix>pc_*` from the options database.
+    #[track_caller]
+    pub fn set_from_options(&mut self) -> Result<(), PetscError> {
+        chk(unsafe { sys::KSPSetFromOptions(self.raw) })
+    }
+
+    #[track_caller]
+    pub fn set_up(&mut self) -> Result<(), PetscError> {
+        chk(unsafe { sys::KSPSetUp(self.raw) })
+    }
+
+    /// Use the current content of `x` as the initial guess.
+    #[track_caller]
+    pub fn set_initial_guess_nonzero(&mut self, yes: bool) -> Result<(), PetscError> {
+        let flag = if yes { sys::PETSC_TRUE } else { sys::PETSC_FALSE };
+        chk(unsafe { sys::KSPSetInitialGuessNonzero(self.raw, flag) })
+    }
+
+    /// Solve; a diverged solve is reported as an error naming the prefix.
+    #[track_caller]
+    pub fn solve(&mut self, b: &Vector, x: &mut Vector) -> Result<SolveStats, PetscError> {
+        chk(unsafe { sys::KSPSolve(self.raw, b.raw, x.raw) })?;
+        let mut its: Int = 0;
+        let mut reason: sys::KSPConvergedReason = 0;
+        let mut rnorm = 0.0;
+        unsafe {
+            chk(sys::KSPGetIterationNumber(self.raw, &mut its))?;
+            chk(sys::KSPGetConvergedReason(self.raw, &mut reason))?;
+            chk(sys::KSPGetResidualNorm(self.raw, &mut rnorm))?;
+        }
+        let stats = SolveStats {
+            iterations: its as usize,
+            reason: ConvergedReason(reason),
+            residual_norm: rnorm,
+        };
+        if reason < 0 {
+            return Err(PetscError::other(format!(
+                "linear solver -{}ksp diverged (reason {}, {} iterations, residual {:.3e}); try -{}pc_type lu or check the boundary conditions",
+                self.prefix, reason, its, rnorm, self.prefix
+            )));
+        }
+        Ok(stats)
+    }
+
+    /// Define a named split of the preconditioner (PCFIELDSPLIT), so options
+    /// read `-<prefix>fieldsplit_<name>_pc_type`.
+    #[track_caller]
+    pub fn field_split(
+        &mut self,
+        name: &str,
+        global_indices: &[Int],
+        comm: &SimpleCommunicator,
+        block_size: usize,
+    ) -> Result<(), PetscError> {
+        let mut pc: sys::PC = std::ptr::null_mut();
+        let mut is: sys::IS = std::ptr::null_mut();
+        let n = CString::new(name).map_err(|_| PetscError::other("NUL in split name"))?;
+        unsafe {
+            chk(sys::KSPGetPC(self.raw, &mut pc))?;
+            chk(sys::ISCreateGeneral(
+                raw_comm(comm),
+                global_indices.len() as Int,
+                global_indices.as_ptr(),
+                sys::PETSC_COPY_VALUES,
+                &mut is,
+            ))?;
+            let r = chk(sys::ISSetBlockSize(is, block_size as Int))
+                .and_then(|_| chk(sys::PCFieldSplitSetIS(pc, n.as_ptr(), is)));
+            sys::ISDestroy(&mut is);
+            r
+        }
+    }
+
+    /// Name of the configured preconditioner type (after set_from_options).
+    #[track_caller]
+    pub fn pc_type(&self) -> Result<String, PetscError> {
+        let mut pc: sys::PC = std::ptr::null_mut();
+        let mut t: sys::PCType = std::ptr::null();
+        unsafe {
+            chk(sys::KSPGetPC(self.raw, &mut pc))?;
+            chk(sys::PCGetType(pc, &mut t))?;
+            Ok(if t.is_null() {
+                String::new()
+            } else {
+                std::ffi::CStr::from_ptr(t).to_string_lossy().into_owned()
+            })
+        }
+    }
+
+    #[track_caller]
+    pub fn ksp_type(&self) -> Result<String, PetscError> {
+        let mut t: sys::KSPType = std::ptr::null();
+        unsafe {
+            chk(sys::KSPGetType(self.raw, &mut t))?;
+            Ok(if t.is_null() {
+                String::new()
+            } else {
+                std::ffi::CStr::from_ptr(t).to_string_lossy().into_owned()
+            })
+        }
+    }
+}

@@ -1,0 +1,78 @@
+use super::{chk, sys, PetscError};
+use std::ffi::CString;
+
+/// The global PETSc options database.
+pub struct Options;
+
+impl Options {
+    /// Insert options like `"-transport_ksp_type cg -transport_pc_type hypre"`.
+    /// Options already given on the command line keep their command-line value.
+    #[track_caller]
+    pub fn insert_defaults(options: &str) -> Result<(), PetscError> {
+        for (name, value) in parse_option_string(options)? {
+            if !Self::has(&name)? {
+                Self::set(&name, value.as_deref())?;
+            }
+        }
+        Ok(())
+    }
+
+    #[track_caller]
+    pub fn set(name: &str, value: Option<&str>) -> Result<(), PetscError> {
+        let n = CString::new(name).map_err(|_| PetscError::other("NUL in option name"))?;
+        let v = value.map(|v| CString::new(v).unwrap_or_default());
+        chk(unsafe {
+            sys::PetscOptionsSetValue(
+                std::ptr::null_mut(),
+                n.as_ptr(),
+                v.as_ref().map_or(std::ptr::null(), |v| v.as_ptr()),
+            )
+        })
+    }
+
+    #[track_caller]
+    pub fn has(name: &str) -> Result<bool, PetscError> {
+        let n = CString::new(name).map_err(|_| PetscError::other("NUL in option name"))?;
+        let mut set = sys::PETSC_FALSE;
+        chk(unsafe { sys::PetscOptionsHasName(std::ptr::null_mut(), std::ptr::null(), n.as_ptr(), &mut set) })?;
+        Ok(set == sys::PETSC_TRUE)
+    }
+}
+
+/// Split "-a 1 -b -c x" into [("-a", Some("1")), ("-b", None), ("-c", Some("x"))].
+/// A token is a value when it does not start with '-' followed by a letter
+/// (so negative numbers are values).
+pub fn parse_option_string(s: &str) -> Result<Vec<(String, Option<String>)>, PetscError> {
+    let is_name = |t: &str| t.starts_with('-') && t[1..].chars().next().is_some_and(|c| c.is_ascii_alphabetic());
+    let mut out: Vec<(String, Option<String>)> = Vec::new();
+    for tok in s.split_whitespace() {
+        if is_name(tok) {
+            out.push((tok.to_owned(), None));
+        } else if let Some(last) = out.last_mut() {
+            if last.1.is_some() {
+                return Err(PetscError::other(format!("option value `{tok}` follows another value")));
+            }
+            last.1 = Some(tok.to_owned());
+        } else {
+            return Err(PetscError::other(format!(
+                "`{tok}` is not a PETSc option (options start with -)"
+            )));
+        }
+    }
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    #[test]
+    fn splits_names_and_values() {
+        let v = parse_option_string("-a 1 -b -c -2.5 -d x").unwrap();
+        assert_eq!(v.len(), 4);
+        assert_eq!(v[0], ("-a".into(), Some("1".into())));
+        assert_eq!(v[1], ("-b".into(), None));
+        assert_eq!(v[2], ("-c".into(), Some("-2.5".into())));
+        assert!(parse_option_string("x -a").is_err());
+        assert!(parse_option_string("-a 1 2").is_err());
+    }
+}

@@ -1,0 +1,3 @@
+//! One module per physical field.
+
+pub mod diffusion;
