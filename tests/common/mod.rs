@@ -1,0 +1,116 @@
+//! Helpers for tests that run the `biofilm` binary, on 1 or more ranks.
+#![allow(dead_code)]
+
+use biofilm::io::hdf5::H5File;
+use serde_json::Value;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+pub fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+pub fn case(name: &str) -> PathBuf {
+    root().join("cases").join(name)
+}
+
+/// A fresh, empty output directory under target/test-output.
+pub fn out_dir(name: &str) -> PathBuf {
+    let d = root().join("target").join("test-output").join(name);
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+/// The binary under `mpirun -n ranks` (or directly for one rank).
+pub fn biofilm(ranks: usize) -> Command {
+    let exe = env!("CARGO_BIN_EXE_biofilm");
+    if ranks == 1 {
+        return Command::new(exe);
+    }
+    let mut c = Command::new("mpirun");
+    c.args(["--oversubscribe", "--bind-to", "none", "-n", &ranks.to_string(), exe])
+        .env("OMPI_ALLOW_RUN_AS_ROOT", "1")
+        .env("OMPI_ALLOW_RUN_AS_ROOT_CONFIRM", "1")
+        .env("OMPI_MCA_btl_vader_single_copy_mechanism", "none");
+    c
+}
+
+/// `biofilm run CASE -o OUT --set ...` on `ranks`; panics with the output on failure.
+pub fn run_case(case_path: &Path, ranks: usize, out: &Path, sets: &[&str]) -> Value {
+    let mut c = biofilm(ranks);
+    c.arg("run").arg(case_path).arg("-o").arg(out).arg("-q");
+    for s in sets {
+        c.arg("--set").arg(s);
+    }
+    let o = c.output().expect("cannot start biofilm");
+    assert_success(&o, &format!("run {} on {ranks} ranks", case_path.display()));
+    read_summary(out)
+}
+
+pub fn assert_success(o: &Output, what: &str) {
+    assert!(
+        o.status.success(),
+        "{what} failed ({:?})\nstdout:\n{}\nstderr:\n{}",
+        o.status,
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    );
+}
+
+pub fn read_summary(out: &Path) -> Value {
+    let text = std::fs::read_to_string(out.join("summary.json")).expect("summary.json written");
+    serde_json::from_str(&text).expect("summary.json parses")
+}
+
+pub fn num(v: &Value, key: &str) -> f64 {
+    v[key].as_f64().unwrap_or_else(|| panic!("summary has no number `{key}`: {v}"))
+}
+
+/// A nodal field of the last output step, indexed by the original node id
+/// (so runs on different rank counts compare entry by entry).
+pub struct Field {
+    pub coords: Vec<f64>,
+    pub values: Vec<f64>,
+    pub dim: usize,
+    pub ncomp: usize,
+}
+
+pub fn read_field(out: &Path, name: &str) -> Field {
+    let f = H5File::open(&out.join("fields.h5")).unwrap();
+    let (_, ids) = f.read_i64("/mesh/original_node_id").unwrap();
+    let (gd, geo) = f.read_f64("/mesh/geometry/0").unwrap();
+    let mut step = 0;
+    while f.read_f64(&format!("/fields/{name}/{}", step + 1)).is_ok() {
+        step += 1;
+    }
+    let (vd, vals) = f.read_f64(&format!("/fields/{name}/{step}")).unwrap();
+    let (n, dim, ncomp) = (ids.len(), gd[1], vd[1]);
+    let mut coords = vec![0.0; n * dim];
+    let mut values = vec![0.0; n * ncomp];
+    for (row, &id) in ids.iter().enumerate() {
+        let id = id as usize;
+        coords[id * dim..(id + 1) * dim].copy_from_slice(&geo[row * dim..(row + 1) * dim]);
+        values[id * ncomp..(id + 1) * ncomp].copy_from_slice(&vals[row * ncomp..(row + 1) * ncomp]);
+    }
+    Field { coords, values, dim, ncomp }
+}
+
+/// max |a - b| / max |a|
+pub fn rel_diff(a: &[f64], b: &[f64]) -> f64 {
+    assert_eq!(a.len(), b.len());
+    let scale = a.iter().fold(0.0f64, |m, x| m.max(x.abs())).max(1e-300);
+    a.iter().zip(b).fold(0.0f64, |m, (x, y)| m.max((x - y).abs())) / scale
+}
+
+/// Least-squares slope of log(err) against log(h).
+pub fn fitted_order(h: &[f64], err: &[f64]) -> f64 {
+    let n = h.len() as f64;
+    let lx: Vec<f64> = h.iter().map(|v| v.ln()).collect();
+    let ly: Vec<f64> = err.iter().map(|v| v.ln()).collect();
+    let mx = lx.iter().sum::<f64>() / n;
+    let my = ly.iter().sum::<f64>() / n;
+    let num: f64 = lx.iter().zip(&ly).map(|(x, y)| (x - mx) * (y - my)).sum();
+    let den: f64 = lx.iter().map(|x| (x - mx) * (x - mx)).sum();
+    num / den
+}
