@@ -288,7 +288,11 @@ pub fn run(path: &Path, output: Option<&Path>, overrides: &[String], world: &Sim
         summary["l2_error"] = json!(e.l2);
         summary["h1_error"] = json!(e.h1);
     }
-    timers.0.insert("assembly", solver.assembly_seconds);
+    let tm = solver.timings;
+    timers.0.insert("matrix_assembly", tm.matrix_assembly);
+    timers.0.insert("load_assembly", tm.load_assembly);
+    timers.0.insert("pc_setup", tm.pc_setup);
+    timers.0.insert("ksp_solve", tm.solve);
     let mut wall: BTreeMap<String, f64> = timers.0.iter().map(|(k, v)| (k.to_string(), *v)).collect();
     wall.insert("total".into(), t_start.elapsed().as_secs_f64());
     summary["wall_time"] = json!(wall);

@@ -383,7 +383,7 @@ fn validate(lc: &LoadedCase) -> Result<(), CaseError> {
         if !(m.diffusivity > 0.0 && m.diffusivity.is_finite()) {
             return bad(
                 &format!("{key}.diffusivity"),
-                &format!("{} must be a positive number (m^2/s)", m.diffusivity),
+                &format!("{:e} must be a positive number (m^2/s)", m.diffusivity),
             );
         }
         if m.reaction_rate < 0.0 || !m.reaction_rate.is_finite() {

@@ -47,12 +47,20 @@ fn theta_scheme_time_orders() {
                 &case("heat-transient-2d.toml"),
                 1,
                 &out,
-                &[&format!("time.theta={theta}"), &format!("time.dt={dt}"), &format!("mesh.refine={refine}"), "output.fields=false"],
+                &[
+                    &format!("time.theta={theta}"),
+                    &format!("time.dt={dt}"),
+                    &format!("mesh.refine={refine}"),
+                    "output.fields=false",
+                ],
             );
             err.push(num(&s, "l2_error"));
         }
         let order = fitted_order(&dts, &err);
         eprintln!("theta {theta}: errors {err:?}, order {order:.3}");
-        assert!((order - expected).abs() < 0.15, "theta {theta}: time order {order}, expected {expected}");
+        assert!(
+            (order - expected).abs() < 0.15,
+            "theta {theta}: time order {order}, expected {expected}"
+        );
     }
 }

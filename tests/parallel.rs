@@ -68,8 +68,10 @@ fn gmsh_and_generated_meshes_give_the_same_answer() {
         ("mms-diffusion-2d.toml", "meshes/unit-square.msh", vec!["x", "y"], 8),
         ("mms-diffusion-3d.toml", "meshes/unit-cube.msh", vec!["x", "y", "z"], 4),
     ] {
-        let axis_sets: Vec<String> =
-            axes.iter().map(|a| format!("mesh.{a}={{points=[0.0,1.0],cells=[{cells}]}}")).collect();
+        let axis_sets: Vec<String> = axes
+            .iter()
+            .map(|a| format!("mesh.{a}={{points=[0.0,1.0],cells=[{cells}]}}"))
+            .collect();
         let mut gen_sets: Vec<&str> = axis_sets.iter().map(String::as_str).collect();
         let a = out_dir(&format!("gen-{case_name}"));
         let sg = run_case(&case(case_name), 1, &a, &gen_sets);
@@ -92,7 +94,10 @@ fn gmsh_and_generated_meshes_give_the_same_answer() {
             max_d = max_d.max((v - fm.values[i]).abs());
         }
         eprintln!("{case_name}: gmsh vs generated max difference {max_d:.3e}");
-        assert!(max_d < 1e-10, "{case_name}: gmsh and generated meshes differ by {max_d}");
+        assert!(
+            max_d < 1e-10,
+            "{case_name}: gmsh and generated meshes differ by {max_d}"
+        );
         assert!((num(&sg, "l2_error") - num(&sm, "l2_error")).abs() < 1e-10);
     }
 }

@@ -171,7 +171,10 @@ pub fn build(spec: &BlockSpec) -> Mesh {
             }
         })
         .collect();
-    let interface_tag = {
+    // Only meshes with inclusions have an interface.
+    let interface_tag = if spec.regions.is_empty() {
+        u32::MAX
+    } else {
         boundaries.push(spec.interface_name.clone());
         (boundaries.len() - 1) as u32
     };

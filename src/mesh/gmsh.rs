@@ -20,13 +20,19 @@ impl std::error::Error for MshError {}
 
 struct Lines<'a> {
     file: String,
+    total: usize,
     iter: std::iter::Enumerate<std::str::Lines<'a>>,
     line_no: usize,
 }
 
 impl<'a> Lines<'a> {
     fn err(&self, msg: impl std::fmt::Display) -> MshError {
-        MshError(format!("{}:{}: {}", self.file, self.line_no, msg))
+        let hint = if self.line_no >= self.total {
+            "; the file ends here, so it is truncated: write it again with gmsh"
+        } else {
+            ""
+        };
+        MshError(format!("{}:{}: {}{hint}", self.file, self.line_no, msg))
     }
     fn next_line(&mut self, what: &str) -> Result<&'a str, MshError> {
         match self.iter.next() {
@@ -78,6 +84,7 @@ pub fn read(path: &Path) -> Result<Mesh, MshError> {
 pub fn parse(text: &str, file: &str) -> Result<Mesh, MshError> {
     let mut lines = Lines {
         file: file.to_owned(),
+        total: text.lines().count(),
         iter: text.lines().enumerate(),
         line_no: 0,
     };
@@ -369,6 +376,10 @@ $Elements\n2 2 1 2\n1 1 1 1\n1 1 2\n2 1 3 1\n2 1 3 4 2\n$EndElements\n";
         let e = parse(cut, "cut.msh").unwrap_err().0;
         assert!(e.starts_with("cut.msh:"), "{e}");
         assert!(e.contains("truncated"), "{e}");
+        // Cut inside a line.
+        let cut = &SQUARE[..SQUARE.find("0 1 0\n2 1 0 2").unwrap() + 3];
+        let e = parse(cut, "cut.msh").unwrap_err().0;
+        assert!(e.starts_with("cut.msh:20:") && e.contains("truncated"), "{e}");
     }
 
     #[test]

@@ -12,7 +12,7 @@
 //! (PETSc options under the prefix `-transport_`).
 
 use crate::case::LoadedCase;
-use crate::error::Result;
+use crate::error::{Error, Result};
 use crate::expr::Expr;
 use crate::fem::assembly::{cell_dofs_into, cell_local_into, face_coords_into};
 use crate::fem::sparsity::preallocate;
@@ -176,6 +176,19 @@ pub struct StepStats {
     pub residual_norm: f64,
 }
 
+/// Wall seconds per phase (this rank).
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Timings {
+    /// Element loop, MatSetValues and MatAssembly of K (and M).
+    pub matrix_assembly: f64,
+    /// Load vectors and the right-hand side.
+    pub load_assembly: f64,
+    /// System matrix, boundary conditions, KSPSetUp (AMG hierarchy).
+    pub pc_setup: f64,
+    /// KSPSolve.
+    pub solve: f64,
+}
+
 /// Integral errors against an exact solution.
 #[derive(Debug, Clone, Copy)]
 pub struct Errors {
@@ -202,7 +215,7 @@ pub struct Diffusion<'m> {
     dirichlet_rows: Vec<Int>,
     /// F(t) of the last step (transient), reused as the old load.
     load_prev: Option<Vector>,
-    pub assembly_seconds: f64,
+    pub timings: Timings,
     pub min_jacobian: f64,
 }
 
@@ -282,7 +295,7 @@ impl<'m> Diffusion<'m> {
             u,
             dirichlet_rows: Vec::new(),
             load_prev: None,
-            assembly_seconds: 0.0,
+            timings: Timings::default(),
             min_jacobian: f64::INFINITY,
         };
         s.dirichlet_rows = s.find_dirichlet_rows()?;
@@ -354,18 +367,22 @@ impl<'m> Diffusion<'m> {
     /// Assemble K (and M) and the system matrix; set up the KSP.
     pub fn assemble_operators(&mut self) -> Result<()> {
         let t0 = std::time::Instant::now();
-        let min_det = by_dim!(self.mesh.dim, assemble_matrices(self))?;
-        self.min_jacobian = min_det;
-        if min_det <= 0.0 {
-            return Err(format!(
-                "the mesh has an inverted cell (Jacobian {min_det:.3e}); check the mesh file or grading"
-            )
-            .into());
-        }
+        let local_min = by_dim!(self.mesh.dim, assemble_matrices(self))?;
         self.k.assemble()?;
         if let Some(m) = self.m.as_mut() {
             m.assemble()?;
         }
+        self.timings.matrix_assembly += t0.elapsed().as_secs_f64();
+        let mut min_det = 0.0f64;
+        self.comm
+            .all_reduce_into(&local_min, &mut min_det, SystemOperation::min());
+        self.min_jacobian = min_det;
+        if min_det <= 0.0 {
+            return Err(Error::input(format!(
+                "the mesh has an inverted cell (Jacobian {min_det:.3e}); check the mesh file or grading"
+            )));
+        }
+        let t0 = std::time::Instant::now();
         // a_full = K (steady) or M/dt + θK (transient), same pattern.
         let a_full = build_system(&self.k, self.m.as_ref(), self.dt, self.theta)?;
         let mut a_bc = a_full.duplicate(true)?;
@@ -380,7 +397,7 @@ impl<'m> Diffusion<'m> {
         self.a_bc = Some(a_bc);
         self.ksp.set_from_options()?;
         self.ksp.set_up()?;
-        self.assembly_seconds += t0.elapsed().as_secs_f64();
+        self.timings.pc_setup += t0.elapsed().as_secs_f64();
         Ok(())
     }
 
@@ -440,7 +457,7 @@ impl<'m> Diffusion<'m> {
                 (t + dt, b)
             }
         };
-        self.assembly_seconds += t0.elapsed().as_secs_f64();
+        self.timings.load_assembly += t0.elapsed().as_secs_f64();
         // Lift the Dirichlet values: b -= A x_D, then b = x_D on constrained rows.
         let mut xd = Vector::new(self.comm, self.layout.n_owned)?;
         self.dirichlet_values(t_new, &mut xd, true)?;
@@ -459,7 +476,9 @@ impl<'m> Diffusion<'m> {
             }
         })?;
         self.ksp.set_initial_guess_nonzero(true)?;
+        let t0 = std::time::Instant::now();
         let stats = self.ksp.solve(&b, self.u.vector_mut())?;
+        self.timings.solve += t0.elapsed().as_secs_f64();
         self.u.update_ghosts()?;
         Ok(StepStats {
             iterations: stats.iterations,

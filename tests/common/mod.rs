@@ -64,7 +64,9 @@ pub fn read_summary(out: &Path) -> Value {
 }
 
 pub fn num(v: &Value, key: &str) -> f64 {
-    v[key].as_f64().unwrap_or_else(|| panic!("summary has no number `{key}`: {v}"))
+    v[key]
+        .as_f64()
+        .unwrap_or_else(|| panic!("summary has no number `{key}`: {v}"))
 }
 
 /// A nodal field of the last output step, indexed by the original node id
@@ -93,7 +95,12 @@ pub fn read_field(out: &Path, name: &str) -> Field {
         coords[id * dim..(id + 1) * dim].copy_from_slice(&geo[row * dim..(row + 1) * dim]);
         values[id * ncomp..(id + 1) * ncomp].copy_from_slice(&vals[row * ncomp..(row + 1) * ncomp]);
     }
-    Field { coords, values, dim, ncomp }
+    Field {
+        coords,
+        values,
+        dim,
+        ncomp,
+    }
 }
 
 /// max |a - b| / max |a|

@@ -1,0 +1,188 @@
+//! Broken input gives one line naming the file, the key or line and what
+//! to change, a non-zero exit, no panic, and no results written.
+
+mod common;
+use common::*;
+use std::path::{Path, PathBuf};
+
+const GOOD: &str = r#"
+[problem]
+kind = "diffusion"
+
+[mesh]
+kind = "box"
+x = { points = [0.0, 1.0], cells = [4] }
+y = { points = [0.0, 1.0], cells = [4] }
+
+[materials.domain]
+diffusivity = 1.0
+
+[[boundary]]
+tags = ["left"]
+type = "dirichlet"
+value = "0"
+"#;
+
+fn write(dir: &Path, name: &str, text: &str) -> PathBuf {
+    let p = dir.join(name);
+    std::fs::write(&p, text).unwrap();
+    p
+}
+
+/// Run `biofilm <cmd> case`, expect failure; return the single stderr line.
+fn fails(cmd: &str, case_path: &Path, out: Option<&Path>) -> String {
+    let mut c = biofilm(1);
+    c.arg(cmd).arg(case_path);
+    if let Some(o) = out {
+        c.arg("-o").arg(o);
+    }
+    let o = c.output().unwrap();
+    let err = String::from_utf8_lossy(&o.stderr).to_string();
+    assert!(!o.status.success(), "expected failure for {}", case_path.display());
+    assert_eq!(o.status.code(), Some(2), "input errors exit with 2: {err}");
+    assert!(
+        !err.contains("panicked") && !err.contains("backtrace") && !err.contains("RUST_BACKTRACE"),
+        "{err}"
+    );
+    let lines: Vec<&str> = err.lines().filter(|l| !l.trim().is_empty()).collect();
+    assert_eq!(lines.len(), 1, "one line expected, got:\n{err}");
+    lines[0].to_string()
+}
+
+fn check_fails(name: &str, text: &str, expect: &[&str]) {
+    let dir = out_dir(&format!("bad-{name}"));
+    let p = write(&dir, "case.toml", text);
+    let line = fails("check", &p, None);
+    for e in expect {
+        assert!(line.contains(e), "`{line}` should mention `{e}`");
+    }
+    assert!(line.contains("case.toml"), "`{line}` should name the file");
+    // The same case given to `run` writes nothing.
+    let out = dir.join("results");
+    fails("run", &p, Some(&out));
+    assert!(!out.exists(), "no results for bad input");
+}
+
+#[test]
+fn the_good_case_passes_check() {
+    let dir = out_dir("bad-good");
+    let p = write(&dir, "case.toml", GOOD);
+    let o = biofilm(1).arg("check").arg(&p).output().unwrap();
+    assert_success(&o, "check");
+    let s = String::from_utf8_lossy(&o.stdout);
+    assert!(s.contains("16 cells, 25 nodes") && s.contains("dofs      25"), "{s}");
+}
+
+#[test]
+fn unknown_key() {
+    check_fails(
+        "unknown-key",
+        &GOOD.replace("diffusivity = 1.0", "diffusivity = 1.0\ndifusivity = 2.0"),
+        &["case.toml:12", "unknown field `difusivity`"],
+    );
+}
+
+#[test]
+fn wrong_type() {
+    check_fails(
+        "wrong-type",
+        &GOOD.replace("diffusivity = 1.0", "diffusivity = \"fast\""),
+        &["case.toml:11", "invalid type"],
+    );
+}
+
+#[test]
+fn negative_diffusivity() {
+    check_fails(
+        "negative",
+        &GOOD.replace("diffusivity = 1.0", "diffusivity = -1e-9"),
+        &["materials.domain.diffusivity", "positive"],
+    );
+}
+
+#[test]
+fn bad_expression() {
+    check_fails(
+        "expr",
+        &GOOD.replace("value = \"0\"", "value = \"sin(x\""),
+        &["boundary[0].value", "missing `)`"],
+    );
+}
+
+#[test]
+fn missing_mesh_file() {
+    let text = GOOD.replace("kind = \"box\"", "kind = \"gmsh\"\nfile = \"nowhere.msh\"");
+    check_fails("missing-msh", &text, &["mesh.file", "nowhere.msh", "does not exist"]);
+}
+
+#[test]
+fn tags_that_the_mesh_does_not_have() {
+    check_fails(
+        "tag",
+        &GOOD.replace("tags = [\"left\"]", "tags = [\"inlet\"]"),
+        &["boundary[0].tags", "no boundary `inlet`", "left, right, bottom, top"],
+    );
+    check_fails(
+        "region",
+        &GOOD.replace("[materials.domain]", "[materials.biofilm]"),
+        &["region `domain`", "[materials.domain]"],
+    );
+}
+
+fn gmsh_case(dir: &Path) -> PathBuf {
+    let text = GOOD.replace("kind = \"box\"", "kind = \"gmsh\"\nfile = \"mesh.msh\"");
+    write(dir, "case.toml", &text)
+}
+
+#[test]
+fn truncated_msh() {
+    let dir = out_dir("bad-cut");
+    let full = std::fs::read_to_string(root().join("cases/meshes/unit-square.msh")).unwrap();
+    let cut = &full[..full.len() * 2 / 3];
+    write(&dir, "mesh.msh", cut);
+    let line = fails("check", &gmsh_case(&dir), None);
+    let msg = line.split("mesh.msh:").nth(1).expect("names the mesh file and line");
+    assert!(msg.contains("truncated"), "{line}");
+}
+
+#[test]
+fn unreadable_msh() {
+    let dir = out_dir("bad-unreadable");
+    std::fs::write(dir.join("mesh.msh"), [0u8, 159, 146, 150, 255, 1, 2]).unwrap();
+    let line = fails("check", &gmsh_case(&dir), None);
+    assert!(line.contains("mesh.msh") && line.contains("ASCII MSH 4.1"), "{line}");
+    write(&dir, "mesh.msh", "this is not a mesh\n");
+    let line = fails("check", &gmsh_case(&dir), None);
+    assert!(
+        line.contains("mesh.msh") && line.contains("not a Gmsh MSH file"),
+        "{line}"
+    );
+}
+
+#[test]
+fn bad_override_and_missing_case() {
+    let dir = out_dir("bad-override");
+    let p = write(&dir, "case.toml", GOOD);
+    let o = biofilm(1)
+        .args(["check"])
+        .arg(&p)
+        .args(["--set", "time.theta=0.2"])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(err.contains("time.theta") && err.contains("[0.5, 1]"), "{err}");
+    let line = fails("check", &dir.join("absent.toml"), None);
+    assert!(line.contains("absent.toml") && line.contains("cannot read"), "{line}");
+}
+
+#[test]
+fn version_names_petsc_and_mpi() {
+    let o = biofilm(1).arg("--version").output().unwrap();
+    assert_success(&o, "--version");
+    let s = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        s.contains("biofilm 0.") && s.contains("PETSc") && s.contains("3.18") && s.contains("Open MPI"),
+        "{s}"
+    );
+}
