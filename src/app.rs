@@ -289,6 +289,7 @@ pub fn run(path: &Path, output: Option<&Path>, overrides: &[String], world: &Sim
         summary["h1_error"] = json!(e.h1);
     }
     let tm = solver.timings;
+    timers.0.insert("matrix_setup", tm.matrix_setup);
     timers.0.insert("matrix_assembly", tm.matrix_assembly);
     timers.0.insert("load_assembly", tm.load_assembly);
     timers.0.insert("pc_setup", tm.pc_setup);

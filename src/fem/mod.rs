@@ -2,6 +2,7 @@
 //! dof maps and sparsity.
 
 pub mod assembly;
+pub mod csr;
 pub mod dofmap;
 pub mod element;
 pub mod quadrature;

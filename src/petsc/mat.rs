@@ -1,5 +1,6 @@
 use super::{chk, raw_comm, sys, Int, PetscError, Vector};
 use mpi::topology::SimpleCommunicator;
+use mpi::traits::*;
 
 /// A distributed AIJ matrix with exact preallocation.
 pub struct Matrix {
@@ -113,6 +114,198 @@ impl Matrix {
         chk(unsafe { sys::MatMult(self.raw, x.raw, y.raw) })
     }
 
+    /// Build a matrix from a rank-local CSR image: `rows[i]` is the global
+    /// row of local row i (or -1), columns sorted per row. The owned rows
+    /// must be complete PETSc rows (they define the pattern); the other rows
+    /// are added to their owners' rows. Collective.
+    #[track_caller]
+    pub fn from_local_csr(
+        comm: &SimpleCommunicator,
+        n_local: usize,
+        rows: &[Int],
+        row_start: &[usize],
+        cols: &[Int],
+        values: &[f64],
+    ) -> Result<Matrix, PetscError> {
+        let mut raw: sys::Mat = std::ptr::null_mut();
+        chk(unsafe { sys::MatCreate(raw_comm(comm), &mut raw) })?;
+        let mut m = Matrix { raw };
+        chk(unsafe {
+            sys::MatSetSizes(
+                raw,
+                n_local as Int,
+                n_local as Int,
+                sys::PETSC_DETERMINE,
+                sys::PETSC_DETERMINE,
+            )
+        })?;
+        chk(unsafe { sys::MatSetType(raw, c"aij".as_ptr()) })?;
+        // The layout is not set up before preallocation: take the range from a scan.
+        let n = n_local as Int;
+        let mut lo: Int = 0;
+        comm.exclusive_scan_into(&n, &mut lo, mpi::collective::SystemOperation::sum());
+        if comm.rank() == 0 {
+            lo = 0;
+        }
+        let hi = lo + n;
+        // Owned rows in global order as one CSR block.
+        let mut order: Vec<usize> = (0..rows.len()).filter(|&i| rows[i] >= lo && rows[i] < hi).collect();
+        order.sort_unstable_by_key(|&i| rows[i]);
+        if order.len() != (hi - lo) as usize {
+            return Err(PetscError::other(format!(
+                "local CSR has {} of the {} owned rows",
+                order.len(),
+                hi - lo
+            )));
+        }
+        let mut ia: Vec<Int> = Vec::with_capacity(order.len() + 1);
+        let mut ja: Vec<Int> = Vec::new();
+        let mut va: Vec<f64> = Vec::new();
+        ia.push(0);
+        for &i in &order {
+            ja.extend_from_slice(&cols[row_start[i]..row_start[i + 1]]);
+            va.extend_from_slice(&values[row_start[i]..row_start[i + 1]]);
+            ia.push(ja.len() as Int);
+        }
+        unsafe {
+            chk(sys::MatSeqAIJSetPreallocationCSR(
+                raw,
+                ia.as_ptr(),
+                ja.as_ptr(),
+                va.as_ptr(),
+            ))?;
+            chk(sys::MatMPIAIJSetPreallocationCSR(
+                raw,
+                ia.as_ptr(),
+                ja.as_ptr(),
+                va.as_ptr(),
+            ))?;
+            chk(sys::MatSetOption(
+                raw,
+                sys::MAT_NEW_NONZERO_ALLOCATION_ERR,
+                sys::PETSC_TRUE,
+            ))?;
+        }
+        m.add_ghost_rows(rows, row_start, cols, values, lo, hi)?;
+        m.assemble()?;
+        Ok(m)
+    }
+
+    /// Replace the values of a matrix made by [`Matrix::from_local_csr`]
+    /// with the same local CSR pattern: owned rows are copied straight into
+    /// PETSc's arrays, the other rows added to their owners'. Collective.
+    #[track_caller]
+    pub fn update_from_local_csr(
+        &mut self,
+        rows: &[Int],
+        row_start: &[usize],
+        cols: &[Int],
+        values: &[f64],
+    ) -> Result<(), PetscError> {
+        let (lo, hi) = self.ownership_range()?;
+        let (diag, offdiag) = self.seq_blocks()?;
+        let (dia_i, dia_v) = seq_arrays(diag)?;
+        let (off_i, off_v) = if offdiag.is_null() {
+            (std::ptr::null(), std::ptr::null_mut())
+        } else {
+            seq_arrays(offdiag)?
+        };
+        let mut result = Ok(());
+        for (i, &r) in rows.iter().enumerate() {
+            if r < lo || r >= hi {
+                continue;
+            }
+            let lr = (r - lo) as usize;
+            let (a, b) = (row_start[i], row_start[i + 1]);
+            let (row_cols, row_vals) = (&cols[a..b], &values[a..b]);
+            // Sorted global columns: [below the owned range | owned | above].
+            let d0 = row_cols.partition_point(|&c| c < lo);
+            let d1 = row_cols.partition_point(|&c| c < hi);
+            unsafe {
+                let (ds, de) = (*dia_i.add(lr) as usize, *dia_i.add(lr + 1) as usize);
+                let (os, oe) = if off_i.is_null() {
+                    (0, 0)
+                } else {
+                    (*off_i.add(lr) as usize, *off_i.add(lr + 1) as usize)
+                };
+                if de - ds != d1 - d0 || oe - os != row_cols.len() - (d1 - d0) {
+                    result = Err(PetscError::other(format!(
+                        "row {r}: the local pattern does not match the matrix"
+                    )));
+                    break;
+                }
+                std::ptr::copy_nonoverlapping(row_vals[d0..d1].as_ptr(), dia_v.add(ds), d1 - d0);
+                if d0 > 0 {
+                    std::ptr::copy_nonoverlapping(row_vals[..d0].as_ptr(), off_v.add(os), d0);
+                }
+                if b - a > d1 {
+                    std::ptr::copy_nonoverlapping(row_vals[d1..].as_ptr(), off_v.add(os + d0), row_cols.len() - d1);
+                }
+            }
+        }
+        restore_seq_arrays(diag, dia_v)?;
+        if !offdiag.is_null() {
+            restore_seq_arrays(offdiag, off_v)?;
+        }
+        result?;
+        self.add_ghost_rows(rows, row_start, cols, values, lo, hi)?;
+        self.assemble()
+    }
+
+    fn add_ghost_rows(
+        &mut self,
+        rows: &[Int],
+        row_start: &[usize],
+        cols: &[Int],
+        values: &[f64],
+        lo: Int,
+        hi: Int,
+    ) -> Result<(), PetscError> {
+        for (i, &r) in rows.iter().enumerate() {
+            if r < 0 || (r >= lo && r < hi) {
+                continue;
+            }
+            let (a, b) = (row_start[i], row_start[i + 1]);
+            chk(unsafe {
+                sys::MatSetValues(
+                    self.raw,
+                    1,
+                    &r,
+                    (b - a) as Int,
+                    cols[a..b].as_ptr(),
+                    values[a..b].as_ptr(),
+                    sys::ADD_VALUES,
+                )
+            })?;
+        }
+        Ok(())
+    }
+
+    fn ownership_range(&self) -> Result<(Int, Int), PetscError> {
+        let (mut lo, mut hi): (Int, Int) = (0, 0);
+        chk(unsafe { sys::MatGetOwnershipRange(self.raw, &mut lo, &mut hi) })?;
+        Ok((lo, hi))
+    }
+
+    /// The diagonal and off-diagonal sequential blocks (off-diagonal null on one rank).
+    fn seq_blocks(&self) -> Result<(sys::Mat, sys::Mat), PetscError> {
+        let mut size: i32 = 0;
+        unsafe { mpi::ffi::MPI_Comm_size(self.comm_raw()?, &mut size) };
+        if size == 1 {
+            return Ok((self.raw, std::ptr::null_mut()));
+        }
+        let (mut ad, mut ao): (sys::Mat, sys::Mat) = (std::ptr::null_mut(), std::ptr::null_mut());
+        let mut colmap: *const Int = std::ptr::null();
+        chk(unsafe { sys::MatMPIAIJGetSeqAIJ(self.raw, &mut ad, &mut ao, &mut colmap) })?;
+        Ok((ad, ao))
+    }
+
+    fn comm_raw(&self) -> Result<mpi::ffi::MPI_Comm, PetscError> {
+        let mut comm: mpi::ffi::MPI_Comm = unsafe { mpi::ffi::RSMPI_COMM_NULL };
+        chk(unsafe { sys::PetscObjectGetComm(self.raw as sys::PetscObject, &mut comm) })?;
+        Ok(comm)
+    }
+
     /// A new matrix with the same layout and pattern (and values if asked).
     #[track_caller]
     pub fn duplicate(&self, copy_values: bool) -> Result<Matrix, PetscError> {
@@ -167,6 +360,65 @@ impl Matrix {
         chk(unsafe { sys::MatGetInfo(self.raw, sys::MAT_LOCAL, &mut info) })?;
         Ok(info.memory)
     }
+}
+
+/// Row offsets and values of a sequential AIJ block, borrowed from PETSc
+/// until [`restore_seq_arrays`].
+struct SeqArrays {
+    n: Int,
+    ia: *const Int,
+    ja: *const Int,
+}
+
+fn seq_arrays(m: sys::Mat) -> Result<(*const Int, *mut f64), PetscError> {
+    let mut a = SeqArrays {
+        n: 0,
+        ia: std::ptr::null(),
+        ja: std::ptr::null(),
+    };
+    let mut done = sys::PETSC_FALSE;
+    chk(unsafe {
+        sys::MatGetRowIJ(
+            m,
+            0,
+            sys::PETSC_FALSE,
+            sys::PETSC_FALSE,
+            &mut a.n,
+            &mut a.ia,
+            &mut a.ja,
+            &mut done,
+        )
+    })?;
+    if done != sys::PETSC_TRUE {
+        return Err(PetscError::other("MatGetRowIJ is not available for this matrix type"));
+    }
+    let mut v: *mut f64 = std::ptr::null_mut();
+    chk(unsafe { sys::MatSeqAIJGetArray(m, &mut v) })?;
+    Ok((a.ia, v))
+}
+
+fn restore_seq_arrays(m: sys::Mat, mut v: *mut f64) -> Result<(), PetscError> {
+    let mut a = SeqArrays {
+        n: 0,
+        ia: std::ptr::null(),
+        ja: std::ptr::null(),
+    };
+    let mut done = sys::PETSC_FALSE;
+    chk(unsafe { sys::MatSeqAIJRestoreArray(m, &mut v) })?;
+    // For SeqAIJ without shift or symmetrisation the row arrays are PETSc's
+    // own (not copies); restoring only clears the borrowed pointers.
+    chk(unsafe {
+        sys::MatRestoreRowIJ(
+            m,
+            0,
+            sys::PETSC_FALSE,
+            sys::PETSC_FALSE,
+            &mut a.n,
+            &mut a.ia,
+            &mut a.ja,
+            &mut done,
+        )
+    })
 }
 
 /// A (near-)null space spanned by the given vectors (e.g. rigid-body modes).

@@ -15,7 +15,7 @@ use crate::case::LoadedCase;
 use crate::error::{Error, Result};
 use crate::expr::Expr;
 use crate::fem::assembly::{cell_dofs_into, cell_local_into, face_coords_into};
-use crate::fem::sparsity::preallocate;
+use crate::fem::csr::ScalarPattern;
 use crate::fem::{DofLayout, FaceQ1, Q1};
 use crate::mesh::LocalMesh;
 use crate::petsc::{GhostedVector, Int, Ksp, Matrix, Options, Vector};
@@ -179,6 +179,8 @@ pub struct StepStats {
 /// Wall seconds per phase (this rank).
 #[derive(Debug, Clone, Copy, Default)]
 pub struct Timings {
+    /// Creating the matrices with their sparsity pattern (once).
+    pub matrix_setup: f64,
     /// Element loop, MatSetValues and MatAssembly of K (and M).
     pub matrix_assembly: f64,
     /// Load vectors and the right-hand side.
@@ -205,6 +207,7 @@ pub struct Diffusion<'m> {
     theta: f64,
     dt: Option<f64>,
     /// K (stiffness + reaction + Robin) and M (mass, transient only).
+    pattern: ScalarPattern,
     k: Matrix,
     m: Option<Matrix>,
     /// The system matrix as assembled and with Dirichlet rows/columns replaced.
@@ -269,14 +272,19 @@ impl<'m> Diffusion<'m> {
         Options::insert_defaults(&c.solver.options)?;
         Options::insert_defaults(DEFAULT_OPTIONS)?;
 
-        let pre = preallocate(mesh, &layout, |_, _, _| true);
+        let pattern = ScalarPattern::build(mesh, &layout.fields[0]).map_err(Error::input)?;
         let n = layout.n_owned;
-        let k = Matrix::aij(comm, n, n, &pre.diag, &pre.offdiag)?;
+        // Matrices with their final pattern; values come at assembly.
+        let t0 = std::time::Instant::now();
+        let zeros = vec![0.0; pattern.n_values()];
+        let (rows, starts, cols) = (&pattern.row_dof, &pattern.row_start, &pattern.cols);
+        let k = Matrix::from_local_csr(comm, n, rows, starts, cols, &zeros)?;
         let m = if dt.is_some() {
-            Some(Matrix::aij(comm, n, n, &pre.diag, &pre.offdiag)?)
+            Some(Matrix::from_local_csr(comm, n, rows, starts, cols, &zeros)?)
         } else {
             None
         };
+        let matrix_setup = t0.elapsed().as_secs_f64();
         let ksp = Ksp::new(comm, "transport_")?;
         let u = GhostedVector::new(comm, n, &layout.ghosts)?;
         let mut s = Diffusion {
@@ -287,6 +295,7 @@ impl<'m> Diffusion<'m> {
             bcs,
             theta: c.time.theta,
             dt,
+            pattern,
             k,
             m,
             a_full: None,
@@ -295,7 +304,10 @@ impl<'m> Diffusion<'m> {
             u,
             dirichlet_rows: Vec::new(),
             load_prev: None,
-            timings: Timings::default(),
+            timings: Timings {
+                matrix_setup,
+                ..Timings::default()
+            },
             min_jacobian: f64::INFINITY,
         };
         s.dirichlet_rows = s.find_dirichlet_rows()?;
@@ -367,10 +379,11 @@ impl<'m> Diffusion<'m> {
     /// Assemble K (and M) and the system matrix; set up the KSP.
     pub fn assemble_operators(&mut self) -> Result<()> {
         let t0 = std::time::Instant::now();
-        let local_min = by_dim!(self.mesh.dim, assemble_matrices(self))?;
-        self.k.assemble()?;
-        if let Some(m) = self.m.as_mut() {
-            m.assemble()?;
+        let (kv, mv, local_min) = by_dim!(self.mesh.dim, assemble_matrices(self));
+        let p = &self.pattern;
+        self.k.update_from_local_csr(&p.row_dof, &p.row_start, &p.cols, &kv)?;
+        if let (Some(m), Some(mv)) = (self.m.as_mut(), mv) {
+            m.update_from_local_csr(&p.row_dof, &p.row_start, &p.cols, &mv)?;
         }
         self.timings.matrix_assembly += t0.elapsed().as_secs_f64();
         let mut min_det = 0.0f64;
@@ -557,38 +570,43 @@ fn build_system(k: &Matrix, m: Option<&Matrix>, dt: Option<f64>, theta: f64) -> 
     Ok(a)
 }
 
-fn assemble_matrices<const D: usize, const N: usize, const NF: usize>(s: &mut Diffusion) -> Result<f64> {
+/// Values of K (and M) in the local CSR image; the smallest Jacobian.
+fn assemble_matrices<const D: usize, const N: usize, const NF: usize>(
+    s: &Diffusion,
+) -> (Vec<f64>, Option<Vec<f64>>, f64) {
     let e = Q1::<D, N>::new(2);
     let face = FaceQ1::<D, NF>::new(2);
     let mesh = s.mesh;
-    let field = s.layout.fields[0].clone();
+    let transient = s.dt.is_some();
+    let mut kv = vec![0.0; s.pattern.n_values()];
+    let mut mv = if transient {
+        vec![0.0; s.pattern.n_values()]
+    } else {
+        Vec::new()
+    };
     let mut x = vec![0.0; N * D];
-    let mut dofs = vec![0 as Int; N];
     let mut ke = vec![0.0; N * N];
     let mut me = vec![0.0; N * N];
     let mut min_det = f64::INFINITY;
     for c in 0..mesh.n_cells() {
         let r = mesh.cell_region[c] as usize;
         mesh.cell_coords_into(c, &mut x);
-        cell_dofs_into(mesh, &field, c, &mut dofs);
-        let want_mass = s.m.is_some();
         let det = kernels::cell_matrices(
             &e,
             &x,
             s.coeffs.diffusivity[r],
             s.coeffs.kappa[r],
             &mut ke,
-            want_mass.then_some(&mut me[..]),
+            transient.then_some(&mut me[..]),
         );
         min_det = min_det.min(det);
-        s.k.add_values(&dofs, &dofs, &ke)?;
-        if let Some(m) = s.m.as_mut() {
-            m.add_values(&dofs, &dofs, &me)?;
+        s.pattern.add_cell(mesh, c, &ke, &mut kv);
+        if transient {
+            s.pattern.add_cell(mesh, c, &me, &mut mv);
         }
     }
     // Robin: α ∫ u v on its faces.
     let mut xf = vec![0.0; NF * D];
-    let mut fdofs = vec![0 as Int; NF];
     let mut kf = vec![0.0; NF * NF];
     let mut lf = vec![0.0; NF];
     for f in 0..mesh.n_faces() {
@@ -596,16 +614,13 @@ fn assemble_matrices<const D: usize, const N: usize, const NF: usize>(s: &mut Di
             if let BcKind::Robin(alpha) = b.kind {
                 if b.tags.contains(&mesh.face_tag[f]) {
                     face_coords_into(mesh, f, &mut xf);
-                    for (a, &n) in mesh.face(f).iter().enumerate() {
-                        fdofs[a] = field.node_dof[n];
-                    }
                     kernels::face_terms(&face, &xf, alpha, |_| 0.0, Some(&mut kf[..]), &mut lf);
-                    s.k.add_values(&fdofs, &fdofs, &kf)?;
+                    s.pattern.add_block(mesh.face(f), &kf, &mut kv);
                 }
             }
         }
     }
-    Ok(min_det)
+    (kv, transient.then_some(mv), min_det)
 }
 
 fn assemble_load<const D: usize, const N: usize, const NF: usize>(s: &Diffusion, t: f64, f: &mut Vector) -> Result<()> {
