@@ -23,12 +23,21 @@ use mpi::collective::SystemOperation;
 use mpi::topology::SimpleCommunicator;
 use mpi::traits::*;
 
-/// Default solver: CG with BoomerAMG, tuned for 3D Q1 operators.
-pub const DEFAULT_OPTIONS: &str = "-transport_ksp_type cg -transport_pc_type hypre -transport_pc_hypre_type boomeramg \
+/// Default solver: CG with BoomerAMG (HMIS coarsening, ext+i
+/// interpolation, symmetric SOR smoothing). The strength threshold is the
+/// usual 0.25 in 2D; 3D Q1 stencils need a higher one (0.7 measured best:
+/// flat iteration counts from 16³ to 64³, docs/performance.md).
+pub fn default_options(dim: usize) -> String {
+    let strong = if dim == 2 { 0.25 } else { 0.7 };
+    format!(
+        "-transport_ksp_type cg -transport_pc_type hypre -transport_pc_hypre_type boomeramg \
 -transport_ksp_rtol 1e-10 -transport_ksp_atol 1e-50 -transport_ksp_norm_type unpreconditioned \
 -transport_pc_hypre_boomeramg_coarsen_type HMIS -transport_pc_hypre_boomeramg_interp_type ext+i \
--transport_pc_hypre_boomeramg_strong_threshold 0.5 -transport_pc_hypre_boomeramg_P_max 4 \
--transport_pc_hypre_boomeramg_agg_nl 1";
+-transport_pc_hypre_boomeramg_P_max 4 -transport_pc_hypre_boomeramg_agg_nl 0 \
+-transport_pc_hypre_boomeramg_relax_type_all symmetric-SOR/Jacobi \
+-transport_pc_hypre_boomeramg_strong_threshold {strong}"
+    )
+}
 
 pub mod kernels {
     //! Element kernels: no PETSc, no mesh, only numbers.
@@ -61,13 +70,21 @@ pub mod kernels {
             let wk = w * kappa;
             let nv = &e.values[q];
             for a in 0..N {
+                let ga = g[a];
+                let row = &mut stiffness[a * N..(a + 1) * N];
                 for b in a..N {
                     let mut dot = 0.0;
                     for i in 0..D {
-                        dot += g[a][i] * g[b][i];
+                        dot += ga[i] * g[b][i];
                     }
-                    let v = wd * dot + wk * nv[a] * nv[b];
-                    stiffness[a * N + b] += v;
+                    row[b] += wd * dot;
+                }
+            }
+            if kappa != 0.0 {
+                for a in 0..N {
+                    for b in a..N {
+                        stiffness[a * N + b] += wk * nv[a] * nv[b];
+                    }
                 }
             }
             if let Some(m) = mass.as_deref_mut() {
@@ -270,7 +287,7 @@ impl<'m> Diffusion<'m> {
         let dt = if c.time.steady { None } else { Some(c.time.dt) };
 
         Options::insert_defaults(&c.solver.options)?;
-        Options::insert_defaults(DEFAULT_OPTIONS)?;
+        Options::insert_defaults(&default_options(mesh.dim))?;
 
         let pattern = ScalarPattern::build(mesh, &layout.fields[0]).map_err(Error::input)?;
         let n = layout.n_owned;

@@ -1,0 +1,67 @@
+"""Shared helpers for scripts/bench-*: run the binary, read summaries,
+replace a marked section of docs/performance.md."""
+
+import datetime
+import json
+import os
+import platform
+import subprocess
+import tempfile
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+EXE = ROOT / "target" / "release" / "biofilm"
+
+
+def mpi_env():
+    env = dict(os.environ)
+    env.update(
+        OMPI_ALLOW_RUN_AS_ROOT="1",
+        OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1",
+        OMPI_MCA_btl_vader_single_copy_mechanism="none",
+    )
+    return env
+
+
+def run(case, sets=(), petsc=(), ranks=1):
+    """Run a case; return its summary."""
+    with tempfile.TemporaryDirectory() as out:
+        cmd = [str(EXE), "run", str(ROOT / case), "-o", out, "-q"]
+        for s in sets:
+            cmd += ["--set", s]
+        if petsc:
+            cmd += ["--", *petsc]
+        if ranks > 1:
+            cmd = ["mpirun", "--oversubscribe", "--bind-to", "none", "-n", str(ranks)] + cmd
+        subprocess.run(cmd, check=True, env=mpi_env())
+        return json.loads((Path(out) / "summary.json").read_text())
+
+
+def machine():
+    cpu = "unknown CPU"
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return f"{cpu}, {os.cpu_count()} cores, {platform.system()} {platform.release()}"
+
+
+def write_section(name, body):
+    """Replace (or append) the section between markers named `name`."""
+    doc = ROOT / "docs" / "performance.md"
+    text = doc.read_text() if doc.exists() else "# Performance\n\nMeasured by the scripts/bench-* scripts; each replaces its own section.\n"
+    start, end = f"<!-- bench:{name} -->", f"<!-- /bench:{name} -->"
+    stamp = datetime.date.today().isoformat()
+    block = f"{start}\n_Measured {stamp} on {machine()}._\n\n{body.strip()}\n{end}"
+    if start in text and end in text:
+        a, b = text.index(start), text.index(end) + len(end)
+        text = text[:a] + block + text[b:]
+    else:
+        text = text.rstrip() + "\n\n" + block + "\n"
+    doc.parent.mkdir(exist_ok=True)
+    tmp = doc.with_suffix(".md.tmp")
+    tmp.write_text(text)
+    tmp.replace(doc)
