@@ -191,3 +191,121 @@ impl DofLayout {
         self.n_owned + self.ghosts.len()
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::fem::sparsity::preallocate;
+    use crate::mesh::generator::{build, Axis, BlockSpec, BoxRegion};
+    use std::collections::{BTreeSet, HashMap};
+
+    /// A 6×4 channel with a biofilm block at the bottom, cut into two ranks
+    /// by x, with velocity (2 components) everywhere and pressure on fluid.
+    #[test]
+    fn two_rank_layout_is_consistent() {
+        let mesh = build(&BlockSpec {
+            axes: vec![Axis::uniform(0.0, 6.0, 6), Axis::uniform(0.0, 4.0, 4)],
+            refine: 0,
+            default_region: "fluid".into(),
+            regions: vec![BoxRegion {
+                name: "biofilm".into(),
+                min: vec![0.0, 0.0],
+                max: vec![6.0, 1.0],
+            }],
+            holes: vec![],
+            interface_name: "interface".into(),
+        });
+        let part: Vec<usize> = (0..mesh.n_cells())
+            .map(|c| {
+                let x0 = mesh.node(mesh.cell(c)[0])[0];
+                usize::from(x0 >= 3.0)
+            })
+            .collect();
+        let specs = [
+            FieldSpec {
+                name: "u".into(),
+                ncomp: 2,
+                regions: vec![],
+            },
+            FieldSpec {
+                name: "p".into(),
+                ncomp: 1,
+                regions: vec!["fluid".into()],
+            },
+        ];
+        let mut dof_of: HashMap<(usize, usize), Int> = HashMap::new(); // (original node, field) -> dof
+        let mut owned_all = BTreeSet::new();
+        let mut total = 0;
+        for rank in 0..2 {
+            let local = LocalMesh::distribute(&mesh, &part, rank, 2);
+            let layout = DofLayout::build(&mesh, &part, &local, &specs).unwrap();
+            total = layout.n_global;
+            for i in layout.rank_start..layout.rank_start + layout.n_owned {
+                assert!(owned_all.insert(i), "dof {i} owned twice");
+            }
+            for (f, fd) in layout.fields.iter().enumerate() {
+                for l in 0..local.n_nodes() {
+                    let n = local.node_original[l];
+                    let d = fd.node_dof[l];
+                    // Pressure is absent exactly on nodes with no fluid cell.
+                    let on_fluid = (0..mesh.n_cells())
+                        .any(|c| mesh.cell(c).contains(&n) && mesh.regions[mesh.cell_region[c] as usize] == "fluid");
+                    assert_eq!(d >= 0, f == 0 || on_fluid);
+                    if d < 0 {
+                        continue;
+                    }
+                    // The same node has the same dof on every rank.
+                    if let Some(prev) = dof_of.insert((n, f), d) {
+                        assert_eq!(prev, d);
+                    }
+                    // Owned dofs sit in the owner's range, local positions agree.
+                    let owned = local.node_owner[l] == rank;
+                    let in_range =
+                        (d as usize) >= layout.rank_start && (d as usize) < layout.rank_start + layout.n_owned;
+                    assert_eq!(owned, in_range);
+                    let pos = fd.node_local[l] as usize;
+                    if owned {
+                        assert_eq!(pos, d as usize - layout.rank_start);
+                    } else {
+                        assert_eq!(layout.ghosts[pos - layout.n_owned], d);
+                    }
+                }
+            }
+            // Preallocation equals a brute-force count over the whole mesh.
+            let pre = preallocate(&local, &layout, |_, _, _| true);
+            let mut cols: HashMap<Int, BTreeSet<Int>> = HashMap::new();
+            for c in 0..mesh.n_cells() {
+                let region = mesh.cell_region[c];
+                let fields: Vec<usize> = (0..2).filter(|&f| layout.fields[f].lives_on(region)).collect();
+                for &a in mesh.cell(c) {
+                    for &b in mesh.cell(c) {
+                        for &f in &fields {
+                            for &g in &fields {
+                                let (Some(&ra), Some(&cb)) = (dof_of.get(&(a, f)), dof_of.get(&(b, g))) else {
+                                    continue;
+                                };
+                                for i in 0..specs[f].ncomp {
+                                    for j in 0..specs[g].ncomp {
+                                        cols.entry(ra + i as Int).or_default().insert(cb + j as Int);
+                                    }
+                                }
+                            }
+                        }
+                    }
+                }
+            }
+            let (lo, hi) = (layout.rank_start as Int, (layout.rank_start + layout.n_owned) as Int);
+            for row in lo..hi {
+                let Some(set) = cols.get(&row) else { continue };
+                let d = set.iter().filter(|&&c| c >= lo && c < hi).count() as Int;
+                let o = set.len() as Int - d;
+                let r = (row - lo) as usize;
+                assert_eq!((pre.diag[r], pre.offdiag[r]), (d, o), "row {row}");
+            }
+        }
+        assert_eq!(owned_all.len(), total);
+        assert_eq!(*owned_all.iter().last().unwrap(), total - 1);
+        // 7 × 5 nodes × 2 velocity components + 7 × 4 fluid nodes of pressure.
+        assert_eq!(total, 35 * 2 + 28);
+    }
+}
