@@ -8,7 +8,7 @@ use crate::io::{write_atomic, FieldWriter, TimeSeries};
 use crate::mesh::generator::{self, Axis, BlockSpec, BoxRegion};
 use crate::mesh::partition::partition_cells;
 use crate::mesh::{gmsh, LocalMesh, Mesh};
-use crate::physics::diffusion::Diffusion;
+use crate::physics::transport::Transport;
 use crate::{info, log};
 use mpi::collective::SystemOperation;
 use mpi::topology::SimpleCommunicator;
@@ -71,7 +71,7 @@ pub fn build_mesh(lc: &LoadedCase) -> Result<Mesh> {
         )));
     }
     // Boundaries that no face carries (e.g. an unused side) are still valid tags.
-    case::validate_against_mesh(lc, &mesh.regions, &mesh.boundaries)?;
+    case::validate_against_mesh(lc, mesh.dim, &mesh.regions, &mesh.boundaries)?;
     Ok(mesh)
 }
 
@@ -157,15 +157,21 @@ pub fn run(path: &Path, output: Option<&Path>, overrides: &[String], world: &Sim
     let t0 = Instant::now();
     let s = setup(&lc, world)?;
     timers.add("setup", t0);
-    if rank == 0 {
-        std::fs::create_dir_all(&out_dir).map_err(|e| {
-            Error::input(format!(
-                "{}: cannot create output directory: {e}; choose another with --output",
-                out_dir.display()
-            ))
-        })?;
+    // Rank 0 creates the directory; every rank learns whether it worked.
+    let created = if rank == 0 {
+        std::fs::create_dir_all(&out_dir).map_err(|e| e.to_string())
+    } else {
+        Ok(())
+    };
+    let mut ok = u8::from(created.is_ok());
+    world.process_at_rank(0).broadcast_into(&mut ok);
+    if ok == 0 {
+        return Err(Error::input(format!(
+            "{}: cannot create output directory{}; choose another with --output",
+            out_dir.display(),
+            created.err().map(|e| format!(": {e}")).unwrap_or_default()
+        )));
     }
-    world.barrier();
     info!(
         "{}: {}D, {} cells, {} nodes, {} dofs on {} rank(s)",
         lc.file(),
@@ -182,12 +188,15 @@ pub fn run(path: &Path, output: Option<&Path>, overrides: &[String], world: &Sim
     }
 
     let t0 = Instant::now();
-    let mut solver = Diffusion::new(&lc, &s.mesh, s.layout.clone(), world)?;
-    solver.assemble_operators()?;
+    let mut solver = Transport::new(&lc, &s.mesh, s.layout.clone(), world)?;
     let init = lc.expr("initial.value", &lc.case.initial.value)?;
     solver.set_initial(&init)?;
     timers.add("setup_solver", t0);
-    info!("solver: {} (options prefix -transport_)", solver.ksp_description()?);
+    let field_name = if lc.case.problem.kind == "diffusion" {
+        "u"
+    } else {
+        "phi"
+    };
 
     let t0 = Instant::now();
     let mut writer = if lc.case.output.fields {
@@ -196,19 +205,36 @@ pub fn run(path: &Path, output: Option<&Path>, overrides: &[String], world: &Sim
         None
     };
     timers.add("output", t0);
-    let mut series = TimeSeries::new(
-        out_dir.join("timeseries.csv"),
-        &[
-            "step",
-            "time",
-            "ksp_iterations",
-            "residual_norm",
-            "u_min",
-            "u_max",
-            "u_integral",
-        ],
-        rank,
-    );
+    let regions = s.mesh.regions.clone();
+    let mut columns: Vec<String> = [
+        "step",
+        "time",
+        "newton_iterations",
+        "ksp_iterations",
+        "newton_residual",
+        "phi_min",
+        "phi_max",
+        "phi_integral",
+        "mass_change",
+        "inflow",
+        "reaction",
+        "source",
+        "balance_sum",
+    ]
+    .iter()
+    .map(|c| c.to_string())
+    .collect();
+    columns.extend(regions.iter().map(|r| format!("mass_{r}")));
+    let dirichlet_names: Vec<String> = lc
+        .case
+        .boundary
+        .iter()
+        .filter(|b| b.kind == "dirichlet")
+        .map(|b| format!("inflow_{}", b.tags[0]))
+        .collect();
+    columns.extend(dirichlet_names.iter().cloned());
+    let column_refs: Vec<&str> = columns.iter().map(String::as_str).collect();
+    let mut series = TimeSeries::new(out_dir.join("timeseries.csv"), &column_refs, rank);
     let time = &lc.case.time;
     let n_steps = if time.steady {
         1
@@ -217,12 +243,16 @@ pub fn run(path: &Path, output: Option<&Path>, overrides: &[String], world: &Sim
     };
     let every = lc.case.output.every;
     let mut t = 0.0;
-    let (mut its_total, mut its_max) = (0usize, 0usize);
-    let mut write_fields = |solver: &Diffusion, t: f64, timers: &mut Timers| -> Result<()> {
+    let (mut its_total, mut its_max, mut newton_max) = (0usize, 0usize, 0usize);
+    let (mut balance_sum_max, mut balance_term_max, mut balance_rel_step_max) = (0.0f64, 0.0f64, 0.0f64);
+    let mut write_fields = |solver: &Transport, t: f64, timers: &mut Timers| -> Result<()> {
         if let Some(w) = writer.as_mut() {
             let t0 = Instant::now();
+            if solver.mesh_moves() {
+                w.write_geometry(solver.owned_coords())?;
+            }
             let vals = solver.owned_node_values()?;
-            w.write_step(t, &[("u", 1, &vals)])?;
+            w.write_step(t, &[(field_name, 1, &vals)])?;
             timers.add("output", t0);
         }
         Ok(())
@@ -231,38 +261,61 @@ pub fn run(path: &Path, output: Option<&Path>, overrides: &[String], world: &Sim
         write_fields(&solver, 0.0, &mut timers)?;
     }
     let progress = log::Progress::new(n_steps);
+    let mut first_step = true;
     for step in 1..=n_steps {
-        let t0 = Instant::now();
-        let stats = solver.solve(t)?;
-        timers.add("solve", t0);
+        let r = solver.step(t)?;
+        if first_step {
+            info!("solver: {} (options prefix -transport_)", solver.ksp_description()?);
+            first_step = false;
+        }
         if !time.steady {
             t += time.dt;
         }
-        its_total += stats.iterations;
-        its_max = its_max.max(stats.iterations);
+        its_total += r.ksp_iterations;
+        its_max = its_max.max(r.ksp_iterations);
+        newton_max = newton_max.max(r.newton_iterations);
         let (lo, hi, integral) = solver.statistics()?;
         if !(lo.is_finite() && hi.is_finite()) {
             return Err(Error::runtime(format!(
                 "step {step}: the solution is not finite (NaN or Inf); reduce dt or check the case"
             )));
         }
-        series.push(vec![
+        let b = r.balance;
+        balance_sum_max = balance_sum_max.max(b.sum().abs());
+        balance_term_max = balance_term_max.max(b.largest_term());
+        if b.largest_term() > 0.0 {
+            balance_rel_step_max = balance_rel_step_max.max(b.sum().abs() / b.largest_term());
+        }
+        let mut row = vec![
             step as f64,
             t,
-            stats.iterations as f64,
-            stats.residual_norm,
+            r.newton_iterations as f64,
+            r.ksp_iterations as f64,
+            r.residual,
             lo,
             hi,
             integral,
-        ]);
-        progress.step(step, &format!("t={t:.4e} ksp {} its", stats.iterations));
+            b.mass_change,
+            b.inflow,
+            b.reaction,
+            b.source,
+            b.sum(),
+        ];
+        row.extend(solver.region_masses()?.iter().map(|(_, m)| *m));
+        row.extend(r.dirichlet_inflow.iter().map(|(_, v)| *v));
+        series.push(row);
+        progress.step(
+            step,
+            &format!("t={t:.4e} newton {} ksp {}", r.newton_iterations, r.ksp_iterations),
+        );
         if time.steady || step == n_steps || (every > 0 && step % every == 0) {
             write_fields(&solver, t, &mut timers)?;
             series.flush().context("writing timeseries.csv")?;
         }
     }
     series.flush().context("writing timeseries.csv")?;
-    let (u_min, u_max, u_integral) = solver.statistics()?;
+    let (phi_min, phi_max, phi_integral) = solver.statistics()?;
+    let masses: BTreeMap<String, f64> = solver.region_masses()?.into_iter().collect();
     let mut summary = json!({
         "case": lc.file(),
         "problem": lc.case.problem.kind,
@@ -275,10 +328,14 @@ pub fn run(path: &Path, output: Option<&Path>, overrides: &[String], world: &Sim
         "final_time": t,
         "ksp_iterations_total": its_total,
         "ksp_iterations_max": its_max,
+        "newton_iterations_max": newton_max,
         "solver": solver.ksp_description()?,
-        "u_min": u_min,
-        "u_max": u_max,
-        "u_integral": u_integral,
+        "u_min": phi_min,
+        "u_max": phi_max,
+        "u_integral": phi_integral,
+        "mass": masses,
+        "mass_balance_max_rel": if balance_term_max > 0.0 { balance_sum_max / balance_term_max } else { 0.0 },
+        "mass_balance_max_rel_per_step": balance_rel_step_max,
         "min_cell_jacobian": solver.min_jacobian,
     });
     if let Some(v) = &lc.case.verification {
@@ -290,10 +347,8 @@ pub fn run(path: &Path, output: Option<&Path>, overrides: &[String], world: &Sim
     }
     let tm = solver.timings;
     timers.0.insert("matrix_setup", tm.matrix_setup);
-    timers.0.insert("matrix_assembly", tm.matrix_assembly);
-    timers.0.insert("load_assembly", tm.load_assembly);
-    timers.0.insert("pc_setup", tm.pc_setup);
-    timers.0.insert("ksp_solve", tm.solve);
+    timers.0.insert("assembly", tm.assembly);
+    timers.0.insert("solve", tm.solve);
     let mut wall: BTreeMap<String, f64> = timers.0.iter().map(|(k, v)| (k.to_string(), *v)).collect();
     wall.insert("total".into(), t_start.elapsed().as_secs_f64());
     summary["wall_time"] = json!(wall);

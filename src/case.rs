@@ -32,6 +32,38 @@ pub struct Case {
     pub output: Output,
     #[serde(default)]
     pub verification: Option<Verification>,
+    #[serde(default)]
+    pub transport: TransportSection,
+    #[serde(default)]
+    pub mesh_motion: Option<MeshMotion>,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TransportSection {
+    /// Fluid velocity u (m/s), one expression per component; the convective
+    /// velocity is u − u_G in "convective" regions.
+    #[serde(default)]
+    pub velocity: Vec<String>,
+    /// Streamline-upwind Petrov–Galerkin stabilisation where c ≠ 0.
+    #[serde(default = "yes")]
+    pub supg: bool,
+}
+
+impl Default for TransportSection {
+    fn default() -> Self {
+        TransportSection {
+            velocity: Vec::new(),
+            supg: true,
+        }
+    }
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MeshMotion {
+    /// Prescribed mesh displacement d(X, t) (m), one expression per component.
+    pub displacement: Vec<String>,
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -95,12 +127,36 @@ pub struct BoxSection {
 pub struct Material {
     /// m²/s
     pub diffusivity: f64,
-    /// First-order rate κ in κ·u (1/s).
+    /// Linear reaction κ in κ·u (1/s).
     #[serde(default)]
     pub reaction_rate: f64,
+    /// Substrate kinetics: "none", "zero", "first" or "monod".
+    #[serde(default = "no_kinetics")]
+    pub kinetics: String,
+    /// Rate constant k of the kinetics (concentration per second).
+    #[serde(default)]
+    pub rate: f64,
+    /// Half-saturation K (concentration) of first-order and Monod kinetics.
+    #[serde(default)]
+    pub half_saturation: f64,
+    /// Zero order switches off below this concentration (Monod limit);
+    /// default 1e-6 × half_saturation.
+    #[serde(default)]
+    pub zero_order_cutoff: Option<f64>,
+    /// "convective" (fluid: ∂Φ/∂t|χ + (u − u_G)·∇Φ) or "conservative"
+    /// (biofilm: dΦ/dt + Φ ∇·u_S, the mesh moving with the material).
+    #[serde(default = "convective")]
+    pub form: String,
     /// Volume source (expression in x, y, z, t).
     #[serde(default = "zero_expr")]
     pub source: String,
+}
+
+fn no_kinetics() -> String {
+    "none".into()
+}
+fn convective() -> String {
+    "convective".into()
 }
 
 fn zero_expr() -> String {
@@ -164,13 +220,35 @@ impl Default for Time {
     }
 }
 
-#[derive(Debug, Clone, Serialize, Deserialize, Default)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Solver {
     /// PETSc options (with their prefixes, e.g. "-transport_ksp_rtol 1e-10");
     /// the command line wins over these.
     #[serde(default)]
     pub options: String,
+    /// Newton stops when the residual falls by this factor.
+    #[serde(default = "default_newton_rtol")]
+    pub newton_rtol: f64,
+    #[serde(default = "default_newton_max")]
+    pub newton_max_iterations: usize,
+}
+
+fn default_newton_rtol() -> f64 {
+    1e-10
+}
+fn default_newton_max() -> usize {
+    25
+}
+
+impl Default for Solver {
+    fn default() -> Self {
+        Solver {
+            options: String::new(),
+            newton_rtol: default_newton_rtol(),
+            newton_max_iterations: default_newton_max(),
+        }
+    }
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -311,7 +389,6 @@ fn validate(lc: &LoadedCase) -> Result<(), CaseError> {
             if c.mesh.x.is_none() || c.mesh.y.is_none() {
                 return bad("mesh", "a box mesh needs [mesh.x] and [mesh.y] (and [mesh.z] in 3D)");
             }
-            let dim = lc.dim();
             for (name, axis) in [("x", &c.mesh.x), ("y", &c.mesh.y), ("z", &c.mesh.z)] {
                 let Some(a) = axis else { continue };
                 let key = format!("mesh.{name}");
@@ -342,6 +419,7 @@ fn validate(lc: &LoadedCase) -> Result<(), CaseError> {
             }
             for (what, list) in [("region", &c.mesh.region), ("hole", &c.mesh.hole)] {
                 for (i, b) in list.iter().enumerate() {
+                    let dim = lc.dim();
                     if b.min.len() != dim || b.max.len() != dim {
                         return bad(
                             &format!("mesh.{what}[{i}]"),
@@ -389,6 +467,49 @@ fn validate(lc: &LoadedCase) -> Result<(), CaseError> {
         if m.reaction_rate < 0.0 || !m.reaction_rate.is_finite() {
             return bad(&format!("{key}.reaction_rate"), "must be >= 0 (1/s)");
         }
+        match m.kinetics.as_str() {
+            "none" => {}
+            "zero" | "first" | "monod" => {
+                if m.reaction_rate != 0.0 {
+                    return bad(
+                        &format!("{key}.reaction_rate"),
+                        "give either reaction_rate or kinetics, not both",
+                    );
+                }
+                if !(m.rate >= 0.0 && m.rate.is_finite()) {
+                    return bad(&format!("{key}.rate"), "the rate constant k must be >= 0");
+                }
+                if m.kinetics != "zero" && !(m.half_saturation > 0.0) {
+                    return bad(
+                        &format!("{key}.half_saturation"),
+                        &format!("{} kinetics need half_saturation K > 0", m.kinetics),
+                    );
+                }
+                if m.kinetics == "zero" && m.zero_order_cutoff.is_none() && !(m.half_saturation > 0.0) {
+                    return bad(
+                        &format!("{key}.zero_order_cutoff"),
+                        "zero-order kinetics need zero_order_cutoff > 0 (or a half_saturation)",
+                    );
+                }
+                if let Some(cut) = m.zero_order_cutoff {
+                    if !(cut > 0.0) {
+                        return bad(&format!("{key}.zero_order_cutoff"), "must be > 0");
+                    }
+                }
+            }
+            k => {
+                return bad(
+                    &format!("{key}.kinetics"),
+                    &format!("`{k}` is not a kinetics; use none, zero, first or monod"),
+                )
+            }
+        }
+        if !["convective", "conservative"].contains(&m.form.as_str()) {
+            return bad(
+                &format!("{key}.form"),
+                &format!("`{}` is not a form; use convective or conservative", m.form),
+            );
+        }
         lc.expr(&format!("{key}.source"), &m.source)?;
     }
     for (i, b) in c.boundary.iter().enumerate() {
@@ -411,6 +532,26 @@ fn validate(lc: &LoadedCase) -> Result<(), CaseError> {
         lc.expr(&format!("{key}.value"), &b.value)?;
     }
     lc.expr("initial.value", &c.initial.value)?;
+    for (i, v) in c.transport.velocity.iter().enumerate() {
+        lc.expr(&format!("transport.velocity[{i}]"), v)?;
+    }
+    if let Some(mm) = &c.mesh_motion {
+        for (i, v) in mm.displacement.iter().enumerate() {
+            lc.expr(&format!("mesh_motion.displacement[{i}]"), v)?;
+        }
+        if c.time.steady {
+            return bad(
+                "mesh_motion",
+                "a moving mesh needs a transient run ([time] steady = false)",
+            );
+        }
+    }
+    if !(c.solver.newton_rtol > 0.0 && c.solver.newton_rtol < 1.0) {
+        return bad("solver.newton_rtol", "must lie in (0, 1)");
+    }
+    if c.solver.newton_max_iterations == 0 {
+        return bad("solver.newton_max_iterations", "must be at least 1");
+    }
     let t = &c.time;
     if !(t.theta >= 0.5 && t.theta <= 1.0) {
         return bad(
@@ -438,8 +579,26 @@ fn validate(lc: &LoadedCase) -> Result<(), CaseError> {
 }
 
 /// Checks that need the mesh: materials for every region, boundary tags.
-pub fn validate_against_mesh(lc: &LoadedCase, regions: &[String], boundaries: &[String]) -> Result<(), CaseError> {
+pub fn validate_against_mesh(
+    lc: &LoadedCase,
+    dim: usize,
+    regions: &[String],
+    boundaries: &[String],
+) -> Result<(), CaseError> {
     let file = lc.file();
+    let c = &lc.case;
+    if !c.transport.velocity.is_empty() && c.transport.velocity.len() != dim {
+        return Err(format!(
+            "{file}: transport.velocity: the mesh is {dim}D; give {dim} components"
+        ));
+    }
+    if let Some(mm) = &c.mesh_motion {
+        if mm.displacement.len() != dim {
+            return Err(format!(
+                "{file}: mesh_motion.displacement: the mesh is {dim}D; give {dim} components"
+            ));
+        }
+    }
     for r in regions {
         if !lc.case.materials.contains_key(r) {
             return Err(format!(

@@ -9,12 +9,25 @@ use std::time::Instant;
 
 static RANK: AtomicUsize = AtomicUsize::new(0);
 static QUIET: AtomicBool = AtomicBool::new(false);
+static VERBOSE: AtomicBool = AtomicBool::new(false);
 static START: OnceLock<Instant> = OnceLock::new();
 
 pub fn init(rank: usize, quiet: bool) {
     RANK.store(rank, Ordering::Relaxed);
     QUIET.store(quiet, Ordering::Relaxed);
     START.get_or_init(Instant::now);
+}
+
+/// Also print `debug` lines (solver iterations).
+pub fn set_verbose(v: bool) {
+    VERBOSE.store(v, Ordering::Relaxed);
+}
+
+/// A line shown only with `--verbose`.
+pub fn debug(msg: &str) {
+    if VERBOSE.load(Ordering::Relaxed) {
+        info(msg);
+    }
 }
 
 pub fn enabled() -> bool {

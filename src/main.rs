@@ -32,9 +32,12 @@ enum Command {
         /// Override a case value, e.g. --set mesh.refine=2 (repeatable).
         #[arg(long = "set", value_name = "KEY=VALUE")]
         set: Vec<String>,
-        /// Log on every rank, not only rank 0... or nothing at all.
+        /// No log lines.
         #[arg(short, long)]
         quiet: bool,
+        /// Also log every Newton and Krylov solve.
+        #[arg(short, long)]
+        verbose: bool,
         /// PETSc options after `--`, e.g. -- -transport_ksp_monitor.
         #[arg(last = true)]
         petsc: Vec<String>,
@@ -81,6 +84,7 @@ fn main() {
     let rank = world.rank();
     let quiet = matches!(command, Command::Run { quiet: true, .. });
     log::init(rank as usize, quiet);
+    log::set_verbose(matches!(command, Command::Run { verbose: true, .. }));
     let result = match &command {
         Command::Run { case, output, set, .. } => app::run(case, output.as_deref(), set, &world),
         Command::Check { case, set } => app::check(case, set, &world),

@@ -79,21 +79,16 @@ impl FieldWriter {
             current_geometry: String::new(),
             rank,
         };
-        w.write_geometry(mesh)?;
+        w.write_geometry(&mesh.coords[..mesh.n_owned_nodes * mesh.dim])?;
         Ok(w)
     }
 
-    /// Write the node coordinates again (after the mesh moved).
-    pub fn write_geometry(&mut self, mesh: &LocalMesh) -> Result<(), H5Error> {
+    /// Write the owned node coordinates (again, after the mesh moved).
+    pub fn write_geometry(&mut self, owned_coords: &[f64]) -> Result<(), H5Error> {
         let name = format!("/mesh/geometry/{}", self.geometry_version);
-        let d = self.dim;
-        self.h5.write_rows_f64(
-            &name,
-            self.n_nodes,
-            d,
-            self.node_offset,
-            &mesh.coords[..self.n_owned_nodes * d],
-        )?;
+        debug_assert_eq!(owned_coords.len(), self.n_owned_nodes * self.dim);
+        self.h5
+            .write_rows_f64(&name, self.n_nodes, self.dim, self.node_offset, owned_coords)?;
         self.geometry_version += 1;
         self.current_geometry = name;
         Ok(())

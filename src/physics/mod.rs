@@ -1,3 +1,4 @@
 //! One module per physical field.
 
-pub mod diffusion;
+pub mod kinetics;
+pub mod transport;
