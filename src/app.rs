@@ -8,7 +8,8 @@ use crate::io::{write_atomic, FieldWriter, TimeSeries};
 use crate::mesh::generator::{self, Axis, BlockSpec, BoxRegion};
 use crate::mesh::partition::partition_cells;
 use crate::mesh::{gmsh, LocalMesh, Mesh};
-use crate::physics::transport::Transport;
+use crate::physics::kinetics::Kinetics;
+use crate::physics::transport::{self, Transport};
 use crate::{info, log};
 use mpi::collective::SystemOperation;
 use mpi::topology::SimpleCommunicator;
@@ -147,7 +148,6 @@ impl Timers {
 /// `biofilm run`.
 pub fn run(path: &Path, output: Option<&Path>, overrides: &[String], world: &SimpleCommunicator) -> Result<()> {
     let t_start = Instant::now();
-    let mut timers = Timers::default();
     let rank = world.rank() as usize;
     let lc = case::load(path, overrides)?;
     let out_dir: PathBuf = match output {
@@ -156,22 +156,8 @@ pub fn run(path: &Path, output: Option<&Path>, overrides: &[String], world: &Sim
     };
     let t0 = Instant::now();
     let s = setup(&lc, world)?;
-    timers.add("setup", t0);
-    // Rank 0 creates the directory; every rank learns whether it worked.
-    let created = if rank == 0 {
-        std::fs::create_dir_all(&out_dir).map_err(|e| e.to_string())
-    } else {
-        Ok(())
-    };
-    let mut ok = u8::from(created.is_ok());
-    world.process_at_rank(0).broadcast_into(&mut ok);
-    if ok == 0 {
-        return Err(Error::input(format!(
-            "{}: cannot create output directory{}; choose another with --output",
-            out_dir.display(),
-            created.err().map(|e| format!(": {e}")).unwrap_or_default()
-        )));
-    }
+    let setup_seconds = t0.elapsed().as_secs_f64();
+    create_dir(&out_dir, world)?;
     info!(
         "{}: {}D, {} cells, {} nodes, {} dofs on {} rank(s)",
         lc.file(),
@@ -181,14 +167,110 @@ pub fn run(path: &Path, output: Option<&Path>, overrides: &[String], world: &Sim
         s.layout.n_global,
         world.size()
     );
+    let sweep = lc
+        .case
+        .verification
+        .as_ref()
+        .map(|v| v.sweep.clone())
+        .unwrap_or_default();
+    if sweep.is_empty() {
+        let summary = run_single(&lc, &s, &out_dir, setup_seconds, world)?;
+        write_summary(&out_dir, &summary, rank)?;
+    } else {
+        // One run per kinetics, each in its own directory; one summary over all.
+        let mut combined =
+            json!({ "case": lc.file(), "problem": lc.case.problem.kind, "ranks": world.size(), "runs": {} });
+        let (mut balance, mut newton) = (0.0f64, 0u64);
+        for kin in &sweep {
+            let mut lk = lc.clone();
+            for m in lk.case.materials.values_mut() {
+                if m.kinetics != "none" {
+                    m.kinetics = kin.clone();
+                }
+            }
+            let sub = out_dir.join(kin);
+            create_dir(&sub, world)?;
+            info!("kinetics sweep: {kin}");
+            let summary = run_single(&lk, &s, &sub, setup_seconds, world)?;
+            write_summary(&sub, &summary, rank)?;
+            combined[format!("max_rel_error_{kin}")] = summary["max_rel_error"].clone();
+            balance = balance.max(summary["mass_balance_max_rel"].as_f64().unwrap_or(0.0));
+            newton = newton.max(summary["newton_iterations_max"].as_u64().unwrap_or(0));
+            combined["runs"][kin] = summary;
+        }
+        combined["mass_balance_max_rel"] = json!(balance);
+        combined["newton_iterations_max"] = json!(newton);
+        combined["wall_time"] = json!({ "total": t_start.elapsed().as_secs_f64() });
+        write_summary(&out_dir, &combined, rank)?;
+    }
+    info!(
+        "done in {:.2} s; results in {}",
+        t_start.elapsed().as_secs_f64(),
+        out_dir.display()
+    );
+    Ok(())
+}
+
+/// Rank 0 creates the directory; every rank learns whether it worked.
+fn create_dir(dir: &Path, world: &SimpleCommunicator) -> Result<()> {
+    let created = if world.rank() == 0 {
+        std::fs::create_dir_all(dir).map_err(|e| e.to_string())
+    } else {
+        Ok(())
+    };
+    let mut ok = u8::from(created.is_ok());
+    world.process_at_rank(0).broadcast_into(&mut ok);
+    if ok == 0 {
+        return Err(Error::input(format!(
+            "{}: cannot create output directory{}; choose another with --output",
+            dir.display(),
+            created.err().map(|e| format!(": {e}")).unwrap_or_default()
+        )));
+    }
+    Ok(())
+}
+
+fn write_summary(dir: &Path, summary: &serde_json::Value, rank: usize) -> Result<()> {
+    if rank == 0 {
+        let text = serde_json::to_string_pretty(summary).map_err(|e| Error::runtime(e.to_string()))?;
+        write_atomic(&dir.join("summary.json"), &(text + "\n")).context("writing summary.json")?;
+    }
+    Ok(())
+}
+
+/// The kinetics of the first material that has any (for comparisons).
+fn case_kinetics(lc: &LoadedCase) -> Kinetics {
+    lc.case
+        .materials
+        .values()
+        .map(transport::kinetics_of)
+        .find(|k| *k != Kinetics::None)
+        .unwrap_or(Kinetics::None)
+}
+
+/// One transient or steady solve of `lc` on the distributed mesh `s`.
+fn run_single(
+    lc: &LoadedCase,
+    s: &Setup,
+    out_dir: &Path,
+    setup_seconds: f64,
+    world: &SimpleCommunicator,
+) -> Result<serde_json::Value> {
+    let t_start = Instant::now();
+    let mut timers = Timers::default();
+    timers.0.insert("setup", setup_seconds);
+    let rank = world.rank() as usize;
     // The resolved case, next to the results.
     if rank == 0 {
         let resolved = toml::to_string(&lc.case).map_err(|e| Error::runtime(e.to_string()))?;
         write_atomic(&out_dir.join("case.resolved.toml"), &resolved).context("writing case.resolved.toml")?;
     }
-
+    let verification = lc.case.verification.clone();
+    let kinetics_mode = verification.as_ref().and_then(|v| v.kinetics.clone());
+    let kinetics = case_kinetics(lc);
+    let phi_ref = verification.as_ref().map_or(0.0, |v| v.initial);
     let t0 = Instant::now();
-    let mut solver = Transport::new(&lc, &s.mesh, s.layout.clone(), world)?;
+    let mut solver = Transport::new(lc, &s.mesh, s.layout.clone(), world)?;
     let init = lc.expr("initial.value", &lc.case.initial.value)?;
     solver.set_initial(&init)?;
     timers.add("setup_solver", t0);
@@ -200,7 +282,7 @@ pub fn run(path: &Path, output: Option<&Path>, overrides: &[String], world: &Sim
 
     let t0 = Instant::now();
     let mut writer = if lc.case.output.fields {
-        Some(FieldWriter::create(&out_dir, &s.mesh, world)?)
+        Some(FieldWriter::create(out_dir, &s.mesh, world)?)
     } else {
         None
     };
@@ -233,7 +315,11 @@ pub fn run(path: &Path, output: Option<&Path>, overrides: &[String], world: &Sim
         .map(|b| format!("inflow_{}", b.tags[0]))
         .collect();
     columns.extend(dirichlet_names.iter().cloned());
+    if kinetics_mode.as_deref() == Some("batch") {
+        columns.extend(["exact".to_string(), "error".to_string()]);
+    }
     let column_refs: Vec<&str> = columns.iter().map(String::as_str).collect();
+    let mut kinetics_error = 0.0f64;
     let mut series = TimeSeries::new(out_dir.join("timeseries.csv"), &column_refs, rank);
     let time = &lc.case.time;
     let n_steps = if time.steady {
@@ -303,6 +389,12 @@ pub fn run(path: &Path, output: Option<&Path>, overrides: &[String], world: &Sim
         ];
         row.extend(solver.region_masses()?.iter().map(|(_, m)| *m));
         row.extend(r.dirichlet_inflow.iter().map(|(_, v)| *v));
+        if kinetics_mode.as_deref() == Some("batch") {
+            let exact = kinetics.batch_exact(phi_ref, t);
+            let err = (hi - exact).abs().max((lo - exact).abs());
+            kinetics_error = kinetics_error.max(err);
+            row.extend([exact, err]);
+        }
         series.push(row);
         progress.step(
             step,
@@ -338,12 +430,25 @@ pub fn run(path: &Path, output: Option<&Path>, overrides: &[String], world: &Sim
         "mass_balance_max_rel_per_step": balance_rel_step_max,
         "min_cell_jacobian": solver.min_jacobian,
     });
-    if let Some(v) = &lc.case.verification {
-        let exact = lc.expr("verification.exact", &v.exact)?;
+    if let Some(e) = verification.as_ref().and_then(|v| v.exact.clone()) {
+        let exact = lc.expr("verification.exact", &e)?;
         let e = solver.errors(&exact, t)?;
         info!("error against the exact solution: L2 {:.6e}, H1 {:.6e}", e.l2, e.h1);
         summary["l2_error"] = json!(e.l2);
         summary["h1_error"] = json!(e.h1);
+    }
+    if kinetics_mode.as_deref() == Some("column") {
+        let u = verification.as_ref().map_or(1.0, |v| v.velocity);
+        kinetics_error = solver.max_nodal_deviation(|x| kinetics.batch_exact(phi_ref, x[0] / u))?;
+    }
+    if kinetics_mode.is_some() {
+        // Relative to the largest exact value, the initial/inlet one.
+        let rel = kinetics_error / phi_ref;
+        info!(
+            "largest deviation from the exact {} solution: {rel:.3e} of the initial value",
+            kinetics_mode.as_deref().unwrap_or("")
+        );
+        summary["max_rel_error"] = json!(rel);
     }
     let tm = solver.timings;
     timers.0.insert("matrix_setup", tm.matrix_setup);
@@ -352,14 +457,5 @@ pub fn run(path: &Path, output: Option<&Path>, overrides: &[String], world: &Sim
     let mut wall: BTreeMap<String, f64> = timers.0.iter().map(|(k, v)| (k.to_string(), *v)).collect();
     wall.insert("total".into(), t_start.elapsed().as_secs_f64());
     summary["wall_time"] = json!(wall);
-    if rank == 0 {
-        let text = serde_json::to_string_pretty(&summary).map_err(|e| Error::runtime(e.to_string()))?;
-        write_atomic(&out_dir.join("summary.json"), &(text + "\n")).context("writing summary.json")?;
-    }
-    info!(
-        "done in {:.2} s; results in {}",
-        t_start.elapsed().as_secs_f64(),
-        out_dir.display()
-    );
-    Ok(())
+    Ok(summary)
 }

@@ -69,7 +69,8 @@ pub struct MeshMotion {
 #[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Problem {
-    /// What is solved: "diffusion" (scalar diffusion–reaction).
+    /// What is solved: "diffusion" (scalar diffusion–reaction, field `u`)
+    /// or "transport" (substrate transport, field `phi`).
     pub kind: String,
     #[serde(default)]
     pub description: String,
@@ -275,7 +276,22 @@ impl Default for Output {
 #[serde(deny_unknown_fields)]
 pub struct Verification {
     /// Exact solution; L2 and H1 errors go to summary.json.
-    pub exact: String,
+    #[serde(default)]
+    pub exact: Option<String>,
+    /// Compare with the exact kinetics solutions: "batch" (dΦ/dt = −R(Φ),
+    /// Φ(0) = `initial`, at every step) or "column" (steady u dΦ/dx = −R(Φ),
+    /// Φ(0) = `initial`, at every node).
+    #[serde(default)]
+    pub kinetics: Option<String>,
+    #[serde(default)]
+    pub initial: f64,
+    /// Column velocity u (m/s).
+    #[serde(default)]
+    pub velocity: f64,
+    /// Run the case once per kinetics listed (all materials with kinetics),
+    /// each in its own subdirectory; the summary gets max_rel_error_<kinetics>.
+    #[serde(default)]
+    pub sweep: Vec<String>,
 }
 
 /// A case with its location and parsed expressions.
@@ -378,10 +394,13 @@ fn validate(lc: &LoadedCase) -> Result<(), CaseError> {
     let c = &lc.case;
     let file = lc.file();
     let bad = |key: &str, msg: &str| Err(format!("{file}: {key}: {msg}"));
-    if c.problem.kind != "diffusion" {
+    if !["diffusion", "transport"].contains(&c.problem.kind.as_str()) {
         return bad(
             "problem.kind",
-            &format!("`{}` is not a problem kind; use \"diffusion\"", c.problem.kind),
+            &format!(
+                "`{}` is not a problem kind; use \"diffusion\" or \"transport\"",
+                c.problem.kind
+            ),
         );
     }
     match c.mesh.kind.as_str() {
@@ -573,7 +592,45 @@ fn validate(lc: &LoadedCase) -> Result<(), CaseError> {
     crate::petsc::options::parse_option_string(&c.solver.options)
         .map_err(|e| format!("{file}: solver.options: {}", e.message))?;
     if let Some(v) = &c.verification {
-        lc.expr("verification.exact", &v.exact)?;
+        if let Some(e) = &v.exact {
+            lc.expr("verification.exact", e)?;
+        }
+        match v.kinetics.as_deref() {
+            None => {}
+            Some("batch") | Some("column") if !(v.initial > 0.0) => {
+                return bad(
+                    "verification.initial",
+                    "the kinetics comparison needs the initial/inlet value > 0",
+                );
+            }
+            Some("batch") | Some("column") => {}
+            Some(k) => {
+                return bad(
+                    "verification.kinetics",
+                    &format!("`{k}` is not a comparison; use batch or column"),
+                )
+            }
+        }
+        if v.kinetics.as_deref() == Some("column") && !(v.velocity > 0.0) {
+            return bad(
+                "verification.velocity",
+                "the column comparison needs the velocity u > 0 (m/s)",
+            );
+        }
+        for k in &v.sweep {
+            if !["zero", "first", "monod"].contains(&k.as_str()) {
+                return bad(
+                    "verification.sweep",
+                    &format!("`{k}` is not a kinetics; use zero, first or monod"),
+                );
+            }
+        }
+        if !v.sweep.is_empty() && v.kinetics.is_none() {
+            return bad(
+                "verification.sweep",
+                "a sweep compares kinetics: set verification.kinetics too",
+            );
+        }
     }
     Ok(())
 }

@@ -49,6 +49,12 @@ impl Kinetics {
         }
     }
 
+    /// Zero order is integrated fully implicitly: its rate is constant
+    /// while Φ > 0, so nothing is lost, and Φ cannot undershoot zero.
+    pub fn implicit_only(&self) -> bool {
+        matches!(self, Kinetics::Zero { .. })
+    }
+
     pub fn is_linear(&self) -> bool {
         matches!(self, Kinetics::None | Kinetics::First { .. })
     }

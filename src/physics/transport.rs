@@ -123,8 +123,10 @@ pub mod kernels {
     ///   ∫ N_a (Φ − Φⁿ)/Δt + θ [ D ∇Φ·∇N_a + N_a (c·∇Φ + β Φ ∇·u_G + R(Φ) − f) ]
     ///   + SUPG: ∫ τ (c·∇N_a) [ (Φ − Φⁿ)/Δt + θ (c·∇Φ + R(Φ) − f) + (1−θ)(c·∇Φⁿ + R(Φⁿ) − fⁿ) ]
     /// ```
-    /// Steady (`dt = None`): no time term, θ = 1. Returns the integrals
-    /// of the balance terms and the smallest Jacobian determinant.
+    /// Steady (`dt = None`): no time term, θ = 1. Zero-order kinetics are
+    /// taken fully implicitly (their rate is constant where active, so this
+    /// costs no accuracy, and it keeps Φ ≥ 0). Returns the balance
+    /// integrals, already θ-weighted, and the smallest Jacobian determinant.
     #[allow(clippy::too_many_arguments)]
     pub fn cell_implicit<const D: usize, const N: usize>(
         e: &Q1<D, N>,
@@ -140,6 +142,7 @@ pub mod kernels {
         mut jac: Option<&mut [f64]>,
     ) -> (CellIntegrals, f64) {
         let theta = if dt.is_some() { theta } else { 1.0 };
+        let theta_r = if model.kinetics.implicit_only() { 1.0 } else { theta };
         let inv_dt = dt.map_or(0.0, |d| 1.0 / d);
         r.fill(0.0);
         if let Some(j) = jac.as_deref_mut() {
@@ -195,11 +198,11 @@ pub mod kernels {
                 c_gphio += c[i] * gphio[i];
                 c_norm2 += c[i] * c[i];
             }
-            ints.reaction += w * rate;
-            ints.source += w * f;
-            ints.convection += w * c_gphi;
-            ints.dilatation += w * beta * phi * div_ug;
-            let pointwise = c_gphi + beta * phi * div_ug + rate - f;
+            ints.reaction += theta_r * w * rate;
+            ints.source += theta * w * f;
+            ints.convection += theta * w * c_gphi;
+            ints.dilatation += theta * w * beta * phi * div_ug;
+            let pointwise = c_gphi + beta * phi * div_ug - f;
             let tau = if supg && convective && c_norm2 > 0.0 {
                 tau_supg(c_norm2.sqrt(), h, dcoef, dt)
             } else {
@@ -212,8 +215,10 @@ pub mod kernels {
                     0.0
                 };
                 (phi - phio) * inv_dt
-                    + theta * (c_gphi + rate - f)
-                    + (1.0 - theta) * (c_gphio + model.kinetics.rate(phio) - fo)
+                    + theta * (c_gphi - f)
+                    + theta_r * rate
+                    + (1.0 - theta) * (c_gphio - fo)
+                    + (1.0 - theta_r) * model.kinetics.rate(phio)
             } else {
                 0.0
             };
@@ -225,7 +230,10 @@ pub mod kernels {
                     c_ga += c[i] * g[a][i];
                 }
                 r[a] += w
-                    * (nv[a] * (phi - phio) * inv_dt + theta * (dcoef * dot + nv[a] * pointwise) + tau * c_ga * strong);
+                    * (nv[a] * (phi - phio) * inv_dt
+                        + theta * (dcoef * dot + nv[a] * pointwise)
+                        + theta_r * nv[a] * rate
+                        + tau * c_ga * strong);
             }
             if let Some(j) = jac.as_deref_mut() {
                 for a in 0..N {
@@ -240,10 +248,11 @@ pub mod kernels {
                             dot += g[a][i] * g[b][i];
                             c_gb += c[i] * g[b][i];
                         }
-                        let lin = nv[b] * inv_dt + theta * (c_gb + beta * div_ug * nv[b] + drate * nv[b]);
+                        let lin = nv[b] * inv_dt + theta * c_gb + theta_r * drate * nv[b];
                         j[a * N + b] += w
                             * (nv[a] * nv[b] * inv_dt
-                                + theta * (dcoef * dot + nv[a] * (c_gb + beta * div_ug * nv[b] + drate * nv[b]))
+                                + theta * (dcoef * dot + nv[a] * (c_gb + beta * div_ug * nv[b]))
+                                + theta_r * nv[a] * drate * nv[b]
                                 + tau * c_ga * lin);
                     }
                 }
@@ -253,14 +262,18 @@ pub mod kernels {
     }
 
     /// Explicit part (1 − θ)[ D ∇Φⁿ·∇N_a + N_a (c·∇Φⁿ + β Φⁿ ∇·u_G + R(Φⁿ) − fⁿ) ]
-    /// on the old configuration, and the old-level balance integrals.
+    /// on the old configuration (no reaction for zero order, see
+    /// [`cell_implicit`]), and the old-level balance integrals, weighted.
     pub fn cell_explicit<const D: usize, const N: usize>(
         e: &Q1<D, N>,
         old: &CellState<D, N>,
         model: &RegionModel,
         source_old: &dyn Fn(&[f64]) -> f64,
+        theta: f64,
         r: &mut [f64; N],
     ) -> CellIntegrals {
+        let wt = 1.0 - theta;
+        let wr = if model.kinetics.implicit_only() { 0.0 } else { wt };
         r.fill(0.0);
         let mut g = [[0.0; D]; N];
         let mut ints = CellIntegrals::default();
@@ -291,17 +304,17 @@ pub mod kernels {
             for i in 0..D {
                 c_gphi += c[i] * gphi[i];
             }
-            ints.reaction += w * rate;
-            ints.source += w * f;
-            ints.convection += w * c_gphi;
-            ints.dilatation += w * beta * phi * div_ug;
-            let pointwise = c_gphi + beta * phi * div_ug + rate - f;
+            ints.reaction += wr * w * rate;
+            ints.source += wt * w * f;
+            ints.convection += wt * w * c_gphi;
+            ints.dilatation += wt * w * beta * phi * div_ug;
+            let pointwise = c_gphi + beta * phi * div_ug - f;
             for a in 0..N {
                 let mut dot = 0.0;
                 for i in 0..D {
                     dot += gphi[i] * g[a][i];
                 }
-                r[a] += w * (model.diffusivity * dot + nv[a] * pointwise);
+                r[a] += w * (wt * (model.diffusivity * dot + nv[a] * pointwise) + wr * nv[a] * rate);
             }
         }
         ints
@@ -427,6 +440,29 @@ pub struct Errors {
     pub h1: f64,
 }
 
+/// The kinetics a material asks for.
+pub fn kinetics_of(m: &crate::case::Material) -> Kinetics {
+    match m.kinetics.as_str() {
+        "zero" => Kinetics::Zero {
+            k: m.rate,
+            cutoff: m.zero_order_cutoff.unwrap_or(1e-6 * m.half_saturation),
+        },
+        "first" => Kinetics::First {
+            k: m.rate,
+            half_saturation: m.half_saturation,
+        },
+        "monod" => Kinetics::Monod {
+            k: m.rate,
+            half_saturation: m.half_saturation,
+        },
+        _ if m.reaction_rate > 0.0 => Kinetics::First {
+            k: m.reaction_rate,
+            half_saturation: 1.0,
+        },
+        _ => Kinetics::None,
+    }
+}
+
 pub struct Transport<'m> {
     mesh: &'m LocalMesh,
     comm: &'m SimpleCommunicator,
@@ -459,6 +495,8 @@ pub struct Transport<'m> {
     dirichlet_tag_names: Vec<String>,
     pub timings: Timings,
     pub min_jacobian: f64,
+    /// Largest initial Newton residual of the run so far.
+    residual_scale: f64,
 }
 
 macro_rules! by_dim {
@@ -599,6 +637,7 @@ impl<'m> Transport<'m> {
                 ..Timings::default()
             },
             min_jacobian: f64::INFINITY,
+            residual_scale: 0.0,
         };
         s.find_dirichlet_rows()?;
         s.set_kinematics(0.0, None);
@@ -797,8 +836,12 @@ impl<'m> Transport<'m> {
             if report.newton_iterations == 0 {
                 first_norm = norm;
             }
-            let converged =
-                norm <= self.newton_rtol * first_norm || norm == 0.0 || (report.newton_iterations > 0 && norm < 1e-300);
+            if report.newton_iterations == 0 {
+                self.residual_scale = self.residual_scale.max(first_norm);
+            }
+            // Relative decrease, or round-off level of the largest residual of the run
+            // (a field decaying towards zero has ever smaller residuals).
+            let converged = norm <= self.newton_rtol * first_norm || norm <= 1e-15 * self.residual_scale;
             crate::log::debug(&format!(
                 "transport Newton {}: |F| = {norm:.3e}",
                 report.newton_iterations
@@ -824,25 +867,24 @@ impl<'m> Transport<'m> {
             let mut delta = Vector::new(self.comm, self.layout.n_owned)?;
             delta.set_all(0.0)?;
             let stats = self.ksp.solve(&rhs, &mut delta)?;
-            self.phi.vector_mut().axpy(1.0, &delta)?;
+            let step = self.positivity_step(&delta)?;
+            self.phi.vector_mut().axpy(step, &delta)?;
             self.phi.update_ghosts()?;
             self.timings.solve += t0.elapsed().as_secs_f64();
             report.ksp_iterations += stats.iterations;
             report.newton_iterations += 1;
         }
-        // Balance of the step. Dirichlet inflow = −Δt Σ_D F_i.
+        // Balance of the step. Dirichlet inflow = Δt Σ_D F_i.
         let scale = dt.unwrap_or(1.0);
         let theta = if dt.is_some() { self.theta } else { 1.0 };
         let (inflow_d, per_tag) = self.dirichlet_inflow(&f_vec)?;
+
         let natural_new = self.natural_inflow(&self.x_new, &local, t_new)?;
-        let sum_ints = |a: [f64; 4], b: [f64; 4]| -> [f64; 4] {
-            let mut g = [0.0; 4];
-            for i in 0..4 {
-                g[i] = theta * a[i] + (1.0 - theta) * b[i];
-            }
-            g
-        };
-        let mut ints = sum_ints(last_ints, old_ints);
+        // The kernels return θ-weighted integrals.
+        let mut ints = [0.0; 4];
+        for i in 0..4 {
+            ints[i] = last_ints[i] + old_ints[i];
+        }
         let mut reduced = [0.0; 4];
         self.comm
             .all_reduce_into(&ints[..], &mut reduced[..], SystemOperation::sum());
@@ -865,13 +907,41 @@ impl<'m> Transport<'m> {
         Ok(report)
     }
 
-    /// Σ over owned Dirichlet rows of −F (rate), in total and per condition.
+    /// Fraction of the Newton update that keeps Φ ≥ 0 where it is positive
+    /// (Monod and zero-order rates switch off at 0 and the update from a
+    /// linearisation can overshoot it). 1 for the other kinetics.
+    fn positivity_step(&self, delta: &Vector) -> Result<f64> {
+        let limited = self
+            .regions
+            .iter()
+            .any(|r| matches!(r.kinetics, Kinetics::Monod { .. } | Kinetics::Zero { .. }));
+        if !limited {
+            return Ok(1.0);
+        }
+        let mut step = 1.0f64;
+        self.phi.vector().read(|p| {
+            delta.read(|d| {
+                for (pi, di) in p.iter().zip(d) {
+                    if *pi > 0.0 && pi + di < 0.0 {
+                        step = step.min(0.99 * pi / -di);
+                    }
+                }
+            })
+        })??;
+        let mut global = 1.0f64;
+        self.comm.all_reduce_into(&step, &mut global, SystemOperation::min());
+        Ok(global)
+    }
+
+    /// Inflow through the Dirichlet boundaries (rate), in total and per
+    /// condition: the residual of a constrained row is ∮ D∇Φ·n N_a, the
+    /// flux that holds the prescribed value.
     fn dirichlet_inflow(&self, f: &Vector) -> Result<(f64, Vec<(String, f64)>)> {
         let start = self.layout.rank_start;
         let mut per = vec![0.0; self.dirichlet_tag_names.len()];
         f.read(|v| {
             for (k, &r) in self.dirichlet_rows.iter().enumerate() {
-                per[self.dirichlet_tag_of_row[k]] -= v[r as usize - start];
+                per[self.dirichlet_tag_of_row[k]] += v[r as usize - start];
             }
         })?;
         let mut total = vec![0.0; per.len()];
@@ -963,6 +1033,19 @@ impl<'m> Transport<'m> {
                 }
             })
             .collect())
+    }
+
+    /// max over nodes of |Φ − exact(x)| (all ranks).
+    pub fn max_nodal_deviation(&self, exact: impl Fn(&[f64]) -> f64) -> Result<f64> {
+        let vals = self.owned_node_values()?;
+        let d = self.mesh.dim;
+        let mut m = 0.0f64;
+        for (n, v) in vals.iter().enumerate() {
+            m = m.max((v - exact(&self.x_new[n * d..(n + 1) * d])).abs());
+        }
+        let mut g = 0.0f64;
+        self.comm.all_reduce_into(&m, &mut g, SystemOperation::max());
+        Ok(g)
     }
 
     /// Owned node coordinates of the current configuration.
@@ -1078,9 +1161,9 @@ fn assemble_explicit<const D: usize, const N: usize, const NF: usize>(
             ug: &uge,
         };
         let src = |p: &[f64]| model.source.eval(p, t_old);
-        let ci = kernels::cell_explicit(&e, &st, model, &src, &mut re);
+        let ci = kernels::cell_explicit(&e, &st, model, &src, theta, &mut re);
         for a in 0..N {
-            r[pos[a] as usize] += (1.0 - theta) * re[a];
+            r[pos[a] as usize] += re[a];
         }
         ints[0] += ci.reaction;
         ints[1] += ci.source;
