@@ -44,7 +44,7 @@ pub fn default_options(dim: usize, symmetric: bool) -> String {
     let ksp = if symmetric { "cg" } else { "gmres" };
     format!(
         "-transport_ksp_type {ksp} -transport_pc_type hypre -transport_pc_hypre_type boomeramg \
--transport_ksp_rtol 1e-12 -transport_ksp_atol 1e-50 -transport_ksp_norm_type unpreconditioned \
+-transport_ksp_rtol 1e-12 -transport_ksp_atol 1e-300 -transport_ksp_norm_type unpreconditioned \
 -transport_pc_hypre_boomeramg_coarsen_type HMIS -transport_pc_hypre_boomeramg_interp_type ext+i \
 -transport_pc_hypre_boomeramg_P_max 4 -transport_pc_hypre_boomeramg_agg_nl 0 \
 -transport_pc_hypre_boomeramg_relax_type_all symmetric-SOR/Jacobi \
@@ -483,6 +483,10 @@ pub struct Transport<'m> {
     /// Node coordinates at the old and new levels (local nodes × dim).
     pub x_old: Vec<f64>,
     pub x_new: Vec<f64>,
+    /// Where a step's integrals are evaluated: x^{n+θ} = θ x^{n+1} + (1−θ) x^n
+    /// (one configuration for every term keeps Crank–Nicolson second order
+    /// on a moving mesh; on a fixed mesh it is the mesh).
+    x_eval: Vec<f64>,
     /// Nodal fluid velocity u (old and new level) and grid velocity u_G.
     pub u_old: Vec<f64>,
     pub u_new: Vec<f64>,
@@ -495,7 +499,7 @@ pub struct Transport<'m> {
     dirichlet_tag_names: Vec<String>,
     pub timings: Timings,
     pub min_jacobian: f64,
-    /// Largest initial Newton residual of the run so far.
+    /// Largest |J Φ| (free rows) at the start of a Newton loop so far.
     residual_scale: f64,
 }
 
@@ -583,9 +587,8 @@ impl<'m> Transport<'m> {
             ),
             None => None,
         };
-        let symmetric = velocity.iter().all(|v| v.is_constant() && v.eval(&[], 0.0) == 0.0)
-            && motion.is_none()
-            && regions.iter().all(|r| r.kinetics.is_linear());
+        // Reaction Jacobians are symmetric; convection (u or a moving mesh) is not.
+        let symmetric = velocity.iter().all(|v| v.is_constant() && v.eval(&[], 0.0) == 0.0) && motion.is_none();
         Options::insert_defaults(&c.solver.options)?;
         Options::insert_defaults(&default_options(dim, symmetric))?;
 
@@ -624,6 +627,7 @@ impl<'m> Transport<'m> {
             phi_old: Vec::new(),
             x_old: mesh.coords.clone(),
             x_new: mesh.coords.clone(),
+            x_eval: mesh.coords.clone(),
             u_old: vec![0.0; nloc * dim],
             u_new: vec![0.0; nloc * dim],
             ug: vec![0.0; nloc * dim],
@@ -786,6 +790,13 @@ impl<'m> Transport<'m> {
             self.u_old = self.u_new.clone();
         }
         self.set_kinematics(t_new, dt);
+        let th = if dt.is_some() { self.theta } else { 1.0 };
+        self.x_eval = self
+            .x_new
+            .iter()
+            .zip(&self.x_old)
+            .map(|(n, o)| th * n + (1.0 - th) * o)
+            .collect();
         let t0 = std::time::Instant::now();
         // Explicit part of the θ-scheme (old configuration, Φⁿ).
         let (r_old, old_ints) = if dt.is_some() && self.theta < 1.0 {
@@ -794,7 +805,7 @@ impl<'m> Transport<'m> {
             (vec![0.0; self.layout.n_local()], [0.0; 4])
         };
         let natural_old = if dt.is_some() && self.theta < 1.0 {
-            self.natural_inflow(&self.x_old, &self.phi_old, t)?
+            self.natural_inflow(&self.x_eval, &self.phi_old, t)?
         } else {
             0.0
         };
@@ -835,13 +846,15 @@ impl<'m> Transport<'m> {
             let norm = free.norm2()?;
             if report.newton_iterations == 0 {
                 first_norm = norm;
+                // Size of the terms that cancel in F: |J Φ| on the free rows.
+                let mut jphi = Vector::new(self.comm, self.layout.n_owned)?;
+                self.jac.mult(self.phi.vector(), &mut jphi)?;
+                self.zero_dirichlet(&mut jphi)?;
+                self.residual_scale = self.residual_scale.max(jphi.norm2()?);
             }
-            if report.newton_iterations == 0 {
-                self.residual_scale = self.residual_scale.max(first_norm);
-            }
-            // Relative decrease, or round-off level of the largest residual of the run
-            // (a field decaying towards zero has ever smaller residuals).
-            let converged = norm <= self.newton_rtol * first_norm || norm <= 1e-15 * self.residual_scale;
+            // Relative decrease, or the round-off level of the largest terms of the
+            // run (a state that is already converged, or has decayed to nothing).
+            let converged = norm <= self.newton_rtol * first_norm || norm <= 1e-14 * self.residual_scale;
             crate::log::debug(&format!(
                 "transport Newton {}: |F| = {norm:.3e}",
                 report.newton_iterations
@@ -879,7 +892,7 @@ impl<'m> Transport<'m> {
         let theta = if dt.is_some() { self.theta } else { 1.0 };
         let (inflow_d, per_tag) = self.dirichlet_inflow(&f_vec)?;
 
-        let natural_new = self.natural_inflow(&self.x_new, &local, t_new)?;
+        let natural_new = self.natural_inflow(&self.x_eval, &local, t_new)?;
         // The kernels return θ-weighted integrals.
         let mut ints = [0.0; 4];
         for i in 0..4 {
@@ -969,7 +982,7 @@ impl<'m> Transport<'m> {
     /// 1ᵀ M (Φ − Φⁿ) on the new configuration.
     fn mass_change(&self, local: &[f64]) -> Result<f64> {
         let diff: Vec<f64> = local.iter().zip(&self.phi_old).map(|(a, b)| a - b).collect();
-        let v = by_dim!(self.mesh.dim, integrate_local(self, &self.x_new, &diff, None));
+        let v = by_dim!(self.mesh.dim, integrate_local(self, &self.x_eval, &diff, None));
         let mut g = 0.0f64;
         self.comm.all_reduce_into(&v, &mut g, SystemOperation::sum());
         Ok(g)
@@ -1152,7 +1165,7 @@ fn assemble_explicit<const D: usize, const N: usize, const NF: usize>(
     for c in 0..mesh.n_cells() {
         let model = &s.regions[mesh.cell_region[c] as usize];
         gather(
-            mesh, field, c, &s.x_old, &s.phi_old, &s.u_old, &s.ug, &mut pos, &mut x, &mut phi, &mut ue, &mut uge,
+            mesh, field, c, &s.x_eval, &s.phi_old, &s.u_old, &s.ug, &mut pos, &mut x, &mut phi, &mut ue, &mut uge,
         );
         let st = kernels::CellState {
             x: &x,
@@ -1170,7 +1183,7 @@ fn assemble_explicit<const D: usize, const N: usize, const NF: usize>(
         ints[2] += ci.convection;
         ints[3] += ci.dilatation;
     }
-    natural_terms::<D, NF>(s, &face, &s.x_old, &s.phi_old, t_old, 1.0 - theta, &mut r, None);
+    natural_terms::<D, NF>(s, &face, &s.x_eval, &s.phi_old, t_old, 1.0 - theta, &mut r, None);
     Ok((r, ints))
 }
 
@@ -1266,7 +1279,7 @@ fn assemble_implicit<const D: usize, const N: usize, const NF: usize>(
     for c in 0..mesh.n_cells() {
         let model = &s.regions[mesh.cell_region[c] as usize];
         gather(
-            mesh, field, c, &s.x_new, phi_local, &s.u_new, &s.ug, &mut pos, &mut x, &mut phi, &mut ue, &mut uge,
+            mesh, field, c, &s.x_eval, phi_local, &s.u_new, &s.ug, &mut pos, &mut x, &mut phi, &mut ue, &mut uge,
         );
         for a in 0..N {
             phio[a] = s.phi_old[pos[a] as usize];
@@ -1308,7 +1321,7 @@ fn assemble_implicit<const D: usize, const N: usize, const NF: usize>(
     natural_terms::<D, NF>(
         s,
         &face,
-        &s.x_new,
+        &s.x_eval,
         phi_local,
         t_new,
         theta,

@@ -1,0 +1,158 @@
+//! Substrate transport (issue 3): the kinetics benchmarks of Fig. 3 against
+//! their exact solutions, θ-scheme time orders, the mass balance of the
+//! fluid–biofilm cube on 1 and 2 ranks, ALE manufactured solution with Monod
+//! kinetics, and geometric conservation on a moving mesh.
+
+mod common;
+use common::*;
+
+fn read_csv(path: &std::path::Path) -> Vec<std::collections::HashMap<String, f64>> {
+    let text = std::fs::read_to_string(path).unwrap();
+    let mut lines = text.lines();
+    let header: Vec<String> = lines.next().unwrap().split(',').map(str::to_owned).collect();
+    lines
+        .map(|l| {
+            header
+                .iter()
+                .cloned()
+                .zip(l.split(',').map(|v| v.parse::<f64>().unwrap()))
+                .collect()
+        })
+        .collect()
+}
+
+#[test]
+fn kinetics_benchmarks_match_the_exact_solutions() {
+    for name in ["kinetics-batch.toml", "kinetics-column.toml"] {
+        let out = out_dir(&format!("kin-{name}"));
+        let s = run_case(&case(name), 1, &out, &[]);
+        for kin in ["zero", "first", "monod"] {
+            let e = num(&s, &format!("max_rel_error_{kin}"));
+            eprintln!("{name} {kin}: max relative error {e:.3e}");
+            assert!(e < 1e-3, "{name} {kin}: {e}");
+            assert!(e > 0.0);
+        }
+        let balance = num(&s, "mass_balance_max_rel");
+        eprintln!(
+            "{name}: mass balance {balance:.3e}, Newton max {}",
+            num(&s, "newton_iterations_max")
+        );
+        assert!(balance < 1e-10, "{name}: balance {balance}");
+        // Monod: ≤ 5 Newton iterations per step to 1e-12 relative.
+        assert!(num(&s["runs"]["monod"], "newton_iterations_max") <= 5.0);
+    }
+}
+
+#[test]
+fn theta_scheme_orders_on_the_monod_batch() {
+    for (theta, expected) in [(0.66, 1.0), (0.5, 2.0)] {
+        let dts = [3456.0, 1728.0, 864.0];
+        let mut errs = vec![];
+        for dt in dts {
+            let out = out_dir(&format!("kin-theta-{theta}-{dt}"));
+            let s = run_case(
+                &case("kinetics-batch.toml"),
+                1,
+                &out,
+                &[
+                    &format!("time.theta={theta}"),
+                    &format!("time.dt={dt}"),
+                    "time.t_end=259200.0",
+                    "verification.sweep=[\"monod\"]",
+                ],
+            );
+            errs.push(num(&s, "max_rel_error_monod"));
+        }
+        let order = fitted_order(&dts, &errs);
+        eprintln!("theta {theta}: errors {errs:?}, order {order:.3}");
+        assert!((order - expected).abs() < 0.15, "theta {theta}: order {order}");
+    }
+}
+
+const COARSE_CUBE: [&str; 4] = [
+    "mesh.x={points=[0.0,0.01],cells=[4]}",
+    "mesh.y={points=[0.0,0.002,0.01],cells=[2,4]}",
+    "mesh.z={points=[0.0,0.01],cells=[4]}",
+    "time.t_end=2000.0",
+];
+
+#[test]
+fn mass_is_conserved_at_every_step_on_one_and_two_ranks() {
+    let mut fields = vec![];
+    for ranks in [1, 2] {
+        let out = out_dir(&format!("mass-cube-{ranks}"));
+        let s = run_case(&case("mass-conservation.toml"), ranks, &out, &COARSE_CUBE);
+        assert_eq!(num(&s, "ranks"), ranks as f64);
+        let rows = read_csv(&out.join("timeseries.csv"));
+        assert_eq!(rows.len(), 10);
+        for r in &rows {
+            let terms = [r["mass_change"], r["inflow"], r["reaction"]];
+            let largest = terms.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+            assert!(largest > 0.0);
+            let rel = r["balance_sum"].abs() / largest;
+            assert!(rel <= 1e-10, "step {}: balance {rel:e}", r["step"]);
+            // The Dirichlet inflows add up to the boundary term (no other boundary flux here).
+            assert!((r["inflow_top"] + r["inflow_bottom"] - r["inflow"]).abs() <= 1e-12 * largest);
+            assert!(r["newton_iterations"] <= 5.0);
+        }
+        eprintln!(
+            "{ranks} rank(s): worst per-step balance {:.3e}",
+            num(&s, "mass_balance_max_rel_per_step")
+        );
+        // Uptake happens in the biofilm only, so there is substrate loss.
+        assert!(rows.iter().all(|r| r["reaction"] > 0.0));
+        fields.push(read_field(&out, "phi"));
+    }
+    let d = rel_diff(&fields[0].values, &fields[1].values);
+    eprintln!("mass cube: 1 vs 2 ranks max relative difference {d:.3e}");
+    assert!(d < 1e-10, "1 vs 2 ranks differ by {d}");
+}
+
+#[test]
+fn ale_monod_manufactured_solution_converges_at_order_2() {
+    let (mut h, mut l2) = (vec![], vec![]);
+    for r in 0..3u32 {
+        let out = out_dir(&format!("ale-mms-{r}"));
+        let dt = 0.025 / 2f64.powi(r as i32);
+        let ranks = if r == 2 { 2 } else { 1 };
+        let s = run_case(
+            &case("mms-transport-ale.toml"),
+            ranks,
+            &out,
+            &[&format!("mesh.refine={r}"), &format!("time.dt={dt}")],
+        );
+        h.push(0.5f64.powi(r as i32));
+        l2.push(num(&s, "l2_error"));
+        assert!(num(&s, "newton_iterations_max") <= 5.0);
+    }
+    let order = fitted_order(&h, &l2);
+    eprintln!("ALE MMS: L2 {l2:?} order {order:.3}");
+    assert!(order >= 1.9, "L2 order {order}");
+}
+
+#[test]
+fn uniform_field_stays_uniform_on_a_moving_mesh() {
+    let out = out_dir("gcl");
+    let s = run_case(
+        &case("mms-transport-ale.toml"),
+        2,
+        &out,
+        &[
+            "materials.domain.kinetics=\"none\"",
+            "materials.domain.source=\"0\"",
+            "initial.value=\"1\"",
+            "boundary=[]",
+            "verification.exact=\"1\"",
+            "time.theta=0.66",
+        ],
+    );
+    let dev = (num(&s, "u_min") - 1.0).abs().max((num(&s, "u_max") - 1.0).abs());
+    eprintln!("GCL: max deviation from 1: {dev:.3e}");
+    assert!(dev <= 1e-12, "uniform field drifted by {dev}");
+    // The mesh did move: geometry was written for every output step.
+    let f = biofilm::io::hdf5::H5File::open(&out.join("fields.h5")).unwrap();
+    let (_, g0) = f.read_f64("/mesh/geometry/0").unwrap();
+    let (_, g2) = f.read_f64("/mesh/geometry/2").unwrap();
+    let moved = g0.iter().zip(&g2).fold(0.0f64, |m, (a, b)| m.max((a - b).abs()));
+    assert!(moved > 1e-3, "mesh did not move ({moved})");
+}
