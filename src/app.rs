@@ -315,6 +315,10 @@ fn run_single(
         .map(|b| format!("inflow_{}", b.tags[0]))
         .collect();
     columns.extend(dirichlet_names.iter().cloned());
+    let with_interface = solver.has_interface();
+    if with_interface {
+        columns.push("interface_inflow".into());
+    }
     if kinetics_mode.as_deref() == Some("batch") {
         columns.extend(["exact".to_string(), "error".to_string()]);
     }
@@ -338,7 +342,12 @@ fn run_single(
                 w.write_geometry(solver.owned_coords())?;
             }
             let vals = solver.owned_node_values()?;
-            w.write_step(t, &[(field_name, 1, &vals)])?;
+            if solver.has_interface() {
+                let j = solver.interface_flux_density();
+                w.write_step(t, &[(field_name, 1, &vals), ("interface_flux", 1, &j)])?;
+            } else {
+                w.write_step(t, &[(field_name, 1, &vals)])?;
+            }
             timers.add("output", t0);
         }
         Ok(())
@@ -389,6 +398,9 @@ fn run_single(
         ];
         row.extend(solver.region_masses()?.iter().map(|(_, m)| *m));
         row.extend(r.dirichlet_inflow.iter().map(|(_, v)| *v));
+        if with_interface {
+            row.push(r.interface_inflow.unwrap_or(0.0));
+        }
         if kinetics_mode.as_deref() == Some("batch") {
             let exact = kinetics.batch_exact(phi_ref, t);
             let err = (hi - exact).abs().max((lo - exact).abs());

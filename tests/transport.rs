@@ -99,6 +99,34 @@ fn mass_is_conserved_at_every_step_on_one_and_two_ranks() {
             "{ranks} rank(s): worst per-step balance {:.3e}",
             num(&s, "mass_balance_max_rel_per_step")
         );
+        // Flux through Γ from the biofilm-side residual: the fluid (no uptake)
+        // changes by what enters on top minus what leaves into the biofilm.
+        for w in rows.windows(2) {
+            let d_fluid = w[1]["mass_fluid"] - w[0]["mass_fluid"];
+            let expected = w[1]["inflow_top"] - w[1]["interface_inflow"];
+            assert!(w[1]["interface_inflow"] > 0.0, "substrate flows into the biofilm");
+            assert!(
+                (d_fluid - expected).abs() <= 1e-9 * w[1]["interface_inflow"],
+                "{d_fluid:e} vs {expected:e}"
+            );
+        }
+        // A flat layer: the flux density J is the same at every interface node.
+        let j = read_field(&out, "interface_flux");
+        let is_on = |i: usize| (j.coords[3 * i + 1] - 0.002).abs() < 1e-12;
+        let on: Vec<f64> = (0..j.values.len()).filter(|&i| is_on(i)).map(|i| j.values[i]).collect();
+        let off_max = (0..j.values.len())
+            .filter(|&i| !is_on(i))
+            .fold(0.0f64, |m, i| m.max(j.values[i].abs()));
+        let (lo, hi) = on
+            .iter()
+            .fold((f64::INFINITY, 0.0f64), |(a, b), &v| (a.min(v), b.max(v)));
+        eprintln!(
+            "{ranks} rank(s): interface J in [{lo:.6e}, {hi:.6e}] mol/m2/s over {} nodes",
+            on.len()
+        );
+        assert_eq!(on.len(), 25);
+        assert!(lo > 0.0 && (hi - lo) <= 1e-8 * hi, "J not uniform: {lo} .. {hi}");
+        assert_eq!(off_max, 0.0);
         // Uptake happens in the biofilm only, so there is substrate loss.
         assert!(rows.iter().all(|r| r["reaction"] > 0.0));
         fields.push(read_field(&out, "phi"));

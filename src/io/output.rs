@@ -184,7 +184,7 @@ impl TimeSeries {
         let mut s = self.columns.join(",");
         s.push('\n');
         for r in &self.rows {
-            let line: Vec<String> = r.iter().map(|v| format!("{v:.12e}")).collect();
+            let line: Vec<String> = r.iter().map(|v| format!("{v:.15e}")).collect();
             s.push_str(&line.join(","));
             s.push('\n');
         }

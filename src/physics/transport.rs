@@ -421,6 +421,8 @@ pub struct StepReport {
     pub balance: Balance,
     /// Dirichlet inflow per boundary tag (over the step), in tag order.
     pub dirichlet_inflow: Vec<(String, f64)>,
+    /// Substrate that entered the biofilm through Γ over the step.
+    pub interface_inflow: Option<f64>,
 }
 
 /// Wall seconds per phase (this rank).
@@ -501,6 +503,12 @@ pub struct Transport<'m> {
     pub min_jacobian: f64,
     /// Largest |J Φ| (free rows) at the start of a Newton loop so far.
     residual_scale: f64,
+    /// The interface Γ: its tag, which owned nodes lie on it, their lumped
+    /// areas ∫_Γ N_a, and the last step's nodal flux into the biofilm.
+    interface_tag: Option<u32>,
+    interface_node: Vec<bool>,
+    interface_area: Vec<f64>,
+    interface_flux: Vec<f64>,
 }
 
 macro_rules! by_dim {
@@ -642,8 +650,13 @@ impl<'m> Transport<'m> {
             },
             min_jacobian: f64::INFINITY,
             residual_scale: 0.0,
+            interface_tag: mesh.boundary_id(&c.mesh.interface),
+            interface_node: vec![false; mesh.n_owned_nodes],
+            interface_area: vec![0.0; mesh.n_owned_nodes],
+            interface_flux: vec![0.0; mesh.n_owned_nodes],
         };
         s.find_dirichlet_rows()?;
+        s.interface_areas()?;
         s.set_kinematics(0.0, None);
         s.x_old = s.x_new.clone();
         s.u_old = s.u_new.clone();
@@ -695,6 +708,30 @@ impl<'m> Transport<'m> {
             .iter()
             .map(|b| self.mesh.boundaries[b.tags[0] as usize].clone())
             .collect();
+        Ok(())
+    }
+
+    /// Lumped interface areas ∫_Γ N_a of the owned nodes (summed over ranks).
+    fn interface_areas(&mut self) -> Result<()> {
+        let Some(tag) = self.interface_tag else { return Ok(()) };
+        let mut v = Vector::new(self.comm, self.layout.n_owned)?;
+        v.set_all(0.0)?;
+        let (idx, val) = by_dim!(self.mesh.dim, face_areas(self, tag));
+        v.add_values(&idx, &val)?;
+        v.assemble()?;
+        let field = self.field().clone();
+        let start = self.layout.rank_start;
+        let n_owned = self.mesh.n_owned_nodes;
+        let (nodes, areas): (Vec<bool>, Vec<f64>) = v.read(|a| {
+            (0..n_owned)
+                .map(|n| {
+                    let area = a[field.node_dof[n] as usize - start];
+                    (area > 0.0, area)
+                })
+                .unzip()
+        })?;
+        self.interface_node = nodes;
+        self.interface_area = areas;
         Ok(())
     }
 
@@ -790,6 +827,9 @@ impl<'m> Transport<'m> {
             self.u_old = self.u_new.clone();
         }
         self.set_kinematics(t_new, dt);
+        if self.motion.is_some() {
+            self.interface_areas()?;
+        }
         let th = if dt.is_some() { self.theta } else { 1.0 };
         self.x_eval = self
             .x_new
@@ -800,7 +840,7 @@ impl<'m> Transport<'m> {
         let t0 = std::time::Instant::now();
         // Explicit part of the θ-scheme (old configuration, Φⁿ).
         let (r_old, old_ints) = if dt.is_some() && self.theta < 1.0 {
-            by_dim!(self.mesh.dim, assemble_explicit(self, t))?
+            by_dim!(self.mesh.dim, assemble_explicit(self, t, None))?
         } else {
             (vec![0.0; self.layout.n_local()], [0.0; 4])
         };
@@ -823,8 +863,10 @@ impl<'m> Transport<'m> {
         loop {
             self.phi.read_local_into(&mut local)?;
             let t0 = std::time::Instant::now();
-            let (f, jv, ints, min_det) =
-                by_dim!(self.mesh.dim, assemble_implicit(self, &local, &r_old, t, t_new, true));
+            let (f, jv, ints, min_det) = by_dim!(
+                self.mesh.dim,
+                assemble_implicit(self, &local, &r_old, t, t_new, true, None)
+            );
             let mut md = 0.0f64;
             self.comm.all_reduce_into(&min_det, &mut md, SystemOperation::min());
             self.min_jacobian = self.min_jacobian.min(md);
@@ -915,9 +957,72 @@ impl<'m> Transport<'m> {
             source: scale * source,
         };
         report.dirichlet_inflow = per_tag.into_iter().map(|(n, v)| (n, scale * v)).collect();
+        if let Some(flux) = self.biofilm_inflow(&local, t, t_new)? {
+            self.interface_flux = flux;
+            report.interface_inflow = Some(scale * self.interface_total()?);
+        }
         self.phi.read_local_into(&mut self.phi_old)?;
         info_step(&report);
         Ok(report)
+    }
+
+    /// True when the interface flux into a biofilm is computed.
+    pub fn has_interface(&self) -> bool {
+        self.interface_tag.is_some() && self.regions.iter().any(|r| r.form == Form::Conservative)
+    }
+
+    /// Substrate flux into the conservative (biofilm) regions at the nodes of
+    /// the interface Γ, recovered from the residual of the biofilm cells
+    /// alone (rate per node); None without biofilm or interface.
+    fn biofilm_inflow(&self, local: &[f64], t_old: f64, t_new: f64) -> Result<Option<Vec<f64>>> {
+        let has_biofilm = self.regions.iter().any(|r| r.form == Form::Conservative);
+        if !has_biofilm || self.interface_tag.is_none() {
+            return Ok(None);
+        }
+        let only = Some(Form::Conservative);
+        let (r_old, _) = if self.dt.is_some() && self.theta < 1.0 {
+            by_dim!(self.mesh.dim, assemble_explicit(self, t_old, only))?
+        } else {
+            (vec![0.0; self.layout.n_local()], [0.0; 4])
+        };
+        let (r, _, _, _) = by_dim!(
+            self.mesh.dim,
+            assemble_implicit(self, local, &r_old, t_old, t_new, false, only)
+        );
+        let global = self.local_to_global(&r)?;
+        let field = self.field();
+        let start = self.layout.rank_start;
+        let flux = global.read(|v| {
+            (0..self.mesh.n_owned_nodes)
+                .map(|n| {
+                    if self.interface_node[n] {
+                        v[field.node_dof[n] as usize - start]
+                    } else {
+                        0.0
+                    }
+                })
+                .collect()
+        })?;
+        Ok(Some(flux))
+    }
+
+    /// Σ over interface nodes of the nodal flux into the biofilm (all ranks).
+    fn interface_total(&self) -> Result<f64> {
+        let local: f64 = self.interface_flux.iter().sum();
+        let mut g = 0.0f64;
+        self.comm.all_reduce_into(&local, &mut g, SystemOperation::sum());
+        Ok(g)
+    }
+
+    /// Flux density J (per unit area, into the biofilm) at the owned
+    /// nodes: the nodal flux over the lumped interface area ∫_Γ N_a; zero
+    /// away from Γ. This is what the growth law reads.
+    pub fn interface_flux_density(&self) -> Vec<f64> {
+        self.interface_flux
+            .iter()
+            .zip(&self.interface_area)
+            .map(|(j, a)| if *a > 0.0 { j / a } else { 0.0 })
+            .collect()
     }
 
     /// Fraction of the Newton update that keeps Φ ≥ 0 where it is positive
@@ -1150,6 +1255,7 @@ fn gather<const D: usize, const N: usize>(
 fn assemble_explicit<const D: usize, const N: usize, const NF: usize>(
     s: &Transport,
     t_old: f64,
+    only: Option<Form>,
 ) -> Result<(Vec<f64>, [f64; 4])> {
     let e = Q1::<D, N>::new(2);
     let face = FaceQ1::<D, NF>::new(2);
@@ -1164,6 +1270,9 @@ fn assemble_explicit<const D: usize, const N: usize, const NF: usize>(
     let mut ints = [0.0; 4];
     for c in 0..mesh.n_cells() {
         let model = &s.regions[mesh.cell_region[c] as usize];
+        if only.is_some_and(|f| f != model.form) {
+            continue;
+        }
         gather(
             mesh, field, c, &s.x_eval, &s.phi_old, &s.u_old, &s.ug, &mut pos, &mut x, &mut phi, &mut ue, &mut uge,
         );
@@ -1183,7 +1292,9 @@ fn assemble_explicit<const D: usize, const N: usize, const NF: usize>(
         ints[2] += ci.convection;
         ints[3] += ci.dilatation;
     }
-    natural_terms::<D, NF>(s, &face, &s.x_eval, &s.phi_old, t_old, 1.0 - theta, &mut r, None);
+    if only.is_none() {
+        natural_terms::<D, NF>(s, &face, &s.x_eval, &s.phi_old, t_old, 1.0 - theta, &mut r, None);
+    }
     Ok((r, ints))
 }
 
@@ -1247,10 +1358,36 @@ fn natural_terms<const D: usize, const NF: usize>(
     }
 }
 
+/// ∫_Γ N_a over this rank's faces with tag `tag`: (global dofs, values).
+fn face_areas<const D: usize, const N: usize, const NF: usize>(s: &Transport, tag: u32) -> (Vec<Int>, Vec<f64>) {
+    let face = FaceQ1::<D, NF>::new(2);
+    let mesh = s.mesh;
+    let field = s.field();
+    let mut xf = vec![0.0; NF * D];
+    let mut kf = vec![0.0; NF * NF];
+    let mut lf = vec![0.0; NF];
+    let (mut idx, mut val) = (Vec::new(), Vec::new());
+    for f in 0..mesh.n_faces() {
+        if mesh.face_tag[f] != tag {
+            continue;
+        }
+        for (a, &n) in mesh.face(f).iter().enumerate() {
+            xf[a * D..(a + 1) * D].copy_from_slice(&s.x_new[n * D..(n + 1) * D]);
+        }
+        kernels::face_terms(&face, &xf, 0.0, |_| 1.0, Some(&mut kf[..]), &mut lf);
+        for (a, &n) in mesh.face(f).iter().enumerate() {
+            idx.push(field.node_dof[n]);
+            val.push(lf[a]);
+        }
+    }
+    (idx, val)
+}
+
 type Implicit = (Vec<f64>, Option<Vec<f64>>, [f64; 4], f64);
 
 /// Full residual (local vector: implicit + `r_old`), Jacobian values (CSR
 /// image), new-level balance integrals and the smallest cell Jacobian.
+#[allow(clippy::too_many_arguments)]
 fn assemble_implicit<const D: usize, const N: usize, const NF: usize>(
     s: &Transport,
     phi_local: &[f64],
@@ -1258,6 +1395,7 @@ fn assemble_implicit<const D: usize, const N: usize, const NF: usize>(
     t_old: f64,
     t_new: f64,
     with_jacobian: bool,
+    only: Option<Form>,
 ) -> Implicit {
     let e = Q1::<D, N>::new(2);
     let face = FaceQ1::<D, NF>::new(2);
@@ -1278,6 +1416,9 @@ fn assemble_implicit<const D: usize, const N: usize, const NF: usize>(
     let mut min_det = f64::INFINITY;
     for c in 0..mesh.n_cells() {
         let model = &s.regions[mesh.cell_region[c] as usize];
+        if only.is_some_and(|f| f != model.form) {
+            continue;
+        }
         gather(
             mesh, field, c, &s.x_eval, phi_local, &s.u_new, &s.ug, &mut pos, &mut x, &mut phi, &mut ue, &mut uge,
         );
@@ -1318,16 +1459,18 @@ fn assemble_implicit<const D: usize, const N: usize, const NF: usize>(
         ints[3] += ci.dilatation;
     }
     let theta = if s.dt.is_some() { s.theta } else { 1.0 };
-    natural_terms::<D, NF>(
-        s,
-        &face,
-        &s.x_eval,
-        phi_local,
-        t_new,
-        theta,
-        &mut r,
-        with_jacobian.then_some(&mut jv[..]),
-    );
+    if only.is_none() {
+        natural_terms::<D, NF>(
+            s,
+            &face,
+            &s.x_eval,
+            phi_local,
+            t_new,
+            theta,
+            &mut r,
+            with_jacobian.then_some(&mut jv[..]),
+        );
+    }
     (r, with_jacobian.then_some(jv), ints, min_det)
 }
 
