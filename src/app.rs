@@ -307,14 +307,13 @@ fn run_single(
     .map(|c| c.to_string())
     .collect();
     columns.extend(regions.iter().map(|r| format!("mass_{r}")));
-    let dirichlet_names: Vec<String> = lc
+    let boundary_names: Vec<String> = lc
         .case
         .boundary
         .iter()
-        .filter(|b| b.kind == "dirichlet")
         .map(|b| format!("inflow_{}", b.tags[0]))
         .collect();
-    columns.extend(dirichlet_names.iter().cloned());
+    columns.extend(boundary_names.iter().cloned());
     let with_interface = solver.has_interface();
     if with_interface {
         columns.push("interface_inflow".into());
@@ -334,6 +333,7 @@ fn run_single(
     let every = lc.case.output.every;
     let mut t = 0.0;
     let (mut its_total, mut its_max, mut newton_max) = (0usize, 0usize, 0usize);
+    let (mut newton_total, mut ksp_per_solve_max) = (0usize, 0usize);
     let (mut balance_sum_max, mut balance_term_max, mut balance_rel_step_max) = (0.0f64, 0.0f64, 0.0f64);
     let mut write_fields = |solver: &Transport, t: f64, timers: &mut Timers| -> Result<()> {
         if let Some(w) = writer.as_mut() {
@@ -369,6 +369,8 @@ fn run_single(
         its_total += r.ksp_iterations;
         its_max = its_max.max(r.ksp_iterations);
         newton_max = newton_max.max(r.newton_iterations);
+        newton_total += r.newton_iterations;
+        ksp_per_solve_max = ksp_per_solve_max.max(r.ksp_iterations_max_solve);
         let (lo, hi, integral) = solver.statistics()?;
         if !(lo.is_finite() && hi.is_finite()) {
             return Err(Error::runtime(format!(
@@ -397,7 +399,7 @@ fn run_single(
             b.sum(),
         ];
         row.extend(solver.region_masses()?.iter().map(|(_, m)| *m));
-        row.extend(r.dirichlet_inflow.iter().map(|(_, v)| *v));
+        row.extend(r.boundary_inflow.iter().map(|(_, v)| *v));
         if with_interface {
             row.push(r.interface_inflow.unwrap_or(0.0));
         }
@@ -433,6 +435,8 @@ fn run_single(
         "ksp_iterations_total": its_total,
         "ksp_iterations_max": its_max,
         "newton_iterations_max": newton_max,
+        "newton_iterations_total": newton_total,
+        "ksp_iterations_per_solve_max": ksp_per_solve_max,
         "solver": solver.ksp_description()?,
         "u_min": phi_min,
         "u_max": phi_max,

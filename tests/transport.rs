@@ -184,3 +184,35 @@ fn uniform_field_stays_uniform_on_a_moving_mesh() {
     let moved = g0.iter().zip(&g2).fold(0.0f64, |m, (a, b)| m.max((a - b).abs()));
     assert!(moved > 1e-3, "mesh did not move ({moved})");
 }
+
+#[test]
+fn plot_command_draws_the_figures() {
+    let results = out_dir("plots");
+    let figs = results.join("figures");
+    let o = std::process::Command::new(root().join("scripts/plot-transport"))
+        .arg("--rerun")
+        .arg("--results")
+        .arg(&results)
+        .arg("--out")
+        .arg(&figs)
+        .output()
+        .unwrap();
+    assert_success(&o, "scripts/plot-transport");
+    for f in ["fig3a-batch.png", "fig3b-column.png", "fig6b-mass-balance.png"] {
+        let meta = std::fs::metadata(figs.join(f)).unwrap_or_else(|_| panic!("{f} not drawn"));
+        assert!(meta.len() > 10_000, "{f} is suspiciously small");
+    }
+}
+
+/// The full case (its default resolution, 50 steps) on 1 and 2 ranks.
+#[test]
+fn mass_conservation_case_balances_at_every_step() {
+    for ranks in [1, 2] {
+        let out = out_dir(&format!("mass-cube-full-{ranks}"));
+        let s = run_case(&case("mass-conservation.toml"), ranks, &out, &["output.fields=false"]);
+        let worst = num(&s, "mass_balance_max_rel_per_step");
+        eprintln!("mass-conservation.toml on {ranks} rank(s): worst per-step |sum|/largest term {worst:.3e}");
+        assert!(worst <= 1e-10, "{worst}");
+        assert!(num(&s, "newton_iterations_max") <= 5.0);
+    }
+}

@@ -417,10 +417,14 @@ impl Balance {
 pub struct StepReport {
     pub newton_iterations: usize,
     pub ksp_iterations: usize,
+    /// Most Krylov iterations of one linear solve in the step.
+    pub ksp_iterations_max_solve: usize,
     pub residual: f64,
     pub balance: Balance,
-    /// Dirichlet inflow per boundary tag (over the step), in tag order.
-    pub dirichlet_inflow: Vec<(String, f64)>,
+    /// Inflow over the step per boundary condition (named by its first
+    /// tag), in case order: Dirichlet from the residual, Neumann/Robin from
+    /// their data.
+    pub boundary_inflow: Vec<(String, f64)>,
     /// Substrate that entered the biofilm through Γ over the step.
     pub interface_inflow: Option<f64>,
 }
@@ -847,7 +851,7 @@ impl<'m> Transport<'m> {
         let natural_old = if dt.is_some() && self.theta < 1.0 {
             self.natural_inflow(&self.x_eval, &self.phi_old, t)?
         } else {
-            0.0
+            vec![0.0; self.bcs.len()]
         };
         self.timings.assembly += t0.elapsed().as_secs_f64();
 
@@ -927,14 +931,21 @@ impl<'m> Transport<'m> {
             self.phi.update_ghosts()?;
             self.timings.solve += t0.elapsed().as_secs_f64();
             report.ksp_iterations += stats.iterations;
+            report.ksp_iterations_max_solve = report.ksp_iterations_max_solve.max(stats.iterations);
             report.newton_iterations += 1;
         }
         // Balance of the step. Dirichlet inflow = Δt Σ_D F_i.
         let scale = dt.unwrap_or(1.0);
         let theta = if dt.is_some() { self.theta } else { 1.0 };
-        let (inflow_d, per_tag) = self.dirichlet_inflow(&f_vec)?;
+        let (inflow_d, per_bc_d) = self.dirichlet_inflow(&f_vec)?;
 
         let natural_new = self.natural_inflow(&self.x_eval, &local, t_new)?;
+        // Natural inflow per condition over the step.
+        let natural: Vec<f64> = natural_new
+            .iter()
+            .zip(&natural_old)
+            .map(|(n, o)| scale * (theta * n + (1.0 - theta) * o))
+            .collect();
         // The kernels return θ-weighted integrals.
         let mut ints = [0.0; 4];
         for i in 0..4 {
@@ -952,11 +963,23 @@ impl<'m> Transport<'m> {
         };
         report.balance = Balance {
             mass_change,
-            inflow: scale * inflow_d + scale * (theta * natural_new + (1.0 - theta) * natural_old) - scale * convection,
+            inflow: scale * inflow_d + natural.iter().sum::<f64>() - scale * convection,
             reaction: scale * reaction,
             source: scale * source,
         };
-        report.dirichlet_inflow = per_tag.into_iter().map(|(n, v)| (n, scale * v)).collect();
+        report.boundary_inflow = self
+            .bcs
+            .iter()
+            .enumerate()
+            .map(|(i, b)| {
+                let v = if matches!(b.kind, BcKind::Dirichlet) {
+                    scale * per_bc_d[i]
+                } else {
+                    natural[i]
+                };
+                (self.mesh.boundaries[b.tags[0] as usize].clone(), v)
+            })
+            .collect();
         if let Some(flux) = self.biofilm_inflow(&local, t, t_new)? {
             self.interface_flux = flux;
             report.interface_inflow = Some(scale * self.interface_total()?);
@@ -1054,7 +1077,7 @@ impl<'m> Transport<'m> {
     /// Inflow through the Dirichlet boundaries (rate), in total and per
     /// condition: the residual of a constrained row is ∮ D∇Φ·n N_a, the
     /// flux that holds the prescribed value.
-    fn dirichlet_inflow(&self, f: &Vector) -> Result<(f64, Vec<(String, f64)>)> {
+    fn dirichlet_inflow(&self, f: &Vector) -> Result<(f64, Vec<f64>)> {
         let start = self.layout.rank_start;
         let mut per = vec![0.0; self.dirichlet_tag_names.len()];
         f.read(|v| {
@@ -1066,21 +1089,15 @@ impl<'m> Transport<'m> {
         self.comm
             .all_reduce_into(&per[..], &mut total[..], SystemOperation::sum());
         let sum: f64 = total.iter().sum();
-        let named = self
-            .bcs
-            .iter()
-            .enumerate()
-            .filter(|(_, b)| matches!(b.kind, BcKind::Dirichlet))
-            .map(|(i, _)| (self.dirichlet_tag_names[i].clone(), total[i]))
-            .collect();
-        Ok((sum, named))
+        Ok((sum, total))
     }
 
-    /// ∫ of the Neumann/Robin inflow at time `t` on configuration `x` (rate, all ranks).
-    fn natural_inflow(&self, x: &[f64], phi_local: &[f64], t: f64) -> Result<f64> {
+    /// ∫ of the Neumann/Robin inflow per condition at time `t` on
+    /// configuration `x` (rate, all ranks).
+    fn natural_inflow(&self, x: &[f64], phi_local: &[f64], t: f64) -> Result<Vec<f64>> {
         let v = by_dim!(self.mesh.dim, natural_flux(self, x, phi_local, t));
-        let mut g = 0.0f64;
-        self.comm.all_reduce_into(&v, &mut g, SystemOperation::sum());
+        let mut g = vec![0.0; v.len()];
+        self.comm.all_reduce_into(&v[..], &mut g[..], SystemOperation::sum());
         Ok(g)
     }
 
@@ -1474,22 +1491,23 @@ fn assemble_implicit<const D: usize, const N: usize, const NF: usize>(
     (r, with_jacobian.then_some(jv), ints, min_det)
 }
 
-/// ∫ (Neumann/Robin inflow) on this rank's faces for configuration `xs`.
+/// ∫ (Neumann/Robin inflow) per boundary condition on this rank's faces for
+/// configuration `xs`.
 fn natural_flux<const D: usize, const N: usize, const NF: usize>(
     s: &Transport,
     xs: &[f64],
     phi_local: &[f64],
     t: f64,
-) -> f64 {
+) -> Vec<f64> {
     let face = FaceQ1::<D, NF>::new(2);
     let mesh = s.mesh;
     let field = s.field();
     let mut xf = vec![0.0; NF * D];
     let mut kf = vec![0.0; NF * NF];
     let mut lf = vec![0.0; NF];
-    let mut total = 0.0;
+    let mut total = vec![0.0; s.bcs.len()];
     for f in 0..mesh.n_faces() {
-        for b in &s.bcs {
+        for (bi, b) in s.bcs.iter().enumerate() {
             let alpha = match b.kind {
                 BcKind::Dirichlet => continue,
                 BcKind::Neumann => 0.0,
@@ -1518,7 +1536,7 @@ fn natural_flux<const D: usize, const N: usize, const NF: usize>(
                     robin += kf[a * NF + bb] * phi_local[field.node_local[nodes[bb]] as usize];
                 }
             }
-            total += h - robin;
+            total[bi] += h - robin;
         }
     }
     total
