@@ -436,6 +436,7 @@ fn run_single(
         "ksp_iterations_max": its_max,
         "newton_iterations_max": newton_max,
         "newton_iterations_total": newton_total,
+        "jacobian_assemblies": solver.timings.jacobian_assemblies,
         "ksp_iterations_per_solve_max": ksp_per_solve_max,
         "solver": solver.ksp_description()?,
         "u_min": phi_min,
@@ -469,6 +470,7 @@ fn run_single(
     let tm = solver.timings;
     timers.0.insert("matrix_setup", tm.matrix_setup);
     timers.0.insert("assembly", tm.assembly);
+    timers.0.insert("jacobian_assembly", tm.jacobian_assembly);
     timers.0.insert("solve", tm.solve);
     let mut wall: BTreeMap<String, f64> = timers.0.iter().map(|(k, v)| (k.to_string(), *v)).collect();
     wall.insert("total".into(), t_start.elapsed().as_secs_f64());

@@ -37,10 +37,10 @@ use mpi::traits::*;
 /// interpolation, symmetric SOR smoothing) for symmetric operators, GMRES
 /// with the same AMG when convection makes the operator non-symmetric. The
 /// strength threshold is the usual 0.25 in 2D; 3D Q1 stencils need a higher
-/// one (0.7 measured best: flat iteration counts from 16³ to 64³,
+/// one (0.8 measured best: 8, 9, 11 CG iterations from 16³ to 64³,
 /// docs/performance.md).
 pub fn default_options(dim: usize, symmetric: bool) -> String {
-    let strong = if dim == 2 { 0.25 } else { 0.7 };
+    let strong = if dim == 2 { 0.25 } else { 0.8 };
     let ksp = if symmetric { "cg" } else { "gmres" };
     format!(
         "-transport_ksp_type {ksp} -transport_pc_type hypre -transport_pc_hypre_type boomeramg \
@@ -128,6 +128,7 @@ pub mod kernels {
     /// costs no accuracy, and it keeps Φ ≥ 0). Returns the balance
     /// integrals, already θ-weighted, and the smallest Jacobian determinant.
     #[allow(clippy::too_many_arguments)]
+    #[inline(always)]
     pub fn cell_implicit<const D: usize, const N: usize>(
         e: &Q1<D, N>,
         new: &CellState<D, N>,
@@ -138,24 +139,46 @@ pub mod kernels {
         dt: Option<f64>,
         theta: f64,
         supg: bool,
-        r: &mut [f64; N],
+        mut r: Option<&mut [f64; N]>,
         mut jac: Option<&mut [f64]>,
     ) -> (CellIntegrals, f64) {
         let theta = if dt.is_some() { theta } else { 1.0 };
         let theta_r = if model.kinetics.implicit_only() { 1.0 } else { theta };
         let inv_dt = dt.map_or(0.0, |d| 1.0 / d);
-        r.fill(0.0);
+        if let Some(r) = r.as_deref_mut() {
+            r.fill(0.0);
+        }
         if let Some(j) = jac.as_deref_mut() {
             j[..N * N].fill(0.0);
         }
+        let mut has_conv = false;
         let mut g = [[0.0; D]; N];
         let mut ints = CellIntegrals::default();
         let mut min_det = f64::INFINITY;
         let convective = model.form == Form::Convective;
         let beta = if convective { 0.0 } else { 1.0 };
         let dcoef = model.diffusivity;
+        // Which terms this cell has (skip the work of absent ones).
+        let mut moves = false;
+        let mut flows = false;
+        for a in 0..N {
+            for i in 0..D {
+                moves |= new.ug[a][i] != 0.0;
+                flows |= convective && new.u[a][i] != new.ug[a][i];
+            }
+        }
+        let want_r = r.is_some();
+        // Non-symmetric (convective) part, N × N ≤ 64 entries, only where c ≠ 0.
+        let mut conv_buf: [f64; 64];
+        let conv: &mut [f64] = if flows {
+            conv_buf = [0.0; 64];
+            &mut conv_buf[..N * N]
+        } else {
+            &mut []
+        };
+        let need_phi = want_r || !model.kinetics.is_linear();
         // Cell size for τ from the volume.
-        let h = if supg && convective {
+        let h = if supg && flows {
             let mut vol = 0.0;
             for q in 0..e.rule.len() {
                 vol += e.gradients(q, new.x, &mut g) * e.rule.weights[q];
@@ -169,92 +192,140 @@ pub mod kernels {
             min_det = min_det.min(det);
             let w = det * e.rule.weights[q];
             let nv = &e.values[q];
-            let p = e.position(q, new.x);
             let (mut phi, mut phio) = (0.0, 0.0);
             let mut gphi = [0.0; D];
             let mut gphio = [0.0; D];
             let mut c = [0.0; D];
             let mut div_ug = 0.0;
-            for a in 0..N {
-                phi += nv[a] * new.phi[a];
-                phio += nv[a] * phi_old[a];
-                for i in 0..D {
-                    gphi[i] += g[a][i] * new.phi[a];
-                    gphio[i] += g[a][i] * phi_old[a];
-                    if convective {
-                        c[i] += nv[a] * (new.u[a][i] - new.ug[a][i]);
-                    }
-                    div_ug += g[a][i] * new.ug[a][i];
+            if need_phi {
+                for a in 0..N {
+                    phi += nv[a] * new.phi[a];
                 }
             }
-            let rate = model.kinetics.rate(phi);
-            let drate = model.kinetics.derivative(phi);
-            let f = source_new(&p[..D]);
-            let mut c_gphi = 0.0;
-            let mut c_gphio = 0.0;
+            if want_r {
+                for a in 0..N {
+                    phio += nv[a] * phi_old[a];
+                    for i in 0..D {
+                        gphi[i] += g[a][i] * new.phi[a];
+                        gphio[i] += g[a][i] * phi_old[a];
+                    }
+                }
+            }
+            if flows {
+                for a in 0..N {
+                    for i in 0..D {
+                        c[i] += nv[a] * (new.u[a][i] - new.ug[a][i]);
+                    }
+                }
+            }
+            if moves && !convective {
+                for a in 0..N {
+                    for i in 0..D {
+                        div_ug += g[a][i] * new.ug[a][i];
+                    }
+                }
+            }
             let mut c_norm2 = 0.0;
             for i in 0..D {
-                c_gphi += c[i] * gphi[i];
-                c_gphio += c[i] * gphio[i];
                 c_norm2 += c[i] * c[i];
             }
-            ints.reaction += theta_r * w * rate;
-            ints.source += theta * w * f;
-            ints.convection += theta * w * c_gphi;
-            ints.dilatation += theta * w * beta * phi * div_ug;
-            let pointwise = c_gphi + beta * phi * div_ug - f;
             let tau = if supg && convective && c_norm2 > 0.0 {
                 tau_supg(c_norm2.sqrt(), h, dcoef, dt)
             } else {
                 0.0
             };
-            let strong = if tau > 0.0 {
-                let fo = if dt.is_some() && theta < 1.0 {
-                    source_old(&p[..D])
+            if let Some(r) = r.as_deref_mut() {
+                let p = e.position(q, new.x);
+                let rate = model.kinetics.rate(phi);
+                let f = source_new(&p[..D]);
+                let (mut c_gphi, mut c_gphio) = (0.0, 0.0);
+                for i in 0..D {
+                    c_gphi += c[i] * gphi[i];
+                    c_gphio += c[i] * gphio[i];
+                }
+                ints.reaction += theta_r * w * rate;
+                ints.source += theta * w * f;
+                ints.convection += theta * w * c_gphi;
+                ints.dilatation += theta * w * beta * phi * div_ug;
+                let pointwise = c_gphi + beta * phi * div_ug - f;
+                let strong = if tau > 0.0 {
+                    let fo = if dt.is_some() && theta < 1.0 {
+                        source_old(&p[..D])
+                    } else {
+                        0.0
+                    };
+                    (phi - phio) * inv_dt
+                        + theta * (c_gphi - f)
+                        + theta_r * rate
+                        + (1.0 - theta) * (c_gphio - fo)
+                        + (1.0 - theta_r) * model.kinetics.rate(phio)
                 } else {
                     0.0
                 };
-                (phi - phio) * inv_dt
-                    + theta * (c_gphi - f)
-                    + theta_r * rate
-                    + (1.0 - theta) * (c_gphio - fo)
-                    + (1.0 - theta_r) * model.kinetics.rate(phio)
-            } else {
-                0.0
-            };
-            for a in 0..N {
-                let mut dot = 0.0;
-                let mut c_ga = 0.0;
-                for i in 0..D {
-                    dot += gphi[i] * g[a][i];
-                    c_ga += c[i] * g[a][i];
-                }
-                r[a] += w
-                    * (nv[a] * (phi - phio) * inv_dt
-                        + theta * (dcoef * dot + nv[a] * pointwise)
-                        + theta_r * nv[a] * rate
-                        + tau * c_ga * strong);
-            }
-            if let Some(j) = jac.as_deref_mut() {
                 for a in 0..N {
+                    let mut dot = 0.0;
                     let mut c_ga = 0.0;
                     for i in 0..D {
+                        dot += gphi[i] * g[a][i];
                         c_ga += c[i] * g[a][i];
                     }
-                    for b in 0..N {
+                    r[a] += w
+                        * (nv[a] * (phi - phio) * inv_dt
+                            + theta * (dcoef * dot + nv[a] * pointwise)
+                            + theta_r * nv[a] * rate
+                            + tau * c_ga * strong);
+                }
+            }
+            if let Some(j) = jac.as_deref_mut() {
+                let drate = model.kinetics.derivative(phi);
+                // Symmetric part: time, diffusion, reaction, dilatation.
+                let wm = w * (inv_dt + theta_r * drate + theta * beta * div_ug);
+                let wd = w * theta * dcoef;
+                for a in 0..N {
+                    for b in a..N {
                         let mut dot = 0.0;
-                        let mut c_gb = 0.0;
                         for i in 0..D {
                             dot += g[a][i] * g[b][i];
-                            c_gb += c[i] * g[b][i];
                         }
-                        let lin = nv[b] * inv_dt + theta * c_gb + theta_r * drate * nv[b];
-                        j[a * N + b] += w
-                            * (nv[a] * nv[b] * inv_dt
-                                + theta * (dcoef * dot + nv[a] * (c_gb + beta * div_ug * nv[b]))
-                                + theta_r * nv[a] * drate * nv[b]
-                                + tau * c_ga * lin);
+                        j[a * N + b] += wd * dot;
                     }
+                }
+                if wm != 0.0 {
+                    for a in 0..N {
+                        for b in a..N {
+                            j[a * N + b] += wm * nv[a] * nv[b];
+                        }
+                    }
+                }
+                // Convection and its streamline test functions (not symmetric).
+                if c_norm2 > 0.0 {
+                    for a in 0..N {
+                        let mut c_ga = 0.0;
+                        for i in 0..D {
+                            c_ga += c[i] * g[a][i];
+                        }
+                        for b in 0..N {
+                            let mut c_gb = 0.0;
+                            for i in 0..D {
+                                c_gb += c[i] * g[b][i];
+                            }
+                            let lin = nv[b] * inv_dt + theta * c_gb + theta_r * drate * nv[b];
+                            conv[a * N + b] += w * (theta * nv[a] * c_gb + tau * c_ga * lin);
+                        }
+                    }
+                    has_conv = true;
+                }
+            }
+        }
+        if let Some(j) = jac {
+            for a in 0..N {
+                for b in 0..a {
+                    j[a * N + b] = j[b * N + a];
+                }
+            }
+            if has_conv {
+                for k in 0..N * N {
+                    j[k] += conv[k];
                 }
             }
         }
@@ -433,8 +504,12 @@ pub struct StepReport {
 #[derive(Debug, Clone, Copy, Default)]
 pub struct Timings {
     pub matrix_setup: f64,
-    /// Element loops (residual, Jacobian) and the copy into PETSc.
+    /// Residual element loops (and balance integrals).
     pub assembly: f64,
+    /// Jacobian: element kernels, scatter into the local CSR image, copy
+    /// into PETSc's arrays; and how many times.
+    pub jacobian_assembly: f64,
+    pub jacobian_assemblies: usize,
     /// KSPSetUp (AMG hierarchy) and KSPSolve.
     pub solve: f64,
 }
@@ -518,6 +593,10 @@ pub struct Transport<'m> {
 macro_rules! by_dim {
     ($dim:expr, $f:ident ( $($arg:expr),* )) => {
         if $dim == 2 { $f::<2, 4, 2>($($arg),*) } else { $f::<3, 8, 4>($($arg),*) }
+    };
+    // With one more const parameter (e.g. whether the residual is wanted).
+    ($dim:expr, $f:ident :: <$flag:literal> ( $($arg:expr),* )) => {
+        if $dim == 2 { $f::<2, 4, 2, $flag>($($arg),*) } else { $f::<3, 8, 4, $flag>($($arg),*) }
     };
 }
 
@@ -869,7 +948,7 @@ impl<'m> Transport<'m> {
             let t0 = std::time::Instant::now();
             let (f, jv, ints, min_det) = by_dim!(
                 self.mesh.dim,
-                assemble_implicit(self, &local, &r_old, t, t_new, true, None)
+                assemble_implicit::<true>(self, &local, &r_old, t, t_new, false, None)
             );
             let mut md = 0.0f64;
             self.comm.all_reduce_into(&min_det, &mut md, SystemOperation::min());
@@ -879,9 +958,7 @@ impl<'m> Transport<'m> {
                     "transport: a cell is inverted at t = {t_new:.6e} (Jacobian {md:.3e}); the mesh motion is too large"
                 )));
             }
-            let p = &self.pattern;
-            self.jac
-                .update_from_local_csr(&p.row_dof, &p.row_start, &p.cols, &jv.expect("Jacobian requested"))?;
+            debug_assert!(jv.is_none());
             f_vec = self.local_to_global(&f)?;
             last_ints = ints;
             self.timings.assembly += t0.elapsed().as_secs_f64();
@@ -892,15 +969,21 @@ impl<'m> Transport<'m> {
             let norm = free.norm2()?;
             if report.newton_iterations == 0 {
                 first_norm = norm;
-                // Size of the terms that cancel in F: |J Φ| on the free rows.
-                let mut jphi = Vector::new(self.comm, self.layout.n_owned)?;
-                self.jac.mult(self.phi.vector(), &mut jphi)?;
-                self.zero_dirichlet(&mut jphi)?;
-                self.residual_scale = self.residual_scale.max(jphi.norm2()?);
             }
             // Relative decrease, or the round-off level of the largest terms of the
             // run (a state that is already converged, or has decayed to nothing).
-            let converged = norm <= self.newton_rtol * first_norm || norm <= 1e-14 * self.residual_scale;
+            let mut converged = norm <= self.newton_rtol * first_norm || norm <= 1e-14 * self.residual_scale;
+            if !converged {
+                self.assemble_jacobian(&local, &r_old, t, t_new)?;
+                if report.newton_iterations == 0 {
+                    // Size of the terms that cancel in F: |J Φ| on the free rows.
+                    let mut jphi = Vector::new(self.comm, self.layout.n_owned)?;
+                    self.jac.mult(self.phi.vector(), &mut jphi)?;
+                    self.zero_dirichlet(&mut jphi)?;
+                    self.residual_scale = self.residual_scale.max(jphi.norm2()?);
+                    converged = norm <= 1e-14 * self.residual_scale;
+                }
+            }
             crate::log::debug(&format!(
                 "transport Newton {}: |F| = {norm:.3e}",
                 report.newton_iterations
@@ -989,6 +1072,32 @@ impl<'m> Transport<'m> {
         Ok(report)
     }
 
+    /// Assemble the Jacobian at `local` into the PETSc matrix (timed as
+    /// the matrix assembly: kernels, scatter, copy into PETSc).
+    fn assemble_jacobian(&mut self, local: &[f64], r_old: &[f64], t: f64, t_new: f64) -> Result<()> {
+        let t0 = std::time::Instant::now();
+        let (_, jv, _, _) = by_dim!(
+            self.mesh.dim,
+            assemble_implicit::<false>(self, local, r_old, t, t_new, true, None)
+        );
+        let p = &self.pattern;
+        self.jac
+            .update_from_local_csr(&p.row_dof, &p.row_start, &p.cols, &jv.expect("Jacobian requested"))?;
+        self.timings.jacobian_assembly += t0.elapsed().as_secs_f64();
+        self.timings.jacobian_assemblies += 1;
+        Ok(())
+    }
+
+    /// A nodal velocity array, or nothing when there is neither flow nor
+    /// mesh motion (so the kernels skip those terms).
+    fn kin<'a>(&self, v: &'a [f64]) -> &'a [f64] {
+        if self.velocity.is_empty() && self.motion.is_none() {
+            &[]
+        } else {
+            v
+        }
+    }
+
     /// True when the interface flux into a biofilm is computed.
     pub fn has_interface(&self) -> bool {
         self.interface_tag.is_some() && self.regions.iter().any(|r| r.form == Form::Conservative)
@@ -1010,7 +1119,7 @@ impl<'m> Transport<'m> {
         };
         let (r, _, _, _) = by_dim!(
             self.mesh.dim,
-            assemble_implicit(self, local, &r_old, t_old, t_new, false, only)
+            assemble_implicit::<true>(self, local, &r_old, t_old, t_new, false, only)
         );
         let global = self.local_to_global(&r)?;
         let field = self.field();
@@ -1258,11 +1367,15 @@ fn gather<const D: usize, const N: usize>(
     uge: &mut [[f64; D]; N],
 ) {
     cell_local_into(mesh, field, c, pos);
+    // Without flow or mesh motion the velocity arrays stay zero.
+    let kinematics = !u.is_empty();
     for (a, &n) in mesh.cell(c).iter().enumerate() {
         for i in 0..D {
             x[a * D + i] = xs[n * D + i];
-            ue[a][i] = u[n * D + i];
-            uge[a][i] = ug[n * D + i];
+            if kinematics {
+                ue[a][i] = u[n * D + i];
+                uge[a][i] = ug[n * D + i];
+            }
         }
         phi[a] = phi_local[pos[a] as usize];
     }
@@ -1291,7 +1404,18 @@ fn assemble_explicit<const D: usize, const N: usize, const NF: usize>(
             continue;
         }
         gather(
-            mesh, field, c, &s.x_eval, &s.phi_old, &s.u_old, &s.ug, &mut pos, &mut x, &mut phi, &mut ue, &mut uge,
+            mesh,
+            field,
+            c,
+            &s.x_eval,
+            &s.phi_old,
+            s.kin(&s.u_old),
+            s.kin(&s.ug),
+            &mut pos,
+            &mut x,
+            &mut phi,
+            &mut ue,
+            &mut uge,
         );
         let st = kernels::CellState {
             x: &x,
@@ -1405,7 +1529,9 @@ type Implicit = (Vec<f64>, Option<Vec<f64>>, [f64; 4], f64);
 /// Full residual (local vector: implicit + `r_old`), Jacobian values (CSR
 /// image), new-level balance integrals and the smallest cell Jacobian.
 #[allow(clippy::too_many_arguments)]
-fn assemble_implicit<const D: usize, const N: usize, const NF: usize>(
+/// `RES`: compute the residual (else only the Jacobian, which the
+/// compiler then assembles without any residual work).
+fn assemble_implicit<const D: usize, const N: usize, const NF: usize, const RES: bool>(
     s: &Transport,
     phi_local: &[f64],
     r_old: &[f64],
@@ -1414,11 +1540,16 @@ fn assemble_implicit<const D: usize, const N: usize, const NF: usize>(
     with_jacobian: bool,
     only: Option<Form>,
 ) -> Implicit {
+    let with_residual = RES;
     let e = Q1::<D, N>::new(2);
     let face = FaceQ1::<D, NF>::new(2);
     let mesh = s.mesh;
     let field = s.field();
-    let mut r = r_old.to_vec();
+    let mut r = if with_residual {
+        r_old.to_vec()
+    } else {
+        vec![0.0; s.layout.n_local()]
+    };
     let mut jv = if with_jacobian {
         vec![0.0; s.pattern.n_values()]
     } else {
@@ -1437,10 +1568,23 @@ fn assemble_implicit<const D: usize, const N: usize, const NF: usize>(
             continue;
         }
         gather(
-            mesh, field, c, &s.x_eval, phi_local, &s.u_new, &s.ug, &mut pos, &mut x, &mut phi, &mut ue, &mut uge,
+            mesh,
+            field,
+            c,
+            &s.x_eval,
+            phi_local,
+            s.kin(&s.u_new),
+            s.kin(&s.ug),
+            &mut pos,
+            &mut x,
+            &mut phi,
+            &mut ue,
+            &mut uge,
         );
-        for a in 0..N {
-            phio[a] = s.phi_old[pos[a] as usize];
+        if RES {
+            for a in 0..N {
+                phio[a] = s.phi_old[pos[a] as usize];
+            }
         }
         let st = kernels::CellState {
             x: &x,
@@ -1460,12 +1604,14 @@ fn assemble_implicit<const D: usize, const N: usize, const NF: usize>(
             s.dt,
             s.theta,
             s.supg,
-            &mut re,
+            with_residual.then_some(&mut re),
             with_jacobian.then_some(&mut je[..]),
         );
         min_det = min_det.min(det);
-        for a in 0..N {
-            r[pos[a] as usize] += re[a];
+        if with_residual {
+            for a in 0..N {
+                r[pos[a] as usize] += re[a];
+            }
         }
         if with_jacobian {
             s.pattern.add_cell(mesh, c, &je, &mut jv);
