@@ -1,4 +1,5 @@
 //! One module per physical field.
 
 pub mod kinetics;
+pub mod materials;
 pub mod transport;
