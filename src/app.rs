@@ -9,6 +9,7 @@ use crate::mesh::generator::{self, Axis, BlockSpec, BoxRegion};
 use crate::mesh::partition::partition_cells;
 use crate::mesh::{gmsh, LocalMesh, Mesh};
 use crate::physics::kinetics::Kinetics;
+use crate::physics::solid::Solid;
 use crate::physics::transport::{self, Transport};
 use crate::{info, log};
 use mpi::collective::SystemOperation;
@@ -90,11 +91,20 @@ pub fn setup(lc: &LoadedCase, world: &SimpleCommunicator) -> Result<Setup> {
     let mesh = build_mesh(lc)?;
     let part = partition_cells(&mesh, world).map_err(Error::input)?;
     let local = LocalMesh::distribute(&mesh, &part, world.rank() as usize, world.size() as usize);
-    let specs = [FieldSpec {
-        name: "u".into(),
-        ncomp: 1,
-        regions: vec![],
-    }];
+    // The solid carries a displacement vector, the scalar problems one field.
+    let specs = if lc.case.problem.kind == "solid" {
+        [FieldSpec {
+            name: "displacement".into(),
+            ncomp: mesh.dim,
+            regions: vec![],
+        }]
+    } else {
+        [FieldSpec {
+            name: "u".into(),
+            ncomp: 1,
+            regions: vec![],
+        }]
+    };
     let layout = DofLayout::build(&mesh, &part, &local, &specs).map_err(Error::input)?;
     Ok(Setup {
         global_cells: mesh.n_cells(),
@@ -173,7 +183,10 @@ pub fn run(path: &Path, output: Option<&Path>, overrides: &[String], world: &Sim
         .as_ref()
         .map(|v| v.sweep.clone())
         .unwrap_or_default();
-    if sweep.is_empty() {
+    if lc.case.problem.kind == "solid" {
+        let summary = run_solid(&lc, &s, &out_dir, setup_seconds, world)?;
+        write_summary(&out_dir, &summary, rank)?;
+    } else if sweep.is_empty() {
         let summary = run_single(&lc, &s, &out_dir, setup_seconds, world)?;
         write_summary(&out_dir, &summary, rank)?;
     } else {
@@ -475,5 +488,80 @@ fn run_single(
     let mut wall: BTreeMap<String, f64> = timers.0.iter().map(|(k, v)| (k.to_string(), *v)).collect();
     wall.insert("total".into(), t_start.elapsed().as_secs_f64());
     summary["wall_time"] = json!(wall);
+    Ok(summary)
+}
+
+/// A quasi-static solid solve: load increments, Newton, probes.
+fn run_solid(
+    lc: &LoadedCase,
+    s: &Setup,
+    out_dir: &Path,
+    setup_seconds: f64,
+    world: &SimpleCommunicator,
+) -> Result<serde_json::Value> {
+    let t_start = Instant::now();
+    let rank = world.rank() as usize;
+    if rank == 0 {
+        let resolved = toml::to_string(&lc.case).map_err(|e| Error::runtime(e.to_string()))?;
+        write_atomic(&out_dir.join("case.resolved.toml"), &resolved).context("writing case.resolved.toml")?;
+    }
+    let mut solid = Solid::new(lc, &s.mesh, s.layout.clone(), world)?;
+    let steps = lc.case.solid.load_steps.unwrap_or(1).max(1);
+    let t0 = Instant::now();
+    let report = solid.solve_static(steps)?;
+    let solve_seconds = t0.elapsed().as_secs_f64();
+    for st in &report {
+        info!(
+            "load {:.3}: {} Newton iterations, |R|: {}",
+            st.factor,
+            st.newton_iterations,
+            st.residuals
+                .iter()
+                .map(|r| format!("{r:.2e}"))
+                .collect::<Vec<_>>()
+                .join(" ")
+        );
+    }
+    let columns = ["load_step", "factor", "newton_iterations", "ksp_iterations"];
+    let mut series = TimeSeries::new(out_dir.join("timeseries.csv"), &columns, rank);
+    for (i, st) in report.iter().enumerate() {
+        series.push(vec![
+            (i + 1) as f64,
+            st.factor,
+            st.newton_iterations as f64,
+            st.ksp_iterations as f64,
+        ]);
+    }
+    series.flush().context("writing timeseries.csv")?;
+    if lc.case.output.fields {
+        let mut w = FieldWriter::create(out_dir, &s.mesh, world)?;
+        let d = solid.owned_node_values()?;
+        w.write_step(1.0, &[("displacement", s.mesh.dim, &d)])?;
+    }
+    let mut summary = json!({
+        "case": lc.file(),
+        "problem": "solid",
+        "dim": s.mesh.dim,
+        "ranks": world.size(),
+        "cells": s.global_cells,
+        "nodes": s.global_nodes,
+        "dofs": s.layout.n_global,
+        "load_steps": steps,
+        "newton_iterations_max": report.iter().map(|r| r.newton_iterations).max().unwrap_or(0),
+        "newton_residuals": report.iter().map(|r| r.residuals.clone()).collect::<Vec<_>>(),
+        "ksp_iterations_total": report.iter().map(|r| r.ksp_iterations).sum::<usize>(),
+        "solver": solid.ksp_description()?,
+    });
+    let names = ["ux", "uy", "uz"];
+    for (name, point) in &lc.case.solid.probes {
+        let (value, distance) = solid.probe(point)?;
+        for (i, v) in value.iter().enumerate() {
+            summary[format!("{}_{name}", names[i])] = json!(v);
+        }
+        summary[format!("probe_distance_{name}")] = json!(distance);
+        info!("probe {name}: displacement {value:?} (node {distance:.2e} m away)");
+    }
+    summary["wall_time"] =
+        json!({ "setup": setup_seconds, "solve": solve_seconds, "total": t_start.elapsed().as_secs_f64() });
     Ok(summary)
 }

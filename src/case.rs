@@ -36,6 +36,22 @@ pub struct Case {
     pub transport: TransportSection,
     #[serde(default)]
     pub mesh_motion: Option<MeshMotion>,
+    #[serde(default)]
+    pub solid: SolidSection,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+pub struct SolidSection {
+    /// Body force per mass (m/s²), one component per direction.
+    #[serde(default)]
+    pub gravity: Vec<f64>,
+    /// Quasi-static load increments (the load is ramped linearly).
+    #[serde(default)]
+    pub load_steps: Option<usize>,
+    /// Points where the displacement is reported: name -> coordinates.
+    #[serde(default)]
+    pub probes: BTreeMap<String, Vec<f64>>,
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -126,8 +142,19 @@ pub struct BoxSection {
 #[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Material {
-    /// m²/s
+    /// m²/s (transport and diffusion problems).
+    #[serde(default)]
     pub diffusivity: f64,
+    /// Solid: "svk" (St. Venant–Kirchhoff) or "neo-hooke".
+    #[serde(default)]
+    pub law: Option<String>,
+    /// Solid: Young's modulus (Pa), Poisson's ratio, density (kg/m³).
+    #[serde(default)]
+    pub young: f64,
+    #[serde(default)]
+    pub poisson: f64,
+    #[serde(default)]
+    pub density: f64,
     /// Linear reaction κ in κ·u (1/s).
     #[serde(default)]
     pub reaction_rate: f64,
@@ -172,7 +199,13 @@ pub struct Boundary {
     /// "robin": D∇u·n = coefficient·(value − u).
     #[serde(rename = "type")]
     pub kind: String,
+    /// Scalar problems: the value (expression).
+    #[serde(default = "zero_expr")]
     pub value: String,
+    /// Solid: one expression per component, displacement (dirichlet) or
+    /// traction in Pa (neumann); empty = all zero.
+    #[serde(default)]
+    pub values: Vec<String>,
     #[serde(default)]
     pub coefficient: f64,
 }
@@ -394,11 +427,11 @@ fn validate(lc: &LoadedCase) -> Result<(), CaseError> {
     let c = &lc.case;
     let file = lc.file();
     let bad = |key: &str, msg: &str| Err(format!("{file}: {key}: {msg}"));
-    if !["diffusion", "transport"].contains(&c.problem.kind.as_str()) {
+    if !["diffusion", "transport", "solid"].contains(&c.problem.kind.as_str()) {
         return bad(
             "problem.kind",
             &format!(
-                "`{}` is not a problem kind; use \"diffusion\" or \"transport\"",
+                "`{}` is not a problem kind; use \"diffusion\", \"transport\" or \"solid\"",
                 c.problem.kind
             ),
         );
@@ -477,6 +510,21 @@ fn validate(lc: &LoadedCase) -> Result<(), CaseError> {
     }
     for (name, m) in &c.materials {
         let key = format!("materials.{name}");
+        if c.problem.kind == "solid" {
+            if !["svk", "neo-hooke"].contains(&m.law.as_deref().unwrap_or("")) {
+                return bad(&format!("{key}.law"), "a solid needs law = \"svk\" or \"neo-hooke\"");
+            }
+            if !(m.young > 0.0 && m.young.is_finite()) {
+                return bad(&format!("{key}.young"), "Young's modulus must be > 0 (Pa)");
+            }
+            if !(m.poisson > -1.0 && m.poisson < 0.5) {
+                return bad(&format!("{key}.poisson"), "Poisson's ratio must lie in (-1, 0.5)");
+            }
+            if m.density < 0.0 {
+                return bad(&format!("{key}.density"), "density must be >= 0 (kg/m^3)");
+            }
+            continue;
+        }
         if !(m.diffusivity > 0.0 && m.diffusivity.is_finite()) {
             return bad(
                 &format!("{key}.diffusivity"),
@@ -549,6 +597,15 @@ fn validate(lc: &LoadedCase) -> Result<(), CaseError> {
             return bad(&format!("{key}.tags"), "name at least one boundary tag");
         }
         lc.expr(&format!("{key}.value"), &b.value)?;
+        for (j, v) in b.values.iter().enumerate() {
+            lc.expr(&format!("{key}.values[{j}]"), v)?;
+        }
+        if c.problem.kind == "solid" && b.kind == "robin" {
+            return bad(
+                &format!("{key}.type"),
+                "a solid takes dirichlet (displacement) or neumann (traction)",
+            );
+        }
     }
     lc.expr("initial.value", &c.initial.value)?;
     for (i, v) in c.transport.velocity.iter().enumerate() {

@@ -435,6 +435,15 @@ impl Drop for NullSpace {
 }
 
 impl NullSpace {
+    /// Rigid-body modes (translations and rotations) from node coordinates
+    /// stored with block size = dimension.
+    #[track_caller]
+    pub fn rigid_body(coords: &Vector) -> Result<NullSpace, PetscError> {
+        let mut raw: sys::MatNullSpace = std::ptr::null_mut();
+        chk(unsafe { sys::MatNullSpaceCreateRigidBody(coords.raw, &mut raw) })?;
+        Ok(NullSpace { raw })
+    }
+
     #[track_caller]
     pub fn new(comm: &SimpleCommunicator, has_constant: bool, vectors: &[Vector]) -> Result<NullSpace, PetscError> {
         let raws: Vec<sys::Vec> = vectors.iter().map(|v| v.raw).collect();

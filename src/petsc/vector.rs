@@ -127,6 +127,11 @@ impl Vector {
     }
 
     #[track_caller]
+    pub fn set_block_size(&mut self, bs: usize) -> Result<(), PetscError> {
+        chk(unsafe { sys::VecSetBlockSize(self.raw, bs as Int) })
+    }
+
+    #[track_caller]
     pub fn norm2(&self) -> Result<f64, PetscError> {
         let mut v = 0.0;
         chk(unsafe { sys::VecNorm(self.raw, sys::NORM_2, &mut v) })?;

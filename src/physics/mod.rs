@@ -2,4 +2,5 @@
 
 pub mod kinetics;
 pub mod materials;
+pub mod solid;
 pub mod transport;

@@ -1,0 +1,588 @@
+//! The biofilm as a hyperelastic solid (paper eq. 1), total Lagrangian,
+//! quasi-static here:
+//!
+//! ```text
+//!   −∇₀·(F S) = ρ b   in Ω₀,   d = d̄ on Γ_D,   P N = t̄ on Γ_N
+//! ```
+//!
+//! with F = I + ∇₀d and S from [`crate::physics::materials::Law`]. Newton
+//! with the consistent tangent over load increments; the linear solves run
+//! under the options prefix `-solid_` (GMRES + GAMG with the rigid-body
+//! near-null space by default; `-solid_pc_type lu` for a direct solve).
+
+use crate::case::LoadedCase;
+use crate::error::{Error, Result};
+use crate::expr::Expr;
+use crate::fem::sparsity::preallocate;
+use crate::fem::{DofLayout, FaceQ1, FieldDofs, Q1};
+use crate::mesh::LocalMesh;
+use crate::petsc::{GhostedVector, Int, Ksp, Matrix, NullSpace, Options, Vector};
+use crate::physics::materials::{lame, Law};
+use mpi::collective::SystemOperation;
+use mpi::topology::SimpleCommunicator;
+use mpi::traits::*;
+
+pub const DEFAULT_OPTIONS: &str = "-solid_ksp_type gmres -solid_ksp_gmres_restart 200 -solid_pc_type gamg \
+-solid_ksp_rtol 1e-12 -solid_ksp_atol 1e-300 -solid_ksp_max_it 2000";
+
+pub mod kernels {
+    //! Element residual and tangent of total-Lagrangian hyperelasticity.
+    use crate::fem::Q1;
+    use crate::physics::materials::Law;
+
+    /// `r[a*D+i] = ∫ P_iJ ∂N_a/∂X_J − ∫ ρ b_i N_a` and, if asked,
+    /// `k[(a*D+i)*(N*D) + b*D+k] = ∫ ∂N_a/∂X_J A_iJkL ∂N_b/∂X_L`, for
+    /// reference coordinates `x` and nodal displacements `u` (N × D).
+    /// Returns the smallest det F (≤ 0: the element inverted).
+    #[allow(clippy::too_many_arguments)]
+    pub fn cell<const D: usize, const N: usize>(
+        e: &Q1<D, N>,
+        x: &[f64],
+        u: &[f64],
+        law: &Law,
+        rho_b: &[f64; D],
+        r: &mut [f64],
+        mut k: Option<&mut [f64]>,
+    ) -> f64 {
+        let nd = N * D;
+        r[..nd].fill(0.0);
+        if let Some(k) = k.as_deref_mut() {
+            k[..nd * nd].fill(0.0);
+        }
+        let mut g = [[0.0; D]; N];
+        let mut min_j = f64::INFINITY;
+        for q in 0..e.rule.len() {
+            let det = e.gradients(q, x, &mut g);
+            let w = det * e.rule.weights[q];
+            let mut f = [[0.0; D]; D];
+            for i in 0..D {
+                f[i][i] = 1.0;
+            }
+            for a in 0..N {
+                for i in 0..D {
+                    for jj in 0..D {
+                        f[i][jj] += u[a * D + i] * g[a][jj];
+                    }
+                }
+            }
+            min_j = min_j.min(crate::fem::element::invert(&f).0);
+            let p = law.stress(&f);
+            for a in 0..N {
+                for i in 0..D {
+                    let mut v = -rho_b[i] * e.values[q][a];
+                    for jj in 0..D {
+                        v += p[i][jj] * g[a][jj];
+                    }
+                    r[a * D + i] += w * v;
+                }
+            }
+            if let Some(k) = k.as_deref_mut() {
+                let t = law.tangent(&f);
+                for a in 0..N {
+                    for i in 0..D {
+                        let row = (a * D + i) * nd;
+                        for b in 0..N {
+                            for kk in 0..D {
+                                let mut v = 0.0;
+                                for jj in 0..D {
+                                    for l in 0..D {
+                                        v += g[a][jj] * t[i][jj][kk][l] * g[b][l];
+                                    }
+                                }
+                                k[row + b * D + kk] += w * v;
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        min_j
+    }
+}
+
+#[derive(Debug, Clone)]
+struct Bc {
+    tags: Vec<u32>,
+    dirichlet: bool,
+    values: Vec<Expr>,
+}
+
+pub struct Solid<'m> {
+    mesh: &'m LocalMesh,
+    comm: &'m SimpleCommunicator,
+    pub layout: DofLayout,
+    laws: Vec<Law>,
+    density: Vec<f64>,
+    gravity: Vec<f64>,
+    bcs: Vec<Bc>,
+    jac: Matrix,
+    ksp: Ksp,
+    _near_null: NullSpace,
+    pub u: GhostedVector,
+    dirichlet_rows: Vec<Int>,
+    newton_rtol: f64,
+    newton_max: usize,
+}
+
+/// What one load step did.
+#[derive(Debug, Clone, Default)]
+pub struct LoadStep {
+    pub factor: f64,
+    pub newton_iterations: usize,
+    pub ksp_iterations: usize,
+    /// |R| per Newton iteration (to see quadratic convergence).
+    pub residuals: Vec<f64>,
+}
+
+macro_rules! by_dim {
+    ($dim:expr, $f:ident ( $($arg:expr),* )) => {
+        if $dim == 2 { $f::<2, 4, 2>($($arg),*) } else { $f::<3, 8, 4>($($arg),*) }
+    };
+}
+
+impl<'m> Solid<'m> {
+    pub fn new(
+        case: &LoadedCase,
+        mesh: &'m LocalMesh,
+        layout: DofLayout,
+        comm: &'m SimpleCommunicator,
+    ) -> Result<Self> {
+        let c = &case.case;
+        let dim = mesh.dim;
+        let mut laws = Vec::new();
+        let mut density = Vec::new();
+        for name in &mesh.regions {
+            let m = &c.materials[name];
+            let (lambda, mu) = lame(m.young, m.poisson);
+            laws.push(match m.law.as_deref() {
+                Some("neo-hooke") => Law::NeoHooke { lambda, mu },
+                _ => Law::StVenantKirchhoff { lambda, mu },
+            });
+            density.push(m.density);
+        }
+        let mut gravity = c.solid.gravity.clone();
+        if gravity.is_empty() {
+            gravity = vec![0.0; dim];
+        }
+        if gravity.len() != dim {
+            return Err(Error::input(format!(
+                "{}: solid.gravity: the mesh is {dim}D; give {dim} components",
+                case.file()
+            )));
+        }
+        let mut bcs = Vec::new();
+        for (i, b) in c.boundary.iter().enumerate() {
+            let values = if b.values.is_empty() {
+                vec![Expr::constant(0.0); dim]
+            } else if b.values.len() == dim {
+                b.values
+                    .iter()
+                    .enumerate()
+                    .map(|(j, v)| case.expr(&format!("boundary[{i}].values[{j}]"), v))
+                    .collect::<std::result::Result<_, _>>()?
+            } else {
+                return Err(Error::input(format!(
+                    "{}: boundary[{i}].values: the mesh is {dim}D; give {dim} components",
+                    case.file()
+                )));
+            };
+            let tags = b
+                .tags
+                .iter()
+                .map(|t| mesh.boundary_id(t).expect("tags validated against the mesh"))
+                .collect();
+            bcs.push(Bc {
+                tags,
+                dirichlet: b.kind == "dirichlet",
+                values,
+            });
+        }
+        Options::insert_defaults(&c.solver.options)?;
+        Options::insert_defaults(DEFAULT_OPTIONS)?;
+        let pre = preallocate(mesh, &layout, |_, _, _| true);
+        let n = layout.n_owned;
+        let mut jac = Matrix::aij(comm, n, n, &pre.diag, &pre.offdiag)?;
+        jac.set_block_size(dim)?;
+        // Rigid-body modes from the owned node coordinates, for GAMG.
+        let mut coords = Vector::new(comm, n)?;
+        let field = layout.fields[0].clone();
+        let start = layout.rank_start;
+        coords.write(|v| {
+            for l in 0..mesh.n_owned_nodes {
+                let d = field.node_dof[l];
+                if d >= 0 {
+                    for i in 0..dim {
+                        v[d as usize - start + i] = mesh.node(l)[i];
+                    }
+                }
+            }
+        })?;
+        coords.set_block_size(dim)?;
+        let near_null = NullSpace::rigid_body(&coords)?;
+        jac.set_near_null_space(&near_null)?;
+        let ksp = Ksp::new(comm, "solid_")?;
+        let u = GhostedVector::new(comm, n, &layout.ghosts)?;
+        let mut s = Solid {
+            mesh,
+            comm,
+            layout,
+            laws,
+            density,
+            gravity,
+            bcs,
+            jac,
+            ksp,
+            _near_null: near_null,
+            u,
+            dirichlet_rows: Vec::new(),
+            newton_rtol: c.solver.newton_rtol,
+            newton_max: c.solver.newton_max_iterations,
+        };
+        s.dirichlet_rows = s.find_dirichlet_rows()?;
+        Ok(s)
+    }
+
+    fn field(&self) -> &FieldDofs {
+        &self.layout.fields[0]
+    }
+
+    fn find_dirichlet_rows(&self) -> Result<Vec<Int>> {
+        let mut marker = Vector::new(self.comm, self.layout.n_owned)?;
+        marker.set_all(0.0)?;
+        let (idx, _) = self.dirichlet_entries(1.0);
+        let ones = vec![1.0; idx.len()];
+        marker.set_values(&idx, &ones)?;
+        marker.assemble()?;
+        let start = self.layout.rank_start as Int;
+        Ok(marker.read(|v| {
+            v.iter()
+                .enumerate()
+                .filter(|(_, &x)| x != 0.0)
+                .map(|(i, _)| start + i as Int)
+                .collect()
+        })?)
+    }
+
+    /// (global dofs, values × factor) of the Dirichlet conditions on this rank's faces.
+    fn dirichlet_entries(&self, factor: f64) -> (Vec<Int>, Vec<f64>) {
+        let d = self.mesh.dim;
+        let (mut idx, mut val) = (Vec::new(), Vec::new());
+        for b in self.bcs.iter().filter(|b| b.dirichlet) {
+            for f in 0..self.mesh.n_faces() {
+                if b.tags.contains(&self.mesh.face_tag[f]) {
+                    for &n in self.mesh.face(f) {
+                        for i in 0..d {
+                            idx.push(self.field().node_dof[n] + i as Int);
+                            val.push(factor * b.values[i].eval(self.mesh.node(n), 0.0));
+                        }
+                    }
+                }
+            }
+        }
+        (idx, val)
+    }
+
+    /// Solve the quasi-static problem in `steps` load increments.
+    pub fn solve_static(&mut self, steps: usize) -> Result<Vec<LoadStep>> {
+        let mut out = Vec::new();
+        self.ksp.set_operators(&self.jac, &self.jac)?;
+        for s in 1..=steps {
+            let factor = s as f64 / steps as f64;
+            out.push(self.newton(factor)?);
+        }
+        Ok(out)
+    }
+
+    fn newton(&mut self, factor: f64) -> Result<LoadStep> {
+        // Dirichlet values of this increment.
+        let (idx, val) = self.dirichlet_entries(factor);
+        self.u.vector_mut().set_values(&idx, &val)?;
+        self.u.vector_mut().assemble()?;
+        self.u.update_ghosts()?;
+        let mut step = LoadStep {
+            factor,
+            ..Default::default()
+        };
+        let mut first = 0.0;
+        let mut last_update = f64::INFINITY;
+        let mut local = Vec::new();
+        loop {
+            self.u.read_local_into(&mut local)?;
+            self.jac.zero_entries()?;
+            let (r, min_j) = by_dim!(self.mesh.dim, assemble(self, &local, factor, true))?;
+            let mut mj = 0.0f64;
+            self.comm.all_reduce_into(&min_j, &mut mj, SystemOperation::min());
+            if mj <= 0.0 {
+                return Err(Error::runtime(format!(
+                    "solid: an element inverted (det F = {mj:.3e}) at load factor {factor}; use more solid.load_steps"
+                )));
+            }
+            self.jac.assemble()?;
+            let mut rv = self.local_to_global(&r)?;
+            self.zero_dirichlet(&mut rv)?;
+            let norm = rv.norm2()?;
+            if step.newton_iterations == 0 {
+                first = norm;
+            }
+            step.residuals.push(norm);
+            crate::log::debug(&format!("solid Newton {}: |R| = {norm:.3e}", step.newton_iterations));
+            // Converged: the residual fell by rtol, or the last update was at the
+            // round-off level of the displacement (the residual cannot fall further).
+            if norm <= self.newton_rtol * first || last_update <= 1e-13 * self.u.vector().norm2()? {
+                break;
+            }
+            if step.newton_iterations >= self.newton_max {
+                return Err(Error::runtime(format!(
+                    "solid: Newton did not converge in {} iterations at load factor {factor} (|R|/|R0| = {:.3e}); use more solid.load_steps",
+                    self.newton_max,
+                    norm / first
+                )));
+            }
+            let zero = Vector::new(self.comm, self.layout.n_owned)?;
+            let mut b = Vector::new(self.comm, self.layout.n_owned)?;
+            self.jac.zero_rows_columns(&self.dirichlet_rows, 1.0, &zero, &mut b)?;
+            if step.newton_iterations == 0 && factor <= 1.0 {
+                self.ksp.set_from_options()?;
+            }
+            self.ksp.set_operators(&self.jac, &self.jac)?;
+            rv.scale(-1.0)?;
+            let mut delta = Vector::new(self.comm, self.layout.n_owned)?;
+            delta.set_all(0.0)?;
+            let stats = self.ksp.solve(&rv, &mut delta)?;
+            step.ksp_iterations += stats.iterations;
+            last_update = delta.norm2()?;
+            self.u.vector_mut().axpy(1.0, &delta)?;
+            self.u.update_ghosts()?;
+            step.newton_iterations += 1;
+        }
+        Ok(step)
+    }
+
+    fn zero_dirichlet(&self, v: &mut Vector) -> Result<()> {
+        let start = self.layout.rank_start;
+        let rows = &self.dirichlet_rows;
+        v.write(|a| {
+            for &r in rows {
+                a[r as usize - start] = 0.0;
+            }
+        })?;
+        Ok(())
+    }
+
+    fn local_to_global(&self, local: &[f64]) -> Result<Vector> {
+        let mut v = Vector::new(self.comm, self.layout.n_owned)?;
+        let n = self.layout.n_owned;
+        v.write(|a| a.copy_from_slice(&local[..n]))?;
+        v.add_values(&self.layout.ghosts, &local[n..])?;
+        v.assemble()?;
+        Ok(v)
+    }
+
+    /// Displacement at the owned nodes (node-major, D components).
+    pub fn owned_node_values(&self) -> Result<Vec<f64>> {
+        let mut local = Vec::new();
+        self.u.read_local_into(&mut local)?;
+        let d = self.mesh.dim;
+        let f = self.field();
+        let mut out = vec![0.0; self.mesh.n_owned_nodes * d];
+        for n in 0..self.mesh.n_owned_nodes {
+            if f.node_local[n] >= 0 {
+                for i in 0..d {
+                    out[n * d + i] = local[f.node_local[n] as usize + i];
+                }
+            }
+        }
+        Ok(out)
+    }
+
+    /// Displacement at the mesh node closest to `point` (all ranks agree).
+    pub fn probe(&self, point: &[f64]) -> Result<(Vec<f64>, f64)> {
+        let vals = self.owned_node_values()?;
+        let d = self.mesh.dim;
+        let mut best = (f64::INFINITY, 0usize);
+        for n in 0..self.mesh.n_owned_nodes {
+            let dist: f64 = (0..d)
+                .map(|i| (self.mesh.node(n)[i] - point[i]).powi(2))
+                .sum::<f64>()
+                .sqrt();
+            if dist < best.0 {
+                best = (dist, n);
+            }
+        }
+        let mut global_best = 0.0f64;
+        self.comm
+            .all_reduce_into(&best.0, &mut global_best, SystemOperation::min());
+        // The lowest rank holding the closest node reports it.
+        let mine = if best.0 == global_best {
+            self.comm.rank()
+        } else {
+            i32::MAX
+        };
+        let mut owner = 0i32;
+        self.comm.all_reduce_into(&mine, &mut owner, SystemOperation::min());
+        let mut value = vec![0.0; d];
+        if self.comm.rank() == owner {
+            value.copy_from_slice(&vals[best.1 * d..(best.1 + 1) * d]);
+        }
+        self.comm.process_at_rank(owner).broadcast_into(&mut value[..]);
+        Ok((value, global_best))
+    }
+
+    pub fn ksp_description(&self) -> Result<String> {
+        Ok(format!("{} + {}", self.ksp.ksp_type()?, self.ksp.pc_type()?))
+    }
+}
+
+/// Residual (local vector) and, with `jacobian`, the tangent into the matrix.
+fn assemble<const D: usize, const N: usize, const NF: usize>(
+    s: &mut Solid,
+    local: &[f64],
+    factor: f64,
+    jacobian: bool,
+) -> Result<(Vec<f64>, f64)> {
+    let e = Q1::<D, N>::new(2);
+    let face = FaceQ1::<D, NF>::new(2);
+    let mesh = s.mesh;
+    let field = s.layout.fields[0].clone();
+    let nd = N * D;
+    let mut r = vec![0.0; s.layout.n_local()];
+    let mut x = vec![0.0; N * D];
+    let mut ue = vec![0.0; nd];
+    let mut re = vec![0.0; nd];
+    let mut ke = vec![0.0; nd * nd];
+    let mut pos = vec![0 as Int; N];
+    let mut dofs = vec![0 as Int; nd];
+    let mut min_j = f64::INFINITY;
+    for c in 0..mesh.n_cells() {
+        let reg = mesh.cell_region[c] as usize;
+        mesh.cell_coords_into(c, &mut x);
+        for (a, &n) in mesh.cell(c).iter().enumerate() {
+            // Local position of the node's first component.
+            pos[a] = field.node_local[n];
+            for i in 0..D {
+                ue[a * D + i] = local[pos[a] as usize + i];
+                dofs[a * D + i] = field.node_dof[n] + i as Int;
+            }
+        }
+        let mut rho_b = [0.0; D];
+        for i in 0..D {
+            rho_b[i] = factor * s.density[reg] * s.gravity[i];
+        }
+        let mj = kernels::cell(
+            &e,
+            &x,
+            &ue,
+            &s.laws[reg],
+            &rho_b,
+            &mut re,
+            jacobian.then_some(&mut ke[..]),
+        );
+        min_j = min_j.min(mj);
+        for a in 0..N {
+            for i in 0..D {
+                r[pos[a] as usize + i] += re[a * D + i];
+            }
+        }
+        if jacobian {
+            s.jac.add_values(&dofs, &dofs, &ke)?;
+        }
+    }
+    // Tractions: −∫ t̄ N_a on Neumann faces (dead load, reference configuration).
+    let mut xf = vec![0.0; NF * D];
+    let mut lf = vec![0.0; NF];
+    for f in 0..mesh.n_faces() {
+        for b in s.bcs.iter().filter(|b| !b.dirichlet) {
+            if !b.tags.contains(&mesh.face_tag[f]) {
+                continue;
+            }
+            for (a, &n) in mesh.face(f).iter().enumerate() {
+                xf[a * D..(a + 1) * D].copy_from_slice(mesh.node(n));
+            }
+            for i in 0..D {
+                crate::physics::transport::kernels::face_terms(
+                    &face,
+                    &xf,
+                    0.0,
+                    |p| factor * b.values[i].eval(&p[..D], 0.0),
+                    None,
+                    &mut lf,
+                );
+                for (a, &n) in mesh.face(f).iter().enumerate() {
+                    r[field.node_local[n] as usize + i] -= lf[a];
+                }
+            }
+        }
+    }
+    Ok((r, min_j))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The element tangent is the derivative of the element residual.
+    fn fd_check<const D: usize, const N: usize>() {
+        let e = Q1::<D, N>::new(2);
+        // A distorted element and a finite displacement.
+        let corners = [
+            [0., 0., 0.],
+            [1., 0., 0.],
+            [1., 1., 0.],
+            [0., 1., 0.],
+            [0., 0., 1.],
+            [1., 0., 1.],
+            [1., 1., 1.],
+            [0., 1., 1.],
+        ];
+        let mut x = vec![0.0; N * D];
+        let mut u = vec![0.0; N * D];
+        for a in 0..N {
+            for i in 0..D {
+                x[a * D + i] = corners[a][i];
+            }
+        }
+        for a in 0..N {
+            for i in 0..D {
+                x[a * D + i] += 0.07 * ((a * 3 + i * 5) % 7) as f64 / 7.0;
+                u[a * D + i] = 0.05 * (((a * 7 + i * 3) % 5) as f64 - 2.0);
+            }
+        }
+        let (lambda, mu) = lame(1.4e6, 0.4);
+        for law in [Law::StVenantKirchhoff { lambda, mu }, Law::NeoHooke { lambda, mu }] {
+            let nd = N * D;
+            let mut r0 = vec![0.0; nd];
+            let mut k = vec![0.0; nd * nd];
+            let rho_b = [3.0; D];
+            kernels::cell(&e, &x, &u, &law, &rho_b, &mut r0, Some(&mut k));
+            let scale = k.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+            let h = 1e-7;
+            for b in 0..nd {
+                let (mut up, mut um) = (u.clone(), u.clone());
+                up[b] += h;
+                um[b] -= h;
+                let (mut rp, mut rm) = (vec![0.0; nd], vec![0.0; nd]);
+                kernels::cell(&e, &x, &up, &law, &rho_b, &mut rp, None);
+                kernels::cell(&e, &x, &um, &law, &rho_b, &mut rm, None);
+                for a in 0..nd {
+                    let fd = (rp[a] - rm[a]) / (2.0 * h);
+                    let rel = (fd - k[a * nd + b]).abs() / scale;
+                    assert!(
+                        rel < 1e-6,
+                        "{law:?} D={D} K[{a}][{b}] {} vs {fd} ({rel:e})",
+                        k[a * nd + b]
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn element_tangent_matches_finite_differences_2d() {
+        fd_check::<2, 4>();
+    }
+
+    #[test]
+    fn element_tangent_matches_finite_differences_3d() {
+        fd_check::<3, 8>();
+    }
+}

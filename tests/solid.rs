@@ -1,0 +1,57 @@
+//! Hyperelastic structure (issue 5): Turek–Hron CSM1 against the published
+//! tip displacement, Newton convergence, and 1 vs 2 ranks.
+
+mod common;
+use common::*;
+
+const UX_REF: f64 = -7.187e-3;
+const UY_REF: f64 = -6.610e-2;
+
+#[test]
+fn csm1_tip_displacement_matches_turek_hron() {
+    let out = out_dir("csm1");
+    let s = run_case(&case("turek-hron-csm1.toml"), 1, &out, &[]);
+    let (ux, uy) = (num(&s, "ux_A"), num(&s, "uy_A"));
+    let (ex, ey) = (ux / UX_REF - 1.0, uy / UY_REF - 1.0);
+    eprintln!(
+        "CSM1 (320x32): ux_A {ux:.5e} ({:+.2} %), uy_A {uy:.5e} ({:+.2} %)",
+        100.0 * ex,
+        100.0 * ey
+    );
+    assert!(ex.abs() < 0.01 && ey.abs() < 0.01, "ux {ex:e}, uy {ey:e}");
+    // One load step, quadratic convergence: ≤ 8 Newton iterations.
+    let newton = num(&s, "newton_iterations_max");
+    assert!(newton <= 8.0, "{newton} Newton iterations");
+    let r: Vec<f64> = s["newton_residuals"][0]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    eprintln!("CSM1 Newton residuals: {r:?}");
+    // The last decades fall quadratically: the error exponent roughly doubles.
+    let k = r
+        .iter()
+        .position(|&v| v < 1e-2 * r[0])
+        .expect("residual reaches 1e-2 of the start");
+    assert!(r[k + 1] < 1e-2 * r[k], "not quadratic: {r:?}");
+}
+
+#[test]
+fn csm1_one_and_two_ranks_agree() {
+    let mut fields = vec![];
+    for ranks in [1, 2] {
+        let out = out_dir(&format!("csm1-ranks-{ranks}"));
+        let s = run_case(
+            &case("turek-hron-csm1.toml"),
+            ranks,
+            &out,
+            &["mesh.file=\"meshes/turek-hron-flag-80x8.msh\""],
+        );
+        assert_eq!(num(&s, "ranks"), ranks as f64);
+        fields.push(read_field(&out, "displacement"));
+    }
+    let d = rel_diff(&fields[0].values, &fields[1].values);
+    eprintln!("CSM1 80x8: 1 vs 2 ranks max relative difference {d:.3e}");
+    assert!(d < 1e-10, "{d}");
+}
