@@ -55,3 +55,38 @@ fn csm1_one_and_two_ranks_agree() {
     eprintln!("CSM1 80x8: 1 vs 2 ranks max relative difference {d:.3e}");
     assert!(d < 1e-10, "{d}");
 }
+
+/// A homogeneous finite deformation prescribed on the boundary of a mesh of
+/// distorted quadrilaterals is reproduced at every node (both laws).
+#[test]
+fn patch_test_reproduces_a_homogeneous_deformation() {
+    for law in ["neo-hooke", "svk"] {
+        let out = out_dir(&format!("patch-{law}"));
+        let ranks = if law == "svk" { 2 } else { 1 };
+        run_case(
+            &case("solid-patch-test.toml"),
+            ranks,
+            &out,
+            &[&format!("materials.domain.law=\"{law}\"")],
+        );
+        let f = read_field(&out, "displacement");
+        let mut err = 0.0f64;
+        for i in 0..f.values.len() / 2 {
+            let (x, y) = (f.coords[2 * i], f.coords[2 * i + 1]);
+            err = err.max((f.values[2 * i] - (0.2 * x + 0.3 * y)).abs());
+            err = err.max((f.values[2 * i + 1] - (-0.1 * x - 0.1 * y)).abs());
+        }
+        eprintln!("patch test ({law}, {ranks} rank(s)): max nodal error {err:.3e}");
+        assert!(err <= 1e-12, "{law}: {err}");
+        // The mesh really is distorted: cells that are not parallelograms.
+        let h5 = biofilm::io::hdf5::H5File::open(&out.join("fields.h5")).unwrap();
+        let (_, topo) = h5.read_i64("/mesh/topology").unwrap();
+        let (_, geo) = h5.read_f64("/mesh/geometry/0").unwrap();
+        let p = |n: i64, k: usize| geo[2 * n as usize + k];
+        let skewed = topo
+            .chunks(4)
+            .filter(|c| (0..2).any(|k| (p(c[0], k) + p(c[2], k) - p(c[1], k) - p(c[3], k)).abs() > 1e-3))
+            .count();
+        assert!(skewed * 2 > topo.len() / 4, "only {skewed} non-parallelogram cells");
+    }
+}

@@ -294,11 +294,28 @@ impl<'m> Solid<'m> {
     }
 
     fn newton(&mut self, factor: f64) -> Result<LoadStep> {
-        // Dirichlet values of this increment.
+        // Increment of the Dirichlet values, imposed through the first
+        // Newton update so that it spreads smoothly into the interior.
         let (idx, val) = self.dirichlet_entries(factor);
-        self.u.vector_mut().set_values(&idx, &val)?;
-        self.u.vector_mut().assemble()?;
-        self.u.update_ghosts()?;
+        let mut target = Vector::new(self.comm, self.layout.n_owned)?;
+        target.set_all(0.0)?;
+        target.set_values(&idx, &val)?;
+        target.assemble()?;
+        let mut increment = Vector::new(self.comm, self.layout.n_owned)?;
+        increment.set_all(0.0)?;
+        {
+            let start = self.layout.rank_start;
+            let rows: Vec<usize> = self.dirichlet_rows.iter().map(|&r| r as usize - start).collect();
+            let (t, u): (Vec<f64>, Vec<f64>) = (
+                target.read(|v| rows.iter().map(|&i| v[i]).collect())?,
+                self.u.vector().read(|v| rows.iter().map(|&i| v[i]).collect())?,
+            );
+            increment.write(|v| {
+                for (k, &i) in rows.iter().enumerate() {
+                    v[i] = t[k] - u[k];
+                }
+            })?;
+        }
         let mut step = LoadStep {
             factor,
             ..Default::default()
@@ -328,7 +345,8 @@ impl<'m> Solid<'m> {
             crate::log::debug(&format!("solid Newton {}: |R| = {norm:.3e}", step.newton_iterations));
             // Converged: the residual fell by rtol, or the last update was at the
             // round-off level of the displacement (the residual cannot fall further).
-            if norm <= self.newton_rtol * first || last_update <= 1e-13 * self.u.vector().norm2()? {
+            let pending = step.newton_iterations == 0 && increment.norm_inf()? > 0.0;
+            if !pending && (norm <= self.newton_rtol * first || last_update <= 1e-13 * self.u.vector().norm2()?) {
                 break;
             }
             if step.newton_iterations >= self.newton_max {
@@ -338,14 +356,18 @@ impl<'m> Solid<'m> {
                     norm / first
                 )));
             }
-            let zero = Vector::new(self.comm, self.layout.n_owned)?;
-            let mut b = Vector::new(self.comm, self.layout.n_owned)?;
-            self.jac.zero_rows_columns(&self.dirichlet_rows, 1.0, &zero, &mut b)?;
+            // δ = increment on the Dirichlet rows (then zero), with the
+            // right-hand side corrected for it.
+            rv.scale(-1.0)?;
+            if step.newton_iterations > 0 {
+                increment.set_all(0.0)?;
+            }
+            self.jac
+                .zero_rows_columns(&self.dirichlet_rows, 1.0, &increment, &mut rv)?;
             if step.newton_iterations == 0 && factor <= 1.0 {
                 self.ksp.set_from_options()?;
             }
             self.ksp.set_operators(&self.jac, &self.jac)?;
-            rv.scale(-1.0)?;
             let mut delta = Vector::new(self.comm, self.layout.n_owned)?;
             delta.set_all(0.0)?;
             let stats = self.ksp.solve(&rv, &mut delta)?;
