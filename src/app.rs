@@ -506,6 +506,9 @@ fn run_solid(
         write_atomic(&out_dir.join("case.resolved.toml"), &resolved).context("writing case.resolved.toml")?;
     }
     let mut solid = Solid::new(lc, &s.mesh, s.layout.clone(), world)?;
+    if !lc.case.time.steady {
+        return run_solid_dynamic(lc, s, out_dir, setup_seconds, world, solid);
+    }
     let steps = lc.case.solid.load_steps.unwrap_or(1).max(1);
     let t0 = Instant::now();
     let report = solid.solve_static(steps)?;
@@ -563,5 +566,130 @@ fn run_solid(
     }
     summary["wall_time"] =
         json!({ "setup": setup_seconds, "solve": solve_seconds, "total": t_start.elapsed().as_secs_f64() });
+    Ok(summary)
+}
+
+/// Elastodynamics: one-step-θ from the initial velocity; energy per step.
+fn run_solid_dynamic(
+    lc: &LoadedCase,
+    s: &Setup,
+    out_dir: &Path,
+    setup_seconds: f64,
+    world: &SimpleCommunicator,
+    mut solid: Solid,
+) -> Result<serde_json::Value> {
+    let t_start = Instant::now();
+    let rank = world.rank() as usize;
+    let dim = s.mesh.dim;
+    let time = &lc.case.time;
+    let v0: Vec<crate::expr::Expr> = if lc.case.solid.initial_velocity.is_empty() {
+        vec![crate::expr::Expr::constant(0.0); dim]
+    } else if lc.case.solid.initial_velocity.len() == dim {
+        lc.case
+            .solid
+            .initial_velocity
+            .iter()
+            .enumerate()
+            .map(|(i, v)| lc.expr(&format!("solid.initial_velocity[{i}]"), v))
+            .collect::<std::result::Result<_, _>>()?
+    } else {
+        return Err(Error::input(format!(
+            "{}: solid.initial_velocity: give {dim} components",
+            lc.file()
+        )));
+    };
+    solid.start_dynamics(time.dt, time.theta, &v0)?;
+    let n_steps = (time.t_end / time.dt).round().max(1.0) as usize;
+    let probes: Vec<(String, Vec<f64>)> = lc
+        .case
+        .solid
+        .probes
+        .iter()
+        .map(|(k, v)| (k.clone(), v.clone()))
+        .collect();
+    let names = ["ux", "uy", "uz"];
+    let mut columns: Vec<String> = [
+        "step",
+        "time",
+        "newton_iterations",
+        "ksp_iterations",
+        "kinetic",
+        "strain",
+        "energy",
+    ]
+    .iter()
+    .map(|c| c.to_string())
+    .collect();
+    for (p, _) in &probes {
+        for n in names.iter().take(dim) {
+            columns.push(format!("{n}_{p}"));
+        }
+    }
+    let refs: Vec<&str> = columns.iter().map(String::as_str).collect();
+    let mut series = TimeSeries::new(out_dir.join("timeseries.csv"), &refs, rank);
+    let (k0, w0) = solid.energy()?;
+    let e0 = k0 + w0;
+    let (mut drift, mut newton_max, mut t) = (0.0f64, 0usize, 0.0);
+    let progress = log::Progress::new(n_steps);
+    for step in 1..=n_steps {
+        let r = solid.step_dynamic()?;
+        t += time.dt;
+        newton_max = newton_max.max(r.newton_iterations);
+        let (k, w) = solid.energy()?;
+        if e0 > 0.0 {
+            drift = drift.max(((k + w) - e0).abs() / e0);
+        }
+        let mut row = vec![
+            step as f64,
+            t,
+            r.newton_iterations as f64,
+            r.ksp_iterations as f64,
+            k,
+            w,
+            k + w,
+        ];
+        for (_, point) in &probes {
+            row.extend(solid.probe(point)?.0);
+        }
+        series.push(row);
+        progress.step(step, &format!("t={t:.4e} energy {:.6e}", k + w));
+        if step % 100 == 0 {
+            series.flush().context("writing timeseries.csv")?;
+        }
+    }
+    series.flush().context("writing timeseries.csv")?;
+    let (k1, w1) = solid.energy()?;
+    if lc.case.output.fields {
+        let mut w = FieldWriter::create(out_dir, &s.mesh, world)?;
+        let d = solid.owned_node_values()?;
+        w.write_step(t, &[("displacement", dim, &d)])?;
+    }
+    let mut summary = json!({
+        "case": lc.file(),
+        "problem": "solid",
+        "dim": dim,
+        "ranks": world.size(),
+        "cells": s.global_cells,
+        "dofs": s.layout.n_global,
+        "steps": n_steps,
+        "theta": time.theta,
+        "final_time": t,
+        "newton_iterations_max": newton_max,
+        "energy_initial": e0,
+        "energy_final": k1 + w1,
+        "energy_max_rel_drift": drift,
+        "solver": solid.ksp_description()?,
+    });
+    for (name, point) in &probes {
+        let (value, _) = solid.probe(point)?;
+        for (i, v) in value.iter().enumerate() {
+            summary[format!("{}_{name}", names[i])] = json!(v);
+        }
+    }
+    info!(
+        "energy: initial {e0:.6e}, final {:.6e}, largest relative drift {drift:.3e}",
+        k1 + w1
+    );
+    summary["wall_time"] = json!({ "setup": setup_seconds, "total": t_start.elapsed().as_secs_f64() });
     Ok(summary)
 }

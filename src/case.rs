@@ -52,6 +52,9 @@ pub struct SolidSection {
     /// Points where the displacement is reported: name -> coordinates.
     #[serde(default)]
     pub probes: BTreeMap<String, Vec<f64>>,
+    /// Transient runs: initial velocity (m/s), one expression per component.
+    #[serde(default)]
+    pub initial_velocity: Vec<String>,
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize)]

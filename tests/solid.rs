@@ -90,3 +90,35 @@ fn patch_test_reproduces_a_homogeneous_deformation() {
         assert!(skewed * 2 > topo.len() / 4, "only {skewed} non-parallelogram cells");
     }
 }
+
+/// Free vibration: θ = 0.5 keeps the total energy (to 1e-6 over ten
+/// periods), θ = 0.66 dissipates it; 2 ranks for the first.
+#[test]
+fn cantilever_energy_is_conserved_by_crank_nicolson_and_damped_by_theta_066() {
+    let out = out_dir("vibration-cn");
+    let s = run_case(&case("cantilever-vibration.toml"), 2, &out, &[]);
+    let drift = num(&s, "energy_max_rel_drift");
+    eprintln!("theta 0.5: largest relative energy drift over 10 periods {drift:.3e}");
+    assert!(drift <= 1e-6, "{drift}");
+    // It really vibrated: the tip moved through zero several times.
+    let text = std::fs::read_to_string(out.join("timeseries.csv")).unwrap();
+    let uy: Vec<f64> = text
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').nth(8).unwrap().parse().unwrap())
+        .collect();
+    let crossings = uy.windows(2).filter(|w| w[0] * w[1] < 0.0).count();
+    eprintln!("theta 0.5: {crossings} zero crossings of the tip deflection");
+    assert!(crossings >= 18, "{crossings} zero crossings");
+    let out = out_dir("vibration-066");
+    // Newton stalls near 1e-9 relative for θ = 0.66 here (round-off, also with LU): 1e-8.
+    let s = run_case(
+        &case("cantilever-vibration.toml"),
+        1,
+        &out,
+        &["time.theta=0.66", "solver.newton_rtol=1e-8"],
+    );
+    let (e0, e1) = (num(&s, "energy_initial"), num(&s, "energy_final"));
+    eprintln!("theta 0.66: energy {e0:.4e} -> {e1:.4e}");
+    assert!(e1 < 0.5 * e0, "theta 0.66 should dissipate: {e0} -> {e1}");
+}

@@ -100,6 +100,42 @@ pub mod kernels {
     }
 }
 
+/// Strain energy ∫ W(F) of a cell with reference coordinates `x` and
+/// nodal displacements `u`.
+pub fn cell_energy<const D: usize, const N: usize>(e: &Q1<D, N>, x: &[f64], u: &[f64], law: &Law) -> f64 {
+    let mut g = [[0.0; D]; N];
+    let mut total = 0.0;
+    for q in 0..e.rule.len() {
+        let det = e.gradients(q, x, &mut g);
+        let mut f = [[0.0; D]; D];
+        for i in 0..D {
+            f[i][i] = 1.0;
+        }
+        for a in 0..N {
+            for i in 0..D {
+                for jj in 0..D {
+                    f[i][jj] += u[a * D + i] * g[a][jj];
+                }
+            }
+        }
+        total += det * e.rule.weights[q] * law.energy(&f);
+    }
+    total
+}
+
+/// State of a transient (elastodynamic) run: one-step-θ on displacement and
+/// velocity, d' = v, M v' = f_ext − f_int(d), both θ-weighted.
+pub struct Dynamics {
+    pub dt: f64,
+    pub theta: f64,
+    /// Consistent mass matrix ∫ ρ N_a N_b δ_ik (constant: total Lagrangian).
+    mass: Matrix,
+    d_old: Vector,
+    pub v: Vector,
+    /// f_int − f_ext at the old level.
+    r_old: Vector,
+}
+
 #[derive(Debug, Clone)]
 struct Bc {
     tags: Vec<u32>,
@@ -122,6 +158,8 @@ pub struct Solid<'m> {
     dirichlet_rows: Vec<Int>,
     newton_rtol: f64,
     newton_max: usize,
+    pre: crate::fem::sparsity::Preallocation,
+    pub dynamics: Option<Dynamics>,
 }
 
 /// What one load step did.
@@ -201,6 +239,10 @@ impl<'m> Solid<'m> {
         Options::insert_defaults(DEFAULT_OPTIONS)?;
         let pre = preallocate(mesh, &layout, |_, _, _| true);
         let n = layout.n_owned;
+        let pre_copy = crate::fem::sparsity::Preallocation {
+            diag: pre.diag.clone(),
+            offdiag: pre.offdiag.clone(),
+        };
         let mut jac = Matrix::aij(comm, n, n, &pre.diag, &pre.offdiag)?;
         jac.set_block_size(dim)?;
         // Rigid-body modes from the owned node coordinates, for GAMG.
@@ -237,6 +279,8 @@ impl<'m> Solid<'m> {
             dirichlet_rows: Vec::new(),
             newton_rtol: c.solver.newton_rtol,
             newton_max: c.solver.newton_max_iterations,
+            pre: pre_copy,
+            dynamics: None,
         };
         s.dirichlet_rows = s.find_dirichlet_rows()?;
         Ok(s)
@@ -280,6 +324,150 @@ impl<'m> Solid<'m> {
             }
         }
         (idx, val)
+    }
+
+    /// Start a transient run from rest displacement with nodal velocity
+    /// `v0(X)` (Dirichlet dofs keep zero velocity).
+    pub fn start_dynamics(&mut self, dt: f64, theta: f64, v0: &[Expr]) -> Result<()> {
+        let n = self.layout.n_owned;
+        let d = self.mesh.dim;
+        let mut mass = Matrix::aij(self.comm, n, n, &self.pre.diag, &self.pre.offdiag)?;
+        by_dim!(d, assemble_mass(self, &mut mass))?;
+        mass.assemble()?;
+        let mut v = Vector::new(self.comm, n)?;
+        let field = self.field().clone();
+        let start = self.layout.rank_start;
+        let mesh = self.mesh;
+        v.write(|a| {
+            for l in 0..mesh.n_owned_nodes {
+                for i in 0..d {
+                    a[field.node_dof[l] as usize - start + i] = v0[i].eval(mesh.node(l), 0.0);
+                }
+            }
+        })?;
+        self.zero_dirichlet(&mut v)?;
+        let mut d_old = Vector::new(self.comm, n)?;
+        d_old.copy_from(self.u.vector())?;
+        let mut local = Vec::new();
+        self.u.read_local_into(&mut local)?;
+        let (r, _) = by_dim!(d, assemble(self, &local, 1.0, false))?;
+        let r_old = self.local_to_global(&r)?;
+        self.ksp.set_operators(&self.jac, &self.jac)?;
+        self.ksp.set_from_options()?;
+        self.dynamics = Some(Dynamics {
+            dt,
+            theta,
+            mass,
+            d_old,
+            v,
+            r_old,
+        });
+        Ok(())
+    }
+
+    /// Advance one time step (Newton on the new displacement).
+    pub fn step_dynamic(&mut self) -> Result<LoadStep> {
+        let dyn_ = self.dynamics.as_ref().expect("start_dynamics first");
+        let (dt, theta) = (dyn_.dt, dyn_.theta);
+        let n = self.layout.n_owned;
+        let mut step = LoadStep {
+            factor: 1.0,
+            ..Default::default()
+        };
+        let mut local = Vec::new();
+        let (mut first, mut last_update) = (0.0, f64::INFINITY);
+        loop {
+            self.u.read_local_into(&mut local)?;
+            self.jac.zero_entries()?;
+            let (r, min_j) = by_dim!(self.mesh.dim, assemble(self, &local, 1.0, true))?;
+            let mut mj = 0.0f64;
+            self.comm.all_reduce_into(&min_j, &mut mj, SystemOperation::min());
+            if mj <= 0.0 {
+                return Err(Error::runtime(format!(
+                    "solid: an element inverted (det F = {mj:.3e}); reduce dt"
+                )));
+            }
+            self.jac.assemble()?;
+            let r_new = self.local_to_global(&r)?;
+            let dy = self.dynamics.as_ref().expect("dynamics");
+            // acc = (d − dⁿ)/(θΔt²) − vⁿ/(θΔt)
+            let mut acc = Vector::new(self.comm, n)?;
+            acc.copy_from(self.u.vector())?;
+            acc.axpy(-1.0, &dy.d_old)?;
+            acc.scale(1.0 / (theta * dt * dt))?;
+            acc.axpy(-1.0 / (theta * dt), &dy.v)?;
+            let mut rv = Vector::new(self.comm, n)?;
+            dy.mass.mult(&acc, &mut rv)?;
+            // The residual sums inertia and θ-weighted forces; it cannot fall
+            // below round-off of these terms.
+            let floor = 1e-12 * (rv.norm2()? + theta * r_new.norm2()? + (1.0 - theta) * dy.r_old.norm2()?);
+            rv.axpy(theta, &r_new)?;
+            rv.axpy(1.0 - theta, &dy.r_old)?;
+            self.zero_dirichlet(&mut rv)?;
+            let norm = rv.norm2()?;
+            if step.newton_iterations == 0 {
+                first = norm;
+            }
+            step.residuals.push(norm);
+            if norm <= self.newton_rtol * first || norm <= floor || last_update <= 1e-11 * self.u.vector().norm2()? {
+                // Converged: new velocity, old level for the next step.
+                let dy = self.dynamics.as_mut().expect("dynamics");
+                let mut v_new = Vector::new(self.comm, n)?;
+                v_new.copy_from(self.u.vector())?;
+                v_new.axpy(-1.0, &dy.d_old)?;
+                v_new.scale(1.0 / (theta * dt))?;
+                v_new.axpy(-(1.0 - theta) / theta, &dy.v)?;
+                dy.v = v_new;
+                dy.d_old.copy_from(self.u.vector())?;
+                dy.r_old = r_new;
+                break;
+            }
+            if step.newton_iterations >= self.newton_max {
+                return Err(Error::runtime(format!(
+                    "solid: Newton did not converge in {} iterations (|R|/|R0| = {:.3e}); reduce dt",
+                    self.newton_max,
+                    norm / first
+                )));
+            }
+            // J = θ K + M/(θΔt²)
+            self.jac.scale(theta)?;
+            self.jac.axpy(1.0 / (theta * dt * dt), &dy.mass)?;
+            rv.scale(-1.0)?;
+            let zero = Vector::new(self.comm, n)?;
+            self.jac.zero_rows_columns(&self.dirichlet_rows, 1.0, &zero, &mut rv)?;
+            self.ksp.set_operators(&self.jac, &self.jac)?;
+            let mut delta = Vector::new(self.comm, n)?;
+            delta.set_all(0.0)?;
+            let stats = self.ksp.solve(&rv, &mut delta)?;
+            step.ksp_iterations += stats.iterations;
+            last_update = delta.norm2()?;
+            self.u.vector_mut().axpy(1.0, &delta)?;
+            self.u.update_ghosts()?;
+            step.newton_iterations += 1;
+        }
+        Ok(step)
+    }
+
+    /// (kinetic ½ vᵀMv, strain ∫W) of the current state (all ranks).
+    pub fn energy(&self) -> Result<(f64, f64)> {
+        let mut local = Vec::new();
+        self.u.read_local_into(&mut local)?;
+        let strain_local = by_dim!(self.mesh.dim, strain_energy(self, &local));
+        let mut strain = 0.0f64;
+        self.comm
+            .all_reduce_into(&strain_local, &mut strain, SystemOperation::sum());
+        let kinetic = match &self.dynamics {
+            Some(dy) => {
+                let mut mv = Vector::new(self.comm, self.layout.n_owned)?;
+                dy.mass.mult(&dy.v, &mut mv)?;
+                let dot: f64 = mv.read(|a| dy.v.read(|b| a.iter().zip(b).map(|(x, y)| x * y).sum::<f64>()))??;
+                let mut g = 0.0f64;
+                self.comm.all_reduce_into(&dot, &mut g, SystemOperation::sum());
+                0.5 * g
+            }
+            None => 0.0,
+        };
+        Ok((kinetic, strain))
     }
 
     /// Solve the quasi-static problem in `steps` load increments.
@@ -346,7 +534,7 @@ impl<'m> Solid<'m> {
             // Converged: the residual fell by rtol, or the last update was at the
             // round-off level of the displacement (the residual cannot fall further).
             let pending = step.newton_iterations == 0 && increment.norm_inf()? > 0.0;
-            if !pending && (norm <= self.newton_rtol * first || last_update <= 1e-13 * self.u.vector().norm2()?) {
+            if !pending && (norm <= self.newton_rtol * first || last_update <= 1e-11 * self.u.vector().norm2()?) {
                 break;
             }
             if step.newton_iterations >= self.newton_max {
@@ -453,6 +641,60 @@ impl<'m> Solid<'m> {
     pub fn ksp_description(&self) -> Result<String> {
         Ok(format!("{} + {}", self.ksp.ksp_type()?, self.ksp.pc_type()?))
     }
+}
+
+/// Consistent mass matrix ∫ ρ N_a N_b δ_ik into `m`.
+fn assemble_mass<const D: usize, const N: usize, const NF: usize>(s: &Solid, m: &mut Matrix) -> Result<()> {
+    let e = Q1::<D, N>::new(2);
+    let mesh = s.mesh;
+    let field = &s.layout.fields[0];
+    let nd = N * D;
+    let mut x = vec![0.0; N * D];
+    let mut dofs = vec![0 as Int; nd];
+    let mut me = vec![0.0; nd * nd];
+    let mut g = [[0.0; D]; N];
+    for c in 0..mesh.n_cells() {
+        let rho = s.density[mesh.cell_region[c] as usize];
+        mesh.cell_coords_into(c, &mut x);
+        for (a, &n) in mesh.cell(c).iter().enumerate() {
+            for i in 0..D {
+                dofs[a * D + i] = field.node_dof[n] + i as Int;
+            }
+        }
+        me.fill(0.0);
+        for q in 0..e.rule.len() {
+            let w = e.gradients(q, &x, &mut g) * e.rule.weights[q] * rho;
+            for a in 0..N {
+                for b in 0..N {
+                    let v = w * e.values[q][a] * e.values[q][b];
+                    for i in 0..D {
+                        me[(a * D + i) * nd + b * D + i] += v;
+                    }
+                }
+            }
+        }
+        m.add_values(&dofs, &dofs, &me)?;
+    }
+    Ok(())
+}
+
+fn strain_energy<const D: usize, const N: usize, const NF: usize>(s: &Solid, local: &[f64]) -> f64 {
+    let e = Q1::<D, N>::new(2);
+    let mesh = s.mesh;
+    let field = &s.layout.fields[0];
+    let mut x = vec![0.0; N * D];
+    let mut ue = vec![0.0; N * D];
+    let mut total = 0.0;
+    for c in 0..mesh.n_cells() {
+        mesh.cell_coords_into(c, &mut x);
+        for (a, &n) in mesh.cell(c).iter().enumerate() {
+            for i in 0..D {
+                ue[a * D + i] = local[field.node_local[n] as usize + i];
+            }
+        }
+        total += cell_energy(&e, &x, &ue, &s.laws[mesh.cell_region[c] as usize]);
+    }
+    total
 }
 
 /// Residual (local vector) and, with `jacobian`, the tangent into the matrix.
