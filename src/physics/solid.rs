@@ -569,23 +569,11 @@ impl<'m> Solid<'m> {
     }
 
     fn zero_dirichlet(&self, v: &mut Vector) -> Result<()> {
-        let start = self.layout.rank_start;
-        let rows = &self.dirichlet_rows;
-        v.write(|a| {
-            for &r in rows {
-                a[r as usize - start] = 0.0;
-            }
-        })?;
-        Ok(())
+        super::zero_rows(v, &self.dirichlet_rows, self.layout.rank_start)
     }
 
     fn local_to_global(&self, local: &[f64]) -> Result<Vector> {
-        let mut v = Vector::new(self.comm, self.layout.n_owned)?;
-        let n = self.layout.n_owned;
-        v.write(|a| a.copy_from_slice(&local[..n]))?;
-        v.add_values(&self.layout.ghosts, &local[n..])?;
-        v.assemble()?;
-        Ok(v)
+        super::local_to_global(self.comm, &self.layout, local)
     }
 
     /// Displacement at the owned nodes (node-major, D components).

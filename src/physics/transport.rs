@@ -612,25 +612,7 @@ impl<'m> Transport<'m> {
         let mut regions = Vec::new();
         for name in &mesh.regions {
             let m = &c.materials[name];
-            let kinetics = match m.kinetics.as_str() {
-                "zero" => Kinetics::Zero {
-                    k: m.rate,
-                    cutoff: m.zero_order_cutoff.unwrap_or(1e-6 * m.half_saturation),
-                },
-                "first" => Kinetics::First {
-                    k: m.rate,
-                    half_saturation: m.half_saturation,
-                },
-                "monod" => Kinetics::Monod {
-                    k: m.rate,
-                    half_saturation: m.half_saturation,
-                },
-                _ if m.reaction_rate > 0.0 => Kinetics::First {
-                    k: m.reaction_rate,
-                    half_saturation: 1.0,
-                },
-                _ => Kinetics::None,
-            };
+            let kinetics = kinetics_of(m);
             let form = if m.form == "conservative" {
                 Form::Conservative
             } else {
@@ -1237,25 +1219,12 @@ impl<'m> Transport<'m> {
 
     /// Zero the owned Dirichlet rows of `v`.
     fn zero_dirichlet(&self, v: &mut Vector) -> Result<()> {
-        let start = self.layout.rank_start;
-        let rows = &self.dirichlet_rows;
-        v.write(|a| {
-            for &r in rows {
-                a[r as usize - start] = 0.0;
-            }
-        })?;
-        Ok(())
+        super::zero_rows(v, &self.dirichlet_rows, self.layout.rank_start)
     }
 
     /// Sum a local (owned + ghost) vector into a global one.
     fn local_to_global(&self, local: &[f64]) -> Result<Vector> {
-        let mut v = Vector::new(self.comm, self.layout.n_owned)?;
-        v.set_all(0.0)?;
-        let n = self.layout.n_owned;
-        v.write(|a| a.copy_from_slice(&local[..n]))?;
-        v.add_values(&self.layout.ghosts, &local[n..])?;
-        v.assemble()?;
-        Ok(v)
+        super::local_to_global(self.comm, &self.layout, local)
     }
 
     pub fn local_values(&self) -> Result<Vec<f64>> {
