@@ -261,6 +261,15 @@ fn case_kinetics(lc: &LoadedCase) -> Kinetics {
         .unwrap_or(Kinetics::None)
 }
 
+/// The resolved case (with `--set` applied), next to the results.
+fn write_resolved(lc: &LoadedCase, out_dir: &Path, rank: usize) -> Result<()> {
+    if rank == 0 {
+        let resolved = toml::to_string(&lc.case).map_err(|e| Error::runtime(e.to_string()))?;
+        write_atomic(&out_dir.join("case.resolved.toml"), &resolved).context("writing case.resolved.toml")?;
+    }
+    Ok(())
+}
+
 /// One transient or steady solve of `lc` on the distributed mesh `s`.
 fn run_single(
     lc: &LoadedCase,
@@ -274,10 +283,7 @@ fn run_single(
     timers.0.insert("setup", setup_seconds);
     let rank = world.rank() as usize;
     // The resolved case, next to the results.
-    if rank == 0 {
-        let resolved = toml::to_string(&lc.case).map_err(|e| Error::runtime(e.to_string()))?;
-        write_atomic(&out_dir.join("case.resolved.toml"), &resolved).context("writing case.resolved.toml")?;
-    }
+    write_resolved(lc, out_dir, rank)?;
     let verification = lc.case.verification.clone();
     let kinetics_mode = verification.as_ref().and_then(|v| v.kinetics.clone());
     let kinetics = case_kinetics(lc);
@@ -501,10 +507,7 @@ fn run_solid(
 ) -> Result<serde_json::Value> {
     let t_start = Instant::now();
     let rank = world.rank() as usize;
-    if rank == 0 {
-        let resolved = toml::to_string(&lc.case).map_err(|e| Error::runtime(e.to_string()))?;
-        write_atomic(&out_dir.join("case.resolved.toml"), &resolved).context("writing case.resolved.toml")?;
-    }
+    write_resolved(lc, out_dir, rank)?;
     let mut solid = Solid::new(lc, &s.mesh, s.layout.clone(), world)?;
     if !lc.case.time.steady {
         return run_solid_dynamic(lc, s, out_dir, setup_seconds, world, solid);

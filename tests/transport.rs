@@ -216,3 +216,26 @@ fn mass_conservation_case_balances_at_every_step() {
         assert!(num(&s, "newton_iterations_max") <= 5.0);
     }
 }
+
+/// The balance also closes with Neumann and Robin boundaries (their inflow
+/// comes from the data, the Dirichlet inflow from the residual), on 2 ranks.
+#[test]
+fn mass_balance_closes_with_natural_boundaries() {
+    let out = out_dir("balance-natural");
+    let s = run_case(
+        &case("heat-transient-2d.toml"),
+        2,
+        &out,
+        &[
+            "boundary=[{tags=[\"left\",\"right\"],type=\"dirichlet\",value=\"exp(-t)*sin(pi*x)*sin(pi*y) + x\"},\
+{tags=[\"bottom\"],type=\"neumann\",value=\"0.1*exp(-t)*pi*sin(pi*x)\"},\
+{tags=[\"top\"],type=\"robin\",coefficient=2.0,value=\"x\"}]",
+            "output.fields=false",
+        ],
+    );
+    let worst = num(&s, "mass_balance_max_rel_per_step");
+    eprintln!("natural boundaries: worst per-step balance {worst:.3e}");
+    assert!(worst <= 1e-10, "{worst}");
+    let rows = read_csv(&out.join("timeseries.csv"));
+    assert!(rows.iter().all(|r| r["inflow_bottom"] != 0.0 && r["inflow_top"] != 0.0));
+}

@@ -1420,14 +1420,15 @@ fn natural_terms<const D: usize, const NF: usize>(
     weight: f64,
     r: &mut [f64],
     mut jac: Option<&mut [f64]>,
-) {
+) -> Vec<f64> {
     let mesh = s.mesh;
     let field = s.field();
+    let mut inflow = vec![0.0; s.bcs.len()];
     let mut xf = vec![0.0; NF * D];
     let mut kf = vec![0.0; NF * NF];
     let mut lf = vec![0.0; NF];
     for f in 0..mesh.n_faces() {
-        for b in &s.bcs {
+        for (bi, b) in s.bcs.iter().enumerate() {
             let alpha = match b.kind {
                 BcKind::Dirichlet => continue,
                 BcKind::Neumann => 0.0,
@@ -1440,7 +1441,7 @@ fn natural_terms<const D: usize, const NF: usize>(
                 xf[a * D..(a + 1) * D].copy_from_slice(&xs[n * D..(n + 1) * D]);
             }
             let scale = if alpha > 0.0 { alpha } else { 1.0 };
-            kernels::face_terms(
+            let h = kernels::face_terms(
                 face,
                 &xf,
                 alpha,
@@ -1449,6 +1450,7 @@ fn natural_terms<const D: usize, const NF: usize>(
                 &mut lf,
             );
             let nodes = mesh.face(f);
+            let mut robin_total = 0.0;
             for (a, &na) in nodes.iter().enumerate() {
                 let pa = field.node_local[na] as usize;
                 // −∫ h N_a, plus Robin α ∫ Φ N_a.
@@ -1456,8 +1458,11 @@ fn natural_terms<const D: usize, const NF: usize>(
                 for (bb, &nb) in nodes.iter().enumerate() {
                     robin += kf[a * NF + bb] * phi_local[field.node_local[nb] as usize];
                 }
+                robin_total += robin;
                 r[pa] += weight * (robin - lf[a]);
             }
+            // Inflow through this face: ∫ h − α ∫ Φ (Robin), ∫ h (Neumann).
+            inflow[bi] += h - robin_total;
             if let Some(j) = jac.as_deref_mut() {
                 if alpha > 0.0 {
                     let scaled: Vec<f64> = kf.iter().map(|v| v * weight).collect();
@@ -1466,6 +1471,7 @@ fn natural_terms<const D: usize, const NF: usize>(
             }
         }
     }
+    inflow
 }
 
 /// ∫_Γ N_a over this rank's faces with tag `tag`: (global dofs, values).
@@ -1615,46 +1621,8 @@ fn natural_flux<const D: usize, const N: usize, const NF: usize>(
     t: f64,
 ) -> Vec<f64> {
     let face = FaceQ1::<D, NF>::new(2);
-    let mesh = s.mesh;
-    let field = s.field();
-    let mut xf = vec![0.0; NF * D];
-    let mut kf = vec![0.0; NF * NF];
-    let mut lf = vec![0.0; NF];
-    let mut total = vec![0.0; s.bcs.len()];
-    for f in 0..mesh.n_faces() {
-        for (bi, b) in s.bcs.iter().enumerate() {
-            let alpha = match b.kind {
-                BcKind::Dirichlet => continue,
-                BcKind::Neumann => 0.0,
-                BcKind::Robin(a) => a,
-            };
-            if !b.tags.contains(&mesh.face_tag[f]) {
-                continue;
-            }
-            for (a, &n) in mesh.face(f).iter().enumerate() {
-                xf[a * D..(a + 1) * D].copy_from_slice(&xs[n * D..(n + 1) * D]);
-            }
-            let scale = if alpha > 0.0 { alpha } else { 1.0 };
-            let h = kernels::face_terms(
-                &face,
-                &xf,
-                alpha,
-                |p| scale * b.value.eval(&p[..D], t),
-                Some(&mut kf[..]),
-                &mut lf,
-            );
-            // Robin: α ∫ (g − Φ).
-            let mut robin = 0.0;
-            let nodes = mesh.face(f);
-            for a in 0..NF {
-                for bb in 0..NF {
-                    robin += kf[a * NF + bb] * phi_local[field.node_local[nodes[bb]] as usize];
-                }
-            }
-            total[bi] += h - robin;
-        }
-    }
-    total
+    let mut scratch = vec![0.0; s.layout.n_local()];
+    natural_terms::<D, NF>(s, &face, xs, phi_local, t, 0.0, &mut scratch, None)
 }
 
 /// ∫ Σ N_a v_a over owned cells (optionally one region) for a local vector `v`.
