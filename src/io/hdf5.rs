@@ -6,6 +6,16 @@ use mpi::topology::SimpleCommunicator;
 use mpi::traits::AsRaw;
 use std::ffi::CString;
 use std::path::Path;
+use std::sync::{Mutex, MutexGuard};
+
+/// Debian's parallel HDF5 is built without thread safety, and test binaries
+/// read result files from several threads: every call into the library
+/// holds this process-wide lock.
+static LIBRARY_LOCK: Mutex<()> = Mutex::new(());
+
+fn library_lock() -> MutexGuard<'static, ()> {
+    LIBRARY_LOCK.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
+}
 
 type Hid = h5::hid_t;
 const H5P_DEFAULT: Hid = 0;
@@ -42,6 +52,7 @@ pub struct H5File {
 
 impl Drop for H5File {
     fn drop(&mut self) {
+        let _guard = library_lock();
         unsafe {
             h5::H5Fclose(self.id);
         }
@@ -57,6 +68,7 @@ pub enum Kind {
 impl H5File {
     /// Create (truncate) `path` for collective writing by all ranks of `comm`.
     pub fn create(path: &Path, comm: &SimpleCommunicator) -> Result<H5File, H5Error> {
+        let _guard = library_lock();
         unsafe {
             check(h5::H5open() as i64, "H5open")?;
             h5::H5Eset_auto2(0, None, std::ptr::null_mut());
@@ -75,6 +87,7 @@ impl H5File {
 
     /// Open for serial reading.
     pub fn open(path: &Path) -> Result<H5File, H5Error> {
+        let _guard = library_lock();
         unsafe {
             check(h5::H5open() as i64, "H5open")?;
             h5::H5Eset_auto2(0, None, std::ptr::null_mut());
@@ -107,6 +120,7 @@ impl H5File {
         local_rows: usize,
         data: *const std::ffi::c_void,
     ) -> Result<(), H5Error> {
+        let _guard = library_lock();
         unsafe {
             let dims = [global_rows as u64, cols as u64];
             let space = check(
@@ -197,6 +211,7 @@ impl H5File {
     }
 
     pub fn flush(&self) -> Result<(), H5Error> {
+        let _guard = library_lock();
         check(
             unsafe { h5::H5Fflush(self.id, h5::H5F_SCOPE_GLOBAL) } as i64,
             "H5Fflush",
@@ -222,6 +237,7 @@ impl H5File {
 
     /// Whole dataset: (dimensions, row-major values).
     pub fn read_f64(&self, name: &str) -> Result<(Vec<usize>, Vec<f64>), H5Error> {
+        let _guard = library_lock();
         let (dset, dims) = self.dims(name)?;
         let mut data = vec![0f64; dims.iter().product()];
         let r = unsafe {
@@ -240,6 +256,7 @@ impl H5File {
     }
 
     pub fn read_i64(&self, name: &str) -> Result<(Vec<usize>, Vec<i64>), H5Error> {
+        let _guard = library_lock();
         let (dset, dims) = self.dims(name)?;
         let mut data = vec![0i64; dims.iter().product()];
         let r = unsafe {
