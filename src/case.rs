@@ -38,6 +38,57 @@ pub struct Case {
     pub mesh_motion: Option<MeshMotion>,
     #[serde(default)]
     pub solid: SolidSection,
+    #[serde(default)]
+    pub fluid: FluidSection,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FluidSection {
+    /// "stress": 2μ ε(u):ε(w), traction-free outflow, the form FSI needs;
+    /// "laplacian": μ ∇u:∇w, the do-nothing outflow of the DFG benchmarks.
+    #[serde(default = "stress_form")]
+    pub viscous_form: String,
+    /// Body force per volume (N/m³), one expression per component.
+    #[serde(default)]
+    pub body_force: Vec<String>,
+    /// Initial velocity (m/s), one expression per component; default rest.
+    #[serde(default)]
+    pub initial_velocity: Vec<String>,
+    /// Initial pressure (Pa): only the first Newton guess.
+    #[serde(default = "zero_expr")]
+    pub initial_pressure: String,
+    /// Boundaries whose fluid force is reported as `drag` (x) and `lift` (y).
+    #[serde(default)]
+    pub force_tags: Vec<String>,
+    /// If > 0, also report c_d and c_l = scale × (drag, lift), e.g. 2/(ρ Ū² D).
+    #[serde(default)]
+    pub force_coefficient_scale: f64,
+    /// Points where the pressure is reported (`p_<name>`): name -> coordinates.
+    #[serde(default)]
+    pub pressure_probes: BTreeMap<String, Vec<f64>>,
+    /// Two probe names: `delta_p` = p(first) − p(second).
+    #[serde(default)]
+    pub pressure_difference: Vec<String>,
+}
+
+fn stress_form() -> String {
+    "stress".into()
+}
+
+impl Default for FluidSection {
+    fn default() -> Self {
+        FluidSection {
+            viscous_form: stress_form(),
+            body_force: Vec::new(),
+            initial_velocity: Vec::new(),
+            initial_pressure: zero_expr(),
+            force_tags: Vec::new(),
+            force_coefficient_scale: 0.0,
+            pressure_probes: BTreeMap::new(),
+            pressure_difference: Vec::new(),
+        }
+    }
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize, Default)]
@@ -158,6 +209,9 @@ pub struct Material {
     pub poisson: f64,
     #[serde(default)]
     pub density: f64,
+    /// Fluid: dynamic viscosity μ (Pa s).
+    #[serde(default)]
+    pub viscosity: f64,
     /// Linear reaction κ in κ·u (1/s).
     #[serde(default)]
     pub reaction_rate: f64,
@@ -324,6 +378,12 @@ pub struct Verification {
     /// Column velocity u (m/s).
     #[serde(default)]
     pub velocity: f64,
+    /// Fluid: exact velocity (one expression per component) and pressure;
+    /// their L2 errors at the final time go to summary.json.
+    #[serde(default)]
+    pub exact_velocity: Vec<String>,
+    #[serde(default)]
+    pub exact_pressure: Option<String>,
     /// Run the case once per kinetics listed (all materials with kinetics),
     /// each in its own subdirectory; the summary gets max_rel_error_<kinetics>.
     #[serde(default)]
@@ -430,11 +490,11 @@ fn validate(lc: &LoadedCase) -> Result<(), CaseError> {
     let c = &lc.case;
     let file = lc.file();
     let bad = |key: &str, msg: &str| Err(format!("{file}: {key}: {msg}"));
-    if !["diffusion", "transport", "solid"].contains(&c.problem.kind.as_str()) {
+    if !["diffusion", "transport", "solid", "fluid"].contains(&c.problem.kind.as_str()) {
         return bad(
             "problem.kind",
             &format!(
-                "`{}` is not a problem kind; use \"diffusion\", \"transport\" or \"solid\"",
+                "`{}` is not a problem kind; use \"diffusion\", \"transport\", \"solid\" or \"fluid\"",
                 c.problem.kind
             ),
         );
@@ -528,6 +588,18 @@ fn validate(lc: &LoadedCase) -> Result<(), CaseError> {
             }
             continue;
         }
+        if c.problem.kind == "fluid" {
+            if !(m.density > 0.0 && m.density.is_finite()) {
+                return bad(&format!("{key}.density"), "a fluid needs density > 0 (kg/m^3)");
+            }
+            if !(m.viscosity > 0.0 && m.viscosity.is_finite()) {
+                return bad(
+                    &format!("{key}.viscosity"),
+                    "a fluid needs a dynamic viscosity > 0 (Pa s)",
+                );
+            }
+            continue;
+        }
         if !(m.diffusivity > 0.0 && m.diffusivity.is_finite()) {
             return bad(
                 &format!("{key}.diffusivity"),
@@ -584,7 +656,17 @@ fn validate(lc: &LoadedCase) -> Result<(), CaseError> {
     }
     for (i, b) in c.boundary.iter().enumerate() {
         let key = format!("boundary[{i}]");
-        if !["dirichlet", "neumann", "robin"].contains(&b.kind.as_str()) {
+        if c.problem.kind == "fluid" {
+            if !["dirichlet", "neumann", "slip"].contains(&b.kind.as_str()) {
+                return bad(
+                    &format!("{key}.type"),
+                    &format!(
+                        "`{}` is not a fluid condition; use dirichlet (velocity), neumann (traction; no values = do-nothing) or slip",
+                        b.kind
+                    ),
+                );
+            }
+        } else if !["dirichlet", "neumann", "robin"].contains(&b.kind.as_str()) {
             return bad(
                 &format!("{key}.type"),
                 &format!("`{}` is not a condition; use dirichlet, neumann or robin", b.kind),
@@ -611,6 +693,36 @@ fn validate(lc: &LoadedCase) -> Result<(), CaseError> {
         }
     }
     lc.expr("initial.value", &c.initial.value)?;
+    let f = &c.fluid;
+    if !["stress", "laplacian"].contains(&f.viscous_form.as_str()) {
+        return bad(
+            "fluid.viscous_form",
+            &format!("`{}` is not a form; use stress or laplacian", f.viscous_form),
+        );
+    }
+    for (i, v) in f.body_force.iter().enumerate() {
+        lc.expr(&format!("fluid.body_force[{i}]"), v)?;
+    }
+    for (i, v) in f.initial_velocity.iter().enumerate() {
+        lc.expr(&format!("fluid.initial_velocity[{i}]"), v)?;
+    }
+    lc.expr("fluid.initial_pressure", &f.initial_pressure)?;
+    if f.force_coefficient_scale < 0.0 || !f.force_coefficient_scale.is_finite() {
+        return bad("fluid.force_coefficient_scale", "must be >= 0 (0: no coefficients)");
+    }
+    if !f.pressure_difference.is_empty() {
+        if f.pressure_difference.len() != 2 {
+            return bad("fluid.pressure_difference", "name exactly two pressure probes");
+        }
+        for n in &f.pressure_difference {
+            if !f.pressure_probes.contains_key(n) {
+                return bad(
+                    "fluid.pressure_difference",
+                    &format!("`{n}` is not a key of [fluid.pressure_probes]; add the probe"),
+                );
+            }
+        }
+    }
     for (i, v) in c.transport.velocity.iter().enumerate() {
         lc.expr(&format!("transport.velocity[{i}]"), v)?;
     }
@@ -654,6 +766,12 @@ fn validate(lc: &LoadedCase) -> Result<(), CaseError> {
     if let Some(v) = &c.verification {
         if let Some(e) = &v.exact {
             lc.expr("verification.exact", e)?;
+        }
+        for (i, e) in v.exact_velocity.iter().enumerate() {
+            lc.expr(&format!("verification.exact_velocity[{i}]"), e)?;
+        }
+        if let Some(e) = &v.exact_pressure {
+            lc.expr("verification.exact_pressure", e)?;
         }
         match v.kinetics.as_deref() {
             None => {}
@@ -708,6 +826,34 @@ pub fn validate_against_mesh(
         return Err(format!(
             "{file}: transport.velocity: the mesh is {dim}D; give {dim} components"
         ));
+    }
+    let f = &c.fluid;
+    for (key, n) in [
+        ("fluid.body_force", f.body_force.len()),
+        ("fluid.initial_velocity", f.initial_velocity.len()),
+        (
+            "verification.exact_velocity",
+            c.verification.as_ref().map_or(0, |v| v.exact_velocity.len()),
+        ),
+    ] {
+        if n != 0 && n != dim {
+            return Err(format!("{file}: {key}: the mesh is {dim}D; give {dim} components"));
+        }
+    }
+    for (name, p) in &f.pressure_probes {
+        if p.len() != dim {
+            return Err(format!(
+                "{file}: fluid.pressure_probes.{name}: the mesh is {dim}D; give {dim} coordinates"
+            ));
+        }
+    }
+    for t in &f.force_tags {
+        if !boundaries.contains(t) {
+            return Err(format!(
+                "{file}: fluid.force_tags: the mesh has no boundary `{t}` (it has: {}); fix the tag",
+                boundaries.join(", ")
+            ));
+        }
     }
     if let Some(mm) = &c.mesh_motion {
         if mm.displacement.len() != dim {

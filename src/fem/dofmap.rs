@@ -190,6 +190,58 @@ impl DofLayout {
     pub fn n_local(&self) -> usize {
         self.n_owned + self.ghosts.len()
     }
+
+    /// Field `f` numbered on its own, in the order PETSc gives the rows of
+    /// the index set of its owned dofs (e.g. the pressure block of a field
+    /// split). `field_starts[r]` is the field's first global dof on rank `r`
+    /// in this layout and `block_starts[r]` its first row in the block.
+    pub fn single_field(
+        &self,
+        f: usize,
+        mesh: &LocalMesh,
+        field_starts: &[usize],
+        block_starts: &[usize],
+    ) -> DofLayout {
+        let old = &self.fields[f];
+        let rank = mesh.rank;
+        let renumber = |l: usize| -> Int {
+            let d = old.node_dof[l];
+            if d < 0 {
+                return -1;
+            }
+            let o = mesh.node_owner[l];
+            (d as usize - field_starts[o] + block_starts[o]) as Int
+        };
+        let node_dof: Vec<Int> = (0..mesh.n_nodes()).map(renumber).collect();
+        let rank_start = block_starts[rank];
+        let mut node_local = vec![-1 as Int; mesh.n_nodes()];
+        let mut ghosts = Vec::new();
+        for l in 0..mesh.n_nodes() {
+            if node_dof[l] < 0 {
+                continue;
+            }
+            if l < mesh.n_owned_nodes {
+                node_local[l] = node_dof[l] - rank_start as Int;
+            } else {
+                node_local[l] = (old.owned_len + ghosts.len()) as Int;
+                for c in 0..old.ncomp {
+                    ghosts.push(node_dof[l] + c as Int);
+                }
+            }
+        }
+        DofLayout {
+            fields: vec![FieldDofs {
+                node_dof,
+                node_local,
+                owned_start: rank_start,
+                ..old.clone()
+            }],
+            rank_start,
+            n_owned: old.owned_len,
+            n_global: old.n_global,
+            ghosts,
+        }
+    }
 }
 
 #[cfg(test)]

@@ -4,6 +4,7 @@
 pub mod assembly;
 pub mod csr;
 pub mod dofmap;
+pub mod dual;
 pub mod element;
 pub mod quadrature;
 pub mod sparsity;

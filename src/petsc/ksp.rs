@@ -160,4 +160,31 @@ impl Ksp {
             })
         }
     }
+
+    /// With a Schur-complement field split whose preconditioner was set to
+    /// `user` (`-<prefix>pc_fieldsplit_schur_precondition user`), build the
+    /// Schur preconditioner from `sp`. Returns whether `sp` is used.
+    #[track_caller]
+    pub fn use_schur_preconditioner(&mut self, sp: &Matrix) -> Result<bool, PetscError> {
+        if self.pc_type()? != "fieldsplit" {
+            return Ok(false);
+        }
+        let mut pc: sys::PC = std::ptr::null_mut();
+        let mut kind: sys::PCFieldSplitSchurPreType = 0;
+        let mut current: sys::Mat = std::ptr::null_mut();
+        let mut composite: sys::PCCompositeType = 0;
+        unsafe {
+            chk(sys::KSPGetPC(self.raw, &mut pc))?;
+            chk(sys::PCFieldSplitGetType(pc, &mut composite))?;
+            if composite != sys::PC_COMPOSITE_SCHUR {
+                return Ok(false);
+            }
+            chk(sys::PCFieldSplitGetSchurPre(pc, &mut kind, &mut current))?;
+            if kind != sys::PC_FIELDSPLIT_SCHUR_PRE_USER {
+                return Ok(false);
+            }
+            chk(sys::PCFieldSplitSetSchurPre(pc, kind, sp.raw))?;
+        }
+        Ok(true)
+    }
 }

@@ -1,5 +1,6 @@
 //! One module per physical field.
 
+pub mod fluid;
 pub mod kinetics;
 pub mod materials;
 pub mod solid;
@@ -8,7 +9,9 @@ pub mod transport;
 use crate::error::Result;
 use crate::fem::DofLayout;
 use crate::petsc::{Int, Vector};
+use mpi::collective::SystemOperation;
 use mpi::topology::SimpleCommunicator;
+use mpi::traits::*;
 
 /// Sum a local (owned then ghost) vector into a distributed one.
 pub(crate) fn local_to_global(comm: &SimpleCommunicator, layout: &DofLayout, local: &[f64]) -> Result<Vector> {
@@ -28,4 +31,35 @@ pub(crate) fn zero_rows(v: &mut Vector, rows: &[Int], start: usize) -> Result<()
         }
     })?;
     Ok(())
+}
+
+/// The `ncomp` values at the owned node closest to `point` (owned nodes have
+/// coordinates `coords`, node-major) and that node's distance; all ranks
+/// get the same answer (the lowest rank wins a tie).
+pub(crate) fn nearest_node_value(
+    comm: &SimpleCommunicator,
+    dim: usize,
+    coords: &[f64],
+    values: &[f64],
+    ncomp: usize,
+    point: &[f64],
+) -> (Vec<f64>, f64) {
+    let mut best = (f64::INFINITY, 0usize);
+    for (n, x) in coords.chunks(dim).enumerate() {
+        let dist = x.iter().zip(point).map(|(a, b)| (a - b).powi(2)).sum::<f64>().sqrt();
+        if dist < best.0 {
+            best = (dist, n);
+        }
+    }
+    let mut global_best = 0.0f64;
+    comm.all_reduce_into(&best.0, &mut global_best, SystemOperation::min());
+    let mine = if best.0 == global_best { comm.rank() } else { i32::MAX };
+    let mut owner = 0i32;
+    comm.all_reduce_into(&mine, &mut owner, SystemOperation::min());
+    let mut value = vec![0.0; ncomp];
+    if comm.rank() == owner {
+        value.copy_from_slice(&values[best.1 * ncomp..(best.1 + 1) * ncomp]);
+    }
+    comm.process_at_rank(owner).broadcast_into(&mut value[..]);
+    (value, global_best)
 }

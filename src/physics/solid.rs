@@ -597,33 +597,8 @@ impl<'m> Solid<'m> {
     pub fn probe(&self, point: &[f64]) -> Result<(Vec<f64>, f64)> {
         let vals = self.owned_node_values()?;
         let d = self.mesh.dim;
-        let mut best = (f64::INFINITY, 0usize);
-        for n in 0..self.mesh.n_owned_nodes {
-            let dist: f64 = (0..d)
-                .map(|i| (self.mesh.node(n)[i] - point[i]).powi(2))
-                .sum::<f64>()
-                .sqrt();
-            if dist < best.0 {
-                best = (dist, n);
-            }
-        }
-        let mut global_best = 0.0f64;
-        self.comm
-            .all_reduce_into(&best.0, &mut global_best, SystemOperation::min());
-        // The lowest rank holding the closest node reports it.
-        let mine = if best.0 == global_best {
-            self.comm.rank()
-        } else {
-            i32::MAX
-        };
-        let mut owner = 0i32;
-        self.comm.all_reduce_into(&mine, &mut owner, SystemOperation::min());
-        let mut value = vec![0.0; d];
-        if self.comm.rank() == owner {
-            value.copy_from_slice(&vals[best.1 * d..(best.1 + 1) * d]);
-        }
-        self.comm.process_at_rank(owner).broadcast_into(&mut value[..]);
-        Ok((value, global_best))
+        let coords = &self.mesh.coords[..self.mesh.n_owned_nodes * d];
+        Ok(super::nearest_node_value(self.comm, d, coords, &vals, d, point))
     }
 
     pub fn ksp_description(&self) -> Result<String> {

@@ -20,6 +20,8 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
+mod fluid;
+
 /// Build the whole mesh the case describes.
 pub fn build_mesh(lc: &LoadedCase) -> Result<Mesh> {
     let m = &lc.case.mesh;
@@ -92,18 +94,15 @@ pub fn setup(lc: &LoadedCase, world: &SimpleCommunicator) -> Result<Setup> {
     let part = partition_cells(&mesh, world).map_err(Error::input)?;
     let local = LocalMesh::distribute(&mesh, &part, world.rank() as usize, world.size() as usize);
     // The solid carries a displacement vector, the scalar problems one field.
-    let specs = if lc.case.problem.kind == "solid" {
-        [FieldSpec {
-            name: "displacement".into(),
-            ncomp: mesh.dim,
-            regions: vec![],
-        }]
-    } else {
-        [FieldSpec {
-            name: "u".into(),
-            ncomp: 1,
-            regions: vec![],
-        }]
+    let field = |name: &str, ncomp: usize| FieldSpec {
+        name: name.into(),
+        ncomp,
+        regions: vec![],
+    };
+    let specs = match lc.case.problem.kind.as_str() {
+        "solid" => vec![field("displacement", mesh.dim)],
+        "fluid" => vec![field("velocity", mesh.dim), field("pressure", 1)],
+        _ => vec![field("u", 1)],
     };
     let layout = DofLayout::build(&mesh, &part, &local, &specs).map_err(Error::input)?;
     Ok(Setup {
@@ -135,7 +134,16 @@ pub fn check(path: &Path, overrides: &[String], world: &SimpleCommunicator) -> R
         for (b, n) in &s.boundary_faces {
             println!("  boundary {b}: {n} faces");
         }
-        println!("dofs      {} (u)", s.layout.n_global);
+        println!(
+            "dofs      {} ({})",
+            s.layout.n_global,
+            s.layout
+                .fields
+                .iter()
+                .map(|f| f.name.as_str())
+                .collect::<Vec<_>>()
+                .join(", ")
+        );
         println!(
             "ranks     {} (owned dofs per rank {min_owned}..{max_owned})",
             world.size()
@@ -185,6 +193,9 @@ pub fn run(path: &Path, output: Option<&Path>, overrides: &[String], world: &Sim
         .unwrap_or_default();
     if lc.case.problem.kind == "solid" {
         let summary = run_solid(&lc, &s, &out_dir, setup_seconds, world)?;
+        write_summary(&out_dir, &summary, rank)?;
+    } else if lc.case.problem.kind == "fluid" {
+        let summary = fluid::run(&lc, &s, &out_dir, setup_seconds, world)?;
         write_summary(&out_dir, &summary, rank)?;
     } else if sweep.is_empty() {
         let summary = run_single(&lc, &s, &out_dir, setup_seconds, world)?;

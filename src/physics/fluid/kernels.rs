@@ -1,0 +1,304 @@
+//! Element residual of stabilised Q1/Q1 ALE Navier–Stokes, written once over
+//! [`Scalar`]: with `f64` it is the residual, with `Dual` the residual and
+//! its exact Jacobian (Newton with every term linearised, including the
+//! velocity-dependent stabilisation parameters).
+//!
+//! Unknowns per node `a`: velocity `up[a*(D+1)+i]`, pressure `up[a*(D+1)+D]`.
+//! One-step-θ on the configuration of the step (x^{n+θ}); the pressure and
+//! the continuity equation are implicit (level n+1):
+//!
+//! ```text
+//! r_w = ∫ ρ(u−uⁿ)/Δt·w + θ a(u;w) + (1−θ) a(uⁿ;w) − ∫ p ∇·w          (Galerkin)
+//!     + ∫ τ_M ρ (c·∇w)·R_M + ∫ τ_C (∇·u)(∇·w)                         (SUPG, LSIC)
+//! r_q = ∫ q ∇·u + ∫ τ_M ∇q·R_M                                          (PSPG)
+//! a(u;w) = ∫ ρ(c·∇)u·w + μ-term − f·w,   c = u − u_G
+//! R_M = ρ(u−uⁿ)/Δt + θ(ρ(c·∇)u − f) + (1−θ)(ρ(cⁿ·∇)uⁿ − fⁿ) + ∇p
+//! ```
+//!
+//! The viscous part of the strong residual R_M is left out (it needs second
+//! derivatives, which bilinear elements do not represent); the resulting
+//! inconsistency is O(h²) in the continuity equation.
+//!
+//! τ_M = [(2ρ/Δt)² + (2ρ|c|/h)² + (12μ/h²)²]^(−1/2) (Shakib–Tezduyar with
+//! C_I = 12 for bilinears), τ_C = ρ(h/2)|c| min(1, Re_h/3) with
+//! Re_h = ρ|c|h/(2μ) (Tezduyar's LSIC), h = cell volume^(1/D).
+
+use crate::fem::dual::Scalar;
+use crate::fem::Q1;
+
+/// Most quadrature points a cell has here (2 per direction in 3D).
+pub const MAX_POINTS: usize = 8;
+
+#[derive(Debug, Clone, Copy)]
+pub struct Coefficients {
+    pub density: f64,
+    pub viscosity: f64,
+    /// `None`: steady (no time derivative, θ = 1).
+    pub dt: Option<f64>,
+    pub theta: f64,
+    /// μ∇u:∇w instead of 2μ ε(u):ε(w).
+    pub laplacian: bool,
+}
+
+/// Known data of one cell.
+pub struct CellData<'a, const D: usize> {
+    /// Node coordinates of the step's configuration (N × D).
+    pub x: &'a [f64],
+    /// Grid velocity (N × D).
+    pub grid_velocity: &'a [f64],
+    /// Old velocity and pressure (N × (D+1)).
+    pub old: &'a [f64],
+    /// Body force per volume at each quadrature point, new and old level.
+    pub force_new: &'a [[f64; D]],
+    pub force_old: &'a [[f64; D]],
+}
+
+/// Residual `r` (N × (D+1)) of the cell for the unknowns `up`.
+pub fn cell_residual<T: Scalar, const D: usize, const N: usize>(
+    e: &Q1<D, N>,
+    cell: &CellData<D>,
+    k: &Coefficients,
+    up: &[T],
+    r: &mut [T],
+) {
+    let nv = D + 1;
+    let zero = T::from_f64(0.0);
+    r[..N * nv].fill(zero);
+    let nq = e.rule.len();
+    debug_assert!(nq <= MAX_POINTS);
+    let mut grads = [[[0.0; D]; N]; MAX_POINTS];
+    let mut weights = [0.0; MAX_POINTS];
+    let mut volume = 0.0;
+    for q in 0..nq {
+        let det = e.gradients(q, cell.x, &mut grads[q]);
+        weights[q] = det * e.rule.weights[q];
+        volume += weights[q];
+    }
+    let h = volume.abs().powf(1.0 / D as f64);
+    let (rho, mu) = (k.density, k.viscosity);
+    let (theta, inv_dt) = match k.dt {
+        Some(dt) => (k.theta, 1.0 / dt),
+        None => (1.0, 0.0),
+    };
+    let tau_const = (2.0 * rho * inv_dt).powi(2) + (12.0 * mu / (h * h)).powi(2);
+    let tau_conv = 4.0 * rho * rho / (h * h);
+    for q in 0..nq {
+        let g = &grads[q];
+        let w = weights[q];
+        let shape = &e.values[q];
+        let mut u = [zero; D];
+        let mut gu = [[zero; D]; D];
+        let mut p = zero;
+        let mut gp = [zero; D];
+        let mut uo = [0.0; D];
+        let mut guo = [[0.0; D]; D];
+        let mut ug = [0.0; D];
+        for a in 0..N {
+            let na = shape[a];
+            for i in 0..D {
+                let ua = up[a * nv + i];
+                let uoa = cell.old[a * nv + i];
+                u[i] += ua * na;
+                uo[i] += uoa * na;
+                ug[i] += cell.grid_velocity[a * D + i] * na;
+                for j in 0..D {
+                    gu[i][j] += ua * g[a][j];
+                    guo[i][j] += uoa * g[a][j];
+                }
+            }
+            let pa = up[a * nv + D];
+            p += pa * na;
+            for j in 0..D {
+                gp[j] += pa * g[a][j];
+            }
+        }
+        let mut c = [zero; D];
+        let mut cc = zero;
+        for j in 0..D {
+            c[j] = u[j] - ug[j];
+            cc += c[j] * c[j];
+        }
+        let mut div = zero;
+        for i in 0..D {
+            div += gu[i][i];
+        }
+        // Time derivative plus θ-weighted convection and force: the Galerkin
+        // "mass" part, which is also the strong residual without ∇p.
+        let mut inertia = [zero; D];
+        let mut strong = [zero; D];
+        for i in 0..D {
+            let mut conv = zero;
+            let mut conv_old = 0.0;
+            for j in 0..D {
+                conv += c[j] * gu[i][j];
+                conv_old += (uo[j] - ug[j]) * guo[i][j];
+            }
+            let known = (1.0 - theta) * (rho * conv_old - cell.force_old[q][i]) - theta * cell.force_new[q][i];
+            inertia[i] = (u[i] - uo[i]) * (rho * inv_dt) + conv * (theta * rho) + known;
+            strong[i] = inertia[i] + gp[i];
+        }
+        let tau_m = T::from_f64(1.0) / (cc * tau_conv + tau_const).sqrt();
+        let re_h = cc.value().sqrt() * rho * h / (2.0 * mu);
+        let tau_c = if re_h < 3.0 {
+            cc * (rho * rho * h * h / (12.0 * mu))
+        } else {
+            cc.sqrt() * (rho * h / 2.0)
+        };
+        let graddiv = tau_c * div;
+        let supg = tau_m * rho;
+        // Viscous flux μ(∇u + ∇uᵀ) (or μ∇u), θ-weighted.
+        let mut flux = [[zero; D]; D];
+        for i in 0..D {
+            for j in 0..D {
+                let mut f = gu[i][j] * (theta * mu) + (1.0 - theta) * mu * guo[i][j];
+                if !k.laplacian {
+                    f += gu[j][i] * (theta * mu) + (1.0 - theta) * mu * guo[j][i];
+                }
+                flux[i][j] = f;
+            }
+        }
+        let mut tau_strong = [zero; D];
+        for i in 0..D {
+            tau_strong[i] = strong[i] * supg;
+        }
+        for a in 0..N {
+            let na = shape[a];
+            let mut c_grad_w = zero;
+            for j in 0..D {
+                c_grad_w += c[j] * g[a][j];
+            }
+            for i in 0..D {
+                let mut v = inertia[i] * na - p * g[a][i] + graddiv * g[a][i] + c_grad_w * tau_strong[i];
+                for j in 0..D {
+                    v += flux[i][j] * g[a][j];
+                }
+                r[a * nv + i] += v * w;
+            }
+            let mut v = div * na;
+            for j in 0..D {
+                v += tau_m * strong[j] * g[a][j];
+            }
+            r[a * nv + D] += v * w;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::fem::dual::Dual;
+
+    /// The AD Jacobian matches central differences of the f64 residual on a
+    /// distorted, moving cell with flow in every term.
+    fn check<const D: usize, const N: usize, const M: usize>() {
+        let e = Q1::<D, N>::new(2);
+        let nv = D + 1;
+        let mut x = vec![0.0; N * D];
+        let mut ug = vec![0.0; N * D];
+        let mut old = vec![0.0; N * nv];
+        let mut up = vec![0.0; N * nv];
+        for a in 0..N {
+            for i in 0..D {
+                let corner = ((a >> i) & 1) as f64;
+                x[a * D + i] = 0.1 * corner + 0.013 * ((a * 7 + i * 3) % 5) as f64;
+                ug[a * D + i] = 0.05 * ((a + 2 * i) % 3) as f64;
+            }
+            for i in 0..nv {
+                old[a * nv + i] = 0.3 + 0.1 * ((3 * a + i) % 4) as f64;
+                up[a * nv + i] = 0.5 + 0.2 * ((5 * a + 2 * i) % 7) as f64;
+            }
+        }
+        let force = vec![[0.7; D]; MAX_POINTS];
+        let cell = CellData {
+            x: &x,
+            grid_velocity: &ug,
+            old: &old,
+            force_new: &force,
+            force_old: &force,
+        };
+        for (dt, laplacian, mu) in [(Some(0.01), false, 1e-3), (None, true, 1e-2), (Some(1.0), false, 1.0)] {
+            let k = Coefficients {
+                density: 1.2,
+                viscosity: mu,
+                dt,
+                theta: 0.66,
+                laplacian,
+            };
+            let dual: Vec<Dual<M>> = up.iter().enumerate().map(|(j, &v)| Dual::variable(v, j)).collect();
+            let mut rd = vec![Dual::<M>::from_f64(0.0); M];
+            cell_residual(&e, &cell, &k, &dual, &mut rd);
+            let mut rp = vec![0.0; M];
+            let mut rm = vec![0.0; M];
+            let mut r0 = vec![0.0; M];
+            cell_residual(&e, &cell, &k, &up, &mut r0);
+            let scale = rd.iter().flat_map(|v| v.d.iter()).fold(0.0f64, |m, v| m.max(v.abs()));
+            for j in 0..M {
+                let hstep = 1e-6;
+                let mut a = up.clone();
+                a[j] += hstep;
+                cell_residual(&e, &cell, &k, &a, &mut rp);
+                a[j] -= 2.0 * hstep;
+                cell_residual(&e, &cell, &k, &a, &mut rm);
+                for i in 0..M {
+                    assert!((rd[i].v - r0[i]).abs() < 1e-14 * (1.0 + r0[i].abs()));
+                    let fd = (rp[i] - rm[i]) / (2.0 * hstep);
+                    assert!(
+                        (fd - rd[i].d[j]).abs() < 1e-6 * scale,
+                        "dJ[{i}][{j}]: AD {} vs FD {fd}",
+                        rd[i].d[j]
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn jacobian_matches_finite_differences_2d() {
+        check::<2, 4, 12>();
+    }
+
+    #[test]
+    fn jacobian_matches_finite_differences_3d() {
+        check::<3, 8, 32>();
+    }
+
+    /// A uniform flow with constant pressure has zero residual on any
+    /// moving mesh (the discrete form of geometric conservation).
+    #[test]
+    fn uniform_flow_has_zero_residual_on_a_moving_cell() {
+        let e = Q1::<2, 4>::new(2);
+        let x = [0.0, 0.0, 1.1, 0.1, -0.1, 0.9, 1.2, 1.3];
+        let ug = [0.3, -0.2, 0.1, 0.5, -0.4, 0.2, 0.0, 0.7];
+        let mut up = [0.0; 12];
+        for a in 0..4 {
+            up[a * 3] = 1.5;
+            up[a * 3 + 1] = -0.5;
+            up[a * 3 + 2] = 2.0;
+        }
+        let force = [[0.0; 2]; MAX_POINTS];
+        let cell = CellData {
+            x: &x,
+            grid_velocity: &ug,
+            old: &up,
+            force_new: &force,
+            force_old: &force,
+        };
+        let k = Coefficients {
+            density: 1.0,
+            viscosity: 1e-3,
+            dt: Some(0.1),
+            theta: 0.5,
+            laplacian: false,
+        };
+        let mut r = [0.0; 12];
+        cell_residual(&e, &cell, &k, &up, &mut r);
+        // Only the pressure term −∫p∇·w survives; it sums to zero over the cell.
+        for i in 0..2 {
+            let s: f64 = (0..4).map(|a| r[a * 3 + i]).sum();
+            assert!(s.abs() < 1e-14, "{s}");
+        }
+        for a in 0..4 {
+            assert!(r[a * 3 + 2].abs() < 1e-14);
+        }
+    }
+}

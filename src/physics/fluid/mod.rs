@@ -1,0 +1,802 @@
+//! Incompressible Navier–Stokes in ALE form (paper eqs. 2–4), stabilised
+//! equal-order Q1/Q1, on a mesh that may move with a prescribed motion:
+//!
+//! ```text
+//!   ρ ∂u/∂t|_χ + ρ(c·∇)u − ∇·σ = f,   ∇·u = 0,   c = u − u_G,
+//!   σ = −pI + 2μ ε(u)   (or −pI + μ∇u, the "laplacian" form)
+//! ```
+//!
+//! One-step-θ in time (or steady), Newton with the exact Jacobian of every
+//! term (automatic differentiation of the element residual, see
+//! [`kernels`]). The linear solves run under the prefix `-fluid_`: GMRES
+//! with a Schur-complement PCFIELDSPLIT over the fields `velocity` and
+//! `pressure` (BoomerAMG on the velocity block, the viscosity-scaled
+//! pressure mass matrix for the Schur complement); `-fluid_pc_type lu
+//! -fluid_pc_factor_mat_solver_type mumps` solves directly.
+//!
+//! Boundary conditions by tag: `dirichlet` (velocity; no values = no-slip),
+//! `slip` (zero normal velocity on axis-aligned boundaries), `neumann`
+//! (traction; no values = do-nothing). Fluid forces on tagged boundaries
+//! come from the residual at the boundary nodes (consistent with the
+//! discrete equations, no velocity gradients differentiated).
+
+pub mod kernels;
+
+use crate::case::LoadedCase;
+use crate::error::{Error, Result};
+use crate::expr::Expr;
+use crate::fem::dual::{Dual, Scalar};
+use crate::fem::sparsity::preallocate;
+use crate::fem::{DofLayout, FaceQ1, Q1};
+use crate::mesh::LocalMesh;
+use crate::petsc::{GhostedVector, Int, Ksp, Matrix, Options, Vector};
+use kernels::{CellData, Coefficients, MAX_POINTS};
+use mpi::collective::SystemOperation;
+use mpi::topology::SimpleCommunicator;
+use mpi::traits::*;
+
+pub const DEFAULT_OPTIONS: &str = "-fluid_ksp_type gmres -fluid_ksp_gmres_restart 300 -fluid_ksp_rtol 1e-8 \
+-fluid_ksp_atol 1e-300 -fluid_ksp_max_it 3000 -fluid_pc_type fieldsplit -fluid_pc_fieldsplit_type schur \
+-fluid_pc_fieldsplit_schur_fact_type upper -fluid_pc_fieldsplit_schur_precondition selfp \
+-fluid_fieldsplit_velocity_ksp_type preonly -fluid_fieldsplit_velocity_pc_type hypre \
+-fluid_fieldsplit_pressure_ksp_type preonly -fluid_fieldsplit_pressure_pc_type hypre";
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum BcKind {
+    Dirichlet,
+    Neumann,
+    Slip,
+}
+
+#[derive(Debug, Clone)]
+struct Bc {
+    tags: Vec<u32>,
+    kind: BcKind,
+    values: Vec<Expr>,
+}
+
+/// What one Newton solve (a time step, or the steady solve) did.
+#[derive(Debug, Clone, Default)]
+pub struct StepReport {
+    pub newton_iterations: usize,
+    pub ksp_iterations: Vec<usize>,
+    /// |R| per Newton iteration (to see quadratic convergence).
+    pub residuals: Vec<f64>,
+}
+
+macro_rules! by_dim {
+    ($dim:expr, $f:ident ( $($arg:expr),* )) => {
+        if $dim == 2 { $f::<2, 4, 2, 12>($($arg),*) } else { $f::<3, 8, 4, 32>($($arg),*) }
+    };
+}
+
+pub struct Fluid<'m> {
+    mesh: &'m LocalMesh,
+    comm: &'m SimpleCommunicator,
+    pub layout: DofLayout,
+    /// Per region: density, viscosity.
+    density: Vec<f64>,
+    viscosity: Vec<f64>,
+    laplacian: bool,
+    bcs: Vec<Bc>,
+    /// Slip faces: (face, velocity component held at zero).
+    slip_faces: Vec<(usize, usize)>,
+    body_force: Vec<Expr>,
+    motion: Option<Vec<Expr>>,
+    jac: Matrix,
+    schur_pre: Matrix,
+    ksp: Ksp,
+    ksp_configured: bool,
+    /// Velocity and pressure at the new level (Newton iterate).
+    pub state: GhostedVector,
+    /// Local (owned + ghost) values of the old level.
+    old: Vec<f64>,
+    /// Node positions at the old and new level, the step's configuration
+    /// x^{n+θ}, and the grid velocity, all local nodes (n × D).
+    x_old: Vec<f64>,
+    x_new: Vec<f64>,
+    x_step: Vec<f64>,
+    grid_velocity: Vec<f64>,
+    dirichlet_rows: Vec<Int>,
+    newton_rtol: f64,
+    newton_max: usize,
+    pub time: f64,
+    pub dt: Option<f64>,
+    pub theta: f64,
+}
+
+impl<'m> Fluid<'m> {
+    /// `dt = None` for a steady problem.
+    pub fn new(
+        case: &LoadedCase,
+        mesh: &'m LocalMesh,
+        layout: DofLayout,
+        comm: &'m SimpleCommunicator,
+        dt: Option<f64>,
+    ) -> Result<Self> {
+        let c = &case.case;
+        let dim = mesh.dim;
+        let file = case.file();
+        let (mut density, mut viscosity) = (Vec::new(), Vec::new());
+        for name in &mesh.regions {
+            let m = &c.materials[name];
+            density.push(m.density);
+            viscosity.push(m.viscosity);
+        }
+        let exprs = |key: &str, list: &[String]| -> Result<Vec<Expr>> {
+            list.iter()
+                .enumerate()
+                .map(|(j, v)| case.expr(&format!("{key}[{j}]"), v).map_err(Error::input))
+                .collect()
+        };
+        let mut bcs = Vec::new();
+        for (i, b) in c.boundary.iter().enumerate() {
+            let kind = match b.kind.as_str() {
+                "dirichlet" => BcKind::Dirichlet,
+                "slip" => BcKind::Slip,
+                _ => BcKind::Neumann,
+            };
+            let values = if b.values.is_empty() {
+                vec![Expr::constant(0.0); dim]
+            } else if b.values.len() == dim && kind != BcKind::Slip {
+                exprs(&format!("boundary[{i}].values"), &b.values)?
+            } else {
+                return Err(Error::input(format!(
+                    "{file}: boundary[{i}].values: give {dim} components (velocity for dirichlet, traction for neumann; none for slip)"
+                )));
+            };
+            let tags = b
+                .tags
+                .iter()
+                .map(|t| mesh.boundary_id(t).expect("tags validated against the mesh"))
+                .collect();
+            bcs.push(Bc { tags, kind, values });
+        }
+        let slip_faces = slip_components(mesh, &bcs, &file)?;
+        let body_force = exprs("fluid.body_force", &c.fluid.body_force)?;
+        let motion = match &c.mesh_motion {
+            Some(m) => Some(exprs("mesh_motion.displacement", &m.displacement)?),
+            None => None,
+        };
+        Options::insert_defaults(&c.solver.options)?;
+        Options::insert_defaults(DEFAULT_OPTIONS)?;
+        let pre = preallocate(mesh, &layout, |_, _, _| true);
+        let n = layout.n_owned;
+        let jac = Matrix::aij(comm, n, n, &pre.diag, &pre.offdiag)?;
+        let pressure = pressure_layout(mesh, &layout, comm);
+        let pp = preallocate(mesh, &pressure, |_, _, _| true);
+        let np = pressure.n_owned;
+        let mut schur_pre = Matrix::aij(comm, np, np, &pp.diag, &pp.offdiag)?;
+        let ksp = Ksp::new(comm, "fluid_")?;
+        let state = GhostedVector::new(comm, n, &layout.ghosts)?;
+        let nn = mesh.n_nodes();
+        let x0 = mesh.coords[..nn * dim].to_vec();
+        let old = vec![0.0; layout.n_local()];
+        let theta = if dt.is_some() { c.time.theta } else { 1.0 };
+        assemble_pressure_mass(mesh, &pressure, &viscosity, &mut schur_pre)?;
+        schur_pre.assemble()?;
+        let mut f = Fluid {
+            mesh,
+            comm,
+            layout,
+            density,
+            viscosity,
+            laplacian: c.fluid.viscous_form == "laplacian",
+            bcs,
+            slip_faces,
+            body_force,
+            motion,
+            jac,
+            schur_pre,
+            ksp,
+            ksp_configured: false,
+            state,
+            old,
+            x_old: x0.clone(),
+            x_new: x0.clone(),
+            x_step: x0,
+            grid_velocity: vec![0.0; nn * dim],
+            dirichlet_rows: Vec::new(),
+            newton_rtol: c.solver.newton_rtol,
+            newton_max: c.solver.newton_max_iterations,
+            time: 0.0,
+            dt,
+            theta,
+        };
+        f.set_kinematics(0.0, None);
+        f.x_old.clone_from(&f.x_new);
+        f.dirichlet_rows = f.find_dirichlet_rows()?;
+        let u0 = exprs("fluid.initial_velocity", &c.fluid.initial_velocity)?;
+        let p0 = case
+            .expr("fluid.initial_pressure", &c.fluid.initial_pressure)
+            .map_err(Error::input)?;
+        f.set_state(&u0, &p0, 0.0)?;
+        Ok(f)
+    }
+
+    fn velocity_field(&self) -> &crate::fem::FieldDofs {
+        &self.layout.fields[0]
+    }
+
+    fn pressure_field(&self) -> &crate::fem::FieldDofs {
+        &self.layout.fields[1]
+    }
+
+    /// Owned values from expressions at the current positions, time `t`.
+    fn set_state(&mut self, u: &[Expr], p: &Expr, t: f64) -> Result<()> {
+        let d = self.mesh.dim;
+        let (vel, pres) = (self.velocity_field().clone(), self.pressure_field().clone());
+        let start = self.layout.rank_start;
+        let (mesh, x) = (self.mesh, &self.x_new);
+        self.state.vector_mut().write(|a| {
+            for l in 0..mesh.n_owned_nodes {
+                let xl = &x[l * d..(l + 1) * d];
+                if vel.node_dof[l] >= 0 {
+                    for i in 0..d {
+                        a[vel.node_dof[l] as usize - start + i] = u.get(i).map_or(0.0, |e| e.eval(xl, t));
+                    }
+                }
+                if pres.node_dof[l] >= 0 {
+                    a[pres.node_dof[l] as usize - start] = p.eval(xl, t);
+                }
+            }
+        })?;
+        self.state.update_ghosts()?;
+        self.state.read_local_into(&mut self.old)?;
+        Ok(())
+    }
+
+    /// Positions at time `t`; with `dt`, the step's configuration and the
+    /// grid velocity (position change over the step, so that a uniform flow
+    /// stays uniform on any motion).
+    fn set_kinematics(&mut self, t: f64, dt: Option<f64>) {
+        let d = self.mesh.dim;
+        for n in 0..self.mesh.n_nodes() {
+            let xref = self.mesh.node(n);
+            for i in 0..d {
+                let disp = self.motion.as_ref().map_or(0.0, |m| m[i].eval(xref, t));
+                let k = n * d + i;
+                self.x_new[k] = xref[i] + disp;
+                self.x_step[k] = self.theta * self.x_new[k] + (1.0 - self.theta) * self.x_old[k];
+                self.grid_velocity[k] = match dt {
+                    Some(dt) if self.motion.is_some() => (self.x_new[k] - self.x_old[k]) / dt,
+                    _ => 0.0,
+                };
+            }
+        }
+    }
+
+    /// (global dofs, values) of the velocity constraints on this rank's faces
+    /// at time `t` (slip first, so that a Dirichlet value wins at corners).
+    fn dirichlet_entries(&self, t: f64) -> (Vec<Int>, Vec<f64>) {
+        let d = self.mesh.dim;
+        let vel = self.velocity_field();
+        let (mut idx, mut val) = (Vec::new(), Vec::new());
+        for &(f, comp) in &self.slip_faces {
+            for &n in self.mesh.face(f) {
+                idx.push(vel.node_dof[n] + comp as Int);
+                val.push(0.0);
+            }
+        }
+        for b in self.bcs.iter().filter(|b| b.kind == BcKind::Dirichlet) {
+            for f in 0..self.mesh.n_faces() {
+                if b.tags.contains(&self.mesh.face_tag[f]) {
+                    for &n in self.mesh.face(f) {
+                        let x = &self.x_new[n * d..(n + 1) * d];
+                        for i in 0..d {
+                            idx.push(vel.node_dof[n] + i as Int);
+                            val.push(b.values[i].eval(x, t));
+                        }
+                    }
+                }
+            }
+        }
+        (idx, val)
+    }
+
+    fn find_dirichlet_rows(&self) -> Result<Vec<Int>> {
+        let mut marker = Vector::new(self.comm, self.layout.n_owned)?;
+        marker.set_all(0.0)?;
+        let (idx, _) = self.dirichlet_entries(0.0);
+        marker.set_values(&idx, &vec![1.0; idx.len()])?;
+        marker.assemble()?;
+        let start = self.layout.rank_start as Int;
+        Ok(marker.read(|v| {
+            v.iter()
+                .enumerate()
+                .filter(|(_, &x)| x != 0.0)
+                .map(|(i, _)| start + i as Int)
+                .collect()
+        })?)
+    }
+
+    /// Steady solve (Newton from the current state).
+    pub fn solve_steady(&mut self) -> Result<StepReport> {
+        self.newton(0.0)
+    }
+
+    /// Advance one time step.
+    pub fn step(&mut self) -> Result<StepReport> {
+        let dt = self.dt.expect("a transient fluid has a time step");
+        self.state.read_local_into(&mut self.old)?;
+        self.x_old.clone_from(&self.x_new);
+        let t_new = self.time + dt;
+        self.set_kinematics(t_new, Some(dt));
+        let report = self.newton(t_new)?;
+        self.time = t_new;
+        Ok(report)
+    }
+
+    fn newton(&mut self, t_new: f64) -> Result<StepReport> {
+        // Lift the Dirichlet values of the new level into the iterate; the
+        // Newton updates are zero on those rows.
+        let (idx, val) = self.dirichlet_entries(t_new);
+        self.state.vector_mut().set_values(&idx, &val)?;
+        self.state.vector_mut().assemble()?;
+        self.state.update_ghosts()?;
+        let mut report = StepReport::default();
+        let n = self.layout.n_owned;
+        let zero = {
+            let mut z = Vector::new(self.comm, n)?;
+            z.set_all(0.0)?;
+            z
+        };
+        let mut local = Vec::new();
+        let mut first = 0.0;
+        let mut last_update = f64::INFINITY;
+        loop {
+            self.state.read_local_into(&mut local)?;
+            self.jac.zero_entries()?;
+            let r = by_dim!(self.mesh.dim, assemble(self, &local, t_new, true))?;
+            self.jac.assemble()?;
+            let mut rv = self.local_to_global(&r)?;
+            super::zero_rows(&mut rv, &self.dirichlet_rows, self.layout.rank_start)?;
+            let norm = rv.norm2()?;
+            if report.newton_iterations == 0 {
+                first = norm;
+            }
+            report.residuals.push(norm);
+            crate::log::debug(&format!("fluid Newton {}: |R| = {norm:.3e}", report.newton_iterations));
+            // Converged: the residual fell by rtol, or the last update was at
+            // the round-off level of the solution.
+            let size = self.state.vector().norm2()?;
+            if norm <= self.newton_rtol * first || norm == 0.0 || last_update <= 1e-13 * size {
+                break;
+            }
+            if report.newton_iterations >= self.newton_max {
+                return Err(Error::runtime(format!(
+                    "fluid: Newton did not converge in {} iterations at t = {t_new:.6e} (|R|/|R0| = {:.3e}); reduce time.dt or raise solver.newton_max_iterations",
+                    self.newton_max,
+                    norm / first
+                )));
+            }
+            rv.scale(-1.0)?;
+            self.jac.zero_rows_columns(&self.dirichlet_rows, 1.0, &zero, &mut rv)?;
+            self.configure_ksp()?;
+            let mut delta = Vector::new(self.comm, n)?;
+            delta.set_all(0.0)?;
+            let stats = self.ksp.solve(&rv, &mut delta)?;
+            report.ksp_iterations.push(stats.iterations);
+            last_update = delta.norm2()?;
+            self.state.vector_mut().axpy(1.0, &delta)?;
+            self.state.update_ghosts()?;
+            report.newton_iterations += 1;
+        }
+        Ok(report)
+    }
+
+    /// Operators every solve; options, splits and the Schur preconditioner once.
+    fn configure_ksp(&mut self) -> Result<()> {
+        self.ksp.set_operators(&self.jac, &self.jac)?;
+        if self.ksp_configured {
+            return Ok(());
+        }
+        self.ksp.set_from_options()?;
+        if self.ksp.pc_type()? == "fieldsplit" {
+            let d = self.mesh.dim;
+            let vel = self.velocity_field().owned_indices();
+            let pres = self.pressure_field().owned_indices();
+            self.ksp.field_split("velocity", &vel, self.comm, d)?;
+            self.ksp.field_split("pressure", &pres, self.comm, 1)?;
+            self.ksp.use_schur_preconditioner(&self.schur_pre)?;
+        }
+        self.ksp_configured = true;
+        Ok(())
+    }
+
+    fn local_to_global(&self, local: &[f64]) -> Result<Vector> {
+        super::local_to_global(self.comm, &self.layout, local)
+    }
+
+    /// Fluid force on the boundaries `tags` (force on the body: minus the
+    /// residual of the momentum equations summed over their nodes), all ranks.
+    pub fn force(&mut self, tags: &[String]) -> Result<Vec<f64>> {
+        let d = self.mesh.dim;
+        let ids: Vec<u32> = tags
+            .iter()
+            .map(|t| self.mesh.boundary_id(t).expect("tags validated against the mesh"))
+            .collect();
+        let mut on = vec![false; self.mesh.n_owned_nodes];
+        for f in 0..self.mesh.n_faces() {
+            if ids.contains(&self.mesh.face_tag[f]) {
+                for &n in self.mesh.face(f) {
+                    if n < self.mesh.n_owned_nodes {
+                        on[n] = true;
+                    }
+                }
+            }
+        }
+        let mut local = Vec::new();
+        self.state.read_local_into(&mut local)?;
+        let r = by_dim!(d, assemble(self, &local, self.time, false))?;
+        let rv = self.local_to_global(&r)?;
+        let vel = self.velocity_field();
+        let start = self.layout.rank_start;
+        let mine: Vec<f64> = rv.read(|v| {
+            let mut s = vec![0.0; d];
+            for (l, _) in on.iter().enumerate().filter(|(_, &b)| b) {
+                for i in 0..d {
+                    s[i] -= v[vel.node_dof[l] as usize - start + i];
+                }
+            }
+            s
+        })?;
+        let mut total = vec![0.0; d];
+        self.comm
+            .all_reduce_into(&mine[..], &mut total[..], SystemOperation::sum());
+        Ok(total)
+    }
+
+    /// Velocity (node-major) and pressure at the owned nodes.
+    pub fn owned_values(&self) -> Result<(Vec<f64>, Vec<f64>)> {
+        let mut local = Vec::new();
+        self.state.read_local_into(&mut local)?;
+        let d = self.mesh.dim;
+        let (vel, pres) = (self.velocity_field(), self.pressure_field());
+        let no = self.mesh.n_owned_nodes;
+        let (mut u, mut p) = (vec![0.0; no * d], vec![0.0; no]);
+        for l in 0..no {
+            if vel.node_local[l] >= 0 {
+                for i in 0..d {
+                    u[l * d + i] = local[vel.node_local[l] as usize + i];
+                }
+            }
+            if pres.node_local[l] >= 0 {
+                p[l] = local[pres.node_local[l] as usize];
+            }
+        }
+        Ok((u, p))
+    }
+
+    /// Owned node coordinates of the current configuration.
+    pub fn owned_coordinates(&self) -> Vec<f64> {
+        self.x_new[..self.mesh.n_owned_nodes * self.mesh.dim].to_vec()
+    }
+
+    pub fn moves(&self) -> bool {
+        self.motion.is_some()
+    }
+
+    /// Pressure at the mesh node closest to `point`, and that node's distance.
+    pub fn pressure_at(&self, point: &[f64]) -> Result<(f64, f64)> {
+        let (_, p) = self.owned_values()?;
+        let coords = self.owned_coordinates();
+        let (v, dist) = super::nearest_node_value(self.comm, self.mesh.dim, &coords, &p, 1, point);
+        Ok((v[0], dist))
+    }
+
+    /// L2 norms of the velocity and pressure errors against exact solutions
+    /// at the current time and configuration.
+    pub fn errors(&self, exact_u: &[Expr], exact_p: Option<&Expr>) -> Result<(f64, f64)> {
+        let mut local = Vec::new();
+        self.state.read_local_into(&mut local)?;
+        let (eu, ep) = by_dim!(self.mesh.dim, error_integrals(self, &local, exact_u, exact_p));
+        let (mut gu, mut gp) = (0.0f64, 0.0f64);
+        self.comm.all_reduce_into(&eu, &mut gu, SystemOperation::sum());
+        self.comm.all_reduce_into(&ep, &mut gp, SystemOperation::sum());
+        Ok((gu.sqrt(), gp.sqrt()))
+    }
+
+    /// Largest nodal |u_h − u| against an exact velocity (all ranks).
+    pub fn max_nodal_velocity_error(&self, exact_u: &[Expr]) -> Result<f64> {
+        let (u, _) = self.owned_values()?;
+        let d = self.mesh.dim;
+        let coords = self.owned_coordinates();
+        let mut mine = 0.0f64;
+        for (n, un) in u.chunks(d).enumerate() {
+            let x = &coords[n * d..(n + 1) * d];
+            for (i, e) in exact_u.iter().enumerate() {
+                mine = mine.max((un[i] - e.eval(x, self.time)).abs());
+            }
+        }
+        let mut all = 0.0f64;
+        self.comm.all_reduce_into(&mine, &mut all, SystemOperation::max());
+        Ok(all)
+    }
+
+    pub fn ksp_description(&self) -> Result<String> {
+        Ok(format!("{} + {}", self.ksp.ksp_type()?, self.ksp.pc_type()?))
+    }
+}
+
+/// The velocity component a slip face holds at zero: its normal axis
+/// (slip is supported on boundaries aligned with the coordinate axes).
+fn slip_components(mesh: &LocalMesh, bcs: &[Bc], file: &str) -> Result<Vec<(usize, usize)>> {
+    let d = mesh.dim;
+    let mut out = Vec::new();
+    for b in bcs.iter().filter(|b| b.kind == BcKind::Slip) {
+        for f in 0..mesh.n_faces() {
+            if !b.tags.contains(&mesh.face_tag[f]) {
+                continue;
+            }
+            let nodes = mesh.face(f);
+            let x0 = mesh.node(nodes[0]);
+            // The axis along which every node of the face has the same coordinate.
+            let axis = (0..d).find(|&i| {
+                nodes
+                    .iter()
+                    .all(|&n| (mesh.node(n)[i] - x0[i]).abs() <= 1e-10 * (1.0 + x0[i].abs()))
+            });
+            match axis {
+                Some(i) => out.push((f, i)),
+                None => {
+                    return Err(Error::input(format!(
+                        "{file}: boundary `{}`: slip needs faces aligned with the coordinate axes; use dirichlet or neumann there",
+                        mesh.boundaries[mesh.face_tag[f] as usize]
+                    )))
+                }
+            }
+        }
+    }
+    Ok(out)
+}
+
+/// The pressure field numbered on its own, as the rows of the pressure
+/// split (for the Schur-complement preconditioner matrix).
+fn pressure_layout(mesh: &LocalMesh, layout: &DofLayout, comm: &SimpleCommunicator) -> DofLayout {
+    let p = &layout.fields[1];
+    let size = comm.size() as usize;
+    let mut starts = vec![0u64; size];
+    let mut lens = vec![0u64; size];
+    comm.all_gather_into(&(p.owned_start as u64), &mut starts[..]);
+    comm.all_gather_into(&(p.owned_len as u64), &mut lens[..]);
+    let field_starts: Vec<usize> = starts.iter().map(|&v| v as usize).collect();
+    let mut block_starts = vec![0usize; size];
+    for r in 1..size {
+        block_starts[r] = block_starts[r - 1] + lens[r - 1] as usize;
+    }
+    layout.single_field(1, mesh, &field_starts, &block_starts)
+}
+
+/// ∫ (1/μ) N_a N_b: spectrally equivalent to the Schur complement of
+/// (steady, moderate-Reynolds) Stokes/Oseen flow.
+fn assemble_pressure_mass(mesh: &LocalMesh, pressure: &DofLayout, viscosity: &[f64], m: &mut Matrix) -> Result<()> {
+    if mesh.dim == 2 {
+        pressure_mass::<2, 4>(mesh, pressure, viscosity, m)
+    } else {
+        pressure_mass::<3, 8>(mesh, pressure, viscosity, m)
+    }
+}
+
+fn pressure_mass<const D: usize, const N: usize>(
+    mesh: &LocalMesh,
+    pressure: &DofLayout,
+    viscosity: &[f64],
+    m: &mut Matrix,
+) -> Result<()> {
+    let e = Q1::<D, N>::new(2);
+    let field = &pressure.fields[0];
+    let mut x = vec![0.0; N * D];
+    let mut dofs = vec![0 as Int; N];
+    let mut me = vec![0.0; N * N];
+    let mut g = [[0.0; D]; N];
+    for c in 0..mesh.n_cells() {
+        let reg = mesh.cell_region[c];
+        if !field.lives_on(reg) {
+            continue;
+        }
+        mesh.cell_coords_into(c, &mut x);
+        for (a, &n) in mesh.cell(c).iter().enumerate() {
+            dofs[a] = field.node_dof[n];
+        }
+        me.fill(0.0);
+        for q in 0..e.rule.len() {
+            let w = e.gradients(q, &x, &mut g) * e.rule.weights[q] / viscosity[reg as usize];
+            for a in 0..N {
+                for b in 0..N {
+                    me[a * N + b] += w * e.values[q][a] * e.values[q][b];
+                }
+            }
+        }
+        m.add_values(&dofs, &dofs, &me)?;
+    }
+    Ok(())
+}
+
+/// Cell data gathered from the local arrays.
+struct Gathered<const D: usize, const N: usize> {
+    x: Vec<f64>,
+    ug: Vec<f64>,
+    old: Vec<f64>,
+    up: Vec<f64>,
+    pos: Vec<usize>,
+    dofs: Vec<Int>,
+}
+
+impl<const D: usize, const N: usize> Gathered<D, N> {
+    fn new() -> Self {
+        let nv = D + 1;
+        Gathered {
+            x: vec![0.0; N * D],
+            ug: vec![0.0; N * D],
+            old: vec![0.0; N * nv],
+            up: vec![0.0; N * nv],
+            pos: vec![0; N * nv],
+            dofs: vec![0; N * nv],
+        }
+    }
+
+    fn gather(&mut self, s: &Fluid, c: usize, local: &[f64]) {
+        let nv = D + 1;
+        let (vel, pres) = (s.velocity_field(), s.pressure_field());
+        for (a, &n) in s.mesh.cell(c).iter().enumerate() {
+            for i in 0..D {
+                self.x[a * D + i] = s.x_step[n * D + i];
+                self.ug[a * D + i] = s.grid_velocity[n * D + i];
+                self.pos[a * nv + i] = vel.node_local[n] as usize + i;
+                self.dofs[a * nv + i] = vel.node_dof[n] + i as Int;
+            }
+            self.pos[a * nv + D] = pres.node_local[n] as usize;
+            self.dofs[a * nv + D] = pres.node_dof[n];
+        }
+        for k in 0..N * nv {
+            self.up[k] = local[self.pos[k]];
+            self.old[k] = s.old[self.pos[k]];
+        }
+    }
+}
+
+/// Residual (local vector) at time `t_new`; with `jacobian`, the exact
+/// tangent into `s.jac`.
+fn assemble<const D: usize, const N: usize, const NF: usize, const M: usize>(
+    s: &mut Fluid,
+    local: &[f64],
+    t_new: f64,
+    jacobian: bool,
+) -> Result<Vec<f64>> {
+    let e = Q1::<D, N>::new(2);
+    let mesh = s.mesh;
+    let nv = D + 1;
+    let t_old = t_new - s.dt.unwrap_or(0.0);
+    let mut r = vec![0.0; s.layout.n_local()];
+    let mut cell = Gathered::<D, N>::new();
+    let mut force_new = [[0.0; D]; MAX_POINTS];
+    let mut force_old = [[0.0; D]; MAX_POINTS];
+    let mut re = vec![0.0; M];
+    let mut rd = vec![Dual::<M>::from_f64(0.0); M];
+    let mut ud = vec![Dual::<M>::from_f64(0.0); M];
+    let mut ke = vec![0.0; M * M];
+    for c in 0..mesh.n_cells() {
+        let reg = mesh.cell_region[c] as usize;
+        cell.gather(s, c, local);
+        if !s.body_force.is_empty() {
+            for q in 0..e.rule.len() {
+                let p = e.position(q, &cell.x);
+                for i in 0..D {
+                    force_new[q][i] = s.body_force[i].eval(&p[..D], t_new);
+                    force_old[q][i] = s.body_force[i].eval(&p[..D], t_old);
+                }
+            }
+        }
+        let k = Coefficients {
+            density: s.density[reg],
+            viscosity: s.viscosity[reg],
+            dt: s.dt,
+            theta: s.theta,
+            laplacian: s.laplacian,
+        };
+        let data = CellData {
+            x: &cell.x,
+            grid_velocity: &cell.ug,
+            old: &cell.old,
+            force_new: &force_new,
+            force_old: &force_old,
+        };
+        if jacobian {
+            for j in 0..M {
+                ud[j] = Dual::variable(cell.up[j], j);
+            }
+            kernels::cell_residual(&e, &data, &k, &ud, &mut rd);
+            for i in 0..M {
+                re[i] = rd[i].v;
+                ke[i * M..(i + 1) * M].copy_from_slice(&rd[i].d);
+            }
+            s.jac.add_values(&cell.dofs, &cell.dofs, &ke)?;
+        } else {
+            kernels::cell_residual(&e, &data, &k, &cell.up, &mut re);
+        }
+        for i in 0..M {
+            r[cell.pos[i]] += re[i];
+        }
+    }
+    debug_assert_eq!(M, N * nv);
+    neumann_terms::<D, NF>(s, t_new, t_old, &mut r);
+    Ok(r)
+}
+
+/// −∫ t̄·w on traction faces (θ-weighted in time, step configuration).
+fn neumann_terms<const D: usize, const NF: usize>(s: &Fluid, t_new: f64, t_old: f64, r: &mut [f64]) {
+    let face = FaceQ1::<D, NF>::new(2);
+    let mesh = s.mesh;
+    let vel = s.velocity_field();
+    let theta = s.theta;
+    let mut xf = vec![0.0; NF * D];
+    let mut lf = vec![0.0; NF];
+    for b in s.bcs.iter().filter(|b| b.kind == BcKind::Neumann) {
+        if b.values.iter().all(|v| v.is_constant() && v.eval(&[], 0.0) == 0.0) {
+            continue; // do-nothing
+        }
+        for f in 0..mesh.n_faces() {
+            if !b.tags.contains(&mesh.face_tag[f]) {
+                continue;
+            }
+            for (a, &n) in mesh.face(f).iter().enumerate() {
+                xf[a * D..(a + 1) * D].copy_from_slice(&s.x_step[n * D..(n + 1) * D]);
+            }
+            for i in 0..D {
+                crate::physics::transport::kernels::face_terms(
+                    &face,
+                    &xf,
+                    0.0,
+                    |p| theta * b.values[i].eval(&p[..D], t_new) + (1.0 - theta) * b.values[i].eval(&p[..D], t_old),
+                    None,
+                    &mut lf,
+                );
+                for (a, &n) in mesh.face(f).iter().enumerate() {
+                    r[vel.node_local[n] as usize + i] -= lf[a];
+                }
+            }
+        }
+    }
+}
+
+/// Squared L2 errors of velocity and pressure over this rank's cells.
+fn error_integrals<const D: usize, const N: usize, const NF: usize, const M: usize>(
+    s: &Fluid,
+    local: &[f64],
+    exact_u: &[Expr],
+    exact_p: Option<&Expr>,
+) -> (f64, f64) {
+    let e = Q1::<D, N>::new(3);
+    let (vel, pres) = (s.velocity_field(), s.pressure_field());
+    let mut x = vec![0.0; N * D];
+    let mut g = [[0.0; D]; N];
+    let (mut eu, mut ep) = (0.0, 0.0);
+    for c in 0..s.mesh.n_cells() {
+        let nodes = s.mesh.cell(c);
+        for (a, &n) in nodes.iter().enumerate() {
+            x[a * D..(a + 1) * D].copy_from_slice(&s.x_new[n * D..(n + 1) * D]);
+        }
+        for q in 0..e.rule.len() {
+            let w = e.gradients(q, &x, &mut g) * e.rule.weights[q];
+            let pt = e.position(q, &x);
+            for i in 0..D.min(exact_u.len()) {
+                let uh: f64 = nodes
+                    .iter()
+                    .enumerate()
+                    .map(|(a, &n)| e.values[q][a] * local[vel.node_local[n] as usize + i])
+                    .sum();
+                eu += w * (uh - exact_u[i].eval(&pt[..D], s.time)).powi(2);
+            }
+            if let Some(pe) = exact_p {
+                let ph: f64 = nodes
+                    .iter()
+                    .enumerate()
+                    .map(|(a, &n)| e.values[q][a] * local[pres.node_local[n] as usize])
+                    .sum();
+                ep += w * (ph - pe.eval(&pt[..D], s.time)).powi(2);
+            }
+        }
+    }
+    (eu, ep)
+}
