@@ -878,6 +878,17 @@ pub fn validate_against_mesh(
         }
     }
     for (i, b) in lc.case.boundary.iter().enumerate() {
+        let vector_problem = ["fluid", "solid"].contains(&c.problem.kind.as_str());
+        if vector_problem && !b.values.is_empty() && b.values.len() != dim {
+            return Err(format!(
+                "{file}: boundary[{i}].values: the mesh is {dim}D; give {dim} components (or none)"
+            ));
+        }
+        if b.kind == "slip" && !b.values.is_empty() {
+            return Err(format!(
+                "{file}: boundary[{i}].values: a slip boundary takes no values; remove them"
+            ));
+        }
         for t in &b.tags {
             if !boundaries.contains(t) {
                 return Err(format!(

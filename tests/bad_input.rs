@@ -186,3 +186,49 @@ fn version_names_petsc_and_mpi() {
         "{s}"
     );
 }
+
+const FLUID: &str = r#"
+[problem]
+kind = "fluid"
+
+[mesh]
+kind = "box"
+x = { points = [0.0, 1.0], cells = [4] }
+y = { points = [0.0, 1.0], cells = [4] }
+
+[materials.domain]
+density = 1.0
+viscosity = 1e-3
+
+[[boundary]]
+tags = ["left"]
+type = "dirichlet"
+values = ["1", "0"]
+"#;
+
+#[test]
+fn fluid_without_viscosity() {
+    check_fails(
+        "fluid-viscosity",
+        &FLUID.replace("viscosity = 1e-3", ""),
+        &["materials.domain.viscosity", "viscosity > 0"],
+    );
+}
+
+#[test]
+fn fluid_velocity_with_wrong_component_count() {
+    check_fails(
+        "fluid-components",
+        &FLUID.replace(r#"values = ["1", "0"]"#, r#"values = ["1", "0", "0"]"#),
+        &["boundary[0].values", "2D"],
+    );
+}
+
+#[test]
+fn fluid_condition_that_does_not_exist() {
+    check_fails(
+        "fluid-robin",
+        &FLUID.replace(r#"type = "dirichlet""#, r#"type = "robin""#),
+        &["boundary[0].type", "slip"],
+    );
+}

@@ -19,8 +19,9 @@
 //! derivatives, which bilinear elements do not represent); the resulting
 //! inconsistency is O(h²) in the continuity equation.
 //!
-//! τ_M = [(2ρ/Δt)² + (2ρ|c|/h)² + (12μ/h²)²]^(−1/2) (Shakib–Tezduyar with
-//! C_I = 12 for bilinears), τ_C = ρ(h/2)|c| min(1, Re_h/3) with
+//! τ_M = [(2ρ|c|/h)² + (12μ/h²)²]^(−1/2) (Shakib–Tezduyar with C_I = 12
+//! for bilinears, without the time-step term, so that the stabilisation and
+//! its O(h²) inconsistency do not depend on Δt), τ_C = ρ(h/2)|c| min(1, Re_h/3) with
 //! Re_h = ρ|c|h/(2μ) (Tezduyar's LSIC), h = cell volume^(1/D).
 
 use crate::fem::dual::Scalar;
@@ -80,7 +81,9 @@ pub fn cell_residual<T: Scalar, const D: usize, const N: usize>(
         Some(dt) => (k.theta, 1.0 / dt),
         None => (1.0, 0.0),
     };
-    let tau_const = (2.0 * rho * inv_dt).powi(2) + (12.0 * mu / (h * h)).powi(2);
+    // No 2ρ/Δt term: with it τ → Δt/2ρ for small steps, and the dropped
+    // viscous part of R_M would leave an O(Δt) inconsistency as h → 0.
+    let tau_const = (12.0 * mu / (h * h)).powi(2);
     let tau_conv = 4.0 * rho * rho / (h * h);
     for q in 0..nq {
         let g = &grads[q];

@@ -10,9 +10,11 @@
 //! term (automatic differentiation of the element residual, see
 //! [`kernels`]). The linear solves run under the prefix `-fluid_`: GMRES
 //! with a Schur-complement PCFIELDSPLIT over the fields `velocity` and
-//! `pressure` (BoomerAMG on the velocity block, the viscosity-scaled
-//! pressure mass matrix for the Schur complement); `-fluid_pc_type lu
-//! -fluid_pc_factor_mat_solver_type mumps` solves directly.
+//! `pressure`, SIMPLE-type by default (BoomerAMG on the velocity block,
+//! BoomerAMG on S ≈ A11 − A10 diag(A00)⁻¹ A01); the viscosity-scaled
+//! pressure mass matrix is available as the Schur preconditioner with
+//! `-fluid_pc_fieldsplit_schur_precondition user` (Stokes-like flow), and
+//! `-fluid_pc_type lu -fluid_pc_factor_mat_solver_type mumps` solves directly.
 //!
 //! Boundary conditions by tag: `dirichlet` (velocity; no values = no-slip),
 //! `slip` (zero normal velocity on axis-aligned boundaries), `neumann`
@@ -39,7 +41,10 @@ pub const DEFAULT_OPTIONS: &str = "-fluid_ksp_type gmres -fluid_ksp_gmres_restar
 -fluid_ksp_atol 1e-300 -fluid_ksp_max_it 3000 -fluid_pc_type fieldsplit -fluid_pc_fieldsplit_type schur \
 -fluid_pc_fieldsplit_schur_fact_type upper -fluid_pc_fieldsplit_schur_precondition selfp \
 -fluid_fieldsplit_velocity_ksp_type preonly -fluid_fieldsplit_velocity_pc_type hypre \
--fluid_fieldsplit_pressure_ksp_type preonly -fluid_fieldsplit_pressure_pc_type hypre";
+-fluid_fieldsplit_pressure_ksp_type preonly -fluid_fieldsplit_pressure_pc_type hypre \
+-fluid_fieldsplit_pressure_pc_hypre_boomeramg_coarsen_type HMIS \
+-fluid_fieldsplit_pressure_pc_hypre_boomeramg_interp_type ext+i \
+-fluid_fieldsplit_pressure_pc_hypre_boomeramg_strong_threshold 0.5";
 
 #[derive(Debug, Clone, Copy, PartialEq)]
 enum BcKind {

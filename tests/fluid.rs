@@ -1,0 +1,114 @@
+//! Incompressible Navier–Stokes: benchmarks (DFG 2D-1, Turek–Hron CFD1),
+//! a manufactured solution on a moving mesh, geometric conservation, and
+//! rank-count independence in 3D.
+
+mod common;
+use common::*;
+
+fn within(value: f64, reference: f64, rel: f64, what: &str) {
+    let e = (value - reference).abs() / reference.abs();
+    eprintln!(
+        "{what}: {value:.8} vs {reference} ({:+.3} %)",
+        100.0 * (value - reference) / reference
+    );
+    assert!(
+        e <= rel,
+        "{what} = {value} is {:.3} % off {reference} (allowed {} %)",
+        100.0 * e,
+        100.0 * rel
+    );
+}
+
+/// Steady DFG 2D-1 on the committed mesh (N = 32), on 2 ranks.
+#[test]
+fn dfg_2d_1_matches_the_benchmark() {
+    let out = out_dir("fluid-dfg-2d-1");
+    let s = run_case(&case("dfg-2d-1.toml"), 2, &out, &[]);
+    within(num(&s, "c_d"), 5.57953523384, 0.005, "c_d");
+    within(num(&s, "c_l"), 0.010618948146, 0.05, "c_l");
+    within(num(&s, "delta_p"), 0.11752016697, 0.01, "delta_p");
+    // The pressure points are mesh nodes (to the precision of the .msh file).
+    assert!(num(&s, "probe_distance_front") < 1e-9 && num(&s, "probe_distance_back") < 1e-9);
+    // Newton: at most 6 iterations to 1e-8 relative, quadratic at the end.
+    let r: Vec<f64> = s["newton_residuals"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    let n = r.len() - 1;
+    eprintln!("Newton residuals {r:?}");
+    assert!(n <= 6, "{n} Newton iterations");
+    assert!(r[n] <= 1e-8 * r[0]);
+    // Quadratic: r_{k+1} ≈ C r_k² with the same C over the last two steps
+    // (linear convergence would make C grow like 1/r_k).
+    let (c_last, c_prev) = (r[n] / (r[n - 1] * r[n - 1]), r[n - 1] / (r[n - 2] * r[n - 2]));
+    eprintln!("r_(k+1)/r_k^2: {c_prev:.3e}, {c_last:.3e}");
+    assert!(
+        r[n] / r[n - 1] < 1e-3 && c_last <= 10.0 * c_prev,
+        "not quadratic: {r:?}"
+    );
+}
+
+/// Turek–Hron CFD1 (rigid flag) on the coarse committed mesh, 2 ranks.
+#[test]
+fn turek_hron_cfd1_drag_and_lift() {
+    let out = out_dir("fluid-cfd1");
+    let s = run_case(
+        &case("turek-hron-cfd1.toml"),
+        2,
+        &out,
+        &["mesh.file=\"meshes/turek-hron-cfd-H8.msh\""],
+    );
+    within(num(&s, "drag"), 14.29, 0.01, "drag");
+    within(num(&s, "lift"), 1.119, 0.05, "lift");
+    assert!(num(&s, "newton_iterations_max") <= 6.0);
+}
+
+/// Unsteady manufactured solution on a moving mesh, Δt ∝ h, θ = 0.5.
+#[test]
+fn ale_manufactured_solution_converges_at_second_order() {
+    let (mut h, mut err) = (Vec::new(), Vec::new());
+    for (n, ranks) in [(8, 1), (16, 1), (32, 2)] {
+        let out = out_dir(&format!("fluid-mms-{n}"));
+        let cells = format!("[{n}]");
+        let dt = format!("time.dt={}", 0.1 / n as f64);
+        let sx = format!("mesh.x.cells={cells}");
+        let sy = format!("mesh.y.cells={cells}");
+        let s = run_case(&case("mms-fluid-ale.toml"), ranks, &out, &[&sx, &sy, &dt]);
+        eprintln!("n = {n}: velocity L2 error {:.4e}", num(&s, "velocity_l2_error"));
+        h.push(1.0 / n as f64);
+        err.push(num(&s, "velocity_l2_error"));
+    }
+    let order = fitted_order(&h, &err);
+    eprintln!("velocity L2 order {order:.3}");
+    assert!(order >= 1.9, "velocity L2 order {order}");
+}
+
+/// A uniform flow stays uniform on a strongly moving mesh (2 ranks).
+#[test]
+fn uniform_flow_stays_uniform_on_a_moving_mesh() {
+    let out = out_dir("fluid-gcl");
+    let s = run_case(&case("uniform-flow-ale.toml"), 2, &out, &[]);
+    let e = num(&s, "velocity_max_nodal_error");
+    eprintln!("largest nodal deviation from the uniform flow {e:.3e}");
+    assert!(e <= 1e-12, "uniform flow not preserved: {e}");
+    assert!(num(&s, "pressure_l2_error") <= 1e-12);
+    assert_eq!(num(&s, "steps"), 10.0);
+}
+
+/// 3D channel with an obstacle: 1 and 2 ranks agree.
+#[test]
+fn channel_obstacle_3d_one_and_two_ranks_agree() {
+    let (a, b) = (out_dir("fluid-3d-1"), out_dir("fluid-3d-2"));
+    let s1 = run_case(&case("channel-obstacle-3d.toml"), 1, &a, &[]);
+    let s2 = run_case(&case("channel-obstacle-3d.toml"), 2, &b, &[]);
+    for f in ["velocity", "pressure"] {
+        let d = rel_diff(&read_field(&a, f).values, &read_field(&b, f).values);
+        eprintln!("{f}: 1 vs 2 ranks {d:.3e}");
+        assert!(d <= 1e-8, "{f} differs by {d} between 1 and 2 ranks");
+    }
+    let dd = (num(&s1, "drag") - num(&s2, "drag")).abs() / num(&s1, "drag").abs();
+    assert!(dd <= 1e-8, "drag differs by {dd}");
+    assert!(num(&s1, "drag") > 0.0);
+}
