@@ -23,6 +23,23 @@ pub(crate) fn local_to_global(comm: &SimpleCommunicator, layout: &DofLayout, loc
     Ok(v)
 }
 
+/// The owned rows (global indices, sorted) among the dofs `dofs` that any
+/// rank names, e.g. the constrained dofs of its boundary faces.
+pub(crate) fn owned_rows_among(comm: &SimpleCommunicator, layout: &DofLayout, dofs: &[Int]) -> Result<Vec<Int>> {
+    let mut marker = Vector::new(comm, layout.n_owned)?;
+    marker.set_all(0.0)?;
+    marker.set_values(dofs, &vec![1.0; dofs.len()])?;
+    marker.assemble()?;
+    let start = layout.rank_start as Int;
+    Ok(marker.read(|v| {
+        v.iter()
+            .enumerate()
+            .filter(|(_, &x)| x != 0.0)
+            .map(|(i, _)| start + i as Int)
+            .collect()
+    })?)
+}
+
 /// Zero the owned `rows` (global indices) of `v`; `start` is the rank's first row.
 pub(crate) fn zero_rows(v: &mut Vector, rows: &[Int], start: usize) -> Result<()> {
     v.write(|a| {

@@ -291,20 +291,8 @@ impl<'m> Solid<'m> {
     }
 
     fn find_dirichlet_rows(&self) -> Result<Vec<Int>> {
-        let mut marker = Vector::new(self.comm, self.layout.n_owned)?;
-        marker.set_all(0.0)?;
         let (idx, _) = self.dirichlet_entries(1.0);
-        let ones = vec![1.0; idx.len()];
-        marker.set_values(&idx, &ones)?;
-        marker.assemble()?;
-        let start = self.layout.rank_start as Int;
-        Ok(marker.read(|v| {
-            v.iter()
-                .enumerate()
-                .filter(|(_, &x)| x != 0.0)
-                .map(|(i, _)| start + i as Int)
-                .collect()
-        })?)
+        super::owned_rows_among(self.comm, &self.layout, &idx)
     }
 
     /// (global dofs, values × factor) of the Dirichlet conditions on this rank's faces.

@@ -300,19 +300,8 @@ impl<'m> Fluid<'m> {
     }
 
     fn find_dirichlet_rows(&self) -> Result<Vec<Int>> {
-        let mut marker = Vector::new(self.comm, self.layout.n_owned)?;
-        marker.set_all(0.0)?;
         let (idx, _) = self.dirichlet_entries(0.0);
-        marker.set_values(&idx, &vec![1.0; idx.len()])?;
-        marker.assemble()?;
-        let start = self.layout.rank_start as Int;
-        Ok(marker.read(|v| {
-            v.iter()
-                .enumerate()
-                .filter(|(_, &x)| x != 0.0)
-                .map(|(i, _)| start + i as Int)
-                .collect()
-        })?)
+        super::owned_rows_among(self.comm, &self.layout, &idx)
     }
 
     /// Steady solve (Newton from the current state).
