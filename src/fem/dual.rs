@@ -26,6 +26,7 @@ pub trait Scalar:
     fn from_f64(v: f64) -> Self;
     fn value(&self) -> f64;
     fn sqrt(self) -> Self;
+    fn powf(self, e: f64) -> Self;
 }
 
 impl Scalar for f64 {
@@ -40,6 +41,10 @@ impl Scalar for f64 {
     #[inline]
     fn sqrt(self) -> Self {
         f64::sqrt(self)
+    }
+    #[inline]
+    fn powf(self, e: f64) -> Self {
+        f64::powf(self, e)
     }
 }
 
@@ -78,6 +83,16 @@ impl<const M: usize> Scalar for Dual<M> {
             *x *= f;
         }
         Dual { v: s, d }
+    }
+    #[inline]
+    fn powf(self, e: f64) -> Self {
+        let p = self.v.powf(e);
+        let f = e * self.v.powf(e - 1.0);
+        let mut d = self.d;
+        for x in &mut d {
+            *x *= f;
+        }
+        Dual { v: p, d }
     }
 }
 
@@ -200,7 +215,7 @@ mod tests {
     use super::*;
 
     fn f<T: Scalar>(x: T, y: T) -> T {
-        (x * y + x / (y + 2.0)).sqrt() * 3.0 - y * y
+        (x * y + x / (y + 2.0)).sqrt() * 3.0 - y * y + x.powf(1.0 / 3.0)
     }
 
     #[test]

@@ -2,6 +2,7 @@
 //! their faces, dimension-generic through const parameters: `D` space
 //! dimension, `N = 2^D` nodes.
 
+use super::dual::Scalar;
 use super::quadrature::TensorRule;
 
 /// Reference coordinates (±1) of node `a` in Gmsh/VTK order.
@@ -68,9 +69,9 @@ impl<const D: usize, const N: usize> Q1<D, N> {
     /// with node coordinates `x` (`N × D`, node-major). Returns `det J`
     /// (≤ 0 means the cell is inverted at that point).
     #[inline]
-    pub fn gradients(&self, q: usize, x: &[f64], grads: &mut [[f64; D]; N]) -> f64 {
+    pub fn gradients<T: Scalar>(&self, q: usize, x: &[T], grads: &mut [[T; D]; N]) -> T {
         let rg = &self.ref_grads[q];
-        let mut jac = [[0.0; D]; D];
+        let mut jac = [[T::from_f64(0.0); D]; D];
         for a in 0..N {
             for i in 0..D {
                 let xi = x[a * D + i];
@@ -82,9 +83,9 @@ impl<const D: usize, const N: usize> Q1<D, N> {
         let (det, inv) = invert(&jac);
         for a in 0..N {
             for i in 0..D {
-                let mut s = 0.0;
+                let mut s = T::from_f64(0.0);
                 for j in 0..D {
-                    s += rg[a][j] * inv[j][i];
+                    s += inv[j][i] * rg[a][j];
                 }
                 grads[a][i] = s;
             }
@@ -105,19 +106,20 @@ impl<const D: usize, const N: usize> Q1<D, N> {
     }
 }
 
-/// Determinant and inverse of a small matrix.
+/// Determinant and inverse of a small matrix (any [`Scalar`], so that
+/// automatic differentiation sees through the geometry).
 #[inline]
-pub fn invert<const D: usize>(m: &[[f64; D]; D]) -> (f64, [[f64; D]; D]) {
-    let mut inv = [[0.0; D]; D];
+pub fn invert<T: Scalar, const D: usize>(m: &[[T; D]; D]) -> (T, [[T; D]; D]) {
+    let mut inv = [[T::from_f64(0.0); D]; D];
     let det;
     match D {
         1 => {
             det = m[0][0];
-            inv[0][0] = 1.0 / det;
+            inv[0][0] = T::from_f64(1.0) / det;
         }
         2 => {
             det = m[0][0] * m[1][1] - m[0][1] * m[1][0];
-            let r = 1.0 / det;
+            let r = T::from_f64(1.0) / det;
             inv[0][0] = m[1][1] * r;
             inv[0][1] = -m[0][1] * r;
             inv[1][0] = -m[1][0] * r;
@@ -128,7 +130,7 @@ pub fn invert<const D: usize>(m: &[[f64; D]; D]) -> (f64, [[f64; D]; D]) {
             let c01 = m[1][2] * m[2][0] - m[1][0] * m[2][2];
             let c02 = m[1][0] * m[2][1] - m[1][1] * m[2][0];
             det = m[0][0] * c00 + m[0][1] * c01 + m[0][2] * c02;
-            let r = 1.0 / det;
+            let r = T::from_f64(1.0) / det;
             inv[0][0] = c00 * r;
             inv[1][0] = c01 * r;
             inv[2][0] = c02 * r;

@@ -41,12 +41,14 @@ pub struct Coefficients {
     pub laplacian: bool,
 }
 
-/// Known data of one cell.
-pub struct CellData<'a, const D: usize> {
+/// Known data of one cell. Coordinates and grid velocity have the number
+/// type of the unknowns, so that a monolithic FSI Jacobian can differentiate
+/// through the mesh motion (the fluid-only solver passes constants).
+pub struct CellData<'a, T, const D: usize> {
     /// Node coordinates of the step's configuration (N × D).
-    pub x: &'a [f64],
+    pub x: &'a [T],
     /// Grid velocity (N × D).
-    pub grid_velocity: &'a [f64],
+    pub grid_velocity: &'a [T],
     /// Old velocity and pressure (N × (D+1)).
     pub old: &'a [f64],
     /// Body force per volume at each quadrature point, new and old level.
@@ -57,7 +59,7 @@ pub struct CellData<'a, const D: usize> {
 /// Residual `r` (N × (D+1)) of the cell for the unknowns `up`.
 pub fn cell_residual<T: Scalar, const D: usize, const N: usize>(
     e: &Q1<D, N>,
-    cell: &CellData<D>,
+    cell: &CellData<T, D>,
     k: &Coefficients,
     up: &[T],
     r: &mut [T],
@@ -67,15 +69,17 @@ pub fn cell_residual<T: Scalar, const D: usize, const N: usize>(
     r[..N * nv].fill(zero);
     let nq = e.rule.len();
     debug_assert!(nq <= MAX_POINTS);
-    let mut grads = [[[0.0; D]; N]; MAX_POINTS];
-    let mut weights = [0.0; MAX_POINTS];
-    let mut volume = 0.0;
+    let mut grads = [[[zero; D]; N]; MAX_POINTS];
+    let mut weights = [zero; MAX_POINTS];
+    let mut volume = zero;
     for q in 0..nq {
         let det = e.gradients(q, cell.x, &mut grads[q]);
         weights[q] = det * e.rule.weights[q];
         volume += weights[q];
     }
-    let h = volume.abs().powf(1.0 / D as f64);
+    // Callers reject inverted cells; the sign guard only keeps h finite.
+    let h = if volume.value() > 0.0 { volume } else { -volume }.powf(1.0 / D as f64);
+    let h2 = h * h;
     let (rho, mu) = (k.density, k.viscosity);
     let (theta, inv_dt) = match k.dt {
         Some(dt) => (k.theta, 1.0 / dt),
@@ -83,8 +87,9 @@ pub fn cell_residual<T: Scalar, const D: usize, const N: usize>(
     };
     // No 2ρ/Δt term: with it τ → Δt/2ρ for small steps, and the dropped
     // viscous part of R_M would leave an O(Δt) inconsistency as h → 0.
-    let tau_const = (12.0 * mu / (h * h)).powi(2);
-    let tau_conv = 4.0 * rho * rho / (h * h);
+    let viscous = T::from_f64(12.0 * mu) / h2;
+    let tau_const = viscous * viscous;
+    let tau_conv = T::from_f64(4.0 * rho * rho) / h2;
     for q in 0..nq {
         let g = &grads[q];
         let w = weights[q];
@@ -94,8 +99,8 @@ pub fn cell_residual<T: Scalar, const D: usize, const N: usize>(
         let mut p = zero;
         let mut gp = [zero; D];
         let mut uo = [0.0; D];
-        let mut guo = [[0.0; D]; D];
-        let mut ug = [0.0; D];
+        let mut guo = [[zero; D]; D];
+        let mut ug = [zero; D];
         for a in 0..N {
             let na = shape[a];
             for i in 0..D {
@@ -106,7 +111,7 @@ pub fn cell_residual<T: Scalar, const D: usize, const N: usize>(
                 ug[i] += cell.grid_velocity[a * D + i] * na;
                 for j in 0..D {
                     gu[i][j] += ua * g[a][j];
-                    guo[i][j] += uoa * g[a][j];
+                    guo[i][j] += g[a][j] * uoa;
                 }
             }
             let pa = up[a * nv + D];
@@ -131,21 +136,21 @@ pub fn cell_residual<T: Scalar, const D: usize, const N: usize>(
         let mut strong = [zero; D];
         for i in 0..D {
             let mut conv = zero;
-            let mut conv_old = 0.0;
+            let mut conv_old = zero;
             for j in 0..D {
                 conv += c[j] * gu[i][j];
-                conv_old += (uo[j] - ug[j]) * guo[i][j];
+                conv_old += (-ug[j] + uo[j]) * guo[i][j];
             }
-            let known = (1.0 - theta) * (rho * conv_old - cell.force_old[q][i]) - theta * cell.force_new[q][i];
+            let known = (conv_old * rho - cell.force_old[q][i]) * (1.0 - theta) - theta * cell.force_new[q][i];
             inertia[i] = (u[i] - uo[i]) * (rho * inv_dt) + conv * (theta * rho) + known;
             strong[i] = inertia[i] + gp[i];
         }
         let tau_m = T::from_f64(1.0) / (cc * tau_conv + tau_const).sqrt();
-        let re_h = cc.value().sqrt() * rho * h / (2.0 * mu);
+        let re_h = cc.value().sqrt() * rho * h.value() / (2.0 * mu);
         let tau_c = if re_h < 3.0 {
-            cc * (rho * rho * h * h / (12.0 * mu))
+            cc * h2 * (rho * rho / (12.0 * mu))
         } else {
-            cc.sqrt() * (rho * h / 2.0)
+            cc.sqrt() * h * (rho / 2.0)
         };
         let graddiv = tau_c * div;
         let supg = tau_m * rho;
@@ -153,9 +158,9 @@ pub fn cell_residual<T: Scalar, const D: usize, const N: usize>(
         let mut flux = [[zero; D]; D];
         for i in 0..D {
             for j in 0..D {
-                let mut f = gu[i][j] * (theta * mu) + (1.0 - theta) * mu * guo[i][j];
+                let mut f = gu[i][j] * (theta * mu) + guo[i][j] * ((1.0 - theta) * mu);
                 if !k.laplacian {
-                    f += gu[j][i] * (theta * mu) + (1.0 - theta) * mu * guo[j][i];
+                    f += gu[j][i] * (theta * mu) + guo[j][i] * ((1.0 - theta) * mu);
                 }
                 flux[i][j] = f;
             }
@@ -191,33 +196,39 @@ mod tests {
     use super::*;
     use crate::fem::dual::Dual;
 
-    /// The AD Jacobian matches central differences of the f64 residual on a
-    /// distorted, moving cell with flow in every term.
+    /// The AD derivatives match central differences of the f64 residual on
+    /// a distorted, moving cell with flow in every term: with respect to the
+    /// unknowns, the node coordinates and the grid velocity (what the
+    /// monolithic FSI Jacobian needs). `M` = N (D+1) + 2 N D.
     fn check<const D: usize, const N: usize, const M: usize>() {
         let e = Q1::<D, N>::new(2);
         let nv = D + 1;
-        let mut x = vec![0.0; N * D];
-        let mut ug = vec![0.0; N * D];
-        let mut old = vec![0.0; N * nv];
-        let mut up = vec![0.0; N * nv];
+        let (nu, nx) = (N * nv, N * D);
+        assert_eq!(M, nu + 2 * nx);
+        // z = [unknowns, coordinates, grid velocity]
+        let mut z = vec![0.0; M];
+        let mut old = vec![0.0; nu];
         for a in 0..N {
             for i in 0..D {
                 let corner = ((a >> i) & 1) as f64;
-                x[a * D + i] = 0.1 * corner + 0.013 * ((a * 7 + i * 3) % 5) as f64;
-                ug[a * D + i] = 0.05 * ((a + 2 * i) % 3) as f64;
+                z[nu + a * D + i] = 0.1 * corner + 0.013 * ((a * 7 + i * 3) % 5) as f64;
+                z[nu + nx + a * D + i] = 0.05 * ((a + 2 * i) % 3) as f64;
             }
             for i in 0..nv {
                 old[a * nv + i] = 0.3 + 0.1 * ((3 * a + i) % 4) as f64;
-                up[a * nv + i] = 0.5 + 0.2 * ((5 * a + 2 * i) % 7) as f64;
+                z[a * nv + i] = 0.5 + 0.2 * ((5 * a + 2 * i) % 7) as f64;
             }
         }
         let force = vec![[0.7; D]; MAX_POINTS];
-        let cell = CellData {
-            x: &x,
-            grid_velocity: &ug,
-            old: &old,
-            force_new: &force,
-            force_old: &force,
+        let residual = |z: &[f64], k: &Coefficients, r: &mut [f64]| {
+            let cell = CellData {
+                x: &z[nu..nu + nx],
+                grid_velocity: &z[nu + nx..],
+                old: &old,
+                force_new: &force,
+                force_old: &force,
+            };
+            cell_residual(&e, &cell, k, &z[..nu], r);
         };
         for (dt, laplacian, mu) in [(Some(0.01), false, 1e-3), (None, true, 1e-2), (Some(1.0), false, 1.0)] {
             let k = Coefficients {
@@ -227,27 +238,32 @@ mod tests {
                 theta: 0.66,
                 laplacian,
             };
-            let dual: Vec<Dual<M>> = up.iter().enumerate().map(|(j, &v)| Dual::variable(v, j)).collect();
-            let mut rd = vec![Dual::<M>::from_f64(0.0); M];
-            cell_residual(&e, &cell, &k, &dual, &mut rd);
-            let mut rp = vec![0.0; M];
-            let mut rm = vec![0.0; M];
-            let mut r0 = vec![0.0; M];
-            cell_residual(&e, &cell, &k, &up, &mut r0);
+            let zd: Vec<Dual<M>> = z.iter().enumerate().map(|(j, &v)| Dual::variable(v, j)).collect();
+            let cell = CellData {
+                x: &zd[nu..nu + nx],
+                grid_velocity: &zd[nu + nx..],
+                old: &old,
+                force_new: &force,
+                force_old: &force,
+            };
+            let mut rd = vec![Dual::<M>::from_f64(0.0); nu];
+            cell_residual(&e, &cell, &k, &zd[..nu], &mut rd);
+            let (mut rp, mut rm, mut r0) = (vec![0.0; nu], vec![0.0; nu], vec![0.0; nu]);
+            residual(&z, &k, &mut r0);
             let scale = rd.iter().flat_map(|v| v.d.iter()).fold(0.0f64, |m, v| m.max(v.abs()));
             for j in 0..M {
                 let hstep = 1e-6;
-                let mut a = up.clone();
+                let mut a = z.clone();
                 a[j] += hstep;
-                cell_residual(&e, &cell, &k, &a, &mut rp);
+                residual(&a, &k, &mut rp);
                 a[j] -= 2.0 * hstep;
-                cell_residual(&e, &cell, &k, &a, &mut rm);
-                for i in 0..M {
+                residual(&a, &k, &mut rm);
+                for i in 0..nu {
                     assert!((rd[i].v - r0[i]).abs() < 1e-14 * (1.0 + r0[i].abs()));
                     let fd = (rp[i] - rm[i]) / (2.0 * hstep);
                     assert!(
                         (fd - rd[i].d[j]).abs() < 1e-6 * scale,
-                        "dJ[{i}][{j}]: AD {} vs FD {fd}",
+                        "dr[{i}]/dz[{j}]: AD {} vs FD {fd}",
                         rd[i].d[j]
                     );
                 }
@@ -257,12 +273,12 @@ mod tests {
 
     #[test]
     fn jacobian_matches_finite_differences_2d() {
-        check::<2, 4, 12>();
+        check::<2, 4, 28>();
     }
 
     #[test]
     fn jacobian_matches_finite_differences_3d() {
-        check::<3, 8, 32>();
+        check::<3, 8, 80>();
     }
 
     /// A uniform flow with constant pressure has zero residual on any
@@ -270,7 +286,7 @@ mod tests {
     #[test]
     fn uniform_flow_has_zero_residual_on_a_moving_cell() {
         let e = Q1::<2, 4>::new(2);
-        let x = [0.0, 0.0, 1.1, 0.1, -0.1, 0.9, 1.2, 1.3];
+        let x = [0.0, 0.0, 1.1, 0.1, 1.2, 1.3, -0.1, 0.9];
         let ug = [0.3, -0.2, 0.1, 0.5, -0.4, 0.2, 0.0, 0.7];
         let mut up = [0.0; 12];
         for a in 0..4 {

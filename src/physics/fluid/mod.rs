@@ -309,6 +309,29 @@ impl<'m> Fluid<'m> {
         super::owned_rows_among(self.comm, &self.layout, &idx)
     }
 
+    /// Stop if the moved mesh has an inverted cell (all ranks agree).
+    fn check_cells(&self, t: f64) -> Result<()> {
+        let d = self.mesh.dim;
+        let mut mine = f64::INFINITY;
+        for c in 0..self.mesh.n_cells() {
+            let corners: Vec<&[f64]> = self
+                .mesh
+                .cell(c)
+                .iter()
+                .map(|&n| &self.x_new[n * d..(n + 1) * d])
+                .collect();
+            mine = mine.min(crate::mesh::corner_jacobian_min(d, &corners));
+        }
+        let mut all = 0.0f64;
+        self.comm.all_reduce_into(&mine, &mut all, SystemOperation::min());
+        if all <= 0.0 {
+            return Err(Error::runtime(format!(
+                "fluid: a cell is inverted at t = {t:.6e} (corner Jacobian {all:.3e}); the mesh motion is too large"
+            )));
+        }
+        Ok(())
+    }
+
     /// Steady solve (Newton from the current state).
     pub fn solve_steady(&mut self) -> Result<StepReport> {
         self.newton(0.0)
@@ -321,6 +344,9 @@ impl<'m> Fluid<'m> {
         self.x_old.clone_from(&self.x_new);
         let t_new = self.time + dt;
         self.set_kinematics(t_new, Some(dt));
+        if self.moves() {
+            self.check_cells(t_new)?;
+        }
         let report = self.newton(t_new)?;
         self.time = t_new;
         Ok(report)
@@ -707,6 +733,8 @@ fn assemble<const D: usize, const N: usize, const NF: usize, const M: usize>(
     let mut rd = vec![Dual::<M>::from_f64(0.0); M];
     let mut ud = vec![Dual::<M>::from_f64(0.0); M];
     let mut ke = vec![0.0; M * M];
+    let mut xd = vec![Dual::<M>::from_f64(0.0); N * D];
+    let mut ugd = vec![Dual::<M>::from_f64(0.0); N * D];
     for c in 0..mesh.n_cells() {
         let reg = mesh.cell_region[c] as usize;
         cell.gather(s, c, local);
@@ -726,17 +754,22 @@ fn assemble<const D: usize, const N: usize, const NF: usize, const M: usize>(
             theta: s.theta,
             laplacian: s.laplacian,
         };
-        let data = CellData {
-            x: &cell.x,
-            grid_velocity: &cell.ug,
-            old: &cell.old,
-            force_new: &force_new,
-            force_old: &force_old,
-        };
         if jacobian {
             for j in 0..M {
                 ud[j] = Dual::variable(cell.up[j], j);
             }
+            // The mesh is given here: its coordinates enter as constants.
+            for j in 0..N * D {
+                xd[j] = Dual::from_f64(cell.x[j]);
+                ugd[j] = Dual::from_f64(cell.ug[j]);
+            }
+            let data = CellData {
+                x: &xd,
+                grid_velocity: &ugd,
+                old: &cell.old,
+                force_new: &force_new,
+                force_old: &force_old,
+            };
             kernels::cell_residual(&e, &data, &k, &ud, &mut rd);
             for i in 0..M {
                 re[i] = rd[i].v;
@@ -744,6 +777,13 @@ fn assemble<const D: usize, const N: usize, const NF: usize, const M: usize>(
             }
             s.jac.add_values(&cell.dofs, &cell.dofs, &ke)?;
         } else {
+            let data = CellData {
+                x: &cell.x,
+                grid_velocity: &cell.ug,
+                old: &cell.old,
+                force_new: &force_new,
+                force_old: &force_old,
+            };
             kernels::cell_residual(&e, &data, &k, &cell.up, &mut re);
         }
         for i in 0..M {
