@@ -40,6 +40,36 @@ pub struct Case {
     pub solid: SolidSection,
     #[serde(default)]
     pub fluid: FluidSection,
+    #[serde(default)]
+    pub ale: AleSection,
+}
+
+/// Pseudo-elastic mesh motion (`kind = "mesh"`, and the fluid mesh of FSI).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AleSection {
+    /// Poisson ratio of the pseudo-elastic material.
+    #[serde(default = "default_ale_poisson")]
+    pub poisson: f64,
+    /// Cell stiffness × (mean volume / volume)^stiffening; 0 = none.
+    #[serde(default = "one_f64")]
+    pub stiffening: f64,
+}
+
+fn default_ale_poisson() -> f64 {
+    0.3
+}
+fn one_f64() -> f64 {
+    1.0
+}
+
+impl Default for AleSection {
+    fn default() -> Self {
+        AleSection {
+            poisson: default_ale_poisson(),
+            stiffening: one_f64(),
+        }
+    }
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -384,6 +414,10 @@ pub struct Verification {
     pub exact_velocity: Vec<String>,
     #[serde(default)]
     pub exact_pressure: Option<String>,
+    /// Mesh motion: exact displacement (one expression per component); the
+    /// largest nodal error goes to summary.json.
+    #[serde(default)]
+    pub exact_displacement: Vec<String>,
     /// Run the case once per kinetics listed (all materials with kinetics),
     /// each in its own subdirectory; the summary gets max_rel_error_<kinetics>.
     #[serde(default)]
@@ -490,11 +524,11 @@ fn validate(lc: &LoadedCase) -> Result<(), CaseError> {
     let c = &lc.case;
     let file = lc.file();
     let bad = |key: &str, msg: &str| Err(format!("{file}: {key}: {msg}"));
-    if !["diffusion", "transport", "solid", "fluid"].contains(&c.problem.kind.as_str()) {
+    if !["diffusion", "transport", "solid", "fluid", "mesh"].contains(&c.problem.kind.as_str()) {
         return bad(
             "problem.kind",
             &format!(
-                "`{}` is not a problem kind; use \"diffusion\", \"transport\", \"solid\" or \"fluid\"",
+                "`{}` is not a problem kind; use \"diffusion\", \"transport\", \"solid\", \"fluid\" or \"mesh\"",
                 c.problem.kind
             ),
         );
@@ -569,6 +603,22 @@ fn validate(lc: &LoadedCase) -> Result<(), CaseError> {
                 "mesh.kind",
                 &format!("`{k}` is not a mesh kind; use \"box\" or \"gmsh\""),
             )
+        }
+    }
+    if !(c.ale.poisson > -1.0 && c.ale.poisson < 0.5) {
+        return bad("ale.poisson", "the pseudo-elastic Poisson ratio must lie in (-1, 0.5)");
+    }
+    if !(c.ale.stiffening >= 0.0 && c.ale.stiffening.is_finite()) {
+        return bad("ale.stiffening", "must be >= 0 (0: no stiffening)");
+    }
+    if c.problem.kind == "mesh" {
+        for (i, b) in c.boundary.iter().enumerate() {
+            if b.kind != "dirichlet" {
+                return bad(
+                    &format!("boundary[{i}].type"),
+                    "mesh motion takes dirichlet (prescribed displacement) boundaries only",
+                );
+            }
         }
     }
     for (name, m) in &c.materials {
@@ -770,6 +820,9 @@ fn validate(lc: &LoadedCase) -> Result<(), CaseError> {
         for (i, e) in v.exact_velocity.iter().enumerate() {
             lc.expr(&format!("verification.exact_velocity[{i}]"), e)?;
         }
+        for (i, e) in v.exact_displacement.iter().enumerate() {
+            lc.expr(&format!("verification.exact_displacement[{i}]"), e)?;
+        }
         if let Some(e) = &v.exact_pressure {
             lc.expr("verification.exact_pressure", e)?;
         }
@@ -862,7 +915,7 @@ pub fn validate_against_mesh(
             ));
         }
     }
-    for r in regions {
+    for r in regions.iter().filter(|_| c.problem.kind != "mesh") {
         if !lc.case.materials.contains_key(r) {
             return Err(format!(
                 "{file}: materials: the mesh has region `{r}` but the case has no [materials.{r}]; add it"
@@ -878,7 +931,7 @@ pub fn validate_against_mesh(
         }
     }
     for (i, b) in lc.case.boundary.iter().enumerate() {
-        let vector_problem = ["fluid", "solid"].contains(&c.problem.kind.as_str());
+        let vector_problem = ["fluid", "solid", "mesh"].contains(&c.problem.kind.as_str());
         if vector_problem && !b.values.is_empty() && b.values.len() != dim {
             return Err(format!(
                 "{file}: boundary[{i}].values: the mesh is {dim}D; give {dim} components (or none)"

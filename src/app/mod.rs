@@ -21,6 +21,7 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 mod fluid;
+mod mesh_motion;
 
 /// Build the whole mesh the case describes.
 pub fn build_mesh(lc: &LoadedCase) -> Result<Mesh> {
@@ -100,7 +101,7 @@ pub fn setup(lc: &LoadedCase, world: &SimpleCommunicator) -> Result<Setup> {
         regions: vec![],
     };
     let specs = match lc.case.problem.kind.as_str() {
-        "solid" => vec![field("displacement", mesh.dim)],
+        "solid" | "mesh" => vec![field("displacement", mesh.dim)],
         "fluid" => vec![field("velocity", mesh.dim), field("pressure", 1)],
         _ => vec![field("u", 1)],
     };
@@ -193,6 +194,9 @@ pub fn run(path: &Path, output: Option<&Path>, overrides: &[String], world: &Sim
         .unwrap_or_default();
     if lc.case.problem.kind == "solid" {
         let summary = run_solid(&lc, &s, &out_dir, setup_seconds, world)?;
+        write_summary(&out_dir, &summary, rank)?;
+    } else if lc.case.problem.kind == "mesh" {
+        let summary = mesh_motion::run(&lc, &s, &out_dir, setup_seconds, world)?;
         write_summary(&out_dir, &summary, rank)?;
     } else if lc.case.problem.kind == "fluid" {
         let summary = fluid::run(&lc, &s, &out_dir, setup_seconds, world)?;

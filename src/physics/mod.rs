@@ -1,5 +1,6 @@
 //! One module per physical field.
 
+pub mod ale;
 pub mod fluid;
 pub mod kinetics;
 pub mod materials;
@@ -8,7 +9,8 @@ pub mod transport;
 
 use crate::error::Result;
 use crate::fem::DofLayout;
-use crate::petsc::{Int, Vector};
+use crate::mesh::LocalMesh;
+use crate::petsc::{Int, NullSpace, Vector};
 use mpi::collective::SystemOperation;
 use mpi::topology::SimpleCommunicator;
 use mpi::traits::*;
@@ -79,4 +81,25 @@ pub(crate) fn nearest_node_value(
     }
     comm.process_at_rank(owner).broadcast_into(&mut value[..]);
     (value, global_best)
+}
+
+/// Rigid-body modes of the vector field 0 of `layout` (D components per
+/// node) from the owned node coordinates: the near-null space for GAMG.
+pub(crate) fn rigid_body_modes(comm: &SimpleCommunicator, mesh: &LocalMesh, layout: &DofLayout) -> Result<NullSpace> {
+    let dim = mesh.dim;
+    let mut coords = Vector::new(comm, layout.n_owned)?;
+    let field = &layout.fields[0];
+    let start = layout.rank_start;
+    coords.write(|v| {
+        for l in 0..mesh.n_owned_nodes {
+            let d = field.node_dof[l];
+            if d >= 0 {
+                for i in 0..dim {
+                    v[d as usize - start + i] = mesh.node(l)[i];
+                }
+            }
+        }
+    })?;
+    coords.set_block_size(dim)?;
+    Ok(NullSpace::rigid_body(&coords)?)
 }

@@ -245,22 +245,7 @@ impl<'m> Solid<'m> {
         };
         let mut jac = Matrix::aij(comm, n, n, &pre.diag, &pre.offdiag)?;
         jac.set_block_size(dim)?;
-        // Rigid-body modes from the owned node coordinates, for GAMG.
-        let mut coords = Vector::new(comm, n)?;
-        let field = layout.fields[0].clone();
-        let start = layout.rank_start;
-        coords.write(|v| {
-            for l in 0..mesh.n_owned_nodes {
-                let d = field.node_dof[l];
-                if d >= 0 {
-                    for i in 0..dim {
-                        v[d as usize - start + i] = mesh.node(l)[i];
-                    }
-                }
-            }
-        })?;
-        coords.set_block_size(dim)?;
-        let near_null = NullSpace::rigid_body(&coords)?;
+        let near_null = super::rigid_body_modes(comm, mesh, &layout)?;
         jac.set_near_null_space(&near_null)?;
         let ksp = Ksp::new(comm, "solid_")?;
         let u = GhostedVector::new(comm, n, &layout.ghosts)?;
