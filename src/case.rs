@@ -42,6 +42,20 @@ pub struct Case {
     pub fluid: FluidSection,
     #[serde(default)]
     pub ale: AleSection,
+    #[serde(default)]
+    pub fsi: FsiSection,
+}
+
+/// Fluid–structure interaction (`kind = "fsi"`).
+#[derive(Debug, Clone, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+pub struct FsiSection {
+    /// Boundaries where the displacement (structure and fluid mesh) is zero.
+    #[serde(default)]
+    pub fixed: Vec<String>,
+    /// Points where the structure displacement is reported (`ux_<name>`, `uy_<name>`).
+    #[serde(default)]
+    pub probes: BTreeMap<String, Vec<f64>>,
 }
 
 /// Pseudo-elastic mesh motion (`kind = "mesh"`, and the fluid mesh of FSI).
@@ -418,6 +432,10 @@ pub struct Verification {
     /// largest nodal error goes to summary.json.
     #[serde(default)]
     pub exact_displacement: Vec<String>,
+    /// FSI: compare the monolithic Jacobian with finite differences of the
+    /// residual at the solution (tiny meshes only).
+    #[serde(default)]
+    pub check_jacobian: bool,
     /// Run the case once per kinetics listed (all materials with kinetics),
     /// each in its own subdirectory; the summary gets max_rel_error_<kinetics>.
     #[serde(default)]
@@ -524,11 +542,11 @@ fn validate(lc: &LoadedCase) -> Result<(), CaseError> {
     let c = &lc.case;
     let file = lc.file();
     let bad = |key: &str, msg: &str| Err(format!("{file}: {key}: {msg}"));
-    if !["diffusion", "transport", "solid", "fluid", "mesh"].contains(&c.problem.kind.as_str()) {
+    if !["diffusion", "transport", "solid", "fluid", "mesh", "fsi"].contains(&c.problem.kind.as_str()) {
         return bad(
             "problem.kind",
             &format!(
-                "`{}` is not a problem kind; use \"diffusion\", \"transport\", \"solid\", \"fluid\" or \"mesh\"",
+                "`{}` is not a problem kind; use \"diffusion\", \"transport\", \"solid\", \"fluid\", \"mesh\" or \"fsi\"",
                 c.problem.kind
             ),
         );
@@ -623,7 +641,13 @@ fn validate(lc: &LoadedCase) -> Result<(), CaseError> {
     }
     for (name, m) in &c.materials {
         let key = format!("materials.{name}");
-        if c.problem.kind == "solid" {
+        // FSI: a region with a law is structure, one without is fluid.
+        let kind = match c.problem.kind.as_str() {
+            "fsi" if m.law.is_some() => "solid",
+            "fsi" => "fluid",
+            k => k,
+        };
+        if kind == "solid" {
             if !["svk", "neo-hooke"].contains(&m.law.as_deref().unwrap_or("")) {
                 return bad(&format!("{key}.law"), "a solid needs law = \"svk\" or \"neo-hooke\"");
             }
@@ -638,7 +662,7 @@ fn validate(lc: &LoadedCase) -> Result<(), CaseError> {
             }
             continue;
         }
-        if c.problem.kind == "fluid" {
+        if kind == "fluid" {
             if !(m.density > 0.0 && m.density.is_finite()) {
                 return bad(&format!("{key}.density"), "a fluid needs density > 0 (kg/m^3)");
             }
@@ -706,7 +730,17 @@ fn validate(lc: &LoadedCase) -> Result<(), CaseError> {
     }
     for (i, b) in c.boundary.iter().enumerate() {
         let key = format!("boundary[{i}]");
-        if c.problem.kind == "fluid" {
+        if c.problem.kind == "fsi" {
+            if !["dirichlet", "neumann"].contains(&b.kind.as_str()) {
+                return bad(
+                    &format!("{key}.type"),
+                    &format!(
+                        "`{}` is not an FSI fluid condition; use dirichlet (velocity) or neumann (no values = do-nothing)",
+                        b.kind
+                    ),
+                );
+            }
+        } else if c.problem.kind == "fluid" {
             if !["dirichlet", "neumann", "slip"].contains(&b.kind.as_str()) {
                 return bad(
                     &format!("{key}.type"),
@@ -931,7 +965,7 @@ pub fn validate_against_mesh(
         }
     }
     for (i, b) in lc.case.boundary.iter().enumerate() {
-        let vector_problem = ["fluid", "solid", "mesh"].contains(&c.problem.kind.as_str());
+        let vector_problem = ["fluid", "solid", "mesh", "fsi"].contains(&c.problem.kind.as_str());
         if vector_problem && !b.values.is_empty() && b.values.len() != dim {
             return Err(format!(
                 "{file}: boundary[{i}].values: the mesh is {dim}D; give {dim} components (or none)"

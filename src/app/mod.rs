@@ -21,6 +21,7 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 mod fluid;
+mod fsi;
 mod mesh_motion;
 
 /// Build the whole mesh the case describes.
@@ -103,6 +104,25 @@ pub fn setup(lc: &LoadedCase, world: &SimpleCommunicator) -> Result<Setup> {
     let specs = match lc.case.problem.kind.as_str() {
         "solid" | "mesh" => vec![field("displacement", mesh.dim)],
         "fluid" => vec![field("velocity", mesh.dim), field("pressure", 1)],
+        "fsi" => {
+            // Displacement everywhere; velocity and pressure on the fluid
+            // regions (those whose material has no constitutive law).
+            let fluid: Vec<String> = mesh
+                .regions
+                .iter()
+                .filter(|r| lc.case.materials.get(*r).is_some_and(|m| m.law.is_none()))
+                .cloned()
+                .collect();
+            let on_fluid = |name: &str, ncomp: usize| FieldSpec {
+                regions: fluid.clone(),
+                ..field(name, ncomp)
+            };
+            vec![
+                field("displacement", mesh.dim),
+                on_fluid("velocity", mesh.dim),
+                on_fluid("pressure", 1),
+            ]
+        }
         _ => vec![field("u", 1)],
     };
     let layout = DofLayout::build(&mesh, &part, &local, &specs).map_err(Error::input)?;
@@ -194,6 +214,9 @@ pub fn run(path: &Path, output: Option<&Path>, overrides: &[String], world: &Sim
         .unwrap_or_default();
     if lc.case.problem.kind == "solid" {
         let summary = run_solid(&lc, &s, &out_dir, setup_seconds, world)?;
+        write_summary(&out_dir, &summary, rank)?;
+    } else if lc.case.problem.kind == "fsi" {
+        let summary = fsi::run(&lc, &s, &out_dir, setup_seconds, world)?;
         write_summary(&out_dir, &summary, rank)?;
     } else if lc.case.problem.kind == "mesh" {
         let summary = mesh_motion::run(&lc, &s, &out_dir, setup_seconds, world)?;

@@ -2,6 +2,7 @@
 
 pub mod ale;
 pub mod fluid;
+pub mod fsi;
 pub mod kinetics;
 pub mod materials;
 pub mod solid;

@@ -1,0 +1,669 @@
+//! Monolithic ALE fluid–structure interaction (paper eqs. 1–13), steady
+//! here (the transient version builds on the same assembly).
+//!
+//! Formulation (see docs/fsi.md): one conforming mesh with a fluid and a
+//! structure region and three node-based fields,
+//! - `displacement` d on every node: the structure displacement in Ω_S and
+//!   the ALE mesh displacement in Ω_F, one field, so d_G = d_S on Γ holds
+//!   exactly (eq. 7/12);
+//! - `velocity` u and `pressure` p on the fluid nodes.
+//!
+//! Rows: structure equations on the d rows of structure nodes, to which the
+//! fluid momentum rows of the interface nodes are added (tractions balance
+//! weakly, eq. 11, because the test functions are continuous across Γ);
+//! pseudo-elastic mesh equations on the d rows of the other fluid nodes;
+//! on Γ the velocity rows become the kinematic condition u = ḋ_S (eq. 13;
+//! zero in a steady state). Newton with the exact Jacobian, including the
+//! derivative of the fluid equations with respect to the mesh displacement
+//! (automatic differentiation through the fluid kernel's geometry).
+//! Linear solves under `-fsi_` (MUMPS LU by default for now).
+
+use crate::case::LoadedCase;
+use crate::error::{Error, Result};
+use crate::expr::Expr;
+use crate::fem::dual::{Dual, Scalar};
+use crate::fem::sparsity::preallocate;
+use crate::fem::{DofLayout, Q1};
+use crate::mesh::LocalMesh;
+use crate::petsc::{GhostedVector, Int, Ksp, Matrix, Options, Vector};
+use crate::physics::fluid::kernels::{self as fluid_kernels, CellData, Coefficients, MAX_POINTS};
+use crate::physics::materials::{lame, Law};
+use crate::physics::{ale, solid};
+use mpi::collective::SystemOperation;
+use mpi::topology::SimpleCommunicator;
+use mpi::traits::*;
+
+pub const DEFAULT_OPTIONS: &str = "-fsi_ksp_type preonly -fsi_pc_type lu -fsi_pc_factor_mat_solver_type mumps";
+
+/// Field indices in the layout.
+const DISPLACEMENT: usize = 0;
+const VELOCITY: usize = 1;
+const PRESSURE: usize = 2;
+
+struct VelocityBc {
+    tags: Vec<u32>,
+    values: Vec<Expr>,
+}
+
+/// What one Newton solve did.
+#[derive(Debug, Clone, Default)]
+pub struct StepReport {
+    pub newton_iterations: usize,
+    pub ksp_iterations: Vec<usize>,
+    pub residuals: Vec<f64>,
+}
+
+/// Which rows the assembly fills.
+#[derive(Clone, Copy, PartialEq)]
+enum Rows {
+    /// The coupled system.
+    Coupled,
+    /// The fluid momentum rows only, at the velocity rows of every node
+    /// (interface included): minus their sum over a boundary is the force.
+    FluidForces,
+}
+
+pub struct Fsi<'m> {
+    mesh: &'m LocalMesh,
+    comm: &'m SimpleCommunicator,
+    pub layout: DofLayout,
+    is_fluid: Vec<bool>,
+    density: Vec<f64>,
+    viscosity: Vec<f64>,
+    laws: Vec<Option<Law>>,
+    laplacian: bool,
+    /// Pseudo-elastic (λ, μ) per cell (with the stiffening factor).
+    ale_lame: Vec<(f64, f64)>,
+    /// Per local node: belongs to a structure cell (on some rank).
+    on_structure: Vec<bool>,
+    velocity_bcs: Vec<VelocityBc>,
+    fixed_tags: Vec<u32>,
+    /// In an Option so that assembly can fill it while reading the solver.
+    jac: Option<Matrix>,
+    ksp: Ksp,
+    pub state: GhostedVector,
+    dirichlet_rows: Vec<Int>,
+    newton_rtol: f64,
+    newton_max: usize,
+}
+
+macro_rules! by_dim {
+    ($dim:expr, $f:ident ( $($arg:expr),* )) => {
+        if $dim == 2 { $f::<2, 4, 20>($($arg),*) } else { $f::<3, 8, 56>($($arg),*) }
+    };
+}
+
+impl<'m> Fsi<'m> {
+    pub fn new(
+        case: &LoadedCase,
+        mesh: &'m LocalMesh,
+        layout: DofLayout,
+        comm: &'m SimpleCommunicator,
+    ) -> Result<Self> {
+        let c = &case.case;
+        let dim = mesh.dim;
+        let file = case.file();
+        let (mut is_fluid, mut density, mut viscosity, mut laws) = (vec![], vec![], vec![], vec![]);
+        for name in &mesh.regions {
+            let m = &c.materials[name];
+            let fluid = m.law.is_none();
+            is_fluid.push(fluid);
+            density.push(m.density);
+            viscosity.push(m.viscosity);
+            laws.push((!fluid).then(|| {
+                let (lambda, mu) = lame(m.young, m.poisson);
+                match m.law.as_deref() {
+                    Some("neo-hooke") => Law::NeoHooke { lambda, mu },
+                    _ => Law::StVenantKirchhoff { lambda, mu },
+                }
+            }));
+        }
+        let mut velocity_bcs = Vec::new();
+        // Neumann boundaries (do-nothing outflow) need no term.
+        for (i, b) in c.boundary.iter().enumerate().filter(|(_, b)| b.kind == "dirichlet") {
+            let values = if b.values.is_empty() {
+                vec![Expr::constant(0.0); dim]
+            } else {
+                b.values
+                    .iter()
+                    .enumerate()
+                    .map(|(j, v)| {
+                        case.expr(&format!("boundary[{i}].values[{j}]"), v)
+                            .map_err(Error::input)
+                    })
+                    .collect::<Result<_>>()?
+            };
+            let tags = b.tags.iter().filter_map(|t| mesh.boundary_id(t)).collect();
+            velocity_bcs.push(VelocityBc { tags, values });
+        }
+        let mut fixed_tags = Vec::new();
+        for t in &c.fsi.fixed {
+            fixed_tags.push(mesh.boundary_id(t).ok_or_else(|| {
+                Error::input(format!(
+                    "{file}: fsi.fixed: the mesh has no boundary `{t}` (it has: {}); fix the tag",
+                    mesh.boundaries.join(", ")
+                ))
+            })?);
+        }
+        Options::insert_defaults(&c.solver.options)?;
+        Options::insert_defaults(DEFAULT_OPTIONS)?;
+        let n = layout.n_owned;
+        let pre = preallocate(mesh, &layout, |_, _, _| true);
+        let jac = Matrix::aij(comm, n, n, &pre.diag, &pre.offdiag)?;
+        let ksp = Ksp::new(comm, "fsi_")?;
+        let state = GhostedVector::new(comm, n, &layout.ghosts)?;
+        let ale_lame = ale_coefficients(mesh, comm, &is_fluid, c.ale.poisson, c.ale.stiffening);
+        let mut f = Fsi {
+            mesh,
+            comm,
+            layout,
+            is_fluid,
+            density,
+            viscosity,
+            laws,
+            laplacian: c.fluid.viscous_form == "laplacian",
+            ale_lame,
+            on_structure: Vec::new(),
+            velocity_bcs,
+            fixed_tags,
+            jac: Some(jac),
+            ksp,
+            state,
+            dirichlet_rows: Vec::new(),
+            newton_rtol: c.solver.newton_rtol,
+            newton_max: c.solver.newton_max_iterations,
+        };
+        f.on_structure = f.structure_nodes()?;
+        let (idx, _) = f.dirichlet_entries(0.0);
+        f.dirichlet_rows = super::owned_rows_among(comm, &f.layout, &idx)?;
+        Ok(f)
+    }
+
+    /// Marks every local node that belongs to a structure cell of any rank.
+    fn structure_nodes(&self) -> Result<Vec<bool>> {
+        let disp = &self.layout.fields[DISPLACEMENT];
+        let mut marker = GhostedVector::new(self.comm, self.layout.n_owned, &self.layout.ghosts)?;
+        marker.vector_mut().set_all(0.0)?;
+        let mut idx = Vec::new();
+        for c in 0..self.mesh.n_cells() {
+            if !self.is_fluid[self.mesh.cell_region[c] as usize] {
+                idx.extend(self.mesh.cell(c).iter().map(|&n| disp.node_dof[n]));
+            }
+        }
+        let ones = vec![1.0; idx.len()];
+        marker.vector_mut().add_values(&idx, &ones)?;
+        marker.vector_mut().assemble()?;
+        marker.update_ghosts()?;
+        let mut local = Vec::new();
+        marker.read_local_into(&mut local)?;
+        Ok((0..self.mesh.n_nodes())
+            .map(|n| local[disp.node_local[n] as usize] > 0.0)
+            .collect())
+    }
+
+    /// (global dofs, values) of all constraints: fluid velocity on its
+    /// boundaries and u = 0 on Γ (steady), d = 0 on the fixed boundaries.
+    fn dirichlet_entries(&self, t: f64) -> (Vec<Int>, Vec<f64>) {
+        let d = self.mesh.dim;
+        let (disp, vel) = (&self.layout.fields[DISPLACEMENT], &self.layout.fields[VELOCITY]);
+        let (mut idx, mut val) = (Vec::new(), Vec::new());
+        for n in 0..self.mesh.n_nodes() {
+            if self.on_structure[n] && vel.node_dof[n] >= 0 {
+                for i in 0..d {
+                    idx.push(vel.node_dof[n] + i as Int);
+                    val.push(0.0);
+                }
+            }
+        }
+        for f in 0..self.mesh.n_faces() {
+            let tag = self.mesh.face_tag[f];
+            for b in self.velocity_bcs.iter().filter(|b| b.tags.contains(&tag)) {
+                for &n in self.mesh.face(f) {
+                    if vel.node_dof[n] < 0 {
+                        continue;
+                    }
+                    for i in 0..d {
+                        idx.push(vel.node_dof[n] + i as Int);
+                        val.push(b.values[i].eval(self.mesh.node(n), t));
+                    }
+                }
+            }
+            if self.fixed_tags.contains(&tag) {
+                for &n in self.mesh.face(f) {
+                    for i in 0..d {
+                        idx.push(disp.node_dof[n] + i as Int);
+                        val.push(0.0);
+                    }
+                }
+            }
+        }
+        (idx, val)
+    }
+
+    /// Newton on the steady coupled problem from the current state.
+    pub fn solve_steady(&mut self) -> Result<StepReport> {
+        let (idx, val) = self.dirichlet_entries(0.0);
+        self.state.vector_mut().set_values(&idx, &val)?;
+        self.state.vector_mut().assemble()?;
+        self.state.update_ghosts()?;
+        let n = self.layout.n_owned;
+        let mut zero = Vector::new(self.comm, n)?;
+        zero.set_all(0.0)?;
+        let mut report = StepReport::default();
+        let (mut local, mut first, mut configured) = (Vec::new(), 0.0, false);
+        let mut last_update = f64::INFINITY;
+        loop {
+            self.state.read_local_into(&mut local)?;
+            self.jac.as_mut().expect("Jacobian present").zero_entries()?;
+            let (r, min_j) = by_dim!(self.mesh.dim, assemble(self, &local, Rows::Coupled, true))?;
+            let mut mj = 0.0f64;
+            self.comm.all_reduce_into(&min_j, &mut mj, SystemOperation::min());
+            if mj <= 0.0 {
+                return Err(Error::runtime(format!(
+                    "fsi: an element inverted (Jacobian {mj:.3e}) at Newton iteration {}",
+                    report.newton_iterations
+                )));
+            }
+            let jac = self.jac.as_mut().expect("Jacobian present");
+            jac.assemble()?;
+            let mut rv = super::local_to_global(self.comm, &self.layout, &r)?;
+            super::zero_rows(&mut rv, &self.dirichlet_rows, self.layout.rank_start)?;
+            let norm = rv.norm2()?;
+            if report.newton_iterations == 0 {
+                first = norm;
+            }
+            report.residuals.push(norm);
+            crate::log::debug(&format!("fsi Newton {}: |R| = {norm:.3e}", report.newton_iterations));
+            let size = self.state.vector().norm2()?;
+            if norm <= self.newton_rtol * first || norm == 0.0 || last_update <= 1e-13 * size {
+                break;
+            }
+            if report.newton_iterations >= self.newton_max {
+                return Err(Error::runtime(format!(
+                    "fsi: Newton did not converge in {} iterations (|R|/|R0| = {:.3e}); raise solver.newton_max_iterations",
+                    self.newton_max,
+                    norm / first
+                )));
+            }
+            rv.scale(-1.0)?;
+            let jac = self.jac.as_mut().expect("Jacobian present");
+            jac.zero_rows_columns(&self.dirichlet_rows, 1.0, &zero, &mut rv)?;
+            self.ksp.set_operators(jac, jac)?;
+            if !configured {
+                self.ksp.set_from_options()?;
+                configured = true;
+            }
+            let mut delta = Vector::new(self.comm, n)?;
+            delta.set_all(0.0)?;
+            let stats = self.ksp.solve(&rv, &mut delta)?;
+            report.ksp_iterations.push(stats.iterations);
+            last_update = delta.norm2()?;
+            self.state.vector_mut().axpy(1.0, &delta)?;
+            self.state.update_ghosts()?;
+            report.newton_iterations += 1;
+        }
+        Ok(report)
+    }
+
+    /// Largest difference between the assembled Jacobian and central
+    /// finite differences of the assembled residual, column by column, at
+    /// the current state, relative to the largest Jacobian entry (for tiny
+    /// meshes: two residual assemblies per unknown).
+    pub fn jacobian_check(&mut self) -> Result<f64> {
+        let n = self.layout.n_owned;
+        let mut local = Vec::new();
+        self.state.read_local_into(&mut local)?;
+        self.jac.as_mut().expect("Jacobian present").zero_entries()?;
+        by_dim!(self.mesh.dim, assemble(self, &local, Rows::Coupled, true))?;
+        let jac = self.jac.as_mut().expect("Jacobian present");
+        jac.assemble()?;
+        let scale = {
+            let mut worst = 0.0f64;
+            let mut unit = Vector::new(self.comm, n)?;
+            let mut col = Vector::new(self.comm, n)?;
+            for j in 0..self.layout.n_global {
+                unit.set_all(0.0)?;
+                unit.set_values(&[j as Int], &[1.0])?;
+                unit.assemble()?;
+                jac.mult(&unit, &mut col)?;
+                worst = worst.max(col.norm_inf()?);
+            }
+            worst
+        };
+        let mut unit = Vector::new(self.comm, n)?;
+        let mut col = Vector::new(self.comm, n)?;
+        let mut max_err = 0.0f64;
+        for j in 0..self.layout.n_global {
+            let value = self.state.vector().read(|v| {
+                let start = self.layout.rank_start;
+                if (start..start + n).contains(&j) {
+                    v[j - start]
+                } else {
+                    0.0
+                }
+            })?;
+            let mut v = 0.0f64;
+            self.comm.all_reduce_into(&value, &mut v, SystemOperation::sum());
+            let h = 1e-6 * (1.0 + v.abs());
+            let mut residual_at = |x: f64| -> Result<Vector> {
+                self.state.vector_mut().set_values(&[j as Int], &[x])?;
+                self.state.vector_mut().assemble()?;
+                self.state.update_ghosts()?;
+                let mut l = Vec::new();
+                self.state.read_local_into(&mut l)?;
+                let (r, _) = by_dim!(self.mesh.dim, assemble_ref(self, &l, Rows::Coupled))?;
+                super::local_to_global(self.comm, &self.layout, &r)
+            };
+            let mut fd = residual_at(v + h)?;
+            let minus = residual_at(v - h)?;
+            residual_at(v)?;
+            fd.axpy(-1.0, &minus)?;
+            fd.scale(0.5 / h)?;
+            unit.set_all(0.0)?;
+            unit.set_values(&[j as Int], &[1.0])?;
+            unit.assemble()?;
+            self.jac.as_ref().expect("Jacobian present").mult(&unit, &mut col)?;
+            fd.axpy(-1.0, &col)?;
+            max_err = max_err.max(fd.norm_inf()?);
+        }
+        Ok(max_err / scale)
+    }
+
+    /// Fluid force on the body made of the boundaries `tags` and the
+    /// interface Γ (minus the fluid momentum residual summed over their nodes).
+    pub fn force(&self, tags: &[String]) -> Result<Vec<f64>> {
+        let d = self.mesh.dim;
+        let ids: Vec<u32> = tags.iter().filter_map(|t| self.mesh.boundary_id(t)).collect();
+        let vel = &self.layout.fields[VELOCITY];
+        let no = self.mesh.n_owned_nodes;
+        let mut on: Vec<bool> = (0..no).map(|n| self.on_structure[n] && vel.node_dof[n] >= 0).collect();
+        for f in 0..self.mesh.n_faces() {
+            if ids.contains(&self.mesh.face_tag[f]) {
+                for &n in self.mesh.face(f) {
+                    if n < no && vel.node_dof[n] >= 0 {
+                        on[n] = true;
+                    }
+                }
+            }
+        }
+        let mut local = Vec::new();
+        self.state.read_local_into(&mut local)?;
+        let (r, _) = by_dim!(d, assemble_ref(self, &local, Rows::FluidForces))?;
+        let rv = super::local_to_global(self.comm, &self.layout, &r)?;
+        let start = self.layout.rank_start;
+        let mine: Vec<f64> = rv.read(|v| {
+            let mut s = vec![0.0; d];
+            for (n, _) in on.iter().enumerate().filter(|(_, &b)| b) {
+                for i in 0..d {
+                    s[i] -= v[vel.node_dof[n] as usize - start + i];
+                }
+            }
+            s
+        })?;
+        let mut total = vec![0.0; d];
+        self.comm
+            .all_reduce_into(&mine[..], &mut total[..], SystemOperation::sum());
+        Ok(total)
+    }
+
+    /// Displacement (node-major), velocity and pressure at the owned nodes
+    /// (zero where a field does not live).
+    pub fn owned_values(&self) -> Result<(Vec<f64>, Vec<f64>, Vec<f64>)> {
+        let mut local = Vec::new();
+        self.state.read_local_into(&mut local)?;
+        let d = self.mesh.dim;
+        let no = self.mesh.n_owned_nodes;
+        let f = &self.layout.fields;
+        let (mut disp, mut vel, mut p) = (vec![0.0; no * d], vec![0.0; no * d], vec![0.0; no]);
+        for n in 0..no {
+            for i in 0..d {
+                disp[n * d + i] = local[f[DISPLACEMENT].node_local[n] as usize + i];
+                if f[VELOCITY].node_local[n] >= 0 {
+                    vel[n * d + i] = local[f[VELOCITY].node_local[n] as usize + i];
+                }
+            }
+            if f[PRESSURE].node_local[n] >= 0 {
+                p[n] = local[f[PRESSURE].node_local[n] as usize];
+            }
+        }
+        Ok((disp, vel, p))
+    }
+
+    /// Displacement at the node closest to `point` (reference positions).
+    pub fn displacement_at(&self, point: &[f64]) -> Result<(Vec<f64>, f64)> {
+        let (disp, _, _) = self.owned_values()?;
+        let d = self.mesh.dim;
+        let coords = &self.mesh.coords[..self.mesh.n_owned_nodes * d];
+        Ok(super::nearest_node_value(self.comm, d, coords, &disp, d, point))
+    }
+
+    pub fn ksp_description(&self) -> Result<String> {
+        Ok(format!("{} + {}", self.ksp.ksp_type()?, self.ksp.pc_type()?))
+    }
+}
+
+/// Pseudo-elastic Lamé parameters per local cell, stiffened by
+/// (mean fluid cell volume / volume)^χ.
+fn ale_coefficients(
+    mesh: &LocalMesh,
+    comm: &SimpleCommunicator,
+    is_fluid: &[bool],
+    poisson: f64,
+    stiffening: f64,
+) -> Vec<(f64, f64)> {
+    let d = mesh.dim;
+    let npc = mesh.nodes_per_cell();
+    let mut x = vec![0.0; npc * d];
+    let volumes: Vec<f64> = (0..mesh.n_cells())
+        .map(|c| {
+            mesh.cell_coords_into(c, &mut x);
+            if d == 2 {
+                cell_volume::<2, 4>(&x)
+            } else {
+                cell_volume::<3, 8>(&x)
+            }
+        })
+        .collect();
+    let fluid = |c: usize| is_fluid[mesh.cell_region[c] as usize];
+    let (mut total, mut count) = (0.0f64, 0u64);
+    let mine: f64 = (0..mesh.n_cells()).filter(|&c| fluid(c)).map(|c| volumes[c]).sum();
+    let mine_n = (0..mesh.n_cells()).filter(|&c| fluid(c)).count() as u64;
+    comm.all_reduce_into(&mine, &mut total, SystemOperation::sum());
+    comm.all_reduce_into(&mine_n, &mut count, SystemOperation::sum());
+    let mean = total / count.max(1) as f64;
+    let (lambda, mu) = lame(1.0, poisson);
+    volumes
+        .iter()
+        .map(|v| {
+            let f = (mean / v).powf(stiffening);
+            (f * lambda, f * mu)
+        })
+        .collect()
+}
+
+fn cell_volume<const D: usize, const N: usize>(x: &[f64]) -> f64 {
+    let e = Q1::<D, N>::new(2);
+    let mut g = [[0.0; D]; N];
+    (0..e.rule.len())
+        .map(|q| e.gradients(q, x, &mut g) * e.rule.weights[q])
+        .sum()
+}
+
+fn assemble_ref<const D: usize, const N: usize, const M: usize>(
+    s: &Fsi,
+    local: &[f64],
+    rows: Rows,
+) -> Result<(Vec<f64>, f64)> {
+    assemble_impl::<D, N, M>(s, local, rows, None)
+}
+
+fn assemble<const D: usize, const N: usize, const M: usize>(
+    s: &mut Fsi,
+    local: &[f64],
+    rows: Rows,
+    jacobian: bool,
+) -> Result<(Vec<f64>, f64)> {
+    if !jacobian {
+        return assemble_impl::<D, N, M>(s, local, rows, None);
+    }
+    let mut jac = s.jac.take();
+    let out = assemble_impl::<D, N, M>(s, local, rows, jac.as_mut());
+    s.jac = jac;
+    out
+}
+
+/// Residual (local vector) and smallest element Jacobian; with `jac`, the
+/// exact tangent. `M` = N (2D + 1): velocity and pressure, then displacement.
+fn assemble_impl<const D: usize, const N: usize, const M: usize>(
+    s: &Fsi,
+    local: &[f64],
+    rows: Rows,
+    mut jac: Option<&mut Matrix>,
+) -> Result<(Vec<f64>, f64)> {
+    let e = Q1::<D, N>::new(2);
+    let mesh = s.mesh;
+    let nv = D + 1;
+    let nu = N * nv;
+    let f = &s.layout.fields;
+    let (disp, vel, pres) = (&f[DISPLACEMENT], &f[VELOCITY], &f[PRESSURE]);
+    let mut r = vec![0.0; s.layout.n_local()];
+    let mut x = vec![0.0; N * D];
+    let mut de = vec![0.0; N * D];
+    let mut re = vec![0.0; N * D];
+    let mut ke = vec![0.0; N * D * N * D];
+    let mut ddofs = vec![0 as Int; N * D];
+    let zero_force = [[0.0; D]; MAX_POINTS];
+    let old = vec![0.0; nu];
+    let mut min_j = f64::INFINITY;
+    for c in 0..mesh.n_cells() {
+        let reg = mesh.cell_region[c] as usize;
+        let nodes = mesh.cell(c);
+        mesh.cell_coords_into(c, &mut x);
+        for (a, &n) in nodes.iter().enumerate() {
+            for i in 0..D {
+                de[a * D + i] = local[disp.node_local[n] as usize + i];
+                ddofs[a * D + i] = disp.node_dof[n] + i as Int;
+            }
+        }
+        if !s.is_fluid[reg] {
+            if rows == Rows::FluidForces {
+                continue;
+            }
+            let law = s.laws[reg].as_ref().expect("structure regions have a law");
+            let rho_b = [0.0; D];
+            let mj = solid::kernels::cell(&e, &x, &de, law, &rho_b, &mut re, jac.is_some().then_some(&mut ke[..]));
+            min_j = min_j.min(mj);
+            for k in 0..N * D {
+                r[disp.node_local[nodes[k / D]] as usize + k % D] += re[k];
+            }
+            if let Some(j) = jac.as_deref_mut() {
+                j.add_values(&ddofs, &ddofs, &ke)?;
+            }
+            continue;
+        }
+        // Fluid cell on the moved mesh x + d.
+        let k = Coefficients {
+            density: s.density[reg],
+            viscosity: s.viscosity[reg],
+            dt: None,
+            theta: 1.0,
+            laplacian: s.laplacian,
+        };
+        let mut up = vec![0.0; nu];
+        let mut cols = vec![0 as Int; M];
+        let mut row_pos = vec![0usize; nu];
+        let mut row_dof = vec![0 as Int; nu];
+        for (a, &n) in nodes.iter().enumerate() {
+            let redirect = rows == Rows::Coupled && s.on_structure[n];
+            for i in 0..D {
+                up[a * nv + i] = local[vel.node_local[n] as usize + i];
+                cols[a * nv + i] = vel.node_dof[n] + i as Int;
+                // Γ: the momentum rows join the structure's displacement rows.
+                let (pos, dof) = if redirect {
+                    (disp.node_local[n] as usize + i, disp.node_dof[n] + i as Int)
+                } else {
+                    (vel.node_local[n] as usize + i, vel.node_dof[n] + i as Int)
+                };
+                row_pos[a * nv + i] = pos;
+                row_dof[a * nv + i] = dof;
+            }
+            up[a * nv + D] = local[pres.node_local[n] as usize];
+            cols[a * nv + D] = pres.node_dof[n];
+            row_pos[a * nv + D] = pres.node_local[n] as usize;
+            row_dof[a * nv + D] = pres.node_dof[n];
+            for i in 0..D {
+                cols[nu + a * D + i] = disp.node_dof[n] + i as Int;
+            }
+        }
+        let moved: Vec<f64> = (0..N * D).map(|k| x[k] + de[k]).collect();
+        {
+            let corners: Vec<&[f64]> = (0..N).map(|a| &moved[a * D..(a + 1) * D]).collect();
+            min_j = min_j.min(crate::mesh::corner_jacobian_min(D, &corners));
+        }
+        let mut rf = vec![0.0; nu];
+        if let Some(j) = jac.as_deref_mut() {
+            let z: Vec<Dual<M>> = (0..M)
+                .map(|k| Dual::variable(if k < nu { up[k] } else { de[k - nu] }, k))
+                .collect();
+            let xd: Vec<Dual<M>> = (0..N * D).map(|k| z[nu + k] + x[k]).collect();
+            let ug = vec![Dual::<M>::from_f64(0.0); N * D];
+            let data = CellData {
+                x: &xd,
+                grid_velocity: &ug,
+                old: &old,
+                force_new: &zero_force,
+                force_old: &zero_force,
+            };
+            let mut rd = vec![Dual::<M>::from_f64(0.0); nu];
+            fluid_kernels::cell_residual(&e, &data, &k, &z[..nu], &mut rd);
+            let mut kf = vec![0.0; nu * M];
+            for i in 0..nu {
+                rf[i] = rd[i].v;
+                kf[i * M..(i + 1) * M].copy_from_slice(&rd[i].d);
+            }
+            j.add_values(&row_dof, &cols, &kf)?;
+            // Γ velocity rows keep their diagonal for the kinematic condition.
+            for (a, &n) in nodes.iter().enumerate() {
+                if rows == Rows::Coupled && s.on_structure[n] {
+                    for i in 0..D {
+                        j.add_values(&[cols[a * nv + i]], &[cols[a * nv + i]], &[0.0])?;
+                    }
+                }
+            }
+        } else {
+            let ug = vec![0.0; N * D];
+            let data = CellData {
+                x: &moved,
+                grid_velocity: &ug,
+                old: &old,
+                force_new: &zero_force,
+                force_old: &zero_force,
+            };
+            fluid_kernels::cell_residual(&e, &data, &k, &up, &mut rf);
+        }
+        for i in 0..nu {
+            r[row_pos[i]] += rf[i];
+        }
+        if rows == Rows::FluidForces {
+            continue;
+        }
+        // Mesh equations on the displacement rows of fluid-only nodes.
+        let (lambda, mu) = s.ale_lame[c];
+        ale::kernels::stiffness(&e, &x, lambda, mu, &mut ke);
+        let nd = N * D;
+        for (a, &n) in nodes.iter().enumerate() {
+            if s.on_structure[n] {
+                continue;
+            }
+            for i in 0..D {
+                let row = a * D + i;
+                let kr = &ke[row * nd..(row + 1) * nd];
+                r[disp.node_local[n] as usize + i] += kr.iter().zip(&de).map(|(k, d)| k * d).sum::<f64>();
+                if let Some(j) = jac.as_deref_mut() {
+                    j.add_values(&[ddofs[row]], &ddofs, kr)?;
+                }
+            }
+        }
+    }
+    Ok((r, min_j))
+}

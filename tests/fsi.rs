@@ -1,0 +1,72 @@
+//! Monolithic FSI: Turek–Hron FSI1, the full Jacobian against finite
+//! differences, and rank-count independence.
+
+mod common;
+use common::*;
+
+fn within(value: f64, reference: f64, rel: f64, what: &str) {
+    let e = (value - reference).abs() / reference.abs();
+    eprintln!(
+        "{what}: {value:.6e} vs {reference:e} ({:+.3} %)",
+        100.0 * (value - reference) / reference
+    );
+    assert!(
+        e <= rel,
+        "{what} = {value} is {:.3} % off {reference} (allowed {} %)",
+        100.0 * e,
+        100.0 * rel
+    );
+}
+
+fn residuals(s: &serde_json::Value) -> Vec<f64> {
+    s["newton_residuals"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect()
+}
+
+/// FSI1 on the committed mesh (H = 0.004), 2 ranks.
+#[test]
+fn turek_hron_fsi1_matches_the_benchmark() {
+    let out = out_dir("fsi1");
+    let s = run_case(&case("turek-hron-fsi1.toml"), 2, &out, &[]);
+    within(num(&s, "uy_A"), 8.209e-4, 0.02, "uy_A");
+    within(num(&s, "ux_A"), 2.270e-5, 0.03, "ux_A");
+    within(num(&s, "drag"), 14.295, 0.01, "drag");
+    within(num(&s, "lift"), 0.7638, 0.03, "lift");
+    let r = residuals(&s);
+    eprintln!("Newton residuals {r:?}");
+    assert!(r.len() - 1 <= 6, "{} Newton iterations", r.len() - 1);
+    assert!(r[r.len() - 1] <= 1e-8 * r[0]);
+}
+
+/// The assembled monolithic Jacobian (fluid on the moving mesh, structure,
+/// mesh motion, interface) equals central differences of the residual.
+#[test]
+fn monolithic_jacobian_matches_finite_differences() {
+    let out = out_dir("fsi-tiny");
+    let s = run_case(&case("fsi-tiny.toml"), 1, &out, &[]);
+    let e = num(&s, "jacobian_fd_max_rel_error");
+    eprintln!("monolithic Jacobian vs central differences: {e:.3e}");
+    assert!(e <= 1e-6, "Jacobian differs from finite differences by {e}");
+    // The block moved visibly, so the mesh-motion derivatives were exercised.
+    assert!(num(&s, "ux_tip") > 0.05);
+}
+
+/// Coarse FSI1 (H = 0.008): 1 and 2 ranks agree.
+#[test]
+fn fsi1_one_and_two_ranks_agree() {
+    let (a, b) = (out_dir("fsi1-coarse-1"), out_dir("fsi1-coarse-2"));
+    let mesh = "mesh.file=\"meshes/turek-hron-fsi-H8.msh\"";
+    let s1 = run_case(&case("turek-hron-fsi1.toml"), 1, &a, &[mesh]);
+    let s2 = run_case(&case("turek-hron-fsi1.toml"), 2, &b, &[mesh]);
+    for f in ["displacement", "velocity", "pressure"] {
+        let d = rel_diff(&read_field(&a, f).values, &read_field(&b, f).values);
+        eprintln!("{f}: 1 vs 2 ranks {d:.3e}");
+        assert!(d <= 1e-8, "{f} differs by {d}");
+    }
+    let dd = (num(&s1, "uy_A") - num(&s2, "uy_A")).abs() / num(&s1, "uy_A").abs();
+    assert!(dd <= 1e-8, "uy_A differs by {dd}");
+}
