@@ -53,6 +53,17 @@ fn monolithic_jacobian_matches_finite_differences() {
     assert!(e <= 1e-6, "Jacobian differs from finite differences by {e}");
     // The block moved visibly, so the mesh-motion derivatives were exercised.
     assert!(num(&s, "ux_tip") > 0.05);
+    // The nodal interface tractions (σ, τ of the growth law) integrate to
+    // the fluid force on the interface.
+    let f = s["interface_force"].as_array().unwrap();
+    for (i, key) in ["drag", "lift"].iter().enumerate() {
+        let (a, b) = (f[i].as_f64().unwrap(), num(&s, key));
+        eprintln!("interface force {key}: tractions {a:.10e}, residual {b:.10e}");
+        assert!((a - b).abs() <= 1e-12 * b.abs().max(1.0), "{key}: {a} vs {b}");
+    }
+    // The block's interface: top (0.2) and two sides (0.25), deformed.
+    let area = num(&s, "interface_area");
+    assert!((area - 0.7).abs() < 0.05, "interface area {area}");
 }
 
 /// Coarse FSI1 (H = 0.008): 1 and 2 ranks agree.

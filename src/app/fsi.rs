@@ -72,6 +72,15 @@ pub(super) fn run(
         summary[format!("probe_distance_{name}")] = json!(distance);
         info!("probe {name}: displacement {value:?} (node {distance:.2e} m away)");
     }
+    let stress = fsi.interface_stress(&lc.case.mesh.interface)?;
+    summary["interface_max_abs_normal_stress"] = json!(stress.max_abs_normal);
+    summary["interface_max_shear_stress"] = json!(stress.max_shear);
+    summary["interface_area"] = json!(stress.area);
+    summary["interface_force"] = json!(stress.force);
+    info!(
+        "interface: area {:.4e}, largest |σ| {:.4e} Pa, largest τ {:.4e} Pa",
+        stress.area, stress.max_abs_normal, stress.max_shear
+    );
     if lc.case.output.fields {
         let (d, u, p) = fsi.owned_values()?;
         let mut w = FieldWriter::create(out_dir, &s.mesh, world)?;
