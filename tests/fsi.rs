@@ -81,3 +81,42 @@ fn fsi1_one_and_two_ranks_agree() {
     let dd = (num(&s1, "uy_A") - num(&s2, "uy_A")).abs() / num(&s1, "uy_A").abs();
     assert!(dd <= 1e-8, "uy_A differs by {dd}");
 }
+
+/// Transient FSI (one-step-θ: structure inertia, grid velocity, kinematic
+/// interface rows): its Jacobian is exact too, and with a constant inflow
+/// it settles on the steady solution.
+#[test]
+fn transient_fsi_has_an_exact_jacobian_and_reaches_the_steady_state() {
+    let (a, b, c) = (
+        out_dir("fsi-tiny-steady"),
+        out_dir("fsi-tiny-transient"),
+        out_dir("fsi-tiny-jac"),
+    );
+    let steady = run_case(&case("fsi-tiny.toml"), 1, &a, &["verification.check_jacobian=false"]);
+    let transient = run_case(
+        &case("fsi-tiny.toml"),
+        2,
+        &b,
+        &[
+            "verification.check_jacobian=false",
+            "time.steady=false",
+            "time.dt=0.5",
+            "time.t_end=20.0",
+            "time.theta=0.66",
+        ],
+    );
+    for key in ["ux_tip", "uy_tip", "drag", "lift"] {
+        let (s, t) = (num(&steady, key), num(&transient, key));
+        eprintln!("{key}: steady {s:.12e}, transient at t = 20: {t:.12e}");
+        assert!((s - t).abs() <= 1e-9 * s.abs(), "{key}: {t} has not settled on {s}");
+    }
+    let jac = run_case(
+        &case("fsi-tiny.toml"),
+        1,
+        &c,
+        &["time.steady=false", "time.dt=0.05", "time.t_end=0.2"],
+    );
+    let e = num(&jac, "jacobian_fd_max_rel_error");
+    eprintln!("transient monolithic Jacobian vs central differences: {e:.3e}");
+    assert!(e <= 1e-6, "transient Jacobian differs by {e}");
+}

@@ -1,11 +1,12 @@
-//! `biofilm run` for FSI cases (steady): forces on the body, structure
-//! displacements at probes.
+//! `biofilm run` for FSI cases, steady or transient: forces on the body,
+//! structure displacements at probes, interface stresses.
 
 use super::{write_resolved, Setup};
 use crate::case::LoadedCase;
+use crate::error::Context;
 use crate::error::Result;
 use crate::info;
-use crate::io::FieldWriter;
+use crate::io::{FieldWriter, TimeSeries};
 use crate::physics::fsi::Fsi;
 use mpi::topology::SimpleCommunicator;
 use mpi::traits::*;
@@ -26,17 +27,22 @@ pub(super) fn run(
     write_resolved(lc, out_dir, rank)?;
     let mut fsi = Fsi::new(lc, &s.mesh, s.layout.clone(), world)?;
     let t0 = Instant::now();
-    let r = fsi.solve_steady()?;
+    let r = if lc.case.time.steady {
+        let r = fsi.solve_steady()?;
+        info!(
+            "steady FSI: {} Newton iterations, |R|: {}",
+            r.newton_iterations,
+            r.residuals
+                .iter()
+                .map(|v| format!("{v:.2e}"))
+                .collect::<Vec<_>>()
+                .join(" ")
+        );
+        r
+    } else {
+        run_transient(lc, &mut fsi, out_dir, rank)?
+    };
     let solve_seconds = t0.elapsed().as_secs_f64();
-    info!(
-        "steady FSI: {} Newton iterations, |R|: {}",
-        r.newton_iterations,
-        r.residuals
-            .iter()
-            .map(|v| format!("{v:.2e}"))
-            .collect::<Vec<_>>()
-            .join(" ")
-    );
     let mut summary = json!({
         "case": lc.file(),
         "problem": "fsi",
@@ -94,4 +100,56 @@ pub(super) fn run(
     summary["wall_time"] =
         json!({ "setup": setup_seconds, "solve": solve_seconds, "total": t_start.elapsed().as_secs_f64() });
     Ok(summary)
+}
+
+/// Time steps to `time.t_end`; one row per step in timeseries.csv (Newton
+/// iterations, forces, probe displacements). Returns the last step's report
+/// with the largest Newton iteration count of all steps.
+fn run_transient(
+    lc: &LoadedCase,
+    fsi: &mut Fsi,
+    out_dir: &Path,
+    rank: usize,
+) -> Result<crate::physics::fsi::StepReport> {
+    let time = &lc.case.time;
+    let dim = lc.dim();
+    let n_steps = (time.t_end / time.dt).round().max(1.0) as usize;
+    let probes: Vec<(String, Vec<f64>)> = lc.case.fsi.probes.iter().map(|(k, v)| (k.clone(), v.clone())).collect();
+    let forces = &lc.case.fluid.force_tags;
+    let mut columns: Vec<String> = ["step", "time", "newton_iterations"]
+        .iter()
+        .map(|c| c.to_string())
+        .collect();
+    if !forces.is_empty() {
+        columns.extend(["drag", "lift", "force_z"][..dim].iter().map(|c| c.to_string()));
+    }
+    for (p, _) in &probes {
+        columns.extend(["ux", "uy", "uz"][..dim].iter().map(|c| format!("{c}_{p}")));
+    }
+    let refs: Vec<&str> = columns.iter().map(String::as_str).collect();
+    let mut series = TimeSeries::new(out_dir.join("timeseries.csv"), &refs, rank);
+    let progress = crate::log::Progress::new(n_steps);
+    let mut last: crate::physics::fsi::StepReport = Default::default();
+    let mut most = 0;
+    for step in 1..=n_steps {
+        let r = fsi.step()?;
+        most = most.max(r.newton_iterations);
+        let mut row = vec![step as f64, fsi.time, r.newton_iterations as f64];
+        if !forces.is_empty() {
+            row.extend(fsi.force(forces)?);
+        }
+        for (_, point) in &probes {
+            row.extend(fsi.displacement_at(point)?.0);
+        }
+        series.push(row);
+        progress.step(step, &format!("t={:.4e} Newton {}", fsi.time, r.newton_iterations));
+        if step % 50 == 0 {
+            series.flush().context("writing timeseries.csv")?;
+        }
+        last = r;
+    }
+    series.flush().context("writing timeseries.csv")?;
+    // The summary reports the largest Newton count over the steps.
+    last.newton_iterations = most;
+    Ok(last)
 }

@@ -100,6 +100,20 @@ pub struct Fsi<'m> {
     dirichlet_rows: Vec<Int>,
     newton_rtol: f64,
     newton_max: usize,
+    /// Transient runs: the time step and the old level.
+    pub transient: Option<Transient>,
+    pub time: f64,
+}
+
+/// One-step-θ state: the old level (local vectors in the layout).
+pub struct Transient {
+    pub dt: f64,
+    pub theta: f64,
+    /// dⁿ, uⁿ, pⁿ.
+    old: Vec<f64>,
+    /// Node velocity vⁿ of the displacement field (structure velocity; the
+    /// grid velocity in the fluid), in the displacement slots.
+    velocity: Vec<f64>,
 }
 
 macro_rules! by_dim {
@@ -187,8 +201,18 @@ impl<'m> Fsi<'m> {
             dirichlet_rows: Vec::new(),
             newton_rtol: c.solver.newton_rtol,
             newton_max: c.solver.newton_max_iterations,
+            transient: None,
+            time: 0.0,
         };
         f.on_structure = f.structure_nodes()?;
+        if !c.time.steady {
+            f.transient = Some(Transient {
+                dt: c.time.dt,
+                theta: c.time.theta,
+                old: vec![0.0; f.layout.n_local()],
+                velocity: vec![0.0; f.layout.n_local()],
+            });
+        }
         let (idx, _) = f.dirichlet_entries(0.0);
         f.dirichlet_rows = super::owned_rows_among(comm, &f.layout, &idx)?;
         Ok(f)
@@ -222,7 +246,8 @@ impl<'m> Fsi<'m> {
         let d = self.mesh.dim;
         let (disp, vel) = (&self.layout.fields[DISPLACEMENT], &self.layout.fields[VELOCITY]);
         let (mut idx, mut val) = (Vec::new(), Vec::new());
-        for n in 0..self.mesh.n_nodes() {
+        // Steady: u = 0 on Γ; transient: the kinematic rows of the assembly.
+        for n in (0..self.mesh.n_nodes()).filter(|_| self.transient.is_none()) {
             if self.on_structure[n] && vel.node_dof[n] >= 0 {
                 for i in 0..d {
                     idx.push(vel.node_dof[n] + i as Int);
@@ -257,7 +282,34 @@ impl<'m> Fsi<'m> {
 
     /// Newton on the steady coupled problem from the current state.
     pub fn solve_steady(&mut self) -> Result<StepReport> {
-        let (idx, val) = self.dirichlet_entries(0.0);
+        self.newton(0.0)
+    }
+
+    /// Advance one time step (one Newton loop on all fields).
+    pub fn step(&mut self) -> Result<StepReport> {
+        let tr = self.transient.as_mut().expect("a transient FSI run");
+        self.state.read_local_into(&mut tr.old)?;
+        let t_new = self.time + tr.dt;
+        let report = self.newton(t_new)?;
+        // vⁿ⁺¹ = (d − dⁿ)/(θΔt) − (1 − θ)/θ vⁿ on the displacement slots.
+        let mut now = Vec::new();
+        self.state.read_local_into(&mut now)?;
+        let tr = self.transient.as_mut().expect("a transient FSI run");
+        let disp = &self.layout.fields[DISPLACEMENT];
+        let d = self.mesh.dim;
+        for n in 0..self.mesh.n_nodes() {
+            for i in 0..d {
+                let k = disp.node_local[n] as usize + i;
+                tr.velocity[k] =
+                    (now[k] - tr.old[k]) / (tr.theta * tr.dt) - (1.0 - tr.theta) / tr.theta * tr.velocity[k];
+            }
+        }
+        self.time = t_new;
+        Ok(report)
+    }
+
+    fn newton(&mut self, t_new: f64) -> Result<StepReport> {
+        let (idx, val) = self.dirichlet_entries(t_new);
         self.state.vector_mut().set_values(&idx, &val)?;
         self.state.vector_mut().assemble()?;
         self.state.update_ghosts()?;
@@ -637,7 +689,6 @@ fn assemble_impl<const D: usize, const N: usize, const M: usize>(
     let mut ke = vec![0.0; N * D * N * D];
     let mut ddofs = vec![0 as Int; N * D];
     let zero_force = [[0.0; D]; MAX_POINTS];
-    let old = vec![0.0; nu];
     let mut min_j = f64::INFINITY;
     for c in 0..mesh.n_cells() {
         let reg = mesh.cell_region[c] as usize;
@@ -657,6 +708,32 @@ fn assemble_impl<const D: usize, const N: usize, const M: usize>(
             let rho_b = [0.0; D];
             let mj = solid::kernels::cell(&e, &x, &de, law, &rho_b, &mut re, jac.is_some().then_some(&mut ke[..]));
             min_j = min_j.min(mj);
+            if let Some(tr) = &s.transient {
+                // M (d − dⁿ)/(θΔt²) − M vⁿ/(θΔt) + θ f(d) + (1 − θ) f(dⁿ)
+                let (theta, dt) = (tr.theta, tr.dt);
+                let mut d_old = vec![0.0; N * D];
+                let mut v_old = vec![0.0; N * D];
+                for (a, &n) in nodes.iter().enumerate() {
+                    for i in 0..D {
+                        d_old[a * D + i] = tr.old[disp.node_local[n] as usize + i];
+                        v_old[a * D + i] = tr.velocity[disp.node_local[n] as usize + i];
+                    }
+                }
+                let mut r_old = vec![0.0; N * D];
+                solid::kernels::cell(&e, &x, &d_old, law, &rho_b, &mut r_old, None);
+                let mass = solid::consistent_mass::<D, N>(&e, &x, s.density[reg]);
+                for k in 0..N * D {
+                    let mut inertia = 0.0;
+                    for l in 0..N * D {
+                        inertia +=
+                            mass[k * N * D + l] * ((de[l] - d_old[l]) / (theta * dt * dt) - v_old[l] / (theta * dt));
+                    }
+                    re[k] = inertia + theta * re[k] + (1.0 - theta) * r_old[k];
+                }
+                for (kk, m) in ke.iter_mut().zip(&mass) {
+                    *kk = theta * *kk + m / (theta * dt * dt);
+                }
+            }
             for k in 0..N * D {
                 r[disp.node_local[nodes[k / D]] as usize + k % D] += re[k];
             }
@@ -665,14 +742,28 @@ fn assemble_impl<const D: usize, const N: usize, const M: usize>(
             }
             continue;
         }
-        // Fluid cell on the moved mesh x + d.
+        // Fluid cell on the moved mesh: x^{n+θ} = X + θd + (1−θ)dⁿ with the
+        // grid velocity (d − dⁿ)/Δt (transient), or X + d (steady).
+        let (dt, theta) = s.transient.as_ref().map_or((None, 1.0), |t| (Some(t.dt), t.theta));
         let k = Coefficients {
             density: s.density[reg],
             viscosity: s.viscosity[reg],
-            dt: None,
-            theta: 1.0,
+            dt,
+            theta,
             laplacian: s.laplacian,
         };
+        let mut d_old = vec![0.0; N * D];
+        let mut old = vec![0.0; nu];
+        if let Some(tr) = &s.transient {
+            for (a, &n) in nodes.iter().enumerate() {
+                for i in 0..D {
+                    d_old[a * D + i] = tr.old[disp.node_local[n] as usize + i];
+                    old[a * nv + i] = tr.old[vel.node_local[n] as usize + i];
+                }
+                old[a * nv + D] = tr.old[pres.node_local[n] as usize];
+            }
+        }
+        let inv_dt = dt.map_or(0.0, |dt| 1.0 / dt);
         let mut up = vec![0.0; nu];
         let mut cols = vec![0 as Int; M];
         let mut row_pos = vec![0usize; nu];
@@ -699,7 +790,9 @@ fn assemble_impl<const D: usize, const N: usize, const M: usize>(
                 cols[nu + a * D + i] = disp.node_dof[n] + i as Int;
             }
         }
-        let moved: Vec<f64> = (0..N * D).map(|k| x[k] + de[k]).collect();
+        let moved: Vec<f64> = (0..N * D)
+            .map(|k| x[k] + theta * de[k] + (1.0 - theta) * d_old[k])
+            .collect();
         {
             let corners: Vec<&[f64]> = (0..N).map(|a| &moved[a * D..(a + 1) * D]).collect();
             min_j = min_j.min(crate::mesh::corner_jacobian_min(D, &corners));
@@ -709,8 +802,10 @@ fn assemble_impl<const D: usize, const N: usize, const M: usize>(
             let z: Vec<Dual<M>> = (0..M)
                 .map(|k| Dual::variable(if k < nu { up[k] } else { de[k - nu] }, k))
                 .collect();
-            let xd: Vec<Dual<M>> = (0..N * D).map(|k| z[nu + k] + x[k]).collect();
-            let ug = vec![Dual::<M>::from_f64(0.0); N * D];
+            let xd: Vec<Dual<M>> = (0..N * D)
+                .map(|k| z[nu + k] * theta + (x[k] + (1.0 - theta) * d_old[k]))
+                .collect();
+            let ug: Vec<Dual<M>> = (0..N * D).map(|k| (z[nu + k] - d_old[k]) * inv_dt).collect();
             let data = CellData {
                 x: &xd,
                 grid_velocity: &ug,
@@ -735,7 +830,7 @@ fn assemble_impl<const D: usize, const N: usize, const M: usize>(
                 }
             }
         } else {
-            let ug = vec![0.0; N * D];
+            let ug: Vec<f64> = (0..N * D).map(|k| (de[k] - d_old[k]) * inv_dt).collect();
             let data = CellData {
                 x: &moved,
                 grid_velocity: &ug,
@@ -765,6 +860,21 @@ fn assemble_impl<const D: usize, const N: usize, const M: usize>(
                 r[disp.node_local[n] as usize + i] += kr.iter().zip(&de).map(|(k, d)| k * d).sum::<f64>();
                 if let Some(j) = jac.as_deref_mut() {
                     j.add_values(&[ddofs[row]], &ddofs, kr)?;
+                }
+            }
+        }
+    }
+    // Transient: on Γ, u − v_S(d) = 0 with v_S = (d − dⁿ)/(θΔt) − (1 − θ)/θ vⁿ.
+    if let (Some(tr), Rows::Coupled) = (&s.transient, rows) {
+        let c = 1.0 / (tr.theta * tr.dt);
+        for n in (0..mesh.n_owned_nodes).filter(|&n| s.on_structure[n] && vel.node_dof[n] >= 0) {
+            for i in 0..D {
+                let (ku, kd) = (vel.node_local[n] as usize + i, disp.node_local[n] as usize + i);
+                let v_s = (local[kd] - tr.old[kd]) * c - (1.0 - tr.theta) / tr.theta * tr.velocity[kd];
+                r[ku] += local[ku] - v_s;
+                if let Some(j) = jac.as_deref_mut() {
+                    let (du, dd) = (vel.node_dof[n] + i as Int, disp.node_dof[n] + i as Int);
+                    j.add_values(&[du], &[du, dd], &[1.0, -c])?;
                 }
             }
         }

@@ -579,7 +579,26 @@ impl<'m> Solid<'m> {
     }
 }
 
-/// Consistent mass matrix ∫ ρ N_a N_b δ_ik into `m`.
+/// Element consistent mass ∫ ρ N_a N_b δ_ik (N·D × N·D, node-major).
+pub fn consistent_mass<const D: usize, const N: usize>(e: &Q1<D, N>, x: &[f64], rho: f64) -> Vec<f64> {
+    let nd = N * D;
+    let mut me = vec![0.0; nd * nd];
+    let mut g = [[0.0; D]; N];
+    for q in 0..e.rule.len() {
+        let w = e.gradients(q, x, &mut g) * e.rule.weights[q] * rho;
+        for a in 0..N {
+            for b in 0..N {
+                let v = w * e.values[q][a] * e.values[q][b];
+                for i in 0..D {
+                    me[(a * D + i) * nd + b * D + i] += v;
+                }
+            }
+        }
+    }
+    me
+}
+
+/// Consistent mass matrix into `m`.
 fn assemble_mass<const D: usize, const N: usize, const NF: usize>(s: &Solid, m: &mut Matrix) -> Result<()> {
     let e = Q1::<D, N>::new(2);
     let mesh = s.mesh;
@@ -587,8 +606,6 @@ fn assemble_mass<const D: usize, const N: usize, const NF: usize>(s: &Solid, m: 
     let nd = N * D;
     let mut x = vec![0.0; N * D];
     let mut dofs = vec![0 as Int; nd];
-    let mut me = vec![0.0; nd * nd];
-    let mut g = [[0.0; D]; N];
     for c in 0..mesh.n_cells() {
         let rho = s.density[mesh.cell_region[c] as usize];
         mesh.cell_coords_into(c, &mut x);
@@ -597,19 +614,7 @@ fn assemble_mass<const D: usize, const N: usize, const NF: usize>(s: &Solid, m: 
                 dofs[a * D + i] = field.node_dof[n] + i as Int;
             }
         }
-        me.fill(0.0);
-        for q in 0..e.rule.len() {
-            let w = e.gradients(q, &x, &mut g) * e.rule.weights[q] * rho;
-            for a in 0..N {
-                for b in 0..N {
-                    let v = w * e.values[q][a] * e.values[q][b];
-                    for i in 0..D {
-                        me[(a * D + i) * nd + b * D + i] += v;
-                    }
-                }
-            }
-        }
-        m.add_values(&dofs, &dofs, &me)?;
+        m.add_values(&dofs, &dofs, &consistent_mass(&e, &x, rho))?;
     }
     Ok(())
 }
