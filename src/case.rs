@@ -47,7 +47,7 @@ pub struct Case {
 }
 
 /// Fluid–structure interaction (`kind = "fsi"`).
-#[derive(Debug, Clone, Serialize, Deserialize, Default)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct FsiSection {
     /// Boundaries where the displacement (structure and fluid mesh) is zero.
@@ -56,6 +56,24 @@ pub struct FsiSection {
     /// Points where the structure displacement is reported (`ux_<name>`, `uy_<name>`).
     #[serde(default)]
     pub probes: BTreeMap<String, Vec<f64>>,
+    /// Transient runs: periods analysed at the end for `<key>_mean`,
+    /// `<key>_amplitude`, `<key>_frequency` (when the signals are periodic).
+    #[serde(default = "default_periods")]
+    pub periods: usize,
+}
+
+fn default_periods() -> usize {
+    3
+}
+
+impl Default for FsiSection {
+    fn default() -> Self {
+        FsiSection {
+            fixed: Vec::new(),
+            probes: BTreeMap::new(),
+            periods: default_periods(),
+        }
+    }
 }
 
 /// Pseudo-elastic mesh motion (`kind = "mesh"`, and the fluid mesh of FSI).

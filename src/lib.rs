@@ -1,13 +1,15 @@
 //! biofilm: multi-scale FSI, substrate transport and growth on PETSc.
 //!
 //! Dependency direction: `petsc` (all FFI) ← `mesh`, `fem` (no PETSc
-//! types beyond indices) ← `physics` (one module per field) ← `app`/`io`.
+//! types beyond indices) ← `physics` (one module per field) ← `coupling`
+//! ← `app`/`io`.
 
 // Index loops are the clearest form for small dense element arrays.
 #![allow(clippy::needless_range_loop)]
 
 pub mod app;
 pub mod case;
+pub mod coupling;
 pub mod error;
 pub mod expr;
 pub mod fem;

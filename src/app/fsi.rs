@@ -27,6 +27,7 @@ pub(super) fn run(
     write_resolved(lc, out_dir, rank)?;
     let mut fsi = Fsi::new(lc, &s.mesh, s.layout.clone(), world)?;
     let t0 = Instant::now();
+    let mut periodic_summary = serde_json::Map::new();
     let r = if lc.case.time.steady {
         let r = fsi.solve_steady()?;
         info!(
@@ -40,7 +41,9 @@ pub(super) fn run(
         );
         r
     } else {
-        run_transient(lc, &mut fsi, out_dir, rank)?
+        let (r, periodic) = run_transient(lc, &mut fsi, out_dir, rank)?;
+        periodic_summary = periodic;
+        r
     };
     let solve_seconds = t0.elapsed().as_secs_f64();
     let mut summary = json!({
@@ -56,6 +59,9 @@ pub(super) fn run(
         "ksp_iterations": r.ksp_iterations,
         "solver": fsi.ksp_description()?,
     });
+    for (k, v) in periodic_summary {
+        summary[k] = v;
+    }
     if lc.case.verification.as_ref().is_some_and(|v| v.check_jacobian) {
         let e = fsi.jacobian_check()?;
         info!("monolithic Jacobian vs finite differences: largest relative difference {e:.3e}");
@@ -104,13 +110,17 @@ pub(super) fn run(
 
 /// Time steps to `time.t_end`; one row per step in timeseries.csv (Newton
 /// iterations, forces, probe displacements). Returns the last step's report
-/// with the largest Newton iteration count of all steps.
+/// with the largest Newton iteration count of all steps, and the periodic
+/// analysis of every monitored quantity that has settled into periods.
 fn run_transient(
     lc: &LoadedCase,
     fsi: &mut Fsi,
     out_dir: &Path,
     rank: usize,
-) -> Result<crate::physics::fsi::StepReport> {
+) -> Result<(
+    crate::physics::fsi::StepReport,
+    serde_json::Map<String, serde_json::Value>,
+)> {
     let time = &lc.case.time;
     let dim = lc.dim();
     let n_steps = (time.t_end / time.dt).round().max(1.0) as usize;
@@ -130,6 +140,7 @@ fn run_transient(
     let mut series = TimeSeries::new(out_dir.join("timeseries.csv"), &refs, rank);
     let progress = crate::log::Progress::new(n_steps);
     let mut last: crate::physics::fsi::StepReport = Default::default();
+    let mut history: Vec<Vec<f64>> = Vec::new();
     let mut most = 0;
     for step in 1..=n_steps {
         let r = fsi.step()?;
@@ -141,6 +152,7 @@ fn run_transient(
         for (_, point) in &probes {
             row.extend(fsi.displacement_at(point)?.0);
         }
+        history.push(row.clone());
         series.push(row);
         progress.step(step, &format!("t={:.4e} Newton {}", fsi.time, r.newton_iterations));
         if step % 50 == 0 {
@@ -151,5 +163,22 @@ fn run_transient(
     series.flush().context("writing timeseries.csv")?;
     // The summary reports the largest Newton count over the steps.
     last.newton_iterations = most;
-    Ok(last)
+    let mut periodic = serde_json::Map::new();
+    let t: Vec<f64> = history.iter().map(|r| r[1]).collect();
+    for (c, name) in columns.iter().enumerate().skip(3) {
+        let y: Vec<f64> = history.iter().map(|r| r[c]).collect();
+        let analysis = crate::coupling::periodic::analyse(&t, &y, lc.case.fsi.periods);
+        // Reported when the periods agree to 5 % (a settled oscillation).
+        if let Some(p) = analysis.filter(|p| p.is_settled(0.05)) {
+            periodic.insert(format!("{name}_mean"), json!(p.mean));
+            periodic.insert(format!("{name}_amplitude"), json!(p.amplitude));
+            periodic.insert(format!("{name}_frequency"), json!(p.frequency));
+            periodic.insert(format!("{name}_period_variation"), json!(p.variation));
+            info!(
+                "{name}: mean {:.6e}, amplitude {:.6e}, frequency {:.4} Hz over {} periods (variation {:.2e})",
+                p.mean, p.amplitude, p.frequency, p.periods, p.variation
+            );
+        }
+    }
+    Ok((last, periodic))
 }

@@ -1,0 +1,3 @@
+//! Coupling algorithms between the fields and the time scales.
+
+pub mod periodic;

@@ -1,0 +1,139 @@
+//! Periodic steady states of a monitored signal: mean, amplitude and
+//! frequency over its last complete periods, and whether it has settled.
+
+/// What the last periods of a signal look like.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Periodic {
+    pub mean: f64,
+    /// Half the peak-to-peak range.
+    pub amplitude: f64,
+    pub frequency: f64,
+    /// Periods used.
+    pub periods: usize,
+    /// Largest relative change of period and amplitude between the periods used.
+    pub variation: f64,
+}
+
+impl Periodic {
+    /// A real oscillation (not round-off around a steady value) whose
+    /// periods and amplitudes agree to `tolerance`.
+    pub fn is_settled(&self, tolerance: f64) -> bool {
+        self.amplitude > 1e-8 * self.mean.abs().max(1e-300) && self.variation <= tolerance
+    }
+}
+
+/// Analyse the last `periods` complete periods of `(t, y)` (uniform or not),
+/// cut at upward crossings of the signal's mean over the window. `None` if
+/// fewer periods are there.
+pub fn analyse(t: &[f64], y: &[f64], periods: usize) -> Option<Periodic> {
+    let n = t.len();
+    if n < 4 || periods == 0 {
+        return None;
+    }
+    // Mean over the second half, then upward crossings of it.
+    let half = n / 2;
+    let level = y[half..].iter().sum::<f64>() / (n - half) as f64;
+    let mut crossings = Vec::new();
+    for k in 1..n {
+        if y[k - 1] < level && y[k] >= level {
+            // Linear interpolation of the crossing time.
+            let s = (level - y[k - 1]) / (y[k] - y[k - 1]);
+            crossings.push((k, t[k - 1] + s * (t[k] - t[k - 1])));
+        }
+    }
+    if crossings.len() < periods + 1 {
+        return None;
+    }
+    let used = &crossings[crossings.len() - periods - 1..];
+    let mut lengths = Vec::new();
+    let mut amplitudes = Vec::new();
+    let (mut sum, mut weight) = (0.0, 0.0);
+    for w in used.windows(2) {
+        let (k0, t0) = w[0];
+        let (k1, t1) = w[1];
+        lengths.push(t1 - t0);
+        let seg = &y[k0..=k1];
+        let (lo, hi) = seg
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &v| (a.min(v), b.max(v)));
+        amplitudes.push(0.5 * (hi - lo));
+        for k in k0..k1 {
+            let dt = t[k + 1] - t[k];
+            sum += 0.5 * (y[k] + y[k + 1]) * dt;
+            weight += dt;
+        }
+    }
+    let spread = |v: &[f64]| {
+        let (lo, hi) = v
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| (a.min(x), b.max(x)));
+        let mean = v.iter().sum::<f64>() / v.len() as f64;
+        if mean.abs() > 0.0 {
+            (hi - lo) / mean.abs()
+        } else {
+            0.0
+        }
+    };
+    let period = (used[used.len() - 1].1 - used[0].1) / periods as f64;
+    Some(Periodic {
+        mean: sum / weight,
+        amplitude: amplitudes.iter().sum::<f64>() / amplitudes.len() as f64,
+        frequency: 1.0 / period,
+        periods,
+        variation: spread(&lengths).max(spread(&amplitudes)),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_settled_sine_is_recognised() {
+        let (f, mean, amp) = (2.3, 0.7, 1.9);
+        let t: Vec<f64> = (0..20000).map(|k| k as f64 * 1e-3).collect();
+        // A decaying transient, then the periodic state; plus a harmonic.
+        let y: Vec<f64> = t
+            .iter()
+            .map(|&t| {
+                mean + amp * (2.0 * std::f64::consts::PI * f * t).sin()
+                    + 0.2 * amp * (4.0 * std::f64::consts::PI * f * t).sin()
+                    + 3.0 * (-t).exp()
+            })
+            .collect();
+        let p = analyse(&t, &y, 5).expect("periodic");
+        assert!((p.frequency - f).abs() < 1e-3 * f, "{p:?}");
+        assert!((p.mean - mean).abs() < 1e-3, "{p:?}");
+        // Half peak-to-peak of sin + 0.2 sin(2·): max of the sum.
+        let peak = (0..100000)
+            .map(|k| {
+                let s = k as f64 / 100000.0 * 2.0 * std::f64::consts::PI;
+                s.sin() + 0.2 * (2.0 * s).sin()
+            })
+            .fold(f64::NEG_INFINITY, f64::max);
+        assert!((p.amplitude - amp * peak).abs() < 1e-3 * amp, "{p:?}");
+        assert!(p.variation < 1e-3, "{p:?}");
+        assert!(p.is_settled(1e-2));
+    }
+
+    #[test]
+    fn too_short_a_signal_is_not_periodic() {
+        let t: Vec<f64> = (0..100).map(|k| k as f64 * 1e-2).collect();
+        let y: Vec<f64> = t
+            .iter()
+            .map(|&t| (2.0 * std::f64::consts::PI * 0.3 * t).sin())
+            .collect();
+        assert!(analyse(&t, &y, 5).is_none());
+    }
+
+    #[test]
+    fn round_off_around_a_steady_value_is_not_an_oscillation() {
+        let t: Vec<f64> = (0..1000).map(|k| k as f64 * 1e-2).collect();
+        let y: Vec<f64> = (0..1000)
+            .map(|k| 3.0 + 1e-15 * ((k * 7919 % 13) as f64 - 6.0))
+            .collect();
+        if let Some(p) = analyse(&t, &y, 3) {
+            assert!(!p.is_settled(0.1), "{p:?}");
+        }
+    }
+}
