@@ -821,7 +821,9 @@ fn assemble_impl<const D: usize, const N: usize, const M: usize>(
                 kf[i * M..(i + 1) * M].copy_from_slice(&rd[i].d);
             }
             j.add_values(&row_dof, &cols, &kf)?;
-            // Γ velocity rows keep their diagonal for the kinematic condition.
+            // The fluid momentum rows of Γ went to the displacement rows; the
+            // Γ velocity rows get their own equation (identity when steady,
+            // the kinematic row in time), so their diagonal must exist.
             for (a, &n) in nodes.iter().enumerate() {
                 if rows == Rows::Coupled && s.on_structure[n] {
                     for i in 0..D {
