@@ -5,20 +5,6 @@
 mod common;
 use common::*;
 
-fn within(value: f64, reference: f64, rel: f64, what: &str) {
-    let e = (value - reference).abs() / reference.abs();
-    eprintln!(
-        "{what}: {value:.8} vs {reference} ({:+.3} %)",
-        100.0 * (value - reference) / reference
-    );
-    assert!(
-        e <= rel,
-        "{what} = {value} is {:.3} % off {reference} (allowed {} %)",
-        100.0 * e,
-        100.0 * rel
-    );
-}
-
 /// Steady DFG 2D-1 on the committed mesh (N = 32), on 2 ranks.
 #[test]
 fn dfg_2d_1_matches_the_benchmark() {
@@ -30,12 +16,7 @@ fn dfg_2d_1_matches_the_benchmark() {
     // The pressure points are mesh nodes (to the precision of the .msh file).
     assert!(num(&s, "probe_distance_front") < 1e-9 && num(&s, "probe_distance_back") < 1e-9);
     // Newton: at most 6 iterations to 1e-8 relative, quadratic at the end.
-    let r: Vec<f64> = s["newton_residuals"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|v| v.as_f64().unwrap())
-        .collect();
+    let r = numbers(&s, "newton_residuals");
     let n = r.len() - 1;
     eprintln!("Newton residuals {r:?}");
     assert!(n <= 6, "{n} Newton iterations");

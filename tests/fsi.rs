@@ -4,29 +4,6 @@
 mod common;
 use common::*;
 
-fn within(value: f64, reference: f64, rel: f64, what: &str) {
-    let e = (value - reference).abs() / reference.abs();
-    eprintln!(
-        "{what}: {value:.6e} vs {reference:e} ({:+.3} %)",
-        100.0 * (value - reference) / reference
-    );
-    assert!(
-        e <= rel,
-        "{what} = {value} is {:.3} % off {reference} (allowed {} %)",
-        100.0 * e,
-        100.0 * rel
-    );
-}
-
-fn residuals(s: &serde_json::Value) -> Vec<f64> {
-    s["newton_residuals"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|v| v.as_f64().unwrap())
-        .collect()
-}
-
 /// FSI1 on the committed mesh (H = 0.004), 2 ranks.
 #[test]
 fn turek_hron_fsi1_matches_the_benchmark() {
@@ -36,7 +13,7 @@ fn turek_hron_fsi1_matches_the_benchmark() {
     within(num(&s, "ux_A"), 2.270e-5, 0.03, "ux_A");
     within(num(&s, "drag"), 14.295, 0.01, "drag");
     within(num(&s, "lift"), 0.7638, 0.03, "lift");
-    let r = residuals(&s);
+    let r = numbers(&s, "newton_residuals");
     eprintln!("Newton residuals {r:?}");
     assert!(r.len() - 1 <= 6, "{} Newton iterations", r.len() - 1);
     assert!(r[r.len() - 1] <= 1e-8 * r[0]);

@@ -121,3 +121,28 @@ pub fn fitted_order(h: &[f64], err: &[f64]) -> f64 {
     let den: f64 = lx.iter().map(|x| (x - mx) * (x - mx)).sum();
     num / den
 }
+
+/// Assert `value` within `rel` (relative) of `reference`, and log the deviation.
+pub fn within(value: f64, reference: f64, rel: f64, what: &str) {
+    let e = (value - reference).abs() / reference.abs();
+    eprintln!(
+        "{what}: {value:.8e} vs {reference:e} ({:+.3} %)",
+        100.0 * (value - reference) / reference
+    );
+    assert!(
+        e <= rel,
+        "{what} = {value} is {:.3} % off {reference} (allowed {} %)",
+        100.0 * e,
+        100.0 * rel
+    );
+}
+
+/// A summary entry that is an array of numbers.
+pub fn numbers(v: &Value, key: &str) -> Vec<f64> {
+    v[key]
+        .as_array()
+        .unwrap_or_else(|| panic!("summary has no array `{key}`: {v}"))
+        .iter()
+        .map(|x| x.as_f64().expect("numbers"))
+        .collect()
+}
