@@ -290,6 +290,41 @@ impl<'m> Fsi<'m> {
         let tr = self.transient.as_mut().expect("a transient FSI run");
         self.state.read_local_into(&mut tr.old)?;
         let t_new = self.time + tr.dt;
+        // Predictor d = dⁿ + Δt vⁿ: the first Newton update then starts
+        // from a moved mesh close to the new one.
+        {
+            let disp = &self.layout.fields[DISPLACEMENT];
+            let (start, d) = (self.layout.rank_start, self.mesh.dim);
+            let (old, velocity, dt) = (&tr.old, &tr.velocity, tr.dt);
+            let mesh = self.mesh;
+            self.state.vector_mut().write(|v| {
+                for n in 0..mesh.n_owned_nodes {
+                    for i in 0..d {
+                        let k = disp.node_local[n] as usize + i;
+                        v[disp.node_dof[n] as usize - start + i] = old[k] + dt * velocity[k];
+                    }
+                }
+            })?;
+            self.state.update_ghosts()?;
+            // Keep dⁿ when the prediction would invert a cell (large steps).
+            let mut predicted = Vec::new();
+            self.state.read_local_into(&mut predicted)?;
+            if self.min_cell_jacobian(&predicted) <= 0.0 {
+                let tr = self.transient.as_ref().expect("a transient FSI run");
+                let old = tr.old.clone();
+                let disp = &self.layout.fields[DISPLACEMENT];
+                let (start, d) = (self.layout.rank_start, self.mesh.dim);
+                let mesh = self.mesh;
+                self.state.vector_mut().write(|v| {
+                    for n in 0..mesh.n_owned_nodes {
+                        for i in 0..d {
+                            v[disp.node_dof[n] as usize - start + i] = old[disp.node_local[n] as usize + i];
+                        }
+                    }
+                })?;
+                self.state.update_ghosts()?;
+            }
+        }
         let report = self.newton(t_new)?;
         // vⁿ⁺¹ = (d − dⁿ)/(θΔt) − (1 − θ)/θ vⁿ on the displacement slots.
         let mut now = Vec::new();
@@ -364,9 +399,20 @@ impl<'m> Fsi<'m> {
             delta.set_all(0.0)?;
             let stats = self.ksp.solve(&rv, &mut delta)?;
             report.ksp_iterations.push(stats.iterations);
-            last_update = delta.norm2()?;
-            self.state.vector_mut().axpy(1.0, &delta)?;
-            self.state.update_ghosts()?;
+            // Halve the update while it would invert a cell.
+            let mut alpha = 1.0;
+            loop {
+                self.state.vector_mut().axpy(alpha, &delta)?;
+                self.state.update_ghosts()?;
+                self.state.read_local_into(&mut local)?;
+                if self.min_cell_jacobian(&local) > 0.0 || alpha < 1.0 / 64.0 {
+                    break;
+                }
+                self.state.vector_mut().axpy(-alpha, &delta)?;
+                alpha *= 0.5;
+                crate::log::debug(&format!("fsi: Newton update halved to {alpha} (a cell would invert)"));
+            }
+            last_update = alpha * delta.norm2()?;
             report.newton_iterations += 1;
         }
         Ok(report)
@@ -434,6 +480,34 @@ impl<'m> Fsi<'m> {
             max_err = max_err.max(fd.norm_inf()?);
         }
         Ok(max_err / scale)
+    }
+
+    /// Smallest corner Jacobian over all cells (all ranks) for the local
+    /// state `local`: structure cells at X + d, fluid cells on the step's
+    /// configuration.
+    fn min_cell_jacobian(&self, local: &[f64]) -> f64 {
+        let d = self.mesh.dim;
+        let disp = &self.layout.fields[DISPLACEMENT];
+        let theta = self.transient.as_ref().map_or(1.0, |t| t.theta);
+        let mut mine = f64::INFINITY;
+        let mut x = Vec::with_capacity(8 * d);
+        for c in 0..self.mesh.n_cells() {
+            let fluid = self.is_fluid[self.mesh.cell_region[c] as usize];
+            let w = if fluid { theta } else { 1.0 };
+            x.clear();
+            for &n in self.mesh.cell(c) {
+                for i in 0..d {
+                    let k = disp.node_local[n] as usize + i;
+                    let old = self.transient.as_ref().map_or(0.0, |t| t.old[k]);
+                    x.push(self.mesh.node(n)[i] + w * local[k] + (1.0 - w) * old);
+                }
+            }
+            let corners: Vec<&[f64]> = x.chunks(d).collect();
+            mine = mine.min(crate::mesh::corner_jacobian_min(d, &corners));
+        }
+        let mut all = 0.0f64;
+        self.comm.all_reduce_into(&mine, &mut all, SystemOperation::min());
+        all
     }
 
     /// Fluid force on the body made of the boundaries `tags` and the
