@@ -139,13 +139,7 @@ impl<'m> Fsi<'m> {
             is_fluid.push(fluid);
             density.push(m.density);
             viscosity.push(m.viscosity);
-            laws.push((!fluid).then(|| {
-                let (lambda, mu) = lame(m.young, m.poisson);
-                match m.law.as_deref() {
-                    Some("neo-hooke") => Law::NeoHooke { lambda, mu },
-                    _ => Law::StVenantKirchhoff { lambda, mu },
-                }
-            }));
+            laws.push((!fluid).then(|| Law::of_material(m)));
         }
         let mut velocity_bcs = Vec::new();
         // Neumann boundaries (do-nothing outflow) need no term.

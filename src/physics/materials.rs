@@ -30,6 +30,15 @@ fn inverse<const D: usize>(f: &Mat<D>) -> Mat<D> {
 }
 
 impl Law {
+    /// The law of a case's material (`law`, Young's modulus, Poisson ratio).
+    pub fn of_material(m: &crate::case::Material) -> Law {
+        let (lambda, mu) = lame(m.young, m.poisson);
+        match m.law.as_deref() {
+            Some("neo-hooke") => Law::NeoHooke { lambda, mu },
+            _ => Law::StVenantKirchhoff { lambda, mu },
+        }
+    }
+
     /// Strain energy per reference volume. Non-finite for J ≤ 0 (Neo-Hooke).
     pub fn energy<const D: usize>(&self, f: &Mat<D>) -> f64 {
         match *self {

@@ -17,7 +17,7 @@ use crate::fem::sparsity::preallocate;
 use crate::fem::{DofLayout, FaceQ1, FieldDofs, Q1};
 use crate::mesh::LocalMesh;
 use crate::petsc::{GhostedVector, Int, Ksp, Matrix, NullSpace, Options, Vector};
-use crate::physics::materials::{lame, Law};
+use crate::physics::materials::Law;
 use mpi::collective::SystemOperation;
 use mpi::topology::SimpleCommunicator;
 use mpi::traits::*;
@@ -191,11 +191,7 @@ impl<'m> Solid<'m> {
         let mut density = Vec::new();
         for name in &mesh.regions {
             let m = &c.materials[name];
-            let (lambda, mu) = lame(m.young, m.poisson);
-            laws.push(match m.law.as_deref() {
-                Some("neo-hooke") => Law::NeoHooke { lambda, mu },
-                _ => Law::StVenantKirchhoff { lambda, mu },
-            });
+            laws.push(Law::of_material(m));
             density.push(m.density);
         }
         let mut gravity = c.solid.gravity.clone();
@@ -752,7 +748,7 @@ mod tests {
                 u[a * D + i] = 0.05 * (((a * 7 + i * 3) % 5) as f64 - 2.0);
             }
         }
-        let (lambda, mu) = lame(1.4e6, 0.4);
+        let (lambda, mu) = crate::physics::materials::lame(1.4e6, 0.4);
         for law in [Law::StVenantKirchhoff { lambda, mu }, Law::NeoHooke { lambda, mu }] {
             let nd = N * D;
             let mut r0 = vec![0.0; nd];
