@@ -44,6 +44,82 @@ pub struct Case {
     pub ale: AleSection,
     #[serde(default)]
     pub fsi: FsiSection,
+    #[serde(default)]
+    pub growth: Option<GrowthSection>,
+}
+
+/// The slow time scale (`kind = "growth"`): the growth law (19) on the
+/// interface, the inner (fast) loop that feeds it, and the mesh update.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GrowthSection {
+    /// "none": diffusion–reaction only (no flow, σ = τ = 0); "fsi": the
+    /// monolithic FSI step before each transport step.
+    #[serde(default = "flow_fsi")]
+    pub flow: String,
+    /// Hold the biofilm fixed in the flow (a rigid body; still grows).
+    #[serde(default)]
+    pub rigid: bool,
+    /// Number of growth steps and the biological step Δt_bio (s).
+    pub steps: usize,
+    pub dt_bio: f64,
+    /// Growth law v = K1 J − K2 |σ| − K3 |τ| (m/s); K2 for tension
+    /// (σ > 0) and `k2_compression` for compression (defaults to `k2`).
+    #[serde(default)]
+    pub k1: f64,
+    #[serde(default)]
+    pub k2: f64,
+    #[serde(default)]
+    pub k2_compression: Option<f64>,
+    #[serde(default)]
+    pub k3: f64,
+    /// The part Γ_g of the interface that may move (default: all of Γ).
+    #[serde(default)]
+    pub grow_tag: Option<String>,
+    /// Inner loop length: the first loop and the later (warm-started) ones.
+    pub inner_steps_first: usize,
+    pub inner_steps: usize,
+    /// Stop an inner loop early once the relative change per step of the
+    /// velocity and the concentration falls below this (0: fixed length).
+    #[serde(default)]
+    pub steady_tolerance: f64,
+    /// Which J, σ, τ drive growth: "last" inner step, or the "mean" over
+    /// the inner loop.
+    #[serde(default = "last")]
+    pub average: String,
+    /// Boundaries whose nodes stay put in the growth step (besides the
+    /// biofilm's own outer boundary, always fixed), and boundaries along
+    /// which nodes may slide (axis-aligned; normal displacement zero).
+    #[serde(default)]
+    pub fixed: Vec<String>,
+    #[serde(default)]
+    pub slip: Vec<String>,
+    /// Smallest allowed ratio of a cell's corner Jacobian after a growth
+    /// step to its value before; below it the step is split in halves.
+    #[serde(default = "default_min_jacobian_ratio")]
+    pub min_jacobian_ratio: f64,
+    #[serde(default = "default_max_splits")]
+    pub max_splits: usize,
+    /// Repartition after each growth step: "auto" (when the owned-cell
+    /// imbalance exceeds 10 %), "always" or "never".
+    #[serde(default = "auto")]
+    pub repartition: String,
+}
+
+fn flow_fsi() -> String {
+    "fsi".into()
+}
+fn last() -> String {
+    "last".into()
+}
+fn auto() -> String {
+    "auto".into()
+}
+fn default_min_jacobian_ratio() -> f64 {
+    0.05
+}
+fn default_max_splits() -> usize {
+    4
 }
 
 /// Fluid–structure interaction (`kind = "fsi"`).
@@ -327,6 +403,10 @@ pub struct Boundary {
     pub values: Vec<String>,
     #[serde(default)]
     pub coefficient: f64,
+    /// Growth cases: which field the condition is for, "flow" or
+    /// "concentration" (other kinds: empty).
+    #[serde(default)]
+    pub field: String,
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -560,15 +640,16 @@ fn validate(lc: &LoadedCase) -> Result<(), CaseError> {
     let c = &lc.case;
     let file = lc.file();
     let bad = |key: &str, msg: &str| Err(format!("{file}: {key}: {msg}"));
-    if !["diffusion", "transport", "solid", "fluid", "mesh", "fsi"].contains(&c.problem.kind.as_str()) {
+    if !["diffusion", "transport", "solid", "fluid", "mesh", "fsi", "growth"].contains(&c.problem.kind.as_str()) {
         return bad(
             "problem.kind",
             &format!(
-                "`{}` is not a problem kind; use \"diffusion\", \"transport\", \"solid\", \"fluid\", \"mesh\" or \"fsi\"",
+                "`{}` is not a problem kind; use \"diffusion\", \"transport\", \"solid\", \"fluid\", \"mesh\", \"fsi\" or \"growth\"",
                 c.problem.kind
             ),
         );
     }
+    validate_growth(lc)?;
     match c.mesh.kind.as_str() {
         "box" => {
             if c.mesh.x.is_none() || c.mesh.y.is_none() {
@@ -660,12 +741,16 @@ fn validate(lc: &LoadedCase) -> Result<(), CaseError> {
     for (name, m) in &c.materials {
         let key = format!("materials.{name}");
         // FSI: a region with a law is structure, one without is fluid.
+        let growth_flow = c.growth.as_ref().is_some_and(|g| g.flow == "fsi");
         let kind = match c.problem.kind.as_str() {
             "fsi" if m.law.is_some() => "solid",
             "fsi" => "fluid",
+            // A growth case's regions carry mechanics (with flow) and transport.
+            "growth" if growth_flow && m.law.is_some() => "growth-solid",
+            "growth" if growth_flow => "growth-fluid",
             k => k,
         };
-        if kind == "solid" {
+        if kind == "solid" || kind == "growth-solid" {
             if !["svk", "neo-hooke"].contains(&m.law.as_deref().unwrap_or("")) {
                 return bad(&format!("{key}.law"), "a solid needs law = \"svk\" or \"neo-hooke\"");
             }
@@ -678,9 +763,11 @@ fn validate(lc: &LoadedCase) -> Result<(), CaseError> {
             if m.density < 0.0 {
                 return bad(&format!("{key}.density"), "density must be >= 0 (kg/m^3)");
             }
-            continue;
+            if kind == "solid" {
+                continue;
+            }
         }
-        if kind == "fluid" {
+        if kind == "fluid" || kind == "growth-fluid" {
             if !(m.density > 0.0 && m.density.is_finite()) {
                 return bad(&format!("{key}.density"), "a fluid needs density > 0 (kg/m^3)");
             }
@@ -690,7 +777,9 @@ fn validate(lc: &LoadedCase) -> Result<(), CaseError> {
                     "a fluid needs a dynamic viscosity > 0 (Pa s)",
                 );
             }
-            continue;
+            if kind == "fluid" {
+                continue;
+            }
         }
         if !(m.diffusivity > 0.0 && m.diffusivity.is_finite()) {
             return bad(
@@ -748,7 +837,32 @@ fn validate(lc: &LoadedCase) -> Result<(), CaseError> {
     }
     for (i, b) in c.boundary.iter().enumerate() {
         let key = format!("boundary[{i}]");
-        if c.problem.kind == "fsi" {
+        if c.problem.kind == "growth" {
+            let (allowed, hint): (&[&str], &str) = match b.field.as_str() {
+                "flow" => (
+                    &["dirichlet", "neumann", "slip"],
+                    "dirichlet (velocity), neumann (do-nothing) or slip",
+                ),
+                "concentration" => (&["dirichlet", "neumann", "robin"], "dirichlet, neumann or robin"),
+                f => {
+                    return bad(
+                        &format!("{key}.field"),
+                        &format!("`{f}`: a growth case needs field = \"flow\" or \"concentration\" on every boundary"),
+                    )
+                }
+            };
+            if !allowed.contains(&b.kind.as_str()) {
+                return bad(
+                    &format!("{key}.type"),
+                    &format!("`{}` is not a {} condition; use {hint}", b.kind, b.field),
+                );
+            }
+        } else if !b.field.is_empty() {
+            return bad(
+                &format!("{key}.field"),
+                "only growth cases name the field of a boundary; remove the key",
+            );
+        } else if c.problem.kind == "fsi" {
             if !["dirichlet", "neumann"].contains(&b.kind.as_str()) {
                 return bad(
                     &format!("{key}.type"),
@@ -918,6 +1032,94 @@ fn validate(lc: &LoadedCase) -> Result<(), CaseError> {
     Ok(())
 }
 
+/// The `[growth]` section: present exactly for growth cases, and sane.
+fn validate_growth(lc: &LoadedCase) -> Result<(), CaseError> {
+    let c = &lc.case;
+    let file = lc.file();
+    let bad = |key: &str, msg: &str| Err(format!("{file}: {key}: {msg}"));
+    let Some(g) = &c.growth else {
+        if c.problem.kind == "growth" {
+            return bad(
+                "growth",
+                "a growth case needs a [growth] section (steps, dt_bio, inner_steps_first, inner_steps)",
+            );
+        }
+        return Ok(());
+    };
+    if c.problem.kind != "growth" {
+        return bad(
+            "growth",
+            "only problem.kind = \"growth\" reads [growth]; remove it or change the kind",
+        );
+    }
+    if !["none", "fsi"].contains(&g.flow.as_str()) {
+        return bad(
+            "growth.flow",
+            &format!("`{}`: use \"none\" (no flow) or \"fsi\"", g.flow),
+        );
+    }
+    if g.steps == 0 {
+        return bad("growth.steps", "at least one growth step");
+    }
+    if !(g.dt_bio > 0.0 && g.dt_bio.is_finite()) {
+        return bad("growth.dt_bio", "the biological time step must be > 0 (s)");
+    }
+    for (key, v) in [
+        ("k1", g.k1),
+        ("k2", g.k2),
+        ("k3", g.k3),
+        ("k2_compression", g.k2_compression.unwrap_or(0.0)),
+    ] {
+        if !v.is_finite() || v < 0.0 {
+            return bad(&format!("growth.{key}"), "growth coefficients must be finite and >= 0");
+        }
+    }
+    if g.inner_steps_first == 0 || g.inner_steps == 0 {
+        return bad(
+            "growth.inner_steps",
+            "inner loops need at least one step (inner_steps_first, inner_steps)",
+        );
+    }
+    if !(g.steady_tolerance >= 0.0) {
+        return bad("growth.steady_tolerance", "must be >= 0 (0: fixed inner loop length)");
+    }
+    if !["last", "mean"].contains(&g.average.as_str()) {
+        return bad("growth.average", &format!("`{}`: use \"last\" or \"mean\"", g.average));
+    }
+    if !["auto", "always", "never"].contains(&g.repartition.as_str()) {
+        return bad(
+            "growth.repartition",
+            &format!("`{}`: use \"auto\", \"always\" or \"never\"", g.repartition),
+        );
+    }
+    if !(g.min_jacobian_ratio > 0.0 && g.min_jacobian_ratio < 1.0) {
+        return bad("growth.min_jacobian_ratio", "must lie in (0, 1)");
+    }
+    if c.time.steady {
+        return bad(
+            "time.steady",
+            "a growth case runs transient inner loops: set steady = false and dt",
+        );
+    }
+    if !c.materials.values().any(|m| m.form == "conservative") {
+        return bad(
+            "materials",
+            "a growth case needs a biofilm region: a material with form = \"conservative\"",
+        );
+    }
+    if g.flow == "fsi" {
+        for (name, m) in &c.materials {
+            if (m.form == "conservative") != m.law.is_some() {
+                return bad(
+                    &format!("materials.{name}"),
+                    "with flow the biofilm regions (form = \"conservative\") are the structure: give them a law, and only them",
+                );
+            }
+        }
+    }
+    Ok(())
+}
+
 /// Checks that need the mesh: materials for every region, boundary tags.
 pub fn validate_against_mesh(
     lc: &LoadedCase,
@@ -982,8 +1184,28 @@ pub fn validate_against_mesh(
             ));
         }
     }
+    if let Some(g) = &c.growth {
+        for (key, tags) in [("growth.fixed", &g.fixed), ("growth.slip", &g.slip)] {
+            for t in tags {
+                if !boundaries.contains(t) {
+                    return Err(format!(
+                        "{file}: {key}: the mesh has no boundary `{t}` (it has: {}); fix the tag",
+                        boundaries.join(", ")
+                    ));
+                }
+            }
+        }
+        for t in g.grow_tag.iter().chain(std::iter::once(&c.mesh.interface)) {
+            if !boundaries.contains(t) {
+                return Err(format!(
+                    "{file}: growth: the mesh has no interface boundary `{t}` (it has: {}); tag the biofilm surface",
+                    boundaries.join(", ")
+                ));
+            }
+        }
+    }
     for (i, b) in lc.case.boundary.iter().enumerate() {
-        let vector_problem = ["fluid", "solid", "mesh", "fsi"].contains(&c.problem.kind.as_str());
+        let vector_problem = ["fluid", "solid", "mesh", "fsi"].contains(&c.problem.kind.as_str()) || b.field == "flow";
         if vector_problem && !b.values.is_empty() && b.values.len() != dim {
             return Err(format!(
                 "{file}: boundary[{i}].values: the mesh is {dim}D; give {dim} components (or none)"

@@ -38,6 +38,9 @@ enum Command {
         /// Also log every Newton and Krylov solve.
         #[arg(short, long)]
         verbose: bool,
+        /// Growth cases: continue from this checkpoint (checkpoint-gNNNN.h5).
+        #[arg(long, value_name = "FILE")]
+        restart: Option<PathBuf>,
         /// PETSc options after `--`, e.g. -- -transport_ksp_monitor.
         #[arg(last = true)]
         petsc: Vec<String>,
@@ -86,7 +89,13 @@ fn main() {
     log::init(rank as usize, quiet);
     log::set_verbose(matches!(command, Command::Run { verbose: true, .. }));
     let result = match &command {
-        Command::Run { case, output, set, .. } => app::run(case, output.as_deref(), set, &world),
+        Command::Run {
+            case,
+            output,
+            set,
+            restart,
+            ..
+        } => app::run(case, output.as_deref(), set, restart.as_deref(), &world),
         Command::Check { case, set } => app::check(case, set, &world),
     };
     if let Err(Error(msg, kind)) = result {

@@ -104,25 +104,7 @@ pub fn setup(lc: &LoadedCase, world: &SimpleCommunicator) -> Result<Setup> {
     let specs = match lc.case.problem.kind.as_str() {
         "solid" | "mesh" => vec![field("displacement", mesh.dim)],
         "fluid" => vec![field("velocity", mesh.dim), field("pressure", 1)],
-        "fsi" => {
-            // Displacement everywhere; velocity and pressure on the fluid
-            // regions (those whose material has no constitutive law).
-            let fluid: Vec<String> = mesh
-                .regions
-                .iter()
-                .filter(|r| lc.case.materials.get(*r).is_some_and(|m| m.law.is_none()))
-                .cloned()
-                .collect();
-            let on_fluid = |name: &str, ncomp: usize| FieldSpec {
-                regions: fluid.clone(),
-                ..field(name, ncomp)
-            };
-            vec![
-                field("displacement", mesh.dim),
-                on_fluid("velocity", mesh.dim),
-                on_fluid("pressure", 1),
-            ]
-        }
+        "fsi" => crate::physics::fsi::field_specs(lc, &mesh),
         _ => vec![field("u", 1)],
     };
     let layout = DofLayout::build(&mesh, &part, &local, &specs).map_err(Error::input)?;
@@ -185,7 +167,13 @@ impl Timers {
 }
 
 /// `biofilm run`.
-pub fn run(path: &Path, output: Option<&Path>, overrides: &[String], world: &SimpleCommunicator) -> Result<()> {
+pub fn run(
+    path: &Path,
+    output: Option<&Path>,
+    overrides: &[String],
+    restart: Option<&Path>,
+    world: &SimpleCommunicator,
+) -> Result<()> {
     let t_start = Instant::now();
     let rank = world.rank() as usize;
     let lc = case::load(path, overrides)?;
@@ -193,6 +181,33 @@ pub fn run(path: &Path, output: Option<&Path>, overrides: &[String], world: &Sim
         Some(o) => o.to_path_buf(),
         None => PathBuf::from("results").join(path.file_stem().unwrap_or_default()),
     };
+    if lc.case.problem.kind == "growth" {
+        let mesh = build_mesh(&lc)?;
+        create_dir(&out_dir, world)?;
+        write_resolved(&lc, &out_dir, rank)?;
+        info!(
+            "{}: growth, {}D, {} cells, {} nodes on {} rank(s)",
+            lc.file(),
+            mesh.dim,
+            mesh.n_cells(),
+            mesh.n_nodes(),
+            world.size()
+        );
+        let summary = crate::coupling::multiscale::run(&lc, mesh, &out_dir, restart, world)?;
+        write_summary(&out_dir, &summary, rank)?;
+        info!(
+            "done in {:.2} s; results in {}",
+            t_start.elapsed().as_secs_f64(),
+            out_dir.display()
+        );
+        return Ok(());
+    }
+    if restart.is_some() {
+        return Err(Error::input(format!(
+            "{}: --restart continues growth runs only (problem.kind = \"growth\"); drop it",
+            lc.file()
+        )));
+    }
     let t0 = Instant::now();
     let s = setup(&lc, world)?;
     let setup_seconds = t0.elapsed().as_secs_f64();

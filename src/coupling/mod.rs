@@ -1,3 +1,4 @@
 //! Coupling algorithms between the fields and the time scales.
 
+pub mod multiscale;
 pub mod periodic;

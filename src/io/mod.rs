@@ -1,5 +1,6 @@
 //! Input and output: HDF5/XDMF fields, CSV time series, JSON summaries.
 
+pub mod checkpoint;
 pub mod hdf5;
 mod hdf5_sys;
 pub mod output;

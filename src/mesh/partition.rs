@@ -13,11 +13,35 @@ use mpi::traits::*;
 
 /// Cell → rank assignment (identical on all ranks).
 pub fn partition_cells(mesh: &Mesh, world: &SimpleCommunicator) -> Result<Vec<usize>, String> {
+    partition_cells_weighted(mesh, None, world)
+}
+
+/// As [`partition_cells`], balancing the cell weights `weights` (e.g. the
+/// unknowns a cell carries) instead of the cell count.
+pub fn partition_cells_weighted(
+    mesh: &Mesh,
+    weights: Option<&[i32]>,
+    world: &SimpleCommunicator,
+) -> Result<Vec<usize>, String> {
     let size = world.size() as usize;
     let mut part: Vec<i32> = vec![0; mesh.n_cells()];
     if size > 1 {
+        // Rank 0 decides; the others learn whether it worked.
+        let mut ok = 1u8;
+        let mut err = String::new();
         if world.rank() == 0 {
-            part = metis_dual(mesh, size)?;
+            match metis_dual(mesh, size, weights) {
+                Ok(p) => part = p,
+                Err(e) => (ok, err) = (0, e),
+            }
+        }
+        world.process_at_rank(0).broadcast_into(&mut ok);
+        if ok == 0 {
+            return Err(if err.is_empty() {
+                "METIS failed on rank 0".into()
+            } else {
+                err
+            });
         }
         world.process_at_rank(0).broadcast_into(&mut part[..]);
     }
@@ -33,16 +57,30 @@ pub fn partition_cells(mesh: &Mesh, world: &SimpleCommunicator) -> Result<Vec<us
     Ok(part)
 }
 
-fn metis_dual(mesh: &Mesh, nparts: usize) -> Result<Vec<i32>, String> {
+fn metis_dual(mesh: &Mesh, nparts: usize, weights: Option<&[i32]>) -> Result<Vec<i32>, String> {
     let npc = nodes_per_cell(mesh.dim);
     let eptr: Vec<i32> = (0..=mesh.n_cells()).map(|c| (c * npc) as i32).collect();
     let eind: Vec<i32> = mesh.cells.iter().map(|&n| n as i32).collect();
     // Cells are neighbours when they share a face.
     let dual = metis::mesh_to_dual(&eptr, &eind, nodes_per_face(mesh.dim) as i32).map_err(|e| format!("METIS: {e}"))?;
     let mut part = vec![0i32; mesh.n_cells()];
-    let graph = metis::Graph::new(1, nparts as i32, dual.xadj(), dual.adjncy()).map_err(|e| format!("METIS: {e}"))?;
+    let mut graph =
+        metis::Graph::new(1, nparts as i32, dual.xadj(), dual.adjncy()).map_err(|e| format!("METIS: {e}"))?;
+    if let Some(w) = weights {
+        graph = graph.set_vwgt(w);
+    }
     graph.part_kway(&mut part).map_err(|e| format!("METIS: {e}"))?;
     Ok(part)
+}
+
+/// Largest over mean of the per-rank sums of `weights` under `part`.
+pub fn imbalance(part: &[usize], weights: &[i32], size: usize) -> f64 {
+    let mut load = vec![0f64; size];
+    for (&p, &w) in part.iter().zip(weights) {
+        load[p] += w as f64;
+    }
+    let mean = load.iter().sum::<f64>() / size as f64;
+    load.iter().cloned().fold(0.0, f64::max) / mean.max(f64::MIN_POSITIVE)
 }
 
 /// Owner rank and partition-contiguous global id of every node of a [`Mesh`].

@@ -92,7 +92,11 @@ pub struct Fsi<'m> {
     /// Per local node: belongs to a structure cell (on some rank).
     on_structure: Vec<bool>,
     velocity_bcs: Vec<VelocityBc>,
+    /// Slip faces and the velocity component each holds at zero.
+    slip_faces: Vec<(usize, usize)>,
     fixed_tags: Vec<u32>,
+    /// The structure is held in place (a rigid body in the flow).
+    rigid: bool,
     /// In an Option so that assembly can fill it while reading the solver.
     jac: Option<Matrix>,
     ksp: Ksp,
@@ -143,7 +147,14 @@ impl<'m> Fsi<'m> {
         }
         let mut velocity_bcs = Vec::new();
         // Neumann boundaries (do-nothing outflow) need no term.
-        for (i, b) in c.boundary.iter().enumerate().filter(|(_, b)| b.kind == "dirichlet") {
+        // Growth cases also list the concentration's conditions.
+        let flow_bcs = || {
+            c.boundary
+                .iter()
+                .enumerate()
+                .filter(|(_, b)| b.field != "concentration")
+        };
+        for (i, b) in flow_bcs().filter(|(_, b)| b.kind == "dirichlet") {
             let values = if b.values.is_empty() {
                 vec![Expr::constant(0.0); dim]
             } else {
@@ -159,6 +170,11 @@ impl<'m> Fsi<'m> {
             let tags = b.tags.iter().filter_map(|t| mesh.boundary_id(t)).collect();
             velocity_bcs.push(VelocityBc { tags, values });
         }
+        let slip_tags: Vec<u32> = flow_bcs()
+            .filter(|(_, b)| b.kind == "slip")
+            .flat_map(|(_, b)| b.tags.iter().filter_map(|t| mesh.boundary_id(t)))
+            .collect();
+        let slip_faces = super::axis_aligned_faces(mesh, &slip_tags, &file)?;
         let mut fixed_tags = Vec::new();
         for t in &c.fsi.fixed {
             fixed_tags.push(mesh.boundary_id(t).ok_or_else(|| {
@@ -188,7 +204,9 @@ impl<'m> Fsi<'m> {
             ale_lame,
             on_structure: Vec::new(),
             velocity_bcs,
+            slip_faces,
             fixed_tags,
+            rigid: c.growth.as_ref().is_some_and(|g| g.rigid),
             jac: Some(jac),
             ksp,
             state,
@@ -247,6 +265,22 @@ impl<'m> Fsi<'m> {
                     idx.push(vel.node_dof[n] + i as Int);
                     val.push(0.0);
                 }
+            }
+        }
+        // Slip first, so that a prescribed velocity wins at corners.
+        for &(f, axis) in &self.slip_faces {
+            for &n in self.mesh.face(f) {
+                if vel.node_dof[n] >= 0 {
+                    idx.push(vel.node_dof[n] + axis as Int);
+                    val.push(0.0);
+                }
+            }
+        }
+        // A rigid structure: no displacement anywhere on it.
+        for n in (0..self.mesh.n_nodes()).filter(|&n| self.rigid && self.on_structure[n]) {
+            for i in 0..d {
+                idx.push(disp.node_dof[n] + i as Int);
+                val.push(0.0);
             }
         }
         for f in 0..self.mesh.n_faces() {
@@ -653,6 +687,58 @@ impl<'m> Fsi<'m> {
         Ok((disp, vel, p))
     }
 
+    /// Positions x = X + d and velocities of every local node (node-major):
+    /// the fluid velocity where it lives, the structure velocity elsewhere
+    /// (equal on Γ). What the transport step reads.
+    pub fn local_kinematics(&self) -> Result<(Vec<f64>, Vec<f64>)> {
+        let mut local = Vec::new();
+        self.state.read_local_into(&mut local)?;
+        let d = self.mesh.dim;
+        let f = &self.layout.fields;
+        let nn = self.mesh.n_nodes();
+        let (mut x, mut u) = (vec![0.0; nn * d], vec![0.0; nn * d]);
+        for n in 0..nn {
+            let k = f[DISPLACEMENT].node_local[n] as usize;
+            for i in 0..d {
+                x[n * d + i] = self.mesh.node(n)[i] + local[k + i];
+                u[n * d + i] = if f[VELOCITY].node_local[n] >= 0 {
+                    local[f[VELOCITY].node_local[n] as usize + i]
+                } else {
+                    self.transient.as_ref().map_or(0.0, |tr| tr.velocity[k + i])
+                };
+            }
+        }
+        Ok((x, u))
+    }
+
+    /// Warm start after the reference configuration changed: fluid velocity
+    /// and pressure from owned-node values (node-major), displacement and
+    /// structure velocity zero (no residual stress).
+    pub fn set_flow_state(&mut self, velocity: &[f64], pressure: &[f64]) -> Result<()> {
+        let d = self.mesh.dim;
+        let f = &self.layout.fields;
+        let start = self.layout.rank_start;
+        let no = self.mesh.n_owned_nodes;
+        self.state.vector_mut().write(|v| {
+            v.iter_mut().for_each(|x| *x = 0.0);
+            for n in 0..no {
+                if f[VELOCITY].node_dof[n] >= 0 {
+                    for i in 0..d {
+                        v[f[VELOCITY].node_dof[n] as usize - start + i] = velocity[n * d + i];
+                    }
+                }
+                if f[PRESSURE].node_dof[n] >= 0 {
+                    v[f[PRESSURE].node_dof[n] as usize - start] = pressure[n];
+                }
+            }
+        })?;
+        self.state.update_ghosts()?;
+        if let Some(tr) = self.transient.as_mut() {
+            tr.velocity.iter_mut().for_each(|x| *x = 0.0);
+        }
+        Ok(())
+    }
+
     /// Displacement at the node closest to `point` (reference positions).
     pub fn displacement_at(&self, point: &[f64]) -> Result<(Vec<f64>, f64)> {
         let (disp, _, _) = self.owned_values()?;
@@ -664,6 +750,27 @@ impl<'m> Fsi<'m> {
     pub fn ksp_description(&self) -> Result<String> {
         Ok(format!("{} + {}", self.ksp.ksp_type()?, self.ksp.pc_type()?))
     }
+}
+
+/// The monolithic system's fields: displacement everywhere, velocity and
+/// pressure on the fluid regions (those whose material has no law).
+pub fn field_specs(case: &LoadedCase, mesh: &crate::mesh::Mesh) -> Vec<crate::fem::FieldSpec> {
+    let fluid: Vec<String> = mesh
+        .regions
+        .iter()
+        .filter(|r| case.case.materials.get(*r).is_some_and(|m| m.law.is_none()))
+        .cloned()
+        .collect();
+    let spec = |name: &str, ncomp: usize, regions: Vec<String>| crate::fem::FieldSpec {
+        name: name.into(),
+        ncomp,
+        regions,
+    };
+    vec![
+        spec("displacement", mesh.dim, vec![]),
+        spec("velocity", mesh.dim, fluid.clone()),
+        spec("pressure", 1, fluid),
+    ]
 }
 
 /// Pseudo-elastic Lamé parameters per local cell, stiffened by

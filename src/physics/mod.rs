@@ -3,12 +3,13 @@
 pub mod ale;
 pub mod fluid;
 pub mod fsi;
+pub mod growth;
 pub mod kinetics;
 pub mod materials;
 pub mod solid;
 pub mod transport;
 
-use crate::error::Result;
+use crate::error::{Error, Result};
 use crate::fem::DofLayout;
 use crate::mesh::LocalMesh;
 use crate::petsc::{Int, NullSpace, Vector};
@@ -103,4 +104,32 @@ pub(crate) fn rigid_body_modes(comm: &SimpleCommunicator, mesh: &LocalMesh, layo
     })?;
     coords.set_block_size(dim)?;
     Ok(NullSpace::rigid_body(&coords)?)
+}
+
+/// The faces tagged with one of `tags`, each with the coordinate axis it is
+/// normal to: slip conditions hold that velocity (or displacement)
+/// component at zero, so they need axis-aligned faces.
+pub(crate) fn axis_aligned_faces(mesh: &LocalMesh, tags: &[u32], file: &str) -> Result<Vec<(usize, usize)>> {
+    let d = mesh.dim;
+    let mut out = Vec::new();
+    for f in (0..mesh.n_faces()).filter(|&f| tags.contains(&mesh.face_tag[f])) {
+        let nodes = mesh.face(f);
+        let x0 = mesh.node(nodes[0]);
+        // The axis along which every node of the face has the same coordinate.
+        let axis = (0..d).find(|&i| {
+            nodes
+                .iter()
+                .all(|&n| (mesh.node(n)[i] - x0[i]).abs() <= 1e-10 * (1.0 + x0[i].abs()))
+        });
+        match axis {
+            Some(i) => out.push((f, i)),
+            None => {
+                return Err(Error::input(format!(
+                    "{file}: boundary `{}`: slip needs faces aligned with the coordinate axes; use dirichlet or neumann there",
+                    mesh.boundaries[mesh.face_tag[f] as usize]
+                )))
+            }
+        }
+    }
+    Ok(out)
 }

@@ -574,6 +574,9 @@ pub struct Transport<'m> {
     pub ug: Vec<f64>,
     velocity: Vec<Expr>,
     motion: Option<Vec<Expr>>,
+    /// Positions and velocities come from another solver (the FSI step)
+    /// through [`Transport::set_flow`] instead of expressions.
+    external: bool,
     dirichlet_rows: Vec<Int>,
     /// Owned Dirichlet rows by boundary condition tag name.
     dirichlet_tag_of_row: Vec<usize>,
@@ -607,6 +610,27 @@ impl<'m> Transport<'m> {
         layout: DofLayout,
         comm: &'m SimpleCommunicator,
     ) -> Result<Self> {
+        Self::build(case, mesh, layout, comm, false)
+    }
+
+    /// Transport on the kinematics of another solver: before each step,
+    /// [`Transport::set_flow`] gives the node positions and velocities.
+    pub fn coupled(
+        case: &LoadedCase,
+        mesh: &'m LocalMesh,
+        layout: DofLayout,
+        comm: &'m SimpleCommunicator,
+    ) -> Result<Self> {
+        Self::build(case, mesh, layout, comm, true)
+    }
+
+    fn build(
+        case: &LoadedCase,
+        mesh: &'m LocalMesh,
+        layout: DofLayout,
+        comm: &'m SimpleCommunicator,
+        external: bool,
+    ) -> Result<Self> {
         let c = &case.case;
         let dim = mesh.dim;
         let mut regions = Vec::new();
@@ -626,7 +650,8 @@ impl<'m> Transport<'m> {
             });
         }
         let mut bcs = Vec::new();
-        for (i, b) in c.boundary.iter().enumerate() {
+        // Growth cases also list the flow's conditions.
+        for (i, b) in c.boundary.iter().enumerate().filter(|(_, b)| b.field != "flow") {
             let kind = match b.kind.as_str() {
                 "dirichlet" => BcKind::Dirichlet,
                 "neumann" => BcKind::Neumann,
@@ -661,7 +686,8 @@ impl<'m> Transport<'m> {
             None => None,
         };
         // Reaction Jacobians are symmetric; convection (u or a moving mesh) is not.
-        let symmetric = velocity.iter().all(|v| v.is_constant() && v.eval(&[], 0.0) == 0.0) && motion.is_none();
+        let symmetric =
+            velocity.iter().all(|v| v.is_constant() && v.eval(&[], 0.0) == 0.0) && motion.is_none() && !external;
         Options::insert_defaults(&c.solver.options)?;
         Options::insert_defaults(&default_options(dim, symmetric))?;
 
@@ -706,6 +732,7 @@ impl<'m> Transport<'m> {
             ug: vec![0.0; nloc * dim],
             velocity,
             motion,
+            external,
             dirichlet_rows: Vec::new(),
             dirichlet_tag_of_row: Vec::new(),
             dirichlet_tag_names: Vec::new(),
@@ -886,13 +913,16 @@ impl<'m> Transport<'m> {
             Some(dt) => (t + dt, Some(dt)),
             None => (t, None),
         };
-        // Old level: positions and velocities of the last step.
-        if dt.is_some() {
-            self.x_old = self.x_new.clone();
-            self.u_old = self.u_new.clone();
+        // Old level: positions and velocities of the last step (with
+        // external kinematics, `set_flow` has done this).
+        if !self.external {
+            if dt.is_some() {
+                self.x_old = self.x_new.clone();
+                self.u_old = self.u_new.clone();
+            }
+            self.set_kinematics(t_new, dt);
         }
-        self.set_kinematics(t_new, dt);
-        if self.motion.is_some() {
+        if self.mesh_moves() {
             self.interface_areas()?;
         }
         let th = if dt.is_some() { self.theta } else { 1.0 };
@@ -1073,7 +1103,7 @@ impl<'m> Transport<'m> {
     /// A nodal velocity array, or nothing when there is neither flow nor
     /// mesh motion (so the kernels skip those terms).
     fn kin<'a>(&self, v: &'a [f64]) -> &'a [f64] {
-        if self.velocity.is_empty() && self.motion.is_none() {
+        if self.velocity.is_empty() && self.motion.is_none() && !self.external {
             &[]
         } else {
             v
@@ -1267,7 +1297,39 @@ impl<'m> Transport<'m> {
     }
 
     pub fn mesh_moves(&self) -> bool {
-        self.motion.is_some()
+        self.motion.is_some() || self.external
+    }
+
+    /// The next step's node positions and velocities (all local nodes,
+    /// node-major), from the flow solver; the grid velocity is the position
+    /// change over the step.
+    pub fn set_flow(&mut self, x: &[f64], u: &[f64]) {
+        let dt = self.dt.expect("coupled transport is transient");
+        self.x_old = std::mem::replace(&mut self.x_new, x.to_vec());
+        self.u_old = std::mem::replace(&mut self.u_new, u.to_vec());
+        for k in 0..x.len() {
+            self.ug[k] = (self.x_new[k] - self.x_old[k]) / dt;
+        }
+    }
+
+    /// Φ (and Φⁿ) from values at the owned nodes, e.g. a warm start; the
+    /// Dirichlet values at `t` are imposed.
+    pub fn set_owned_node_values(&mut self, values: &[f64], t: f64) -> Result<()> {
+        let field = self.field().clone();
+        let start = self.layout.rank_start;
+        let n_owned = self.mesh.n_owned_nodes;
+        self.phi.vector_mut().write(|v| {
+            for n in 0..n_owned {
+                if field.node_dof[n] >= 0 {
+                    v[field.node_dof[n] as usize - start] = values[n];
+                }
+            }
+        })?;
+        let dv = self.dirichlet_values(t)?;
+        self.impose(&dv)?;
+        self.phi.update_ghosts()?;
+        self.phi.read_local_into(&mut self.phi_old)?;
+        Ok(())
     }
 
     /// Global min, max and integral of Φ.

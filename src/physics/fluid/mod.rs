@@ -553,36 +553,14 @@ impl<'m> Fluid<'m> {
     }
 }
 
-/// The velocity component a slip face holds at zero: its normal axis
-/// (slip is supported on boundaries aligned with the coordinate axes).
+/// The faces of the slip conditions and the velocity component each holds at zero.
 fn slip_components(mesh: &LocalMesh, bcs: &[Bc], file: &str) -> Result<Vec<(usize, usize)>> {
-    let d = mesh.dim;
-    let mut out = Vec::new();
-    for b in bcs.iter().filter(|b| b.kind == BcKind::Slip) {
-        for f in 0..mesh.n_faces() {
-            if !b.tags.contains(&mesh.face_tag[f]) {
-                continue;
-            }
-            let nodes = mesh.face(f);
-            let x0 = mesh.node(nodes[0]);
-            // The axis along which every node of the face has the same coordinate.
-            let axis = (0..d).find(|&i| {
-                nodes
-                    .iter()
-                    .all(|&n| (mesh.node(n)[i] - x0[i]).abs() <= 1e-10 * (1.0 + x0[i].abs()))
-            });
-            match axis {
-                Some(i) => out.push((f, i)),
-                None => {
-                    return Err(Error::input(format!(
-                        "{file}: boundary `{}`: slip needs faces aligned with the coordinate axes; use dirichlet or neumann there",
-                        mesh.boundaries[mesh.face_tag[f] as usize]
-                    )))
-                }
-            }
-        }
-    }
-    Ok(out)
+    let tags: Vec<u32> = bcs
+        .iter()
+        .filter(|b| b.kind == BcKind::Slip)
+        .flat_map(|b| b.tags.iter().copied())
+        .collect();
+    super::axis_aligned_faces(mesh, &tags, file)
 }
 
 /// The pressure field numbered on its own, as the rows of the pressure

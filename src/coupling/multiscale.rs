@@ -1,0 +1,689 @@
+//! Algorithm 1: the multi-scale loop of a growth run.
+//!
+//! Each growth step runs an inner (fast) loop of FSI and transport steps
+//! on the current reference configuration, takes J, σ, τ on the interface
+//! from it, computes the growth displacement on rank 0, moves the whole
+//! mesh by a pseudo-elastic solve with that displacement on Γ_g, and makes
+//! the moved mesh the new reference configuration (no residual stress).
+//! The next inner loop starts from the last velocity, pressure and
+//! concentration. Between the steps the state lives in whole-mesh arrays
+//! (by node of the mesh as built), which is also what the checkpoint holds
+//! and what lets the mesh be repartitioned between growth steps.
+
+use crate::case::{GrowthSection, LoadedCase};
+use crate::error::{Context, Error, Result};
+use crate::fem::{DofLayout, FieldSpec};
+use crate::info;
+use crate::io::checkpoint::{self, Checkpoint};
+use crate::io::{write_atomic, FieldWriter};
+use crate::log::Progress;
+use crate::mesh::partition::{imbalance, partition_cells_weighted};
+use crate::mesh::{LocalMesh, Mesh};
+use crate::physics::ale::MeshMotion;
+use crate::physics::fsi::{self, Fsi};
+use crate::physics::growth::{self, GrowthLaw, GrowthTags, InterfaceData};
+use crate::physics::transport::Transport;
+use mpi::collective::SystemOperation;
+use mpi::topology::SimpleCommunicator;
+use mpi::traits::*;
+use serde_json::json;
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+use std::path::Path;
+use std::time::Instant;
+
+/// Whole-mesh arrays on every rank of the values at the owned nodes of
+/// `local` (`ncomp` per node).
+fn to_dense(comm: &SimpleCommunicator, local: &LocalMesh, owned: &[f64], ncomp: usize, n_nodes: usize) -> Vec<f64> {
+    let mut mine = vec![0.0; n_nodes * ncomp];
+    for l in 0..local.n_owned_nodes {
+        let m = local.node_original[l];
+        mine[m * ncomp..(m + 1) * ncomp].copy_from_slice(&owned[l * ncomp..(l + 1) * ncomp]);
+    }
+    // Each node has one owner, so the sum is exact.
+    let mut all = vec![0.0; n_nodes * ncomp];
+    comm.all_reduce_into(&mine[..], &mut all[..], SystemOperation::sum());
+    all
+}
+
+/// The owned-node values of `local` from a whole-mesh array.
+fn owned_from_dense(local: &LocalMesh, dense: &[f64], ncomp: usize) -> Vec<f64> {
+    (0..local.n_owned_nodes)
+        .flat_map(|l| {
+            let m = local.node_original[l];
+            dense[m * ncomp..(m + 1) * ncomp].to_vec()
+        })
+        .collect()
+}
+
+/// Seconds per phase.
+#[derive(Debug, Default, Clone, Copy)]
+struct Timers {
+    setup: f64,
+    fsi: f64,
+    transport: f64,
+    growth: f64,
+    io: f64,
+}
+
+/// The state between growth steps (whole-mesh arrays, the same on all ranks).
+struct State {
+    mesh: Mesh,
+    part: Vec<usize>,
+    step: usize,
+    t_bio: f64,
+    has_flow: bool,
+    velocity: Vec<f64>,
+    pressure: Vec<f64>,
+    phi: Option<Vec<f64>>,
+}
+
+/// What an inner loop leaves behind.
+struct Inner {
+    steps: usize,
+    data: InterfaceData,
+    velocity: Vec<f64>,
+    pressure: Vec<f64>,
+    phi: Vec<f64>,
+    /// The last step's mass balance: |sum| / largest term, and the terms.
+    balance_rel: f64,
+    balance: crate::physics::transport::Balance,
+    fsi_newton_max: usize,
+    transport_newton_max: usize,
+    /// Relative change per step of velocity and concentration at the end.
+    last_change: f64,
+}
+
+/// Unknowns a cell's region carries per node: the weights of a repartition.
+fn cell_weights(lc: &LoadedCase, mesh: &Mesh) -> Vec<i32> {
+    let flow = lc.case.growth.as_ref().is_some_and(|g| g.flow == "fsi");
+    let d = mesh.dim as i32;
+    let per_region: Vec<i32> = mesh
+        .regions
+        .iter()
+        .map(|r| match (flow, lc.case.materials[r].law.is_some()) {
+            (false, _) => 1,
+            (true, true) => d + 1,
+            (true, false) => 2 * d + 2,
+        })
+        .collect();
+    mesh.cell_region.iter().map(|&r| per_region[r as usize]).collect()
+}
+
+fn tag_id(mesh: &Mesh, lc: &LoadedCase, key: &str, tag: &str) -> Result<u32> {
+    mesh.boundary_id(tag).ok_or_else(|| {
+        Error::input(format!(
+            "{}: {key}: the mesh has no boundary `{tag}` (it has: {}); fix the tag",
+            lc.file(),
+            mesh.boundaries.join(", ")
+        ))
+    })
+}
+
+/// Run the growth case `lc` on the whole mesh `mesh`, from the start or
+/// from the checkpoint `restart`; returns the summary.
+pub fn run(
+    lc: &LoadedCase,
+    mesh: Mesh,
+    out_dir: &Path,
+    restart: Option<&Path>,
+    world: &SimpleCommunicator,
+) -> Result<serde_json::Value> {
+    let t_start = Instant::now();
+    let g = lc.case.growth.as_ref().expect("validated: growth cases have [growth]");
+    let (rank, size) = (world.rank() as usize, world.size() as usize);
+    let dim = mesh.dim;
+    let law = GrowthLaw::of_case(g);
+    let is_biofilm: Vec<bool> = mesh
+        .regions
+        .iter()
+        .map(|r| lc.case.materials[r].form == "conservative")
+        .collect();
+    let interface = lc.case.mesh.interface.clone();
+    let tags = GrowthTags {
+        interface: tag_id(&mesh, lc, "mesh.interface", &interface)?,
+        grow: tag_id(
+            &mesh,
+            lc,
+            "growth.grow_tag",
+            g.grow_tag.as_deref().unwrap_or(&interface),
+        )?,
+        fixed: g
+            .fixed
+            .iter()
+            .map(|t| tag_id(&mesh, lc, "growth.fixed", t))
+            .collect::<Result<_>>()?,
+        slip: g
+            .slip
+            .iter()
+            .map(|t| tag_id(&mesh, lc, "growth.slip", t))
+            .collect::<Result<_>>()?,
+    };
+    let weights = cell_weights(lc, &mesh);
+    let n_nodes = mesh.n_nodes();
+    let t0 = Instant::now();
+    let part = crate::mesh::partition::partition_cells(&mesh, world).map_err(Error::input)?;
+    let mut timers = Timers {
+        setup: t0.elapsed().as_secs_f64(),
+        ..Timers::default()
+    };
+    let mut st = State {
+        mesh,
+        part,
+        step: 0,
+        t_bio: 0.0,
+        has_flow: false,
+        velocity: vec![0.0; n_nodes * dim],
+        pressure: vec![0.0; n_nodes],
+        phi: None,
+    };
+    let csv_path = out_dir.join("interface.csv");
+    let mut csv_rows: Vec<String> = Vec::new();
+    if let Some(path) = restart {
+        let ck = Checkpoint::read(path, n_nodes, dim, st.mesh.n_cells()).map_err(Error::input)?;
+        if ck.growth_step >= g.steps {
+            return Err(Error::input(format!(
+                "{}: the checkpoint is after growth step {} and the case has growth.steps = {}; raise growth.steps to continue",
+                path.display(),
+                ck.growth_step,
+                g.steps
+            )));
+        }
+        st.mesh.coords = ck.coords;
+        st.step = ck.growth_step;
+        st.t_bio = ck.t_bio;
+        st.has_flow = ck.has_flow;
+        st.velocity = ck.velocity;
+        st.pressure = ck.pressure;
+        st.phi = Some(ck.phi);
+        // The same partition when the rank count is the same.
+        if ck.partition.iter().all(|&p| p < size) && (0..size).all(|r| ck.partition.contains(&r)) {
+            st.part = ck.partition;
+        }
+        // Keep the interface rows of the steps before the checkpoint.
+        if let Ok(text) = std::fs::read_to_string(&csv_path) {
+            csv_rows = text
+                .lines()
+                .skip(1)
+                .filter(|l| {
+                    l.split(',')
+                        .next()
+                        .and_then(|s| s.parse::<usize>().ok())
+                        .is_some_and(|s| s < st.step)
+                })
+                .map(str::to_string)
+                .collect();
+        }
+        info!(
+            "restart from {} after growth step {} (t_bio = {:.4e} s)",
+            path.display(),
+            st.step,
+            st.t_bio
+        );
+    }
+    let order = growth::interface_node_order(&st.mesh, tags.interface);
+    let coord_names = ["x", "y", "z"];
+    let header = format!(
+        "step,t_bio,node,{},flux,normal_stress,shear_stress,speed",
+        coord_names[..dim].join(",")
+    );
+    let mut records = Vec::new();
+    let (mut balance_end_max, mut sub_steps_total, mut repartitions) = (0.0f64, 0usize, 0usize);
+    let (mut jacobian_ratio_min, mut aspect_max) = (f64::INFINITY, 1.0f64);
+    while st.step < g.steps {
+        let step = st.step;
+        let local = LocalMesh::distribute(&st.mesh, &st.part, rank, size);
+        let inner = inner_loop(lc, g, &st, &local, out_dir, world, &mut timers)?;
+        balance_end_max = balance_end_max.max(inner.balance_rel);
+
+        // Growth displacement on rank 0, broadcast as mesh-motion constraints.
+        let tg = Instant::now();
+        let mut constraints: (Vec<u64>, Vec<f64>) = (Vec::new(), Vec::new());
+        let mut speeds = BTreeMap::new();
+        if rank == 0 {
+            let d_growth = growth::growth_displacement(&st.mesh, &law, g.dt_bio, &tags, &is_biofilm, &inner.data);
+            for &n in d_growth.keys() {
+                speeds.insert(
+                    n,
+                    law.speed(
+                        inner.data.flux[n],
+                        inner.data.normal_stress[n],
+                        inner.data.shear_stress[n],
+                    ),
+                );
+            }
+            let c = growth::mesh_motion_constraints(&st.mesh, &tags, &is_biofilm, &d_growth);
+            constraints = (c.keys().map(|&k| k as u64).collect(), c.values().copied().collect());
+        }
+        let mut count = constraints.0.len() as u64;
+        world.process_at_rank(0).broadcast_into(&mut count);
+        constraints.0.resize(count as usize, 0);
+        constraints.1.resize(count as usize, 0.0);
+        world.process_at_rank(0).broadcast_into(&mut constraints.0[..]);
+        world.process_at_rank(0).broadcast_into(&mut constraints.1[..]);
+        let constraint_map: BTreeMap<usize, f64> = constraints
+            .0
+            .iter()
+            .map(|&k| k as usize)
+            .zip(constraints.1.iter().copied())
+            .collect();
+        let moved = move_mesh(lc, g, &st.mesh, &st.part, &constraint_map, step, world)?;
+        timers.growth += tg.elapsed().as_secs_f64();
+
+        // Interface rows of this step: the shape the inner loop ran on.
+        if rank == 0 {
+            for &n in &order {
+                let x = st.mesh.node(n);
+                let mut row = format!("{step},{:.12e},{n}", st.t_bio);
+                for xi in x {
+                    write!(row, ",{xi:.15e}").ok();
+                }
+                let (j, s, t) = (
+                    inner.data.flux[n],
+                    inner.data.normal_stress[n],
+                    inner.data.shear_stress[n],
+                );
+                let v = speeds.get(&n).copied().unwrap_or(0.0);
+                write!(row, ",{j:.12e},{s:.12e},{t:.12e},{v:.12e}").ok();
+                csv_rows.push(row);
+            }
+        }
+        let (max_speed, min_speed) = speeds
+            .values()
+            .fold((f64::NEG_INFINITY, f64::INFINITY), |(a, b), &v| (a.max(v), b.min(v)));
+        jacobian_ratio_min = jacobian_ratio_min.min(moved.jacobian_ratio);
+        aspect_max = aspect_max.max(moved.aspect);
+        sub_steps_total += moved.sub_steps;
+        info!(
+            "growth step {}/{}: inner loop {} steps (change {:.2e}), balance {:.2e}, growth speed {:.3e}..{:.3e} m/s, {} sub-step(s), Jacobian ratio {:.3}",
+            step + 1,
+            g.steps,
+            inner.steps,
+            inner.last_change,
+            inner.balance_rel,
+            if min_speed.is_finite() { min_speed } else { 0.0 },
+            if max_speed.is_finite() { max_speed } else { 0.0 },
+            moved.sub_steps,
+            moved.jacobian_ratio
+        );
+        let mut max_speed_all = if rank == 0 { max_speed } else { 0.0 };
+        let mut min_speed_all = if rank == 0 { min_speed } else { 0.0 };
+        world.process_at_rank(0).broadcast_into(&mut max_speed_all);
+        world.process_at_rank(0).broadcast_into(&mut min_speed_all);
+        records.push(json!({
+            "step": step + 1,
+            "inner_steps": inner.steps,
+            "inner_last_change": inner.last_change,
+            "balance_rel": inner.balance_rel,
+            "balance": {
+                "mass_change": inner.balance.mass_change,
+                "inflow": inner.balance.inflow,
+                "reaction": inner.balance.reaction,
+                "sum": inner.balance.sum(),
+            },
+            "fsi_newton_max": inner.fsi_newton_max,
+            "transport_newton_max": inner.transport_newton_max,
+            "speed_max": max_speed_all,
+            "speed_min": min_speed_all,
+            "sub_steps": moved.sub_steps,
+            "jacobian_ratio": moved.jacobian_ratio,
+            "aspect_ratio": moved.aspect,
+        }));
+
+        // The moved mesh is the new reference configuration.
+        st.mesh.coords = moved.coords;
+        st.t_bio += g.dt_bio;
+        st.step += 1;
+        st.has_flow = g.flow == "fsi";
+        st.velocity = inner.velocity;
+        st.pressure = inner.pressure;
+        st.phi = Some(inner.phi);
+        let load = imbalance(&st.part, &weights, size);
+        if size > 1 && (g.repartition == "always" || (g.repartition == "auto" && load > 1.1)) {
+            let new_part = partition_cells_weighted(&st.mesh, Some(&weights), world).map_err(Error::input)?;
+            let moved_cells = new_part.iter().zip(&st.part).filter(|(a, b)| a != b).count();
+            info!(
+                "repartition: load imbalance {load:.3} → {:.3}, {moved_cells} cells change rank",
+                imbalance(&new_part, &weights, size)
+            );
+            st.part = new_part;
+            repartitions += 1;
+        }
+
+        let tio = Instant::now();
+        if rank == 0 && st.step == g.steps {
+            // The final shape (no inner loop ran on it).
+            for &n in &order {
+                let mut row = format!("{},{:.12e},{n}", st.step, st.t_bio);
+                for xi in st.mesh.node(n) {
+                    write!(row, ",{xi:.15e}").ok();
+                }
+                row.push_str(",,,,");
+                csv_rows.push(row);
+            }
+        }
+        let ck = Checkpoint {
+            growth_step: st.step,
+            t_bio: st.t_bio,
+            dim,
+            coords: st.mesh.coords.clone(),
+            has_flow: st.has_flow,
+            velocity: st.velocity.clone(),
+            pressure: st.pressure.clone(),
+            phi: st.phi.clone().expect("set above"),
+            partition: st.part.clone(),
+        };
+        let ck_path = checkpoint::path_for(out_dir, st.step);
+        ck.write(&ck_path, world)
+            .map_err(|e| Error::runtime(format!("writing {}: {}", ck_path.display(), e.0)))?;
+        if rank == 0 {
+            let text = format!("{header}\n{}\n", csv_rows.join("\n"));
+            write_atomic(&csv_path, &text).context("writing interface.csv")?;
+        }
+        timers.io += tio.elapsed().as_secs_f64();
+    }
+    let final_mesh = &st.mesh;
+    let ys: Vec<f64> = order.iter().map(|&n| final_mesh.node(n)[1]).collect();
+    let xs: Vec<f64> = order.iter().map(|&n| final_mesh.node(n)[0]).collect();
+    let span = |v: &[f64]| {
+        v.iter().cloned().fold(f64::NEG_INFINITY, f64::max) - v.iter().cloned().fold(f64::INFINITY, f64::min)
+    };
+    Ok(json!({
+        "case": lc.file(),
+        "problem": "growth",
+        "dim": dim,
+        "ranks": size,
+        "cells": st.mesh.n_cells(),
+        "nodes": n_nodes,
+        "growth_steps": st.step,
+        "t_bio": st.t_bio,
+        "flow": g.flow,
+        "rigid": g.rigid,
+        "growth_law": { "k1": law.k1, "k2_tension": law.k2_tension, "k2_compression": law.k2_compression, "k3": law.k3 },
+        "interface_nodes": order.len(),
+        "interface_height_max": ys.iter().cloned().fold(f64::NEG_INFINITY, f64::max),
+        "interface_height_span": span(&ys),
+        "interface_width": span(&xs),
+        "balance_rel_end_of_inner_loops_max": balance_end_max,
+        "jacobian_ratio_min": jacobian_ratio_min,
+        "aspect_ratio_max": aspect_max,
+        "sub_steps": sub_steps_total,
+        "repartitions": repartitions,
+        "steps": records,
+        "wall_time": {
+            "setup": timers.setup,
+            "fsi": timers.fsi,
+            "transport": timers.transport,
+            "growth": timers.growth,
+            "io": timers.io,
+            "total": t_start.elapsed().as_secs_f64(),
+        },
+    }))
+}
+
+/// One inner loop on the reference configuration of `st`.
+fn inner_loop(
+    lc: &LoadedCase,
+    g: &GrowthSection,
+    st: &State,
+    local: &LocalMesh,
+    out_dir: &Path,
+    world: &SimpleCommunicator,
+    timers: &mut Timers,
+) -> Result<Inner> {
+    let t0 = Instant::now();
+    let dim = st.mesh.dim;
+    let n_nodes = st.mesh.n_nodes();
+    let flow = g.flow == "fsi";
+    let scalar = [FieldSpec {
+        name: "concentration".into(),
+        ncomp: 1,
+        regions: vec![],
+    }];
+    let scalar_layout = DofLayout::build(&st.mesh, &st.part, local, &scalar).map_err(Error::input)?;
+    let mut fsi = if flow {
+        let layout =
+            DofLayout::build(&st.mesh, &st.part, local, &fsi::field_specs(lc, &st.mesh)).map_err(Error::input)?;
+        let mut f = Fsi::new(lc, local, layout, world)?;
+        if st.has_flow {
+            f.set_flow_state(
+                &owned_from_dense(local, &st.velocity, dim),
+                &owned_from_dense(local, &st.pressure, 1),
+            )?;
+        }
+        Some(f)
+    } else {
+        None
+    };
+    let mut tr = if flow {
+        Transport::coupled(lc, local, scalar_layout, world)?
+    } else {
+        Transport::new(lc, local, scalar_layout, world)?
+    };
+    match &st.phi {
+        Some(phi) => tr.set_owned_node_values(&owned_from_dense(local, phi, 1), 0.0)?,
+        None => tr.set_initial(&lc.expr("initial.value", &lc.case.initial.value).map_err(Error::input)?)?,
+    }
+    timers.setup += t0.elapsed().as_secs_f64();
+
+    let n_steps = if st.step == 0 {
+        g.inner_steps_first
+    } else {
+        g.inner_steps
+    };
+    let dt = lc.case.time.dt;
+    let no = local.n_owned_nodes;
+    let mut sum = InterfaceData::zeros(no);
+    let mut last = InterfaceData::zeros(no);
+    let (mut fsi_newton_max, mut transport_newton_max) = (0usize, 0usize);
+    let mut report = None;
+    let mut steps = 0;
+    let mut last_change = f64::INFINITY;
+    let progress = Progress::new(n_steps);
+    let mut t = 0.0;
+    let (mut prev_u, mut prev_phi) = (Vec::new(), tr.owned_node_values()?);
+    for k in 0..n_steps {
+        if let Some(f) = fsi.as_mut() {
+            let tf = Instant::now();
+            let r = f.step()?;
+            fsi_newton_max = fsi_newton_max.max(r.newton_iterations);
+            let (x, u) = f.local_kinematics()?;
+            tr.set_flow(&x, &u);
+            timers.fsi += tf.elapsed().as_secs_f64();
+        }
+        let tt = Instant::now();
+        let r = tr.step(t)?;
+        timers.transport += tt.elapsed().as_secs_f64();
+        t += dt;
+        transport_newton_max = transport_newton_max.max(r.newton_iterations);
+        steps = k + 1;
+        // J, σ, τ of this step at the owned nodes.
+        last.flux = tr.interface_flux_density();
+        if let Some(f) = fsi.as_ref() {
+            let tf = Instant::now();
+            let s = f.interface_stress(&lc.case.mesh.interface)?;
+            last.normal_stress = s.normal_stress;
+            last.shear_stress = s.shear_stress;
+            timers.fsi += tf.elapsed().as_secs_f64();
+        }
+        sum.add_scaled(1.0, &last);
+        report = Some(r);
+        // Relative change per step of the velocity and the concentration.
+        let phi = tr.owned_node_values()?;
+        let u = match fsi.as_ref() {
+            Some(f) => f.owned_values()?.1,
+            None => Vec::new(),
+        };
+        let rel = |a: &[f64], b: &[f64]| -> (f64, f64) {
+            let diff = a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max);
+            (diff, a.iter().map(|x| x.abs()).fold(0.0, f64::max))
+        };
+        let (dp, np) = rel(&phi, &prev_phi);
+        let (du, nu) = if prev_u.len() == u.len() {
+            rel(&u, &prev_u)
+        } else {
+            (f64::INFINITY, 1.0)
+        };
+        let mine = [dp, np, if u.is_empty() { 0.0 } else { du }, nu];
+        let mut all = [0.0f64; 4];
+        world.all_reduce_into(&mine[..], &mut all[..], SystemOperation::max());
+        last_change = (all[0] / all[1].max(f64::MIN_POSITIVE)).max(all[2] / all[3].max(f64::MIN_POSITIVE));
+        (prev_u, prev_phi) = (u, phi);
+        progress.step(k + 1, &format!("inner step, change {last_change:.2e}"));
+        if g.steady_tolerance > 0.0 && last_change <= g.steady_tolerance {
+            break;
+        }
+    }
+    let data_owned = if g.average == "mean" {
+        let mut m = InterfaceData::zeros(no);
+        m.add_scaled(1.0 / steps as f64, &sum);
+        m
+    } else {
+        last
+    };
+    let report = report.expect("at least one inner step");
+    let balance = report.balance;
+    let balance_rel = balance.sum().abs() / balance.largest_term().max(f64::MIN_POSITIVE);
+    let (velocity, pressure, displacement) = match fsi.as_ref() {
+        Some(f) => {
+            let (d, u, p) = f.owned_values()?;
+            (u, p, d)
+        }
+        None => (vec![0.0; no * dim], vec![0.0; no], vec![0.0; no * dim]),
+    };
+    let phi = tr.owned_node_values()?;
+    let tio = Instant::now();
+    if lc.case.output.fields {
+        let dir = out_dir.join(format!("growth-{:04}", st.step));
+        let mut ok = 1u8;
+        if world.rank() == 0 && std::fs::create_dir_all(&dir).is_err() {
+            ok = 0;
+        }
+        world.process_at_rank(0).broadcast_into(&mut ok);
+        if ok == 0 {
+            return Err(Error::runtime(format!("cannot create {}", dir.display())));
+        }
+        let mut w = FieldWriter::create(&dir, local, world)?;
+        let moved: Vec<f64> = (0..no * dim).map(|k| local.coords[k] + displacement[k]).collect();
+        w.write_geometry(&moved)?;
+        let j = tr.interface_flux_density();
+        w.write_step(
+            t,
+            &[
+                ("concentration", 1, &phi),
+                ("velocity", dim, &velocity),
+                ("pressure", 1, &pressure),
+                ("displacement", dim, &displacement),
+                ("interface_flux", 1, &j),
+            ],
+        )?;
+    }
+    timers.io += tio.elapsed().as_secs_f64();
+    Ok(Inner {
+        steps,
+        data: InterfaceData {
+            flux: to_dense(world, local, &data_owned.flux, 1, n_nodes),
+            normal_stress: to_dense(world, local, &data_owned.normal_stress, 1, n_nodes),
+            shear_stress: to_dense(world, local, &data_owned.shear_stress, 1, n_nodes),
+        },
+        velocity: to_dense(world, local, &velocity, dim, n_nodes),
+        pressure: to_dense(world, local, &pressure, 1, n_nodes),
+        phi: to_dense(world, local, &phi, 1, n_nodes),
+        balance_rel,
+        balance,
+        fsi_newton_max,
+        transport_newton_max,
+        last_change,
+    })
+}
+
+/// The mesh after a growth step, and how the move went.
+struct Moved {
+    coords: Vec<f64>,
+    sub_steps: usize,
+    jacobian_ratio: f64,
+    aspect: f64,
+}
+
+/// Pseudo-elastic motion of the whole mesh with the prescribed components
+/// `constraints` (by mesh node × D + component). When a cell would shrink
+/// below `min_jacobian_ratio` of its Jacobian, the step is split into 2, 4,
+/// … sub-steps, each solved on the mesh the previous one left.
+fn move_mesh(
+    lc: &LoadedCase,
+    g: &GrowthSection,
+    mesh: &Mesh,
+    part: &[usize],
+    constraints: &BTreeMap<usize, f64>,
+    step: usize,
+    world: &SimpleCommunicator,
+) -> Result<Moved> {
+    let (rank, size) = (world.rank() as usize, world.size() as usize);
+    let d = mesh.dim;
+    let spec = [FieldSpec {
+        name: "displacement".into(),
+        ncomp: d,
+        regions: vec![],
+    }];
+    let mut worst_seen = f64::INFINITY;
+    for splits in 0..=g.max_splits {
+        let n_sub = 1usize << splits;
+        let mut cur = mesh.clone();
+        let (mut ok, mut worst, mut aspect) = (true, f64::INFINITY, 1.0f64);
+        for _ in 0..n_sub {
+            let local = LocalMesh::distribute(&cur, part, rank, size);
+            let layout = DofLayout::build(&cur, part, &local, &spec).map_err(Error::input)?;
+            let field = layout.fields[0].clone();
+            let mut motion = MeshMotion::new(&local, layout, world, lc.case.ale.poisson, lc.case.ale.stiffening)?;
+            let (mut idx, mut val) = (Vec::new(), Vec::new());
+            for l in 0..local.n_nodes() {
+                let m = local.node_original[l];
+                for i in 0..d {
+                    if let Some(v) = constraints.get(&(m * d + i)) {
+                        idx.push(field.node_dof[l] + i as crate::petsc::Int);
+                        val.push(v / n_sub as f64);
+                    }
+                }
+            }
+            let disp = motion.solve(&idx, &val)?;
+            let dense = to_dense(world, &local, &disp, d, cur.n_nodes());
+            let moved: Vec<f64> = cur.coords.iter().zip(&dense).map(|(x, u)| x + u).collect();
+            let (ratio, asp) = growth::quality_after_move(&cur, &moved);
+            worst = worst.min(ratio);
+            if ratio < g.min_jacobian_ratio {
+                ok = false;
+                break;
+            }
+            aspect = asp;
+            cur.coords = moved;
+        }
+        worst_seen = worst;
+        if ok {
+            return Ok(Moved {
+                coords: cur.coords,
+                sub_steps: n_sub,
+                jacobian_ratio: worst,
+                aspect,
+            });
+        }
+        if splits < g.max_splits {
+            info!(
+                "growth step {}: a cell would keep {worst:.3e} of its Jacobian (limit {}); splitting into {} sub-steps",
+                step + 1,
+                g.min_jacobian_ratio,
+                2 * n_sub
+            );
+        }
+    }
+    Err(Error::runtime(format!(
+        "growth step {}: the mesh cannot follow the growth (a cell keeps {worst_seen:.3e} of its Jacobian even in {} sub-steps, limit growth.min_jacobian_ratio = {}); lower growth.dt_bio or the growth coefficients, or remesh. The last good state is {}",
+        step + 1,
+        1usize << g.max_splits,
+        g.min_jacobian_ratio,
+        if step == 0 {
+            "the initial mesh (no checkpoint yet)".to_string()
+        } else {
+            checkpoint::path_for(Path::new("."), step).display().to_string()
+        }
+    )))
+}
