@@ -87,6 +87,10 @@ pub struct GrowthSection {
     /// the inner loop.
     #[serde(default = "last")]
     pub average: String,
+    /// Sweeps of neighbour averaging of the growth speed along Γ_g (0:
+    /// none; convex corners, where nodal stresses are singular, need some).
+    #[serde(default)]
+    pub smoothing: usize,
     /// Boundaries whose nodes stay put in the growth step (besides the
     /// biofilm's own outer boundary, always fixed), and boundaries along
     /// which nodes may slide (axis-aligned; normal displacement zero).

@@ -72,6 +72,9 @@ struct State {
     part: Vec<usize>,
     step: usize,
     t_bio: f64,
+    /// Hydrodynamic time, continued from one inner loop to the next (so
+    /// that a start-up ramp of the boundary data acts only once).
+    t_fast: f64,
     has_flow: bool,
     velocity: Vec<f64>,
     pressure: Vec<f64>,
@@ -81,6 +84,7 @@ struct State {
 /// What an inner loop leaves behind.
 struct Inner {
     steps: usize,
+    t_end: f64,
     data: InterfaceData,
     velocity: Vec<f64>,
     pressure: Vec<f64>,
@@ -172,6 +176,7 @@ pub fn run(
         part,
         step: 0,
         t_bio: 0.0,
+        t_fast: 0.0,
         has_flow: false,
         velocity: vec![0.0; n_nodes * dim],
         pressure: vec![0.0; n_nodes],
@@ -192,6 +197,7 @@ pub fn run(
         st.mesh.coords = ck.coords;
         st.step = ck.growth_step;
         st.t_bio = ck.t_bio;
+        st.t_fast = ck.t_fast;
         st.has_flow = ck.has_flow;
         st.velocity = ck.velocity;
         st.pressure = ck.pressure;
@@ -241,17 +247,8 @@ pub fn run(
         let mut constraints: (Vec<u64>, Vec<f64>) = (Vec::new(), Vec::new());
         let mut speeds = BTreeMap::new();
         if rank == 0 {
-            let d_growth = growth::growth_displacement(&st.mesh, &law, g.dt_bio, &tags, &is_biofilm, &inner.data);
-            for &n in d_growth.keys() {
-                speeds.insert(
-                    n,
-                    law.speed(
-                        inner.data.flux[n],
-                        inner.data.normal_stress[n],
-                        inner.data.shear_stress[n],
-                    ),
-                );
-            }
+            speeds = growth::speeds(&st.mesh, tags.grow, &law, &inner.data, g.smoothing);
+            let d_growth = growth::growth_displacement(&st.mesh, &speeds, g.dt_bio, &tags, &is_biofilm);
             let c = growth::mesh_motion_constraints(&st.mesh, &tags, &is_biofilm, &d_growth);
             constraints = (c.keys().map(|&k| k as u64).collect(), c.values().copied().collect());
         }
@@ -267,6 +264,19 @@ pub fn run(
             .map(|&k| k as usize)
             .zip(constraints.1.iter().copied())
             .collect();
+        if rank == 0 && crate::log::enabled() {
+            let largest = speeds.iter().max_by(|a, b| a.1.abs().total_cmp(&b.1.abs()));
+            if let Some((&n, &v)) = largest {
+                crate::log::debug(&format!(
+                    "growth step {}: largest |speed| {v:.3e} m/s at {:?} (J {:.3e}, σ {:.3e}, τ {:.3e})",
+                    step + 1,
+                    st.mesh.node(n),
+                    inner.data.flux[n],
+                    inner.data.normal_stress[n],
+                    inner.data.shear_stress[n]
+                ));
+            }
+        }
         let moved = move_mesh(lc, g, &st.mesh, &st.part, &constraint_map, step, world)?;
         timers.growth += tg.elapsed().as_secs_f64();
 
@@ -333,6 +343,7 @@ pub fn run(
         // The moved mesh is the new reference configuration.
         st.mesh.coords = moved.coords;
         st.t_bio += g.dt_bio;
+        st.t_fast = inner.t_end;
         st.step += 1;
         st.has_flow = g.flow == "fsi";
         st.velocity = inner.velocity;
@@ -365,6 +376,7 @@ pub fn run(
         let ck = Checkpoint {
             growth_step: st.step,
             t_bio: st.t_bio,
+            t_fast: st.t_fast,
             dim,
             coords: st.mesh.coords.clone(),
             has_flow: st.has_flow,
@@ -445,6 +457,7 @@ fn inner_loop(
         let layout =
             DofLayout::build(&st.mesh, &st.part, local, &fsi::field_specs(lc, &st.mesh)).map_err(Error::input)?;
         let mut f = Fsi::new(lc, local, layout, world)?;
+        f.time = st.t_fast;
         if st.has_flow {
             f.set_flow_state(
                 &owned_from_dense(local, &st.velocity, dim),
@@ -461,7 +474,7 @@ fn inner_loop(
         Transport::new(lc, local, scalar_layout, world)?
     };
     match &st.phi {
-        Some(phi) => tr.set_owned_node_values(&owned_from_dense(local, phi, 1), 0.0)?,
+        Some(phi) => tr.set_owned_node_values(&owned_from_dense(local, phi, 1), st.t_fast)?,
         None => tr.set_initial(&lc.expr("initial.value", &lc.case.initial.value).map_err(Error::input)?)?,
     }
     timers.setup += t0.elapsed().as_secs_f64();
@@ -480,7 +493,7 @@ fn inner_loop(
     let mut steps = 0;
     let mut last_change = f64::INFINITY;
     let progress = Progress::new(n_steps);
-    let mut t = 0.0;
+    let mut t = st.t_fast;
     let (mut prev_u, mut prev_phi) = (Vec::new(), tr.owned_node_values()?);
     for k in 0..n_steps {
         if let Some(f) = fsi.as_mut() {
@@ -581,6 +594,7 @@ fn inner_loop(
     timers.io += tio.elapsed().as_secs_f64();
     Ok(Inner {
         steps,
+        t_end: t,
         data: InterfaceData {
             flux: to_dense(world, local, &data_owned.flux, 1, n_nodes),
             normal_stress: to_dense(world, local, &data_owned.normal_stress, 1, n_nodes),

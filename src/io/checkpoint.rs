@@ -17,6 +17,8 @@ pub struct Checkpoint {
     /// Growth steps done, and the biological time reached (s).
     pub growth_step: usize,
     pub t_bio: f64,
+    /// Hydrodynamic time reached (s).
+    pub t_fast: f64,
     pub dim: usize,
     /// Node positions of the current reference configuration (n × dim).
     pub coords: Vec<f64>,
@@ -59,7 +61,7 @@ impl Checkpoint {
                 Vec::new()
             };
             f.write_rows_i64("/partition", self.partition.len(), 1, 0, &part)?;
-            f.write_rows_f64("/t_bio", 1, 1, 0, &[self.t_bio][..rows(1)])?;
+            f.write_rows_f64("/time", 1, 2, 0, &[self.t_bio, self.t_fast][..rows(1) * 2])?;
             // Written last: a file without it was not finished.
             let meta = [self.growth_step as i64, n as i64, d as i64, i64::from(self.has_flow)];
             f.write_rows_i64("/meta", 1, 4, 0, &meta[..rows(1) * 4])?;
@@ -122,9 +124,11 @@ impl Checkpoint {
                 part.len()
             ));
         }
+        let time = read("/time", 2)?;
         Ok(Checkpoint {
             growth_step: step,
-            t_bio: read("/t_bio", 1)?[0],
+            t_bio: time[0],
+            t_fast: time[1],
             dim: d,
             coords: read("/coords", n * d)?,
             has_flow,

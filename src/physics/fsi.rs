@@ -267,10 +267,11 @@ impl<'m> Fsi<'m> {
                 }
             }
         }
-        // Slip first, so that a prescribed velocity wins at corners.
+        // Slip first, so that a prescribed velocity wins at corners. Nodes
+        // of the structure take its velocity (no slip on Γ), not these.
         for &(f, axis) in &self.slip_faces {
             for &n in self.mesh.face(f) {
-                if vel.node_dof[n] >= 0 {
+                if vel.node_dof[n] >= 0 && !self.on_structure[n] {
                     idx.push(vel.node_dof[n] + axis as Int);
                     val.push(0.0);
                 }
@@ -287,7 +288,7 @@ impl<'m> Fsi<'m> {
             let tag = self.mesh.face_tag[f];
             for b in self.velocity_bcs.iter().filter(|b| b.tags.contains(&tag)) {
                 for &n in self.mesh.face(f) {
-                    if vel.node_dof[n] < 0 {
+                    if vel.node_dof[n] < 0 || (self.on_structure[n] && self.transient.is_some()) {
                         continue;
                     }
                     for i in 0..d {

@@ -203,17 +203,51 @@ pub struct GrowthTags {
     pub slip: Vec<u32>,
 }
 
+/// Growth speeds at the nodes of Γ_g (faces tagged `tag`), smoothed by
+/// `passes` sweeps of v_a ← ½ v_a + ½ mean of its neighbours on Γ_g. The
+/// nodal stresses of a convex corner are singular (the corner node's
+/// force over its lumped area grows as the mesh is refined); a few sweeps
+/// spread that over the neighbouring nodes so the mesh can follow.
+pub fn speeds(mesh: &Mesh, tag: u32, law: &GrowthLaw, data: &InterfaceData, passes: usize) -> BTreeMap<usize, f64> {
+    let mut neighbours: BTreeMap<usize, Vec<usize>> = BTreeMap::new();
+    for f in (0..mesh.n_faces()).filter(|&f| mesh.face_tag[f] == tag) {
+        let nodes = mesh.face(f);
+        for (i, &a) in nodes.iter().enumerate() {
+            // Face edges: consecutive nodes of the face (a segment in 2D).
+            let nb = neighbours.entry(a).or_default();
+            for b in [nodes[(i + 1) % nodes.len()], nodes[(i + nodes.len() - 1) % nodes.len()]] {
+                if b != a && !nb.contains(&b) {
+                    nb.push(b);
+                }
+            }
+        }
+    }
+    let mut v: BTreeMap<usize, f64> = neighbours
+        .keys()
+        .map(|&n| (n, law.speed(data.flux[n], data.normal_stress[n], data.shear_stress[n])))
+        .collect();
+    for _ in 0..passes {
+        v = neighbours
+            .iter()
+            .map(|(&n, nb)| {
+                let mean = nb.iter().map(|m| v[m]).sum::<f64>() / nb.len() as f64;
+                (n, 0.5 * v[&n] + 0.5 * mean)
+            })
+            .collect();
+    }
+    v
+}
+
 /// The growth displacement d̃ = Δt_bio v_g n at the nodes of Γ_g (by mesh
-/// node, D components), with v_g from `law` and the nodal `data`. Nodes on
-/// a slip boundary keep only their tangential part (they slide along it),
-/// nodes on a fixed boundary do not move.
+/// node, D components), with v_g the nodal `speeds`. Nodes on a slip
+/// boundary keep only their tangential part (they slide along it), nodes
+/// on a fixed boundary do not move.
 pub fn growth_displacement(
     mesh: &Mesh,
-    law: &GrowthLaw,
+    speeds: &BTreeMap<usize, f64>,
     dt_bio: f64,
     tags: &GrowthTags,
     is_biofilm: &[bool],
-    data: &InterfaceData,
 ) -> BTreeMap<usize, Vec<f64>> {
     let normals = biofilm_normals(mesh, tags.grow, is_biofilm);
     let slip = slip_axes(mesh, &tags.slip);
@@ -221,7 +255,7 @@ pub fn growth_displacement(
     normals
         .into_iter()
         .map(|(n, normal)| {
-            let v = law.speed(data.flux[n], data.normal_stress[n], data.shear_stress[n]);
+            let v = speeds[&n];
             let mut d: Vec<f64> = normal.iter().map(|c| dt_bio * v * c).collect();
             if fixed.contains(&n) {
                 d.iter_mut().for_each(|x| *x = 0.0);
@@ -472,7 +506,8 @@ mod tests {
         let flags = biofilm_flags(&mesh);
         let mut data = InterfaceData::zeros(mesh.n_nodes());
         data.flux.iter_mut().for_each(|j| *j = 1.0);
-        let g = growth_displacement(&mesh, &law(), 0.5, &tags, &flags, &data);
+        let v = speeds(&mesh, tags.grow, &law(), &data, 0);
+        let g = growth_displacement(&mesh, &v, 0.5, &tags, &flags);
         for (n, d) in &g {
             let x = mesh.node(*n);
             let len = d.iter().map(|c| c * c).sum::<f64>().sqrt();
@@ -497,6 +532,28 @@ mod tests {
             assert_eq!(c.get(&(n * 2 + 1)), Some(&0.0));
             assert!(!c.contains_key(&(n * 2)));
         }
+    }
+
+    #[test]
+    fn smoothing_spreads_a_spike_and_keeps_a_uniform_speed() {
+        let mesh = block_mesh(2);
+        let tag = mesh.boundary_id("interface").unwrap();
+        let mut data = InterfaceData::zeros(mesh.n_nodes());
+        data.flux.iter_mut().for_each(|j| *j = 1.0);
+        let uniform = speeds(&mesh, tag, &law(), &data, 3);
+        assert!(uniform.values().all(|v| (v - 2.0).abs() < 1e-14));
+        // A shear spike at the corner (0.4, 0.2).
+        let corner = (0..mesh.n_nodes()).find(|&n| mesh.node(n) == [0.4, 0.2]).unwrap();
+        data.shear_stress[corner] = 100.0;
+        let raw = speeds(&mesh, tag, &law(), &data, 0);
+        let smooth = speeds(&mesh, tag, &law(), &data, 2);
+        assert_eq!(raw[&corner], 2.0 - 10.0);
+        assert!(smooth[&corner] > raw[&corner] && smooth[&corner] < 2.0);
+        let total = |m: &BTreeMap<usize, f64>| m.values().sum::<f64>();
+        assert!(
+            (total(&smooth) - total(&raw)).abs() < 0.5,
+            "roughly conserves the total"
+        );
     }
 
     #[test]
