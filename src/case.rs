@@ -83,8 +83,11 @@ pub struct GrowthSection {
     /// velocity and the concentration falls below this (0: fixed length).
     #[serde(default)]
     pub steady_tolerance: f64,
-    /// Which J, σ, τ drive growth: "last" inner step, or the "mean" over
-    /// the inner loop.
+    /// Which J, σ, τ drive growth: "last" inner step, the "mean" over the
+    /// inner loop, or the mean over the last `fsi.periods` "periods" of the
+    /// fluid force on the interface (flapping streamers). With
+    /// "periods" the inner loop also stops once those periods agree to
+    /// `steady_tolerance`.
     #[serde(default = "last")]
     pub average: String,
     /// Sweeps of neighbour averaging of the growth speed along Γ_g (0:
@@ -108,6 +111,13 @@ pub struct GrowthSection {
     /// imbalance exceeds 10 %), "always" or "never".
     #[serde(default = "auto")]
     pub repartition: String,
+    /// Checkpoints kept (the newest); older ones are deleted.
+    #[serde(default = "default_keep")]
+    pub keep_checkpoints: usize,
+}
+
+fn default_keep() -> usize {
+    2
 }
 
 fn flow_fsi() -> String {
@@ -1087,14 +1097,20 @@ fn validate_growth(lc: &LoadedCase) -> Result<(), CaseError> {
     if !(g.steady_tolerance >= 0.0) {
         return bad("growth.steady_tolerance", "must be >= 0 (0: fixed inner loop length)");
     }
-    if !["last", "mean"].contains(&g.average.as_str()) {
-        return bad("growth.average", &format!("`{}`: use \"last\" or \"mean\"", g.average));
+    if !["last", "mean", "periods"].contains(&g.average.as_str()) {
+        return bad(
+            "growth.average",
+            &format!("`{}`: use \"last\", \"mean\" or \"periods\"", g.average),
+        );
     }
     if !["auto", "always", "never"].contains(&g.repartition.as_str()) {
         return bad(
             "growth.repartition",
             &format!("`{}`: use \"auto\", \"always\" or \"never\"", g.repartition),
         );
+    }
+    if g.keep_checkpoints == 0 {
+        return bad("growth.keep_checkpoints", "keep at least the newest checkpoint (1)");
     }
     if !(g.min_jacobian_ratio > 0.0 && g.min_jacobian_ratio < 1.0) {
         return bad("growth.min_jacobian_ratio", "must lie in (0, 1)");

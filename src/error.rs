@@ -10,6 +10,8 @@ use std::fmt;
 pub enum ErrorKind {
     Input,
     Runtime,
+    /// Stopped on a signal after writing a checkpoint (all ranks agree).
+    Interrupted,
 }
 
 #[derive(Debug, Clone)]
@@ -21,6 +23,9 @@ impl Error {
     }
     pub fn runtime(msg: impl Into<String>) -> Error {
         Error(msg.into(), ErrorKind::Runtime)
+    }
+    pub fn interrupted(msg: impl Into<String>) -> Error {
+        Error(msg.into(), ErrorKind::Interrupted)
     }
 }
 

@@ -18,3 +18,4 @@ pub mod log;
 pub mod mesh;
 pub mod petsc;
 pub mod physics;
+pub mod signals;

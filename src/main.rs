@@ -85,6 +85,7 @@ fn main() {
     };
     let world = petsc.world();
     let rank = world.rank();
+    biofilm::signals::install();
     let quiet = matches!(command, Command::Run { quiet: true, .. });
     log::init(rank as usize, quiet);
     log::set_verbose(matches!(command, Command::Run { verbose: true, .. }));
@@ -108,6 +109,14 @@ fn main() {
                 drop(world);
                 drop(petsc);
                 std::process::exit(2);
+            }
+            ErrorKind::Interrupted => {
+                if rank == 0 {
+                    eprintln!("stopped: {msg}");
+                }
+                drop(world);
+                drop(petsc);
+                std::process::exit(biofilm::signals::EXIT_CHECKPOINTED);
             }
             ErrorKind::Runtime => {
                 eprintln!(

@@ -232,3 +232,94 @@ fn fluid_condition_that_does_not_exist() {
         &["boundary[0].type", "slip"],
     );
 }
+
+const GROWTH: &str = r#"
+[problem]
+kind = "growth"
+
+[mesh]
+kind = "box"
+x = { points = [0.0, 1.0], cells = [4] }
+y = { points = [0.0, 0.5, 1.0], cells = [2, 2] }
+region = [{ name = "biofilm", min = [0.0, 0.0], max = [1.0, 0.5] }]
+
+[materials.domain]
+diffusivity = 1.0
+
+[materials.biofilm]
+diffusivity = 1.0
+form = "conservative"
+kinetics = "monod"
+rate = 1.0
+half_saturation = 0.1
+
+[[boundary]]
+field = "concentration"
+tags = ["top"]
+type = "dirichlet"
+value = "1"
+
+[time]
+steady = false
+dt = 0.1
+t_end = 1.0
+
+[growth]
+flow = "none"
+steps = 1
+dt_bio = 1.0
+k1 = 1e-3
+inner_steps_first = 2
+inner_steps = 1
+fixed = ["top"]
+"#;
+
+#[test]
+fn growth_case_passes_check_and_its_mistakes_are_named() {
+    let dir = out_dir("bad-growth-good");
+    let p = write(&dir, "case.toml", GROWTH);
+    let o = biofilm(1).arg("check").arg(&p).output().unwrap();
+    assert_success(&o, "check of a growth case");
+    check_fails(
+        "growth-boundary-field",
+        &GROWTH.replace("field = \"concentration\"\n", ""),
+        &["boundary[0].field", "flow", "concentration"],
+    );
+    check_fails(
+        "growth-fixed-tag",
+        &GROWTH.replace("fixed = [\"top\"]", "fixed = [\"lid\"]"),
+        &["growth.fixed", "lid"],
+    );
+    check_fails(
+        "growth-no-biofilm",
+        &GROWTH.replace("form = \"conservative\"\n", ""),
+        &["materials", "conservative"],
+    );
+    check_fails(
+        "growth-section-elsewhere",
+        &GOOD.replace(
+            "[[boundary]]",
+            "[growth]\nsteps = 1\ndt_bio = 1.0\ninner_steps_first = 1\ninner_steps = 1\n\n[[boundary]]",
+        ),
+        &["growth", "kind"],
+    );
+}
+
+#[test]
+fn restart_of_a_case_that_does_not_grow() {
+    let dir = out_dir("bad-restart-kind");
+    let p = write(&dir, "case.toml", GOOD);
+    let o = biofilm(1)
+        .arg("run")
+        .arg(&p)
+        .arg("-o")
+        .arg(dir.join("results"))
+        .arg("--restart")
+        .arg(dir.join("nothing.h5"))
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(err.contains("--restart") && err.contains("growth"), "{err}");
+    assert!(!dir.join("results").join("summary.json").exists());
+}

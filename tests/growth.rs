@@ -222,3 +222,249 @@ fn one_and_two_ranks_give_the_same_interface_with_repartitioning() {
     eprintln!("interface after 3 growth steps: 1 vs 2 ranks {diff:.2e} m (growth moved it {moved:.2e} m)");
     assert!(diff <= 1e-8 * moved);
 }
+
+/// Radial change (m) by angle (degrees, 180 = upstream) of the disc's
+/// interface between the first and the last shape.
+fn radial_change(out: &Path) -> Vec<(f64, f64)> {
+    let sh = shapes(out);
+    let (first, last) = (&sh[sh.keys().next().unwrap()], &sh[sh.keys().last().unwrap()]);
+    let by_id: BTreeMap<usize, &Node> = last.iter().map(|n| (n.id, n)).collect();
+    let (xc, yc) = (3e-3, 3e-3);
+    let mut out: Vec<(f64, f64)> = first
+        .iter()
+        .map(|n| {
+            let m = by_id[&n.id];
+            let r0 = (n.x - xc).hypot(n.y - yc);
+            let r1 = (m.x - xc).hypot(m.y - yc);
+            ((n.y - yc).atan2(n.x - xc).to_degrees(), r1 - r0)
+        })
+        .collect();
+    out.sort_by(|a, b| a.0.total_cmp(&b.0));
+    out
+}
+
+/// Mean radial change over the nodes within 15° of `angle`.
+fn around(change: &[(f64, f64)], angle: f64) -> f64 {
+    let near: Vec<f64> = change
+        .iter()
+        .filter(|(a, _)| {
+            let d = (a - angle).rem_euclid(360.0);
+            d.min(360.0 - d) <= 15.0
+        })
+        .map(|c| c.1)
+        .collect();
+    near.iter().sum::<f64>() / near.len() as f64
+}
+
+fn run_disc(k: &str) -> Vec<(f64, f64)> {
+    let out = out_dir(&format!("growth-law-{k}"));
+    run_case(
+        &case(&format!("growth-law-{k}.toml")),
+        2,
+        &out,
+        &[
+            "mesh.file=\"meshes/growth-disc-H20.msh\"",
+            "growth.steps=2",
+            "growth.inner_steps_first=120",
+            "growth.inner_steps=20",
+        ],
+    );
+    radial_change(&out)
+}
+
+#[test]
+fn each_term_of_the_growth_law_shapes_the_disc_as_in_the_paper() {
+    // K1: growth all round, most at the front (upstream, 180°).
+    let c = run_disc("k1");
+    let (front, side, back) = (around(&c, 180.0), around(&c, 90.0), around(&c, 0.0));
+    eprintln!("K1: radial change front {front:.3e}, side {side:.3e}, back {back:.3e} m");
+    assert!(c.iter().all(|(_, d)| *d > 0.0), "K1 grows everywhere");
+    assert!(front > 1.3 * back && front > side);
+
+    // K2: erosion, strongest at the front.
+    let c = run_disc("k2");
+    let (front, side, back) = (around(&c, 180.0), around(&c, 90.0), around(&c, 0.0));
+    eprintln!("K2: radial change front {front:.3e}, side {side:.3e}, back {back:.3e} m");
+    assert!(c.iter().all(|(_, d)| *d <= 0.0), "K2 only erodes");
+    assert!(
+        -front > 3.0 * -back && -front > 3.0 * -side,
+        "erosion concentrates at the front"
+    );
+
+    // K3: nothing at the front stagnation point, erosion at the sides.
+    let c = run_disc("k3");
+    let stagnation = c
+        .iter()
+        .min_by(|a, b| (180.0 - a.0.abs()).total_cmp(&(180.0 - b.0.abs())))
+        .unwrap();
+    let side = 0.5 * (around(&c, 90.0) + around(&c, -90.0));
+    let largest = c.iter().map(|d| d.1.abs()).fold(0.0, f64::max);
+    eprintln!(
+        "K3: at the front stagnation point ({:.1}°) {:.3e} m, sides {side:.3e} m, largest erosion {largest:.3e} m",
+        stagnation.0, stagnation.1
+    );
+    assert!(
+        stagnation.1.abs() <= 0.02 * largest,
+        "no motion at the stagnation point"
+    );
+    assert!(side < -0.5 * largest, "erosion at the sides");
+}
+
+#[test]
+fn flow_makes_the_shape_asymmetric() {
+    let out = out_dir("growth-oc-iii");
+    run_case(&case("operating-conditions-iii.toml"), 2, &out, &["growth.steps=2"]);
+    let sh = shapes(&out);
+    let mut nodes = sh[&2].clone();
+    nodes.sort_by(|a, b| a.x.total_cmp(&b.x));
+    let rise: Vec<f64> = nodes.iter().map(|n| n.y - 0.002).collect();
+    let n = rise.len();
+    let peak = rise.iter().cloned().fold(0.0, f64::max);
+    let asym = (0..n).map(|i| (rise[i] - rise[n - 1 - i]).abs()).fold(0.0, f64::max) / peak;
+    eprintln!(
+        "rise upstream end {:.3e}, centre {:.3e}, downstream end {:.3e} m; asymmetry {asym:.3} of the peak",
+        rise[0],
+        rise[n / 2],
+        rise[n - 1]
+    );
+    assert!(asym > 0.2, "the flow skews the growth");
+}
+
+#[test]
+fn rigid_and_deformable_fingers_end_differently_and_grow_more_in_width() {
+    let mut results = Vec::new();
+    for name in ["finger-rigid", "finger-deformable"] {
+        let out = out_dir(&format!("growth-{name}"));
+        run_case(
+            &case(&format!("{name}.toml")),
+            2,
+            &out,
+            &with(COARSE_FINGER, &["growth.steps=3"]),
+        );
+        let sh = shapes(&out);
+        let size = |nodes: &[Node]| {
+            let (lo, hi) = nodes.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), n| {
+                (lo.min(n.x), hi.max(n.x))
+            });
+            (hi - lo, heights(nodes).1)
+        };
+        let ((w0, h0), (w1, h1)) = (size(&sh[&0]), size(&sh[&3]));
+        eprintln!("{name}: width {w0:.4e} → {w1:.4e} m, height {h0:.4e} → {h1:.4e} m");
+        assert!(
+            w1 > w0 && w1 - w0 > h1 - h0,
+            "{name}: grows more in width than in height"
+        );
+        results.push(sh);
+    }
+    let moved = shape_difference(&results[0][&0], &results[0][&3]);
+    let diff = shape_difference(&results[0][&3], &results[1][&3]);
+    eprintln!("final shapes, rigid vs deformable: {diff:.3e} m apart (growth moved the interface {moved:.3e} m)");
+    assert!(diff > 0.02 * moved, "deformation changes the growth");
+}
+
+#[test]
+fn mass_is_conserved_at_the_end_of_every_inner_loop_in_3d() {
+    let out = out_dir("growth-mass-conservation");
+    let s = run_case(&case("mass-conservation-growth.toml"), 2, &out, &["growth.steps=3"]);
+    let steps = s["steps"].as_array().unwrap();
+    assert_eq!(steps.len(), 3);
+    for r in steps {
+        let b = &r["balance"];
+        let terms = ["mass_change", "inflow", "reaction"].map(|k| b[k].as_f64().unwrap().abs());
+        let largest = terms.iter().cloned().fold(0.0, f64::max);
+        let sum = b["sum"].as_f64().unwrap().abs();
+        eprintln!(
+            "growth step {}: change {:.3e}, inflow {:.3e}, reaction {:.3e}, sum {sum:.2e} ({:.2e} of the largest)",
+            r["step"],
+            terms[0],
+            terms[1],
+            terms[2],
+            sum / largest
+        );
+        assert!(sum <= 1e-8 * largest);
+    }
+    // The layer rises and stays flat (3D hexahedra, 2 ranks).
+    let span = num(&s, "interface_height_span");
+    let rise = num(&s, "interface_height_max") - 0.002;
+    eprintln!("layer rise {rise:.4e} m, height span {span:.2e} m");
+    assert!(rise > 0.0 && span <= 1e-8 * rise);
+}
+
+/// The rank processes of a `mpirun` job (its children).
+fn children(pid: u32) -> Vec<u32> {
+    let o = std::process::Command::new("pgrep")
+        .arg("-P")
+        .arg(pid.to_string())
+        .output()
+        .unwrap();
+    String::from_utf8_lossy(&o.stdout)
+        .lines()
+        .filter_map(|l| l.trim().parse().ok())
+        .collect()
+}
+
+#[test]
+fn sigterm_mid_inner_loop_leaves_a_checkpoint_to_restart_from() {
+    let sets = with(COARSE_FINGER, &["growth.steps=3", "growth.inner_steps=40"]);
+    let full = out_dir("growth-signal-full");
+    run_case(&case("finger-deformable.toml"), 2, &full, &sets);
+
+    let part = out_dir("growth-signal-part");
+    let child = biofilm(2)
+        .arg("run")
+        .arg(case("finger-deformable.toml"))
+        .arg("-o")
+        .arg(&part)
+        .args(sets.iter().flat_map(|s| ["--set", s]))
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Into the second inner loop (40 steps), then SIGTERM to every rank,
+    // as a batch system does before the kill.
+    let t0 = std::time::Instant::now();
+    while !part.join("checkpoint-g0001.h5").exists() {
+        assert!(t0.elapsed().as_secs() < 300, "growth step 1 never finished");
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    std::thread::sleep(std::time::Duration::from_millis(300));
+    let ranks = children(child.id());
+    assert_eq!(ranks.len(), 2, "two rank processes under mpirun");
+    for r in &ranks {
+        unsafe { libc::kill(*r as i32, libc::SIGTERM) };
+    }
+    let o = child.wait_with_output().unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(
+        o.status.code(),
+        Some(75),
+        "the documented exit code after a checkpoint: {err}"
+    );
+    let line = err
+        .lines()
+        .find(|l| l.contains("stop requested"))
+        .expect("a stop message");
+    eprintln!("{line}");
+    let ck = line.rsplit("--restart ").next().unwrap().trim().to_string();
+    assert!(ck.contains("-i0"), "stopped inside the inner loop: {ck}");
+    assert!(!std::fs::read_dir(&part)
+        .unwrap()
+        .any(|e| e.unwrap().file_name().to_string_lossy().ends_with(".tmp")));
+
+    let o = biofilm(2)
+        .arg("run")
+        .arg(case("finger-deformable.toml"))
+        .arg("-o")
+        .arg(&part)
+        .arg("-q")
+        .args(sets.iter().flat_map(|s| ["--set", s]))
+        .arg("--restart")
+        .arg(&ck)
+        .output()
+        .unwrap();
+    assert_success(&o, "restart from the signal checkpoint");
+    let (a, b) = (shapes(&full), shapes(&part));
+    let moved = shape_difference(&a[&0], &a[&3]);
+    let diff = shape_difference(&a[&3], &b[&3]);
+    eprintln!("final interface: stopped by SIGTERM and restarted vs uninterrupted {diff:.2e} m (growth {moved:.2e} m)");
+    assert!(diff <= 1e-10 * moved);
+}

@@ -14,7 +14,7 @@ use crate::case::{GrowthSection, LoadedCase};
 use crate::error::{Context, Error, Result};
 use crate::fem::{DofLayout, FieldSpec};
 use crate::info;
-use crate::io::checkpoint::{self, Checkpoint};
+use crate::io::checkpoint::{self, Checkpoint, InnerState};
 use crate::io::{write_atomic, FieldWriter};
 use crate::log::Progress;
 use crate::mesh::partition::{imbalance, partition_cells_weighted};
@@ -44,6 +44,17 @@ fn to_dense(comm: &SimpleCommunicator, local: &LocalMesh, owned: &[f64], ncomp: 
     let mut all = vec![0.0; n_nodes * ncomp];
     comm.all_reduce_into(&mine[..], &mut all[..], SystemOperation::sum());
     all
+}
+
+/// The values at every local node (owned and ghost) of `local` from a
+/// whole-mesh array.
+fn local_from_dense(local: &LocalMesh, dense: &[f64], ncomp: usize) -> Vec<f64> {
+    (0..local.n_nodes())
+        .flat_map(|l| {
+            let m = local.node_original[l];
+            dense[m * ncomp..(m + 1) * ncomp].to_vec()
+        })
+        .collect()
 }
 
 /// The owned-node values of `local` from a whole-mesh array.
@@ -79,6 +90,8 @@ struct State {
     velocity: Vec<f64>,
     pressure: Vec<f64>,
     phi: Option<Vec<f64>>,
+    /// Restarted inside an inner loop: where it stopped.
+    resume: Option<InnerState>,
 }
 
 /// What an inner loop leaves behind.
@@ -181,6 +194,7 @@ pub fn run(
         velocity: vec![0.0; n_nodes * dim],
         pressure: vec![0.0; n_nodes],
         phi: None,
+        resume: None,
     };
     let csv_path = out_dir.join("interface.csv");
     let mut csv_rows: Vec<String> = Vec::new();
@@ -202,6 +216,7 @@ pub fn run(
         st.velocity = ck.velocity;
         st.pressure = ck.pressure;
         st.phi = Some(ck.phi);
+        st.resume = ck.inner;
         // The same partition when the rank count is the same.
         if ck.partition.iter().all(|&p| p < size) && (0..size).all(|r| ck.partition.contains(&r)) {
             st.part = ck.partition;
@@ -240,6 +255,7 @@ pub fn run(
         let step = st.step;
         let local = LocalMesh::distribute(&st.mesh, &st.part, rank, size);
         let inner = inner_loop(lc, g, &st, &local, out_dir, world, &mut timers)?;
+        st.resume = None;
         balance_end_max = balance_end_max.max(inner.balance_rel);
 
         // Growth displacement on rank 0, broadcast as mesh-motion constraints.
@@ -277,7 +293,7 @@ pub fn run(
                 ));
             }
         }
-        let moved = move_mesh(lc, g, &st.mesh, &st.part, &constraint_map, step, world)?;
+        let moved = move_mesh(lc, g, &st.mesh, &st.part, &constraint_map, step, out_dir, world)?;
         timers.growth += tg.elapsed().as_secs_f64();
 
         // Interface rows of this step: the shape the inner loop ran on.
@@ -384,15 +400,28 @@ pub fn run(
             pressure: st.pressure.clone(),
             phi: st.phi.clone().expect("set above"),
             partition: st.part.clone(),
+            inner: None,
         };
         let ck_path = checkpoint::path_for(out_dir, st.step);
         ck.write(&ck_path, world)
             .map_err(|e| Error::runtime(format!("writing {}: {}", ck_path.display(), e.0)))?;
+        if rank == 0 && st.step > g.keep_checkpoints {
+            // Only once the new one is complete.
+            let _ = std::fs::remove_file(checkpoint::path_for(out_dir, st.step - g.keep_checkpoints));
+        }
         if rank == 0 {
             let text = format!("{header}\n{}\n", csv_rows.join("\n"));
             write_atomic(&csv_path, &text).context("writing interface.csv")?;
         }
         timers.io += tio.elapsed().as_secs_f64();
+        if st.step < g.steps && crate::signals::stop_requested(world) {
+            return Err(Error::interrupted(format!(
+                "stop requested; growth step {} is complete and saved in {}: continue with --restart {}",
+                st.step,
+                ck_path.display(),
+                ck_path.display()
+            )));
+        }
     }
     let final_mesh = &st.mesh;
     let ys: Vec<f64> = order.iter().map(|&n| final_mesh.node(n)[1]).collect();
@@ -477,6 +506,18 @@ fn inner_loop(
         Some(phi) => tr.set_owned_node_values(&owned_from_dense(local, phi, 1), st.t_fast)?,
         None => tr.set_initial(&lc.expr("initial.value", &lc.case.initial.value).map_err(Error::input)?)?,
     }
+    // Restarted inside this loop: the FSI state and the transport's
+    // kinematics of the step it stopped after.
+    if let (Some(r), Some(f)) = (&st.resume, fsi.as_mut()) {
+        f.restore(
+            &owned_from_dense(local, &r.displacement, dim),
+            &owned_from_dense(local, &st.velocity, dim),
+            &owned_from_dense(local, &st.pressure, 1),
+            &local_from_dense(local, &r.structure_velocity, dim),
+        )?;
+        let (x, u) = f.local_kinematics()?;
+        tr.set_flow(&x, &u);
+    }
     timers.setup += t0.elapsed().as_secs_f64();
 
     let n_steps = if st.step == 0 {
@@ -486,16 +527,50 @@ fn inner_loop(
     };
     let dt = lc.case.time.dt;
     let no = local.n_owned_nodes;
-    let mut sum = InterfaceData::zeros(no);
+    let mut sum = match &st.resume {
+        Some(r) => InterfaceData {
+            flux: owned_from_dense(local, &r.sums[0], 1),
+            normal_stress: owned_from_dense(local, &r.sums[1], 1),
+            shear_stress: owned_from_dense(local, &r.sums[2], 1),
+        },
+        None => InterfaceData::zeros(no),
+    };
     let mut last = InterfaceData::zeros(no);
-    let (mut fsi_newton_max, mut transport_newton_max) = (0usize, 0usize);
+    // For averages over periods: the monitored signal (the fluid force on
+    // the interface across the flow, or the substrate uptake without flow)
+    // and J, σ, τ at the owned interface nodes, per step.
+    let on_interface: Vec<usize> = match local.boundary_id(&lc.case.mesh.interface) {
+        Some(tag) => {
+            let mut v: Vec<usize> = (0..local.n_faces())
+                .filter(|&f| local.face_tag[f] == tag)
+                .flat_map(|f| local.face(f).to_vec())
+                .filter(|&n| n < no)
+                .collect();
+            v.sort_unstable();
+            v.dedup();
+            v
+        }
+        None => Vec::new(),
+    };
+    let by_periods = g.average == "periods";
+    let (mut times, mut signal, mut history) = (Vec::new(), Vec::new(), Vec::new());
+    let mut periodic = None;
+    let (mut fsi_newton_max, mut transport_newton_max) = st
+        .resume
+        .as_ref()
+        .map_or((0, 0), |r| (r.fsi_newton_max, r.transport_newton_max));
     let mut report = None;
-    let mut steps = 0;
-    let mut last_change = f64::INFINITY;
+    let first_step = st.resume.as_ref().map_or(0, |r| r.steps_done);
+    let mut steps = first_step;
+    let mut last_change = st.resume.as_ref().map_or(f64::INFINITY, |r| r.last_change);
     let progress = Progress::new(n_steps);
     let mut t = st.t_fast;
-    let (mut prev_u, mut prev_phi) = (Vec::new(), tr.owned_node_values()?);
-    for k in 0..n_steps {
+    let mut prev_u = match fsi.as_ref() {
+        Some(f) => f.owned_values()?.1,
+        None => Vec::new(),
+    };
+    let mut prev_phi = tr.owned_node_values()?;
+    for k in first_step..n_steps {
         if let Some(f) = fsi.as_mut() {
             let tf = Instant::now();
             let r = f.step()?;
@@ -512,14 +587,27 @@ fn inner_loop(
         steps = k + 1;
         // J, σ, τ of this step at the owned nodes.
         last.flux = tr.interface_flux_density();
+        let mut monitored = r.interface_inflow.unwrap_or(0.0);
         if let Some(f) = fsi.as_ref() {
             let tf = Instant::now();
             let s = f.interface_stress(&lc.case.mesh.interface)?;
             last.normal_stress = s.normal_stress;
             last.shear_stress = s.shear_stress;
+            monitored = s.force[1];
             timers.fsi += tf.elapsed().as_secs_f64();
         }
         sum.add_scaled(1.0, &last);
+        if by_periods {
+            times.push(t);
+            signal.push(monitored);
+            history.push(
+                on_interface
+                    .iter()
+                    .map(|&n| [last.flux[n], last.normal_stress[n], last.shear_stress[n]])
+                    .collect::<Vec<_>>(),
+            );
+            periodic = crate::coupling::periodic::analyse(&times, &signal, lc.case.fsi.periods);
+        }
         report = Some(r);
         // Relative change per step of the velocity and the concentration.
         let phi = tr.owned_node_values()?;
@@ -546,13 +634,95 @@ fn inner_loop(
         if g.steady_tolerance > 0.0 && last_change <= g.steady_tolerance {
             break;
         }
+        // A periodic steady state: stop once its periods agree.
+        if g.steady_tolerance > 0.0 && periodic.is_some_and(|p| p.is_settled(g.steady_tolerance)) {
+            break;
+        }
+        if k + 1 < n_steps && crate::signals::stop_requested(world) {
+            let tio = Instant::now();
+            let path = checkpoint::inner_path_for(out_dir, st.step, k + 1);
+            let (d, u, p, vs) = match fsi.as_ref() {
+                Some(f) => {
+                    let (d, u, p) = f.owned_values()?;
+                    (d, u, p, f.owned_structure_velocity())
+                }
+                None => (
+                    vec![0.0; no * dim],
+                    vec![0.0; no * dim],
+                    vec![0.0; no],
+                    vec![0.0; no * dim],
+                ),
+            };
+            let b = report
+                .as_ref()
+                .map_or(Default::default(), |r: &crate::physics::transport::StepReport| {
+                    r.balance
+                });
+            let ck = Checkpoint {
+                growth_step: st.step,
+                t_bio: st.t_bio,
+                t_fast: t,
+                dim,
+                coords: st.mesh.coords.clone(),
+                has_flow: flow,
+                velocity: to_dense(world, local, &u, dim, n_nodes),
+                pressure: to_dense(world, local, &p, 1, n_nodes),
+                phi: to_dense(world, local, &tr.owned_node_values()?, 1, n_nodes),
+                partition: st.part.clone(),
+                inner: Some(InnerState {
+                    steps_done: k + 1,
+                    displacement: to_dense(world, local, &d, dim, n_nodes),
+                    structure_velocity: to_dense(world, local, &vs, dim, n_nodes),
+                    sums: [
+                        to_dense(world, local, &sum.flux, 1, n_nodes),
+                        to_dense(world, local, &sum.normal_stress, 1, n_nodes),
+                        to_dense(world, local, &sum.shear_stress, 1, n_nodes),
+                    ],
+                    fsi_newton_max,
+                    transport_newton_max,
+                    last_change: last_change.min(f64::MAX),
+                    balance: [b.mass_change, b.inflow, b.reaction, b.source],
+                }),
+            };
+            ck.write(&path, world)
+                .map_err(|e| Error::runtime(format!("writing {}: {}", path.display(), e.0)))?;
+            timers.io += tio.elapsed().as_secs_f64();
+            return Err(Error::interrupted(format!(
+                "stop requested; state after inner step {} of growth step {} saved in {}: continue with --restart {}",
+                k + 1,
+                st.step + 1,
+                path.display(),
+                path.display()
+            )));
+        }
     }
-    let data_owned = if g.average == "mean" {
-        let mut m = InterfaceData::zeros(no);
-        m.add_scaled(1.0 / steps as f64, &sum);
-        m
-    } else {
-        last
+    let data_owned = match (g.average.as_str(), periodic) {
+        ("mean", _) => {
+            let mut m = InterfaceData::zeros(no);
+            m.add_scaled(1.0 / steps as f64, &sum);
+            m
+        }
+        ("periods", Some(p)) => {
+            let (a, b) = p.window;
+            let mut m = InterfaceData::zeros(no);
+            for h in &history[a..b] {
+                for (&n, v) in on_interface.iter().zip(h) {
+                    m.flux[n] += v[0] / (b - a) as f64;
+                    m.normal_stress[n] += v[1] / (b - a) as f64;
+                    m.shear_stress[n] += v[2] / (b - a) as f64;
+                }
+            }
+            info!(
+                "inner loop: averaged over {} periods ({:.4e} Hz, variation {:.2e}) of the monitored interface signal",
+                p.periods, p.frequency, p.variation
+            );
+            m
+        }
+        ("periods", None) => {
+            info!("inner loop: no periodic state detected; the last step's J, σ, τ drive growth");
+            last
+        }
+        _ => last,
     };
     let report = report.expect("at least one inner step");
     let balance = report.balance;
@@ -623,6 +793,7 @@ struct Moved {
 /// `constraints` (by mesh node × D + component). When a cell would shrink
 /// below `min_jacobian_ratio` of its Jacobian, the step is split into 2, 4,
 /// … sub-steps, each solved on the mesh the previous one left.
+#[allow(clippy::too_many_arguments)]
 fn move_mesh(
     lc: &LoadedCase,
     g: &GrowthSection,
@@ -630,6 +801,7 @@ fn move_mesh(
     part: &[usize],
     constraints: &BTreeMap<usize, f64>,
     step: usize,
+    out_dir: &Path,
     world: &SimpleCommunicator,
 ) -> Result<Moved> {
     let (rank, size) = (world.rank() as usize, world.size() as usize);
@@ -697,7 +869,7 @@ fn move_mesh(
         if step == 0 {
             "the initial mesh (no checkpoint yet)".to_string()
         } else {
-            checkpoint::path_for(Path::new("."), step).display().to_string()
+            checkpoint::path_for(out_dir, step).display().to_string()
         }
     )))
 }

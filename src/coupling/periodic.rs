@@ -12,6 +12,9 @@ pub struct Periodic {
     pub periods: usize,
     /// Largest relative change of period and amplitude between the periods used.
     pub variation: f64,
+    /// Samples `window.0..window.1` span the periods used (for averaging
+    /// other quantities recorded with the signal over the same periods).
+    pub window: (usize, usize),
 }
 
 impl Periodic {
@@ -81,6 +84,7 @@ pub fn analyse(t: &[f64], y: &[f64], periods: usize) -> Option<Periodic> {
         frequency: 1.0 / period,
         periods,
         variation: spread(&lengths).max(spread(&amplitudes)),
+        window: (used[0].0, used[used.len() - 1].0),
     })
 }
 
@@ -114,6 +118,12 @@ mod tests {
         assert!((p.amplitude - amp * peak).abs() < 1e-3 * amp, "{p:?}");
         assert!(p.variation < 1e-3, "{p:?}");
         assert!(p.is_settled(1e-2));
+        // The window spans 5 periods at the end of the signal.
+        let span = t[p.window.1] - t[p.window.0];
+        assert!(
+            (span - 5.0 / f).abs() < 2e-3 && p.window.1 >= t.len() - 1 - (1e3 / f) as usize,
+            "{p:?}"
+        );
     }
 
     #[test]

@@ -30,11 +30,37 @@ pub struct Checkpoint {
     pub phi: Vec<f64>,
     /// The cell partition in use (so a restart redistributes the same way).
     pub partition: Vec<usize>,
+    /// Written inside an inner loop (on a stop request): where it was.
+    pub inner: Option<InnerState>,
+}
+
+/// The part of an inner loop's state that the whole-mesh fields above do
+/// not hold.
+#[derive(Debug, Clone, PartialEq)]
+pub struct InnerState {
+    pub steps_done: usize,
+    /// FSI displacement and structure (displacement-rate) velocity (n × dim).
+    pub displacement: Vec<f64>,
+    pub structure_velocity: Vec<f64>,
+    /// Running sums of J, σ, τ over the loop's steps (n each).
+    pub sums: [Vec<f64>; 3],
+    pub fsi_newton_max: usize,
+    pub transport_newton_max: usize,
+    /// Relative change of the last step, and its mass balance (change,
+    /// inflow, reaction, source).
+    pub last_change: f64,
+    pub balance: [f64; 4],
 }
 
 /// The checkpoint file after growth step `step`.
 pub fn path_for(dir: &Path, step: usize) -> PathBuf {
     dir.join(format!("checkpoint-g{step:04}.h5"))
+}
+
+/// The checkpoint written `inner` steps into the inner loop after growth
+/// step `step`.
+pub fn inner_path_for(dir: &Path, step: usize, inner: usize) -> PathBuf {
+    dir.join(format!("checkpoint-g{step:04}-i{inner:06}.h5"))
 }
 
 impl Checkpoint {
@@ -62,6 +88,34 @@ impl Checkpoint {
             };
             f.write_rows_i64("/partition", self.partition.len(), 1, 0, &part)?;
             f.write_rows_f64("/time", 1, 2, 0, &[self.t_bio, self.t_fast][..rows(1) * 2])?;
+            if let Some(inner) = &self.inner {
+                f.write_rows_f64(
+                    "/inner/displacement",
+                    n,
+                    d,
+                    0,
+                    &pick(&inner.displacement)[..rows(n) * d],
+                )?;
+                f.write_rows_f64(
+                    "/inner/structure_velocity",
+                    n,
+                    d,
+                    0,
+                    &pick(&inner.structure_velocity)[..rows(n) * d],
+                )?;
+                for (name, v) in ["flux", "normal_stress", "shear_stress"].iter().zip(&inner.sums) {
+                    f.write_rows_f64(&format!("/inner/sum_{name}"), n, 1, 0, &pick(v)[..rows(n)])?;
+                }
+                let mut scalars = vec![inner.last_change];
+                scalars.extend(inner.balance);
+                f.write_rows_f64("/inner/scalars", 1, 5, 0, &scalars[..rows(1) * 5])?;
+                let meta = [
+                    inner.steps_done as i64,
+                    inner.fsi_newton_max as i64,
+                    inner.transport_newton_max as i64,
+                ];
+                f.write_rows_i64("/inner/meta", 1, 3, 0, &meta[..rows(1) * 3])?;
+            }
             // Written last: a file without it was not finished.
             let meta = [self.growth_step as i64, n as i64, d as i64, i64::from(self.has_flow)];
             f.write_rows_i64("/meta", 1, 4, 0, &meta[..rows(1) * 4])?;
@@ -125,7 +179,33 @@ impl Checkpoint {
             ));
         }
         let time = read("/time", 2)?;
+        let inner = match f.read_i64("/inner/meta") {
+            Err(_) => None,
+            Ok((_, meta)) if meta.len() == 3 => {
+                let scalars = read("/inner/scalars", 5)?;
+                Some(InnerState {
+                    steps_done: meta[0] as usize,
+                    fsi_newton_max: meta[1] as usize,
+                    transport_newton_max: meta[2] as usize,
+                    displacement: read("/inner/displacement", n * d)?,
+                    structure_velocity: read("/inner/structure_velocity", n * d)?,
+                    sums: [
+                        read("/inner/sum_flux", n)?,
+                        read("/inner/sum_normal_stress", n)?,
+                        read("/inner/sum_shear_stress", n)?,
+                    ],
+                    last_change: scalars[0],
+                    balance: [scalars[1], scalars[2], scalars[3], scalars[4]],
+                })
+            }
+            Ok(_) => {
+                return Err(format!(
+                    "{name}: /inner/meta is damaged; restart from an earlier checkpoint"
+                ))
+            }
+        };
         Ok(Checkpoint {
+            inner,
             growth_step: step,
             t_bio: time[0],
             t_fast: time[1],

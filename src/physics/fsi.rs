@@ -740,6 +740,52 @@ impl<'m> Fsi<'m> {
         Ok(())
     }
 
+    /// Node velocity of the displacement field (the structure velocity; the
+    /// grid velocity in the fluid) at the owned nodes: with the state, what
+    /// a time step starts from.
+    pub fn owned_structure_velocity(&self) -> Vec<f64> {
+        let d = self.mesh.dim;
+        let disp = &self.layout.fields[DISPLACEMENT];
+        let tr = self.transient.as_ref();
+        (0..self.mesh.n_owned_nodes)
+            .flat_map(|n| (0..d).map(move |i| (n, i)))
+            .map(|(n, i)| tr.map_or(0.0, |tr| tr.velocity[disp.node_local[n] as usize + i]))
+            .collect()
+    }
+
+    /// Continue from a saved state: displacement, velocity, pressure at the
+    /// owned nodes and the structure velocity at every local node (all
+    /// node-major).
+    pub fn restore(
+        &mut self,
+        displacement: &[f64],
+        velocity: &[f64],
+        pressure: &[f64],
+        structure_velocity: &[f64],
+    ) -> Result<()> {
+        self.set_flow_state(velocity, pressure)?;
+        let d = self.mesh.dim;
+        let disp = self.layout.fields[DISPLACEMENT].clone();
+        let start = self.layout.rank_start;
+        let no = self.mesh.n_owned_nodes;
+        self.state.vector_mut().write(|v| {
+            for n in 0..no {
+                for i in 0..d {
+                    v[disp.node_dof[n] as usize - start + i] = displacement[n * d + i];
+                }
+            }
+        })?;
+        self.state.update_ghosts()?;
+        if let Some(tr) = self.transient.as_mut() {
+            for n in 0..self.mesh.n_nodes() {
+                for i in 0..d {
+                    tr.velocity[disp.node_local[n] as usize + i] = structure_velocity[n * d + i];
+                }
+            }
+        }
+        Ok(())
+    }
+
     /// Displacement at the node closest to `point` (reference positions).
     pub fn displacement_at(&self, point: &[f64]) -> Result<(Vec<f64>, f64)> {
         let (disp, _, _) = self.owned_values()?;
