@@ -52,6 +52,9 @@ pub struct InnerState {
     pub balance: [f64; 4],
 }
 
+/// The file (next to the checkpoints) that names the newest one.
+pub const LATEST: &str = "checkpoint.latest";
+
 /// The checkpoint file after growth step `step`.
 pub fn path_for(dir: &Path, step: usize) -> PathBuf {
     dir.join(format!("checkpoint-g{step:04}.h5"))
@@ -136,6 +139,14 @@ impl Checkpoint {
                 tmp.display(),
                 path.display()
             )));
+        }
+        // Job scripts restart from the file named here.
+        if root {
+            if let (Some(dir), Some(name)) = (path.parent(), path.file_name()) {
+                let latest = dir.join(LATEST);
+                super::write_atomic(&latest, &format!("{}\n", name.to_string_lossy()))
+                    .map_err(|e| H5Error(format!("writing {}: {e}", latest.display())))?;
+            }
         }
         Ok(())
     }

@@ -1,0 +1,130 @@
+//! The batch job scripts: syntax, and a dry run of the SLURM chaining with
+//! the scheduler stubbed by a fake `sbatch` on PATH.
+
+mod common;
+use common::*;
+use std::os::unix::fs::PermissionsExt;
+use std::path::Path;
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+#[test]
+fn job_scripts_pass_bash_syntax_check() {
+    for s in ["slurm-job.sh", "pbs-job.sh"] {
+        let o = Command::new("bash")
+            .arg("-n")
+            .arg(root().join("scripts").join(s))
+            .output()
+            .unwrap();
+        assert_success(&o, &format!("bash -n scripts/{s}"));
+    }
+}
+
+/// A coarse growth case (the finger, 3 growth steps) in `dir`.
+fn coarse_case(dir: &Path) -> std::path::PathBuf {
+    let text = std::fs::read_to_string(case("finger-deformable.toml"))
+        .unwrap()
+        .replace("cells = [20, 8, 36]", "cells = [10, 4, 18]")
+        .replace("cells = [20, 20]", "cells = [10, 10]")
+        .replace("T_RAMP = 0.5", "T_RAMP = 0.05")
+        .replace("steps = 8", "steps = 3")
+        .replace("inner_steps_first = 500", "inner_steps_first = 24")
+        .replace("inner_steps = 20", "inner_steps = 40");
+    let p = dir.join("finger-coarse.toml");
+    std::fs::write(&p, text).unwrap();
+    p
+}
+
+#[test]
+fn slurm_script_checkpoints_on_the_walltime_signal_and_resubmits_itself() {
+    let dir = out_dir("jobs-slurm");
+    let case_file = coarse_case(&dir);
+    // The scheduler: a fake sbatch that records how it was called.
+    let bin = dir.join("bin");
+    std::fs::create_dir_all(&bin).unwrap();
+    let record = dir.join("sbatch.calls");
+    let fake = bin.join("sbatch");
+    std::fs::write(
+        &fake,
+        format!(
+            "#!/bin/sh\necho \"$@\" >> {}\necho Submitted batch job 102\n",
+            record.display()
+        ),
+    )
+    .unwrap();
+    std::fs::set_permissions(&fake, std::fs::Permissions::from_mode(0o755)).unwrap();
+    let path = format!("{}:{}", bin.display(), std::env::var("PATH").unwrap());
+    let out = dir.join("run");
+    let script = root().join("scripts").join("slurm-job.sh");
+    let job = |id: &str| {
+        let mut c = Command::new("bash");
+        c.arg(&script)
+            .arg(&case_file)
+            .arg(&out)
+            .current_dir(root())
+            .env("PATH", &path)
+            .env("SLURM_JOB_ID", id)
+            .env("BIOFILM", env!("CARGO_BIN_EXE_biofilm"))
+            .env("BIOFILM_LAUNCH", "mpirun --oversubscribe --bind-to none -n 2")
+            .env("OMPI_ALLOW_RUN_AS_ROOT", "1")
+            .env("OMPI_ALLOW_RUN_AS_ROOT_CONFIRM", "1")
+            .env("OMPI_MCA_btl_vader_single_copy_mechanism", "none")
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped());
+        c
+    };
+
+    // First job: SLURM's walltime warning (SIGUSR1 to the batch shell)
+    // arrives during the second inner loop.
+    let first = job("101").spawn().unwrap();
+    let t0 = Instant::now();
+    while !out.join("checkpoint-g0001.h5").exists() {
+        assert!(t0.elapsed().as_secs() < 300, "growth step 1 never finished");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    std::thread::sleep(Duration::from_millis(200));
+    unsafe { libc::kill(first.id() as i32, libc::SIGUSR1) };
+    let o = first.wait_with_output().unwrap();
+    let log1 = std::fs::read_to_string(out.join("job-101.log")).unwrap_or_default();
+    assert_eq!(
+        o.status.code(),
+        Some(75),
+        "the job ends with the checkpoint code:\n{log1}"
+    );
+    let calls = std::fs::read_to_string(&record).expect("sbatch was called");
+    eprintln!("sbatch {}", calls.trim());
+    assert_eq!(calls.lines().count(), 1);
+    assert!(calls.contains("--dependency=afterany:101"), "{calls}");
+    assert!(
+        calls.contains(&*script.to_string_lossy())
+            && calls.contains(&*case_file.to_string_lossy())
+            && calls.contains(&*out.to_string_lossy()),
+        "resubmits itself with the same case and output directory: {calls}"
+    );
+    let latest = std::fs::read_to_string(out.join("checkpoint.latest")).unwrap();
+    assert!(out.join(latest.trim()).exists(), "checkpoint.latest names a file");
+
+    // The resubmitted job: continues from that checkpoint and finishes.
+    let o = job("102").output().unwrap();
+    let log2 = std::fs::read_to_string(out.join("job-102.log")).unwrap_or_default();
+    assert_eq!(o.status.code(), Some(0), "{log2}");
+    assert!(
+        log2.contains(&format!("--restart {}", out.join(latest.trim()).display())),
+        "{log2}"
+    );
+    assert!(log2.contains("finished"));
+    assert_eq!(
+        std::fs::read_to_string(&record).unwrap().lines().count(),
+        1,
+        "no resubmission after the end"
+    );
+    let s = read_summary(&out);
+    assert_eq!(num(&s, "growth_steps"), 3.0);
+    let csv = std::fs::read_to_string(out.join("interface.csv")).unwrap();
+    for step in 0..=3 {
+        assert!(
+            csv.lines().any(|l| l.starts_with(&format!("{step},"))),
+            "interface.csv has step {step}"
+        );
+    }
+}
