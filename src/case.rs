@@ -447,6 +447,23 @@ pub struct Time {
     pub dt: f64,
     #[serde(default = "default_theta")]
     pub theta: f64,
+    /// After a solver failure the step is redone in sub-steps of
+    /// `cut_factor` × Δt (recursively) down to `min_dt` (default Δt/64).
+    #[serde(default = "default_cut")]
+    pub cut_factor: f64,
+    #[serde(default)]
+    pub min_dt: Option<f64>,
+}
+
+fn default_cut() -> f64 {
+    0.5
+}
+
+impl Time {
+    /// The smallest step a failing step may be cut to.
+    pub fn smallest_dt(&self) -> f64 {
+        self.min_dt.unwrap_or(self.dt / 64.0)
+    }
 }
 
 fn yes() -> bool {
@@ -463,6 +480,8 @@ impl Default for Time {
             t_end: 0.0,
             dt: 0.0,
             theta: default_theta(),
+            cut_factor: default_cut(),
+            min_dt: None,
         }
     }
 }
@@ -986,6 +1005,14 @@ fn validate(lc: &LoadedCase) -> Result<(), CaseError> {
         }
         if !(t.t_end > 0.0) {
             return bad("time.t_end", "a transient run needs t_end > 0 (s)");
+        }
+        if !(t.cut_factor > 0.0 && t.cut_factor < 1.0) {
+            return bad("time.cut_factor", "must lie in (0, 1), e.g. 0.5 (halve the step)");
+        }
+        if let Some(m) = t.min_dt {
+            if !(m > 0.0 && m <= t.dt) {
+                return bad("time.min_dt", "must lie in (0, dt]");
+            }
         }
         if t.t_end / t.dt > 1e8 {
             return bad("time.dt", "more than 1e8 steps; increase dt or decrease t_end");

@@ -97,3 +97,36 @@ fn transient_fsi_has_an_exact_jacobian_and_reaches_the_steady_state() {
     eprintln!("transient monolithic Jacobian vs central differences: {e:.3e}");
     assert!(e <= 1e-6, "transient Jacobian differs by {e}");
 }
+
+#[test]
+fn a_step_far_too_large_is_cut_until_it_converges() {
+    // FSI2 started impulsively with 20× its time step: one step fails and is
+    // redone in halves; the run finishes.
+    let out = out_dir("fsi-step-recovery");
+    let s = run_case(&case("fsi2-large-step.toml"), 2, &out, &[]);
+    let cuts = num(&s, "step_cuts");
+    eprintln!("steps cut after a solver failure: {cuts}");
+    assert!(cuts >= 1.0);
+    let ts = std::fs::read_to_string(out.join("timeseries.csv")).unwrap();
+    assert_eq!(ts.lines().count(), 1 + 3, "all three steps done");
+    assert!(!ts.contains("NaN") && !ts.contains("inf"));
+}
+
+#[test]
+fn a_step_that_cannot_be_cut_enough_stops_with_the_step_and_residuals() {
+    let out = out_dir("fsi-step-unrecoverable");
+    let o = biofilm(1)
+        .arg("run")
+        .arg(case("fsi2-large-step.toml"))
+        .arg("-o")
+        .arg(&out)
+        .args(["-q", "--set", "time.min_dt=0.1"])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    eprintln!("{}", err.trim());
+    assert_eq!(o.status.code(), Some(3), "{err}");
+    assert!(err.contains("fsi:") && err.contains("t = 2.000000e-1") && err.contains("Δt = 1.000e-1"));
+    assert!(err.contains("|R| history:"), "names the last residuals: {err}");
+    assert!(!err.contains("panicked") && !out.join("summary.json").exists());
+}

@@ -468,3 +468,36 @@ fn sigterm_mid_inner_loop_leaves_a_checkpoint_to_restart_from() {
     eprintln!("final interface: stopped by SIGTERM and restarted vs uninterrupted {diff:.2e} m (growth {moved:.2e} m)");
     assert!(diff <= 1e-10 * moved);
 }
+
+#[test]
+fn growth_the_mesh_cannot_follow_stops_with_a_clear_message() {
+    // K1 400× too large: the layer would rise through the whole fluid in
+    // the first growth step, which no sub-stepping can make valid.
+    let out = out_dir("growth-too-fast");
+    let o = biofilm(1)
+        .arg("run")
+        .arg(case("operating-conditions-i.toml"))
+        .arg("-o")
+        .arg(&out)
+        .args([
+            "--set",
+            "growth.k1=1.0",
+            "--set",
+            "growth.steps=2",
+            "--set",
+            "growth.max_splits=2",
+        ])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    let line = err.lines().find(|l| l.starts_with("error")).unwrap_or_default();
+    eprintln!("{line}");
+    assert_eq!(o.status.code(), Some(3), "{err}");
+    assert!(err.contains("splitting into 2 sub-steps") && err.contains("splitting into 4 sub-steps"));
+    assert!(
+        line.contains("growth step 1") && line.contains("cannot follow") && line.contains("initial mesh"),
+        "{line}"
+    );
+    assert!(!err.contains("panicked"));
+    assert!(!out.join("summary.json").exists() && !out.join("checkpoint-g0001.h5").exists());
+}

@@ -55,6 +55,7 @@ pub(super) fn run(
         "nodes": s.global_nodes,
         "dofs": s.layout.n_global,
         "newton_iterations_max": r.newton_iterations,
+        "step_cuts": r.cuts,
         "newton_residuals": r.residuals,
         "ksp_iterations": r.ksp_iterations,
         "solver": fsi.ksp_description()?,
@@ -126,7 +127,7 @@ fn run_transient(
     let n_steps = (time.t_end / time.dt).round().max(1.0) as usize;
     let probes: Vec<(String, Vec<f64>)> = lc.case.fsi.probes.iter().map(|(k, v)| (k.clone(), v.clone())).collect();
     let forces = &lc.case.fluid.force_tags;
-    let mut columns: Vec<String> = ["step", "time", "newton_iterations"]
+    let mut columns: Vec<String> = ["step", "time", "newton_iterations", "step_cuts"]
         .iter()
         .map(|c| c.to_string())
         .collect();
@@ -141,11 +142,12 @@ fn run_transient(
     let progress = crate::log::Progress::new(n_steps);
     let mut last: crate::physics::fsi::StepReport = Default::default();
     let mut history: Vec<Vec<f64>> = Vec::new();
-    let mut most = 0;
+    let (mut most, mut cuts) = (0, 0);
     for step in 1..=n_steps {
-        let r = fsi.step()?;
+        let r = fsi.step_recovering(lc.case.time.cut_factor, lc.case.time.smallest_dt())?;
         most = most.max(r.newton_iterations);
-        let mut row = vec![step as f64, fsi.time, r.newton_iterations as f64];
+        cuts += r.cuts;
+        let mut row = vec![step as f64, fsi.time, r.newton_iterations as f64, r.cuts as f64];
         if !forces.is_empty() {
             row.extend(fsi.force(forces)?);
         }
@@ -163,9 +165,10 @@ fn run_transient(
     series.flush().context("writing timeseries.csv")?;
     // The summary reports the largest Newton count over the steps.
     last.newton_iterations = most;
+    last.cuts = cuts;
     let mut periodic = serde_json::Map::new();
     let t: Vec<f64> = history.iter().map(|r| r[1]).collect();
-    for (c, name) in columns.iter().enumerate().skip(3) {
+    for (c, name) in columns.iter().enumerate().skip(4) {
         let y: Vec<f64> = history.iter().map(|r| r[c]).collect();
         let analysis = crate::coupling::periodic::analyse(&t, &y, lc.case.fsi.periods);
         // Reported when the periods agree to 5 % (a settled oscillation).

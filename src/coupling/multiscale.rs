@@ -573,7 +573,7 @@ fn inner_loop(
     for k in first_step..n_steps {
         if let Some(f) = fsi.as_mut() {
             let tf = Instant::now();
-            let r = f.step()?;
+            let r = f.step_recovering(lc.case.time.cut_factor, lc.case.time.smallest_dt())?;
             fsi_newton_max = fsi_newton_max.max(r.newton_iterations);
             let (x, u) = f.local_kinematics()?;
             tr.set_flow(&x, &u);

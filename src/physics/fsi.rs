@@ -66,6 +66,13 @@ pub struct StepReport {
     pub newton_iterations: usize,
     pub ksp_iterations: Vec<usize>,
     pub residuals: Vec<f64>,
+    /// Times the step was cut after a solver failure.
+    pub cuts: usize,
+}
+
+/// A residual history for messages.
+fn history(r: &[f64]) -> String {
+    r.iter().map(|v| format!("{v:.2e}")).collect::<Vec<_>>().join(" ")
 }
 
 /// Which rows the assembly fills.
@@ -372,6 +379,60 @@ impl<'m> Fsi<'m> {
         Ok(report)
     }
 
+    /// One time step of the case's Δt that survives solver failures: when
+    /// Newton or the linear solver fails (divergence, a non-finite residual,
+    /// an inverted cell), the state is restored and the step is done in
+    /// 1/`cut` sub-steps, recursively, down to `min_dt`; below that the
+    /// error says which step failed, at which Δt, and the last residuals.
+    pub fn step_recovering(&mut self, cut: f64, min_dt: f64) -> Result<StepReport> {
+        let dt = self.transient.as_ref().expect("a transient FSI run").dt;
+        let r = self.advance(dt, cut, min_dt);
+        self.transient.as_mut().expect("a transient FSI run").dt = dt;
+        r
+    }
+
+    fn advance(&mut self, dt: f64, cut: f64, min_dt: f64) -> Result<StepReport> {
+        let mut saved = Vec::new();
+        self.state.read_local_into(&mut saved)?;
+        let (saved_velocity, saved_time) = (self.transient.as_ref().expect("transient").velocity.clone(), self.time);
+        self.transient.as_mut().expect("transient").dt = dt;
+        match self.step() {
+            Ok(r) => Ok(r),
+            Err(e) if e.1 == crate::error::ErrorKind::Runtime => {
+                let sub = dt * cut;
+                if sub < min_dt * (1.0 - 1e-12) {
+                    return Err(Error::runtime(format!(
+                        "fsi: the step from t = {saved_time:.6e} s fails even with Δt = {dt:.3e} s (time.min_dt = {min_dt:.3e} s): {}",
+                        e.0
+                    )));
+                }
+                crate::info!(
+                    "fsi: the step from t = {saved_time:.6e} s with Δt = {dt:.3e} s failed ({}); cutting Δt to {sub:.3e} s",
+                    e.0
+                );
+                // Back to the start of the step.
+                let n = self.layout.n_owned;
+                self.state.vector_mut().write(|v| v.copy_from_slice(&saved[..n]))?;
+                self.state.update_ghosts()?;
+                let tr = self.transient.as_mut().expect("transient");
+                tr.velocity = saved_velocity;
+                self.time = saved_time;
+                let parts = (1.0 / cut).round().max(2.0) as usize;
+                let mut report = StepReport::default();
+                for _ in 0..parts {
+                    let r = self.advance(dt / parts as f64, cut, min_dt)?;
+                    report.newton_iterations = report.newton_iterations.max(r.newton_iterations);
+                    report.ksp_iterations.extend(r.ksp_iterations);
+                    report.residuals = r.residuals;
+                    report.cuts += r.cuts;
+                }
+                report.cuts += 1;
+                Ok(report)
+            }
+            Err(e) => Err(e),
+        }
+    }
+
     fn newton(&mut self, t_new: f64) -> Result<StepReport> {
         let (idx, val) = self.dirichlet_entries(t_new);
         self.state.vector_mut().set_values(&idx, &val)?;
@@ -400,6 +461,13 @@ impl<'m> Fsi<'m> {
             let mut rv = super::local_to_global(self.comm, &self.layout, &r)?;
             super::zero_rows(&mut rv, &self.dirichlet_rows, self.layout.rank_start)?;
             let norm = rv.norm2()?;
+            if !norm.is_finite() {
+                return Err(Error::runtime(format!(
+                    "fsi: the residual is not finite at Newton iteration {} (|R| history: {})",
+                    report.newton_iterations,
+                    history(&report.residuals)
+                )));
+            }
             if report.newton_iterations == 0 {
                 first = norm;
             }
@@ -411,9 +479,10 @@ impl<'m> Fsi<'m> {
             }
             if report.newton_iterations >= self.newton_max {
                 return Err(Error::runtime(format!(
-                    "fsi: Newton did not converge in {} iterations (|R|/|R0| = {:.3e}); raise solver.newton_max_iterations",
+                    "fsi: Newton did not converge in {} iterations (|R|/|R0| = {:.3e}, |R| history: {}); raise solver.newton_max_iterations",
                     self.newton_max,
-                    norm / first
+                    norm / first,
+                    history(&report.residuals)
                 )));
             }
             rv.scale(-1.0)?;
