@@ -896,11 +896,11 @@ fn validate(lc: &LoadedCase) -> Result<(), CaseError> {
                 "only growth cases name the field of a boundary; remove the key",
             );
         } else if c.problem.kind == "fsi" {
-            if !["dirichlet", "neumann"].contains(&b.kind.as_str()) {
+            if !["dirichlet", "neumann", "slip"].contains(&b.kind.as_str()) {
                 return bad(
                     &format!("{key}.type"),
                     &format!(
-                        "`{}` is not an FSI fluid condition; use dirichlet (velocity) or neumann (no values = do-nothing)",
+                        "`{}` is not an FSI fluid condition; use dirichlet (velocity), neumann (no values = do-nothing) or slip",
                         b.kind
                     ),
                 );

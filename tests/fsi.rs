@@ -130,3 +130,38 @@ fn a_step_that_cannot_be_cut_enough_stops_with_the_step_and_residuals() {
     assert!(err.contains("|R| history:"), "names the last residuals: {err}");
     assert!(!err.contains("panicked") && !out.join("summary.json").exists());
 }
+
+#[test]
+fn a_one_layer_3d_slab_with_slip_faces_runs_on_two_ranks_and_matches_the_plane_problem() {
+    let (one, two, plane) = (out_dir("fsi-slab-1"), out_dir("fsi-slab-2"), out_dir("fsi-slab-plane"));
+    let s1 = run_case(&case("fsi-slab-3d.toml"), 1, &one, &[]);
+    let s2 = run_case(&case("fsi-slab-3d.toml"), 2, &two, &[]);
+    let p = run_case(
+        &case("fsi-tiny.toml"),
+        1,
+        &plane,
+        &[
+            "mesh.x.cells=[6, 4, 8]",
+            "mesh.y.cells=[4, 4]",
+            "materials.flag.young=2000.0",
+            "verification.check_jacobian=false",
+        ],
+    );
+    assert!(num(&s2, "newton_iterations_max") <= 6.0);
+    for k in ["ux_tip", "uy_tip", "drag", "lift"] {
+        let (a, b) = (num(&s1, k), num(&s2, k));
+        assert!((a - b).abs() <= 1e-8 * a.abs(), "{k}: 1 rank {a}, 2 ranks {b}");
+    }
+    assert!(num(&s2, "uz_tip").abs() <= 1e-14, "no out-of-plane motion");
+    // Per unit depth against the plane problem on the same x-y mesh; the
+    // stabilisation's element length (volume^(1/D)) differs between them.
+    let depth = 0.1;
+    for (k, scale) in [("ux_tip", 1.0), ("uy_tip", 1.0), ("drag", depth), ("lift", depth)] {
+        let (slab, flat) = (num(&s2, k) / scale, num(&p, k));
+        eprintln!(
+            "{k}: slab {slab:.6e}, plane {flat:.6e} ({:+.2} %)",
+            100.0 * (slab - flat) / flat
+        );
+        assert!((slab - flat).abs() <= 0.05 * flat.abs());
+    }
+}

@@ -275,13 +275,17 @@ impl<'m> Fsi<'m> {
             }
         }
         // Slip first, so that a prescribed velocity wins at corners. Nodes
-        // of the structure take its velocity (no slip on Γ), not these.
+        // of the structure take its velocity (no slip on Γ), not these. The
+        // mesh (and a structure on a symmetry face) keeps its normal
+        // displacement zero there.
         for &(f, axis) in &self.slip_faces {
             for &n in self.mesh.face(f) {
                 if vel.node_dof[n] >= 0 && !self.on_structure[n] {
                     idx.push(vel.node_dof[n] + axis as Int);
                     val.push(0.0);
                 }
+                idx.push(disp.node_dof[n] + axis as Int);
+                val.push(0.0);
             }
         }
         // A rigid structure: no displacement anywhere on it.
