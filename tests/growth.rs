@@ -139,6 +139,18 @@ fn with(base: &[&'static str], more: &[&'static str]) -> Vec<&'static str> {
     base.iter().chain(more).copied().collect()
 }
 
+/// `biofilm run cases/finger-deformable.toml -o OUT --set …` on `ranks`,
+/// continued from `restart` if given.
+fn finger_run(ranks: usize, out: &Path, sets: &[&str], restart: Option<&Path>) -> std::process::Command {
+    let mut c = biofilm(ranks);
+    c.arg("run").arg(case("finger-deformable.toml")).arg("-o").arg(out);
+    c.args(sets.iter().flat_map(|s| ["--set", s]));
+    if let Some(r) = restart {
+        c.arg("--restart").arg(r);
+    }
+    c
+}
+
 #[test]
 fn restart_from_a_checkpoint_ends_with_the_same_interface() {
     let full = out_dir("growth-restart-full");
@@ -157,19 +169,8 @@ fn restart_from_a_checkpoint_ends_with_the_same_interface() {
     );
     let ck = part.join("checkpoint-g0002.h5");
     assert!(ck.exists());
-    let o = biofilm(2)
-        .arg("run")
-        .arg(case("finger-deformable.toml"))
-        .arg("-o")
-        .arg(&part)
+    let o = finger_run(2, &part, &with(COARSE_FINGER, &["growth.steps=4"]), Some(&ck))
         .arg("-q")
-        .args(
-            with(COARSE_FINGER, &["growth.steps=4"])
-                .iter()
-                .flat_map(|s| ["--set", s]),
-        )
-        .arg("--restart")
-        .arg(&ck)
         .output()
         .unwrap();
     assert_success(&o, "restart from checkpoint-g0002.h5");
@@ -186,18 +187,8 @@ fn restart_from_a_checkpoint_ends_with_the_same_interface() {
     let broken = part.join("broken.h5");
     let bytes = std::fs::read(&ck).unwrap();
     std::fs::write(&broken, &bytes[..bytes.len() / 2]).unwrap();
-    let o = biofilm(1)
-        .arg("run")
-        .arg(case("finger-deformable.toml"))
-        .arg("-o")
-        .arg(part.join("refused"))
-        .args(
-            with(COARSE_FINGER, &["growth.steps=4"])
-                .iter()
-                .flat_map(|s| ["--set", s]),
-        )
-        .arg("--restart")
-        .arg(&broken)
+    let refused = part.join("refused");
+    let o = finger_run(1, &refused, &with(COARSE_FINGER, &["growth.steps=4"]), Some(&broken))
         .output()
         .unwrap();
     let err = String::from_utf8_lossy(&o.stderr);
@@ -205,7 +196,7 @@ fn restart_from_a_checkpoint_ends_with_the_same_interface() {
     assert_eq!(o.status.code(), Some(2), "{err}");
     assert!(err.contains("broken.h5") && err.contains("checkpoint"), "{err}");
     assert!(!err.contains("panicked"));
-    assert!(!part.join("refused").join("summary.json").exists());
+    assert!(!refused.join("summary.json").exists());
 }
 
 #[test]
@@ -410,12 +401,7 @@ fn sigterm_mid_inner_loop_leaves_a_checkpoint_to_restart_from() {
     run_case(&case("finger-deformable.toml"), 2, &full, &sets);
 
     let part = out_dir("growth-signal-part");
-    let child = biofilm(2)
-        .arg("run")
-        .arg(case("finger-deformable.toml"))
-        .arg("-o")
-        .arg(&part)
-        .args(sets.iter().flat_map(|s| ["--set", s]))
+    let child = finger_run(2, &part, &sets, None)
         .stderr(std::process::Stdio::piped())
         .spawn()
         .unwrap();
@@ -450,15 +436,8 @@ fn sigterm_mid_inner_loop_leaves_a_checkpoint_to_restart_from() {
         .unwrap()
         .any(|e| e.unwrap().file_name().to_string_lossy().ends_with(".tmp")));
 
-    let o = biofilm(2)
-        .arg("run")
-        .arg(case("finger-deformable.toml"))
-        .arg("-o")
-        .arg(&part)
+    let o = finger_run(2, &part, &sets, Some(Path::new(&ck)))
         .arg("-q")
-        .args(sets.iter().flat_map(|s| ["--set", s]))
-        .arg("--restart")
-        .arg(&ck)
         .output()
         .unwrap();
     assert_success(&o, "restart from the signal checkpoint");
