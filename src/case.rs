@@ -150,10 +150,17 @@ pub struct FsiSection {
     /// `<key>_amplitude`, `<key>_frequency` (when the signals are periodic).
     #[serde(default = "default_periods")]
     pub periods: usize,
+    /// The linear solver preset under `-fsi_`: "lu" (MUMPS) or "fieldsplit"
+    /// (FGMRES + block Gauss–Seidel with AMG); options override either.
+    #[serde(default = "lu")]
+    pub solver: String,
 }
 
 fn default_periods() -> usize {
     3
+}
+fn lu() -> String {
+    "lu".into()
 }
 
 impl Default for FsiSection {
@@ -162,6 +169,7 @@ impl Default for FsiSection {
             fixed: Vec::new(),
             probes: BTreeMap::new(),
             periods: default_periods(),
+            solver: lu(),
         }
     }
 }
@@ -754,6 +762,15 @@ fn validate(lc: &LoadedCase) -> Result<(), CaseError> {
                 &format!("`{k}` is not a mesh kind; use \"box\" or \"gmsh\""),
             )
         }
+    }
+    if !["lu", "fieldsplit"].contains(&c.fsi.solver.as_str()) {
+        return bad(
+            "fsi.solver",
+            &format!(
+                "`{}`: use \"lu\" (MUMPS) or \"fieldsplit\" (FGMRES + AMG blocks)",
+                c.fsi.solver
+            ),
+        );
     }
     if !(c.ale.poisson > -1.0 && c.ale.poisson < 0.5) {
         return bad("ale.poisson", "the pseudo-elastic Poisson ratio must lie in (-1, 0.5)");

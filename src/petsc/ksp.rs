@@ -114,22 +114,61 @@ impl Ksp {
         block_size: usize,
     ) -> Result<(), PetscError> {
         let mut pc: sys::PC = std::ptr::null_mut();
-        let mut is: sys::IS = std::ptr::null_mut();
-        let n = CString::new(name).map_err(|_| PetscError::other("NUL in split name"))?;
+        chk(unsafe { sys::KSPGetPC(self.raw, &mut pc) })?;
+        pc_field_split(pc, name, global_indices, comm, block_size)
+    }
+
+    /// Splits of the `index`-th split's own PCFIELDSPLIT (a nested field
+    /// split; indices in the numbering of that split's rows). Sets up the
+    /// outer preconditioner first; returns false (and does nothing) when the
+    /// inner preconditioner is not a field split.
+    #[track_caller]
+    pub fn nested_field_split(
+        &mut self,
+        index: usize,
+        splits: &[(&str, &[Int], usize)],
+        comm: &SimpleCommunicator,
+    ) -> Result<bool, PetscError> {
+        self.set_up()?;
+        let mut pc: sys::PC = std::ptr::null_mut();
+        let mut n: Int = 0;
+        let mut subs: *mut sys::KSP = std::ptr::null_mut();
         unsafe {
             chk(sys::KSPGetPC(self.raw, &mut pc))?;
-            chk(sys::ISCreateGeneral(
-                raw_comm(comm),
-                global_indices.len() as Int,
-                global_indices.as_ptr(),
-                sys::PETSC_COPY_VALUES,
-                &mut is,
-            ))?;
-            let r = chk(sys::ISSetBlockSize(is, block_size as Int))
-                .and_then(|_| chk(sys::PCFieldSplitSetIS(pc, n.as_ptr(), is)));
-            sys::ISDestroy(&mut is);
-            r
+            chk(sys::PCFieldSplitGetSubKSP(pc, &mut n, &mut subs))?;
+            // The array (not the KSPs) is ours to free. PetscFree(a) is a
+            // macro for PetscFreeA(1, …, &a): it takes the pointer's address.
+            let free = |mut p: *mut sys::KSP| {
+                let addr: *mut *mut sys::KSP = &mut p;
+                sys::PetscFreeA(
+                    1,
+                    line!() as i32,
+                    c"nested_field_split".as_ptr(),
+                    c"ksp.rs".as_ptr(),
+                    addr.cast(),
+                );
+            };
+            if index as Int >= n {
+                free(subs);
+                return Err(PetscError::other(format!(
+                    "no split {index} in -{}pc_fieldsplit",
+                    self.prefix
+                )));
+            }
+            let sub = *subs.add(index);
+            free(subs);
+            let mut inner: sys::PC = std::ptr::null_mut();
+            chk(sys::KSPGetPC(sub, &mut inner))?;
+            let mut t: sys::PCType = std::ptr::null();
+            chk(sys::PCGetType(inner, &mut t))?;
+            if t.is_null() || std::ffi::CStr::from_ptr(t).to_bytes() != b"fieldsplit" {
+                return Ok(false);
+            }
+            for (name, indices, bs) in splits {
+                pc_field_split(inner, name, indices, comm, *bs)?;
+            }
         }
+        Ok(true)
     }
 
     /// Name of the configured preconditioner type (after set_from_options).
@@ -186,5 +225,30 @@ impl Ksp {
             chk(sys::PCFieldSplitSetSchurPre(pc, kind, sp.raw))?;
         }
         Ok(true)
+    }
+}
+
+/// PCFieldSplitSetIS with a named split of the given global indices.
+fn pc_field_split(
+    pc: sys::PC,
+    name: &str,
+    global_indices: &[Int],
+    comm: &SimpleCommunicator,
+    block_size: usize,
+) -> Result<(), PetscError> {
+    let mut is: sys::IS = std::ptr::null_mut();
+    let n = CString::new(name).map_err(|_| PetscError::other("NUL in split name"))?;
+    unsafe {
+        chk(sys::ISCreateGeneral(
+            raw_comm(comm),
+            global_indices.len() as Int,
+            global_indices.as_ptr(),
+            sys::PETSC_COPY_VALUES,
+            &mut is,
+        ))?;
+        let r = chk(sys::ISSetBlockSize(is, block_size as Int))
+            .and_then(|_| chk(sys::PCFieldSplitSetIS(pc, n.as_ptr(), is)));
+        sys::ISDestroy(&mut is);
+        r
     }
 }

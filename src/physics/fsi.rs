@@ -35,6 +35,20 @@ use mpi::traits::*;
 
 pub const DEFAULT_OPTIONS: &str = "-fsi_ksp_type preonly -fsi_pc_type lu -fsi_pc_factor_mat_solver_type mumps";
 
+/// The iterative solver (a preset: put these in `[solver] options` or on
+/// the command line): FGMRES with a block Gauss–Seidel preconditioner over
+/// displacement (BoomerAMG, systems AMG with the displacement components)
+/// and fluid (itself a Schur-complement split of velocity and pressure with
+/// BoomerAMG on both, as the fluid solver's default).
+pub const FIELDSPLIT_OPTIONS: &str = "-fsi_ksp_type fgmres -fsi_ksp_gmres_restart 200 -fsi_ksp_rtol 1e-8 \
+-fsi_ksp_atol 1e-300 -fsi_ksp_max_it 2000 -fsi_pc_type fieldsplit -fsi_pc_fieldsplit_type multiplicative \
+-fsi_fieldsplit_displacement_ksp_type preonly -fsi_fieldsplit_displacement_pc_type hypre \
+-fsi_fieldsplit_fluid_ksp_type preonly -fsi_fieldsplit_fluid_pc_type fieldsplit \
+-fsi_fieldsplit_fluid_pc_fieldsplit_type schur -fsi_fieldsplit_fluid_pc_fieldsplit_schur_fact_type upper \
+-fsi_fieldsplit_fluid_pc_fieldsplit_schur_precondition selfp \
+-fsi_fieldsplit_fluid_fieldsplit_velocity_ksp_type preonly -fsi_fieldsplit_fluid_fieldsplit_velocity_pc_type hypre \
+-fsi_fieldsplit_fluid_fieldsplit_pressure_ksp_type preonly -fsi_fieldsplit_fluid_fieldsplit_pressure_pc_type hypre";
+
 /// Field indices in the layout.
 const DISPLACEMENT: usize = 0;
 const VELOCITY: usize = 1;
@@ -107,6 +121,8 @@ pub struct Fsi<'m> {
     /// In an Option so that assembly can fill it while reading the solver.
     jac: Option<Matrix>,
     ksp: Ksp,
+    /// The PCFIELDSPLIT splits are given to PETSc once.
+    splits_defined: bool,
     pub state: GhostedVector,
     dirichlet_rows: Vec<Int>,
     newton_rtol: f64,
@@ -192,7 +208,11 @@ impl<'m> Fsi<'m> {
             })?);
         }
         Options::insert_defaults(&c.solver.options)?;
-        Options::insert_defaults(DEFAULT_OPTIONS)?;
+        Options::insert_defaults(if c.fsi.solver == "fieldsplit" {
+            FIELDSPLIT_OPTIONS
+        } else {
+            DEFAULT_OPTIONS
+        })?;
         let n = layout.n_owned;
         let pre = preallocate(mesh, &layout, |_, _, _| true);
         let jac = Matrix::aij(comm, n, n, &pre.diag, &pre.offdiag)?;
@@ -216,6 +236,7 @@ impl<'m> Fsi<'m> {
             rigid: c.growth.as_ref().is_some_and(|g| g.rigid),
             jac: Some(jac),
             ksp,
+            splits_defined: false,
             state,
             dirichlet_rows: Vec::new(),
             newton_rtol: c.solver.newton_rtol,
@@ -383,6 +404,36 @@ impl<'m> Fsi<'m> {
         Ok(report)
     }
 
+    /// With `-fsi_pc_type fieldsplit`: the splits "displacement" (structure
+    /// and fluid mesh) and "fluid" (velocity and pressure), and inside the
+    /// fluid split, if it is a field split itself, "velocity" and
+    /// "pressure" (see `FIELDSPLIT_OPTIONS`).
+    fn define_splits(&mut self) -> Result<()> {
+        if self.splits_defined || self.ksp.pc_type()? != "fieldsplit" {
+            return Ok(());
+        }
+        let d = self.mesh.dim;
+        let f = &self.layout.fields;
+        let disp = f[DISPLACEMENT].owned_indices();
+        let mut fluid = f[VELOCITY].owned_indices();
+        fluid.extend(f[PRESSURE].owned_indices());
+        let (nv, np) = (f[VELOCITY].owned_len, f[PRESSURE].owned_len);
+        self.ksp.field_split("displacement", &disp, self.comm, d)?;
+        self.ksp.field_split("fluid", &fluid, self.comm, 1)?;
+        // The fluid split's rows: this rank's velocity then pressure rows,
+        // after those of the lower ranks.
+        let size = self.comm.size() as usize;
+        let mut counts = vec![0u64; size];
+        self.comm.all_gather_into(&(fluid.len() as u64), &mut counts[..]);
+        let offset: u64 = counts[..self.comm.rank() as usize].iter().sum();
+        let vel: Vec<Int> = (0..nv).map(|i| (offset as usize + i) as Int).collect();
+        let pres: Vec<Int> = (0..np).map(|i| (offset as usize + nv + i) as Int).collect();
+        self.ksp
+            .nested_field_split(1, &[("velocity", &vel, d), ("pressure", &pres, 1)], self.comm)?;
+        self.splits_defined = true;
+        Ok(())
+    }
+
     /// One time step of the case's Δt that survives solver failures: when
     /// Newton or the linear solver fails (divergence, a non-finite residual,
     /// an inverted cell), the state is restored and the step is done in
@@ -495,6 +546,7 @@ impl<'m> Fsi<'m> {
             self.ksp.set_operators(jac, jac)?;
             if !configured {
                 self.ksp.set_from_options()?;
+                self.define_splits()?;
                 configured = true;
             }
             let mut delta = Vector::new(self.comm, n)?;

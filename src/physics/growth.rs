@@ -549,11 +549,26 @@ mod tests {
         let smooth = speeds(&mesh, tag, &law(), &data, 2);
         assert_eq!(raw[&corner], 2.0 - 10.0);
         assert!(smooth[&corner] > raw[&corner] && smooth[&corner] < 2.0);
-        let total = |m: &BTreeMap<usize, f64>| m.values().sum::<f64>();
-        assert!(
-            (total(&smooth) - total(&raw)).abs() < 0.5,
-            "roughly conserves the total"
-        );
+        // Each sweep is a convex combination: no new extremes, and the
+        // corner's neighbours now erode too.
+        let range = |m: &BTreeMap<usize, f64>| {
+            m.values().fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &v| {
+                (lo.min(v), hi.max(v))
+            })
+        };
+        let ((lo0, hi0), (lo1, hi1)) = (range(&raw), range(&smooth));
+        assert!(lo1 >= lo0 && hi1 <= hi0);
+        let neighbours: Vec<usize> = raw
+            .keys()
+            .copied()
+            .filter(|&n| {
+                let x = mesh.node(n);
+                ((x[0] - 0.4).abs() < 1e-12 && (x[1] - 0.1).abs() < 1e-12)
+                    || ((x[0] - 0.5).abs() < 1e-12 && (x[1] - 0.2).abs() < 1e-12)
+            })
+            .collect();
+        assert_eq!(neighbours.len(), 2);
+        assert!(neighbours.iter().all(|n| smooth[n] < 2.0 && raw[n] == 2.0));
     }
 
     #[test]
