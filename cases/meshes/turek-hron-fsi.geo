@@ -6,6 +6,7 @@
 // subdivision makes every cell a quadrilateral (and halves all sizes).
 // H = fluid cell size at the obstacle before the subdivision.
 // Regenerate: gmsh -2 -format msh41 -setnumber H 0.008 turek-hron-fsi.geo -o turek-hron-fsi-H8.msh
+// (H = 0.016, 0.008, 0.004, 0.002: turek-hron-fsi-H16/-H8/-H4/-H2.msh)
 If (!Exists(H))
   H = 0.008;
 EndIf

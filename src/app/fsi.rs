@@ -104,6 +104,7 @@ pub(super) fn run(
             &[("displacement", dim, &d), ("velocity", dim, &u), ("pressure", 1, &p)],
         )?;
     }
+    summary["peak_memory_mib_per_rank"] = json!(super::peak_memory_mib(world));
     summary["wall_time"] =
         json!({ "setup": setup_seconds, "solve": solve_seconds, "total": t_start.elapsed().as_secs_f64() });
     Ok(summary)
@@ -143,8 +144,11 @@ fn run_transient(
     let mut last: crate::physics::fsi::StepReport = Default::default();
     let mut history: Vec<Vec<f64>> = Vec::new();
     let (mut most, mut cuts) = (0, 0);
+    let mut step_seconds = Vec::with_capacity(n_steps);
     for step in 1..=n_steps {
+        let t0 = std::time::Instant::now();
         let r = fsi.step_recovering(lc.case.time.cut_factor, lc.case.time.smallest_dt())?;
+        step_seconds.push(t0.elapsed().as_secs_f64());
         most = most.max(r.newton_iterations);
         cuts += r.cuts;
         let mut row = vec![step as f64, fsi.time, r.newton_iterations as f64, r.cuts as f64];
@@ -167,6 +171,10 @@ fn run_transient(
     last.newton_iterations = most;
     last.cuts = cuts;
     let mut periodic = serde_json::Map::new();
+    // Wall time per step (rank 0), median over the second half of the run.
+    let mut late = step_seconds[step_seconds.len() / 2..].to_vec();
+    late.sort_by(f64::total_cmp);
+    periodic.insert("step_seconds_median_second_half".into(), json!(late[late.len() / 2]));
     let t: Vec<f64> = history.iter().map(|r| r[1]).collect();
     for (c, name) in columns.iter().enumerate().skip(4) {
         let y: Vec<f64> = history.iter().map(|r| r[c]).collect();

@@ -193,7 +193,8 @@ pub fn run(
             mesh.n_nodes(),
             world.size()
         );
-        let summary = crate::coupling::multiscale::run(&lc, mesh, &out_dir, restart, world)?;
+        let mut summary = crate::coupling::multiscale::run(&lc, mesh, &out_dir, restart, world)?;
+        summary["peak_memory_mib_per_rank"] = json!(peak_memory_mib(world));
         write_summary(&out_dir, &summary, rank)?;
         info!(
             "done in {:.2} s; results in {}",
@@ -275,6 +276,20 @@ pub fn run(
         out_dir.display()
     );
     Ok(())
+}
+
+/// Largest peak resident memory of a rank (MiB), over all ranks.
+pub(crate) fn peak_memory_mib(world: &SimpleCommunicator) -> f64 {
+    let mut usage: libc::rusage = unsafe { std::mem::zeroed() };
+    // ru_maxrss is in KiB on Linux.
+    let mine = if unsafe { libc::getrusage(libc::RUSAGE_SELF, &mut usage) } == 0 {
+        usage.ru_maxrss as f64 / 1024.0
+    } else {
+        0.0
+    };
+    let mut most = 0.0f64;
+    world.all_reduce_into(&mine, &mut most, SystemOperation::max());
+    most
 }
 
 /// Rank 0 creates the directory; every rank learns whether it worked.
