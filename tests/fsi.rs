@@ -165,3 +165,30 @@ fn a_one_layer_3d_slab_with_slip_faces_runs_on_two_ranks_and_matches_the_plane_p
         assert!((slab - flat).abs() <= 0.05 * flat.abs());
     }
 }
+
+#[test]
+fn the_fieldsplit_solver_gives_the_lu_solution_on_two_ranks() {
+    let mesh = "mesh.file=\"meshes/turek-hron-fsi-H16.msh\"";
+    let (a, b) = (out_dir("fsi-solver-lu"), out_dir("fsi-solver-fieldsplit"));
+    let lu = run_case(&case("turek-hron-fsi1.toml"), 2, &a, &[mesh]);
+    let fs = run_case(
+        &case("turek-hron-fsi1.toml"),
+        2,
+        &b,
+        &[mesh, "fsi.solver=\"fieldsplit\""],
+    );
+    assert!(
+        fs["solver"].as_str().unwrap().contains("fieldsplit"),
+        "{}",
+        fs["solver"]
+    );
+    let its: Vec<f64> = numbers(&fs, "ksp_iterations");
+    eprintln!("fieldsplit: outer FGMRES iterations per Newton step {its:?}");
+    assert!(its.iter().all(|&i| i <= 100.0));
+    assert!(num(&fs, "newton_iterations_max") <= 6.0);
+    for k in ["ux_A", "uy_A", "drag", "lift"] {
+        let (x, y) = (num(&lu, k), num(&fs, k));
+        eprintln!("{k}: LU {x:.10e}, fieldsplit {y:.10e}");
+        assert!((x - y).abs() <= 1e-6 * x.abs(), "{k}");
+    }
+}

@@ -39,11 +39,15 @@ pub const DEFAULT_OPTIONS: &str = "-fsi_ksp_type preonly -fsi_pc_type lu -fsi_pc
 /// the command line): FGMRES with a block Gauss–Seidel preconditioner over
 /// displacement (BoomerAMG, systems AMG with the displacement components)
 /// and fluid (itself a Schur-complement split of velocity and pressure with
-/// BoomerAMG on both, as the fluid solver's default).
+/// BoomerAMG on both, as the fluid solver's default), each block solved by
+/// GMRES to 1e-2 (one application of each needs 550–1500 outer iterations
+/// on FSI1 H8, inner solves 14–31).
 pub const FIELDSPLIT_OPTIONS: &str = "-fsi_ksp_type fgmres -fsi_ksp_gmres_restart 200 -fsi_ksp_rtol 1e-8 \
 -fsi_ksp_atol 1e-300 -fsi_ksp_max_it 2000 -fsi_pc_type fieldsplit -fsi_pc_fieldsplit_type multiplicative \
--fsi_fieldsplit_displacement_ksp_type preonly -fsi_fieldsplit_displacement_pc_type hypre \
--fsi_fieldsplit_fluid_ksp_type preonly -fsi_fieldsplit_fluid_pc_type fieldsplit \
+-fsi_fieldsplit_displacement_ksp_type gmres -fsi_fieldsplit_displacement_ksp_rtol 1e-2 \
+-fsi_fieldsplit_displacement_ksp_max_it 300 -fsi_fieldsplit_displacement_pc_type hypre \
+-fsi_fieldsplit_fluid_ksp_type gmres -fsi_fieldsplit_fluid_ksp_rtol 1e-2 -fsi_fieldsplit_fluid_ksp_max_it 300 \
+-fsi_fieldsplit_fluid_pc_type fieldsplit \
 -fsi_fieldsplit_fluid_pc_fieldsplit_type schur -fsi_fieldsplit_fluid_pc_fieldsplit_schur_fact_type upper \
 -fsi_fieldsplit_fluid_pc_fieldsplit_schur_precondition selfp \
 -fsi_fieldsplit_fluid_fieldsplit_velocity_ksp_type preonly -fsi_fieldsplit_fluid_fieldsplit_velocity_pc_type hypre \
