@@ -169,6 +169,8 @@ fn restart_from_a_checkpoint_ends_with_the_same_interface() {
     );
     let ck = part.join("checkpoint-g0002.h5");
     assert!(ck.exists());
+    // (The restarted run keeps only the newest checkpoints.)
+    let bytes = std::fs::read(&ck).unwrap();
     let o = finger_run(2, &part, &with(COARSE_FINGER, &["growth.steps=4"]), Some(&ck))
         .arg("-q")
         .output()
@@ -185,7 +187,6 @@ fn restart_from_a_checkpoint_ends_with_the_same_interface() {
 
     // A damaged checkpoint is refused with a clear error and exit code 2.
     let broken = part.join("broken.h5");
-    let bytes = std::fs::read(&ck).unwrap();
     std::fs::write(&broken, &bytes[..bytes.len() / 2]).unwrap();
     let refused = part.join("refused");
     let o = finger_run(1, &refused, &with(COARSE_FINGER, &["growth.steps=4"]), Some(&broken))
