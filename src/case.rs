@@ -184,6 +184,14 @@ pub struct AleSection {
     /// Cell stiffness × (mean volume / volume)^stiffening; 0 = none.
     #[serde(default = "one_f64")]
     pub stiffening: f64,
+    /// The FSI fluid mesh: "linear" pseudo-elasticity or a "neo-hooke"
+    /// pseudo-solid (nonlinear; resists collapsing cells).
+    #[serde(default = "linear")]
+    pub model: String,
+}
+
+fn linear() -> String {
+    "linear".into()
 }
 
 fn default_ale_poisson() -> f64 {
@@ -198,6 +206,7 @@ impl Default for AleSection {
         AleSection {
             poisson: default_ale_poisson(),
             stiffening: one_f64(),
+            model: linear(),
         }
     }
 }
@@ -774,6 +783,12 @@ fn validate(lc: &LoadedCase) -> Result<(), CaseError> {
     }
     if !(c.ale.poisson > -1.0 && c.ale.poisson < 0.5) {
         return bad("ale.poisson", "the pseudo-elastic Poisson ratio must lie in (-1, 0.5)");
+    }
+    if !["linear", "neo-hooke"].contains(&c.ale.model.as_str()) {
+        return bad(
+            "ale.model",
+            &format!("`{}`: use \"linear\" or \"neo-hooke\"", c.ale.model),
+        );
     }
     if !(c.ale.stiffening >= 0.0 && c.ale.stiffening.is_finite()) {
         return bad("ale.stiffening", "must be >= 0 (0: no stiffening)");

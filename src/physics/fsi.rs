@@ -112,8 +112,10 @@ pub struct Fsi<'m> {
     viscosity: Vec<f64>,
     laws: Vec<Option<Law>>,
     laplacian: bool,
-    /// Pseudo-elastic (λ, μ) per cell (with the stiffening factor).
+    /// Pseudo-elastic (λ, μ) per cell (with the stiffening factor), and
+    /// whether the mesh is a Neo-Hooke pseudo-solid instead of linear.
     ale_lame: Vec<(f64, f64)>,
+    ale_neo_hooke: bool,
     /// Per local node: belongs to a structure cell (on some rank).
     on_structure: Vec<bool>,
     velocity_bcs: Vec<VelocityBc>,
@@ -233,6 +235,7 @@ impl<'m> Fsi<'m> {
             laws,
             laplacian: c.fluid.viscous_form == "laplacian",
             ale_lame,
+            ale_neo_hooke: c.ale.model == "neo-hooke",
             on_structure: Vec::new(),
             velocity_bcs,
             slip_faces,
@@ -1199,10 +1202,24 @@ fn assemble_impl<const D: usize, const N: usize, const M: usize>(
         if rows == Rows::FluidForces {
             continue;
         }
-        // Mesh equations on the displacement rows of fluid-only nodes.
+        // Mesh equations on the displacement rows of fluid-only nodes:
+        // linear pseudo-elasticity K d, or a Neo-Hooke pseudo-solid (its
+        // energy grows without bound as a cell collapses).
         let (lambda, mu) = s.ale_lame[c];
-        ale::kernels::stiffness(&e, &x, lambda, mu, &mut ke);
         let nd = N * D;
+        if s.ale_neo_hooke {
+            let law = Law::NeoHooke { lambda, mu };
+            solid::kernels::cell(&e, &x, &de, &law, &[0.0; D], &mut re, Some(&mut ke[..]));
+        } else {
+            ale::kernels::stiffness(&e, &x, lambda, mu, &mut ke);
+            for row in 0..nd {
+                re[row] = ke[row * nd..(row + 1) * nd]
+                    .iter()
+                    .zip(&de)
+                    .map(|(k, d)| k * d)
+                    .sum::<f64>();
+            }
+        }
         for (a, &n) in nodes.iter().enumerate() {
             if s.on_structure[n] {
                 continue;
@@ -1210,7 +1227,7 @@ fn assemble_impl<const D: usize, const N: usize, const M: usize>(
             for i in 0..D {
                 let row = a * D + i;
                 let kr = &ke[row * nd..(row + 1) * nd];
-                r[disp.node_local[n] as usize + i] += kr.iter().zip(&de).map(|(k, d)| k * d).sum::<f64>();
+                r[disp.node_local[n] as usize + i] += re[row];
                 if let Some(j) = jac.as_deref_mut() {
                     j.add_values(&[ddofs[row]], &ddofs, kr)?;
                 }
