@@ -41,6 +41,12 @@ fn monolithic_jacobian_matches_finite_differences() {
     // The block's interface: top (0.2) and two sides (0.25), deformed.
     let area = num(&s, "interface_area");
     assert!((area - 0.7).abs() < 0.05, "interface area {area}");
+    // The same with the nonlinear (Neo-Hooke) fluid mesh.
+    let out = out_dir("fsi-tiny-neo-hooke-mesh");
+    let s = run_case(&case("fsi-tiny.toml"), 1, &out, &["ale.model=\"neo-hooke\""]);
+    let e = num(&s, "jacobian_fd_max_rel_error");
+    eprintln!("with a Neo-Hooke fluid mesh: {e:.3e}");
+    assert!(e <= 1e-6, "Jacobian differs from finite differences by {e}");
 }
 
 /// Coarse FSI1 (H = 0.008): 1 and 2 ranks agree.

@@ -510,6 +510,9 @@ impl<'m> Fsi<'m> {
             self.state.read_local_into(&mut local)?;
             self.jac.as_mut().expect("Jacobian present").zero_entries()?;
             let (r, min_j) = by_dim!(self.mesh.dim, assemble(self, &local, Rows::Coupled, true))?;
+            // Assembled before any early return: a retry starts from it.
+            let jac = self.jac.as_mut().expect("Jacobian present");
+            jac.assemble()?;
             let mut mj = 0.0f64;
             self.comm.all_reduce_into(&min_j, &mut mj, SystemOperation::min());
             if mj <= 0.0 {
@@ -518,8 +521,6 @@ impl<'m> Fsi<'m> {
                     report.newton_iterations
                 )));
             }
-            let jac = self.jac.as_mut().expect("Jacobian present");
-            jac.assemble()?;
             let mut rv = super::local_to_global(self.comm, &self.layout, &r)?;
             super::zero_rows(&mut rv, &self.dirichlet_rows, self.layout.rank_start)?;
             let norm = rv.norm2()?;
