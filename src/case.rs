@@ -154,10 +154,18 @@ pub struct FsiSection {
     /// (FGMRES + block Gauss–Seidel with AMG); options override either.
     #[serde(default = "lu")]
     pub solver: String,
+    /// Transient runs with "lu": keep the factorisation (as GMRES's
+    /// preconditioner for the current Jacobian) while solves take at most
+    /// this many iterations; 0 factors at every Newton iteration.
+    #[serde(default = "default_lu_reuse")]
+    pub lu_reuse_iterations: usize,
 }
 
 fn default_periods() -> usize {
     3
+}
+fn default_lu_reuse() -> usize {
+    10
 }
 fn lu() -> String {
     "lu".into()
@@ -170,6 +178,7 @@ impl Default for FsiSection {
             probes: BTreeMap::new(),
             periods: default_periods(),
             solver: lu(),
+            lu_reuse_iterations: default_lu_reuse(),
         }
     }
 }

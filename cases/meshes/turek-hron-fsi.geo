@@ -4,29 +4,35 @@
 // region, conforming with the fluid on the interface. Fluid: unstructured
 // quadrilaterals refined at the obstacle; flag: structured. One
 // subdivision makes every cell a quadrilateral (and halves all sizes).
-// H = fluid cell size at the obstacle before the subdivision.
+// H = fluid cell size at the obstacle before the subdivision; Hflag (default
+// H) = cell size in the flag and along its interface: bilinear cells lock
+// in bending, so the flag needs finer cells than the flow around it.
 // Regenerate: gmsh -2 -format msh41 -setnumber H 0.008 turek-hron-fsi.geo -o turek-hron-fsi-H8.msh
-// (H = 0.016, 0.008, 0.004, 0.002: turek-hron-fsi-H16/-H8/-H4/-H2.msh)
+// (H = 0.016, 0.008, 0.004, 0.002: turek-hron-fsi-H16/-H8/-H4/-H2.msh;
+// -setnumber H 0.008 -setnumber Hflag 0.004: turek-hron-fsi-H8-F4.msh)
 If (!Exists(H))
   H = 0.008;
+EndIf
+If (!Exists(Hflag))
+  Hflag = H;
 EndIf
 xc = 0.2; yc = 0.2; r = 0.05;
 x0 = xc + Sqrt(r * r - 0.01 * 0.01);
 Hfar = 10 * H;
-NX = Round(0.35 / H);
-NY = 2 * Round(0.01 / H + 0.5);   // even: a node at A = (0.6, 0.2) after subdivision
+NX = Round(0.35 / Hflag);
+NY = 2 * Round(0.01 / Hflag + 0.5);   // even: a node at A = (0.6, 0.2) after subdivision
 Point(1) = {0, 0, 0, Hfar};
 Point(2) = {2.5, 0, 0, Hfar};
 Point(3) = {2.5, 0.41, 0, Hfar};
 Point(4) = {0, 0.41, 0, Hfar};
 Point(5) = {xc, yc, 0};
-Point(6) = {x0, 0.21, 0, H};
+Point(6) = {x0, 0.21, 0, Hflag};
 Point(7) = {xc, yc + r, 0, H};
 Point(8) = {xc - r, yc, 0, H};
 Point(9) = {xc, yc - r, 0, H};
-Point(10) = {x0, 0.19, 0, H};
-Point(11) = {0.6, 0.19, 0, H};
-Point(12) = {0.6, 0.21, 0, H};
+Point(10) = {x0, 0.19, 0, Hflag};
+Point(11) = {0.6, 0.19, 0, Hflag};
+Point(12) = {0.6, 0.21, 0, Hflag};
 Line(1) = {1, 2};
 Line(2) = {2, 3};
 Line(3) = {3, 4};

@@ -128,10 +128,19 @@ fn run_transient(
     let n_steps = (time.t_end / time.dt).round().max(1.0) as usize;
     let probes: Vec<(String, Vec<f64>)> = lc.case.fsi.probes.iter().map(|(k, v)| (k.clone(), v.clone())).collect();
     let forces = &lc.case.fluid.force_tags;
-    let mut columns: Vec<String> = ["step", "time", "newton_iterations", "step_cuts"]
-        .iter()
-        .map(|c| c.to_string())
-        .collect();
+    // The first SERIES_COUNTERS columns count work; the rest are analysed for periodicity.
+    const SERIES_COUNTERS: usize = 6;
+    let mut columns: Vec<String> = [
+        "step",
+        "time",
+        "newton_iterations",
+        "step_cuts",
+        "factorisations",
+        "step_seconds",
+    ]
+    .iter()
+    .map(|c| c.to_string())
+    .collect();
     if !forces.is_empty() {
         columns.extend(["drag", "lift", "force_z"][..dim].iter().map(|c| c.to_string()));
     }
@@ -143,15 +152,25 @@ fn run_transient(
     let progress = crate::log::Progress::new(n_steps);
     let mut last: crate::physics::fsi::StepReport = Default::default();
     let mut history: Vec<Vec<f64>> = Vec::new();
-    let (mut most, mut cuts) = (0, 0);
+    let (mut most, mut cuts, mut factorisations, mut krylov) = (0, 0, 0, 0);
     let mut step_seconds = Vec::with_capacity(n_steps);
     for step in 1..=n_steps {
         let t0 = std::time::Instant::now();
         let r = fsi.step_recovering(lc.case.time.cut_factor, lc.case.time.smallest_dt())?;
-        step_seconds.push(t0.elapsed().as_secs_f64());
+        let seconds = t0.elapsed().as_secs_f64();
+        step_seconds.push(seconds);
         most = most.max(r.newton_iterations);
         cuts += r.cuts;
-        let mut row = vec![step as f64, fsi.time, r.newton_iterations as f64, r.cuts as f64];
+        factorisations += r.factorisations;
+        krylov += r.ksp_iterations.iter().sum::<usize>();
+        let mut row = vec![
+            step as f64,
+            fsi.time,
+            r.newton_iterations as f64,
+            r.cuts as f64,
+            r.factorisations as f64,
+            seconds,
+        ];
         if !forces.is_empty() {
             row.extend(fsi.force(forces)?);
         }
@@ -175,8 +194,10 @@ fn run_transient(
     let mut late = step_seconds[step_seconds.len() / 2..].to_vec();
     late.sort_by(f64::total_cmp);
     periodic.insert("step_seconds_median_second_half".into(), json!(late[late.len() / 2]));
+    periodic.insert("factorisations".into(), json!(factorisations));
+    periodic.insert("ksp_iterations_total".into(), json!(krylov));
     let t: Vec<f64> = history.iter().map(|r| r[1]).collect();
-    for (c, name) in columns.iter().enumerate().skip(4) {
+    for (c, name) in columns.iter().enumerate().skip(SERIES_COUNTERS) {
         let y: Vec<f64> = history.iter().map(|r| r[c]).collect();
         let analysis = crate::coupling::periodic::analyse(&t, &y, lc.case.fsi.periods);
         // Reported when the periods agree to 5 % (a settled oscillation).

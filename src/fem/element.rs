@@ -33,8 +33,16 @@ pub struct Q1<const D: usize, const N: usize> {
 
 impl<const D: usize, const N: usize> Q1<D, N> {
     pub fn new(points_per_direction: usize) -> Self {
+        Self::with_rule(TensorRule::new(D, points_per_direction))
+    }
+
+    /// Tabulated at the cell's corners (`TensorRule::vertices`).
+    pub fn at_vertices() -> Self {
+        Self::with_rule(TensorRule::vertices(D))
+    }
+
+    fn with_rule(rule: TensorRule) -> Self {
         assert_eq!(N, 1 << D);
-        let rule = TensorRule::new(D, points_per_direction);
         let mut values = Vec::with_capacity(rule.len());
         let mut ref_grads = Vec::with_capacity(rule.len());
         for q in 0..rule.len() {

@@ -35,6 +35,18 @@ pub struct TensorRule {
 impl TensorRule {
     pub fn new(dim: usize, n: usize) -> TensorRule {
         let (x, w) = gauss_legendre(n);
+        Self::tensor(dim, &x, &w)
+    }
+
+    /// The vertex rule (2-point Gauss–Lobatto: ξ = ±1, weights 1): the
+    /// points are the cell's corners, so an energy integrated with it sees
+    /// every corner Jacobian.
+    pub fn vertices(dim: usize) -> TensorRule {
+        Self::tensor(dim, &[-1.0, 1.0], &[1.0, 1.0])
+    }
+
+    fn tensor(dim: usize, x: &[f64], w: &[f64]) -> TensorRule {
+        let n = x.len();
         let total = n.pow(dim as u32);
         let mut points = Vec::with_capacity(total * dim);
         let mut weights = Vec::with_capacity(total);
@@ -65,6 +77,22 @@ impl TensorRule {
 #[cfg(test)]
 mod tests {
     use super::*;
+    #[test]
+    fn vertex_rule_integrates_multilinear_functions() {
+        for dim in 1..=3 {
+            let r = TensorRule::vertices(dim);
+            assert_eq!(r.len(), 1 << dim);
+            // 1 + ξ_0 + ξ_0 ξ_1 ⋯ ξ_{dim-1} is multilinear; its integral is 2^dim.
+            let f = |p: &[f64]| 1.0 + p[0] + p.iter().product::<f64>();
+            let got: f64 = (0..r.len()).map(|q| r.weights[q] * f(r.point(q))).sum();
+            assert!((got - (1 << dim) as f64).abs() < 1e-14, "dim {dim}: {got}");
+            let corners: f64 = (0..r.len())
+                .map(|q| r.point(q).iter().map(|x| x.abs()).product::<f64>())
+                .sum();
+            assert_eq!(corners, r.len() as f64, "every point is a corner");
+        }
+    }
+
     #[test]
     fn exact_for_polynomials_up_to_degree_2n_minus_1() {
         for n in 1..=4 {

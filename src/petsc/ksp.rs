@@ -77,9 +77,31 @@ impl Ksp {
         chk(unsafe { sys::KSPSetInitialGuessNonzero(self.raw, flag) })
     }
 
+    /// Keep the preconditioner (e.g. an LU factorisation) built for an
+    /// earlier operator when the operator changes: the Krylov method then
+    /// solves with the new operator, preconditioned by the old one.
+    #[track_caller]
+    pub fn set_reuse_preconditioner(&mut self, yes: bool) -> Result<(), PetscError> {
+        let flag = if yes { sys::PETSC_TRUE } else { sys::PETSC_FALSE };
+        chk(unsafe { sys::KSPSetReusePreconditioner(self.raw, flag) })
+    }
+
     /// Solve; a diverged solve is reported as an error naming the prefix.
     #[track_caller]
     pub fn solve(&mut self, b: &Vector, x: &mut Vector) -> Result<SolveStats, PetscError> {
+        let stats = self.try_solve(b, x)?;
+        if stats.reason.0 < 0 {
+            return Err(PetscError::other(format!(
+                "linear solver -{}ksp diverged (reason {}, {} iterations, residual {:.3e}); try -{}pc_type lu or check the boundary conditions",
+                self.prefix, stats.reason.0, stats.iterations, stats.residual_norm, self.prefix
+            )));
+        }
+        Ok(stats)
+    }
+
+    /// Solve; a diverged solve is returned in `reason`, not as an error.
+    #[track_caller]
+    pub fn try_solve(&mut self, b: &Vector, x: &mut Vector) -> Result<SolveStats, PetscError> {
         chk(unsafe { sys::KSPSolve(self.raw, b.raw, x.raw) })?;
         let mut its: Int = 0;
         let mut reason: sys::KSPConvergedReason = 0;
@@ -89,18 +111,11 @@ impl Ksp {
             chk(sys::KSPGetConvergedReason(self.raw, &mut reason))?;
             chk(sys::KSPGetResidualNorm(self.raw, &mut rnorm))?;
         }
-        let stats = SolveStats {
+        Ok(SolveStats {
             iterations: its as usize,
             reason: ConvergedReason(reason),
             residual_norm: rnorm,
-        };
-        if reason < 0 {
-            return Err(PetscError::other(format!(
-                "linear solver -{}ksp diverged (reason {}, {} iterations, residual {:.3e}); try -{}pc_type lu or check the boundary conditions",
-                self.prefix, reason, its, rnorm, self.prefix
-            )));
-        }
-        Ok(stats)
+        })
     }
 
     /// Define a named split of the preconditioner (PCFIELDSPLIT), so options

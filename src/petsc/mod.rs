@@ -12,7 +12,7 @@ pub mod sys;
 pub mod vector;
 
 pub use error::{chk, PetscError};
-pub use ksp::{ConvergedReason, Ksp};
+pub use ksp::{ConvergedReason, Ksp, SolveStats};
 pub use mat::{Matrix, NullSpace};
 pub use options::Options;
 pub use vector::{GhostedVector, Vector};

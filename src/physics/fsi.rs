@@ -25,7 +25,7 @@ use crate::fem::dual::{Dual, Scalar};
 use crate::fem::sparsity::preallocate;
 use crate::fem::{DofLayout, Q1};
 use crate::mesh::LocalMesh;
-use crate::petsc::{GhostedVector, Int, Ksp, Matrix, Options, Vector};
+use crate::petsc::{GhostedVector, Int, Ksp, Matrix, Options, SolveStats, Vector};
 use crate::physics::fluid::kernels::{self as fluid_kernels, CellData, Coefficients, MAX_POINTS};
 use crate::physics::materials::{lame, Law};
 use crate::physics::{ale, solid};
@@ -33,7 +33,13 @@ use mpi::collective::SystemOperation;
 use mpi::topology::SimpleCommunicator;
 use mpi::traits::*;
 
-pub const DEFAULT_OPTIONS: &str = "-fsi_ksp_type preonly -fsi_pc_type lu -fsi_pc_factor_mat_solver_type mumps";
+/// GMRES rather than preonly, so that a transient run can keep an LU
+/// factorisation over several Newton iterations and time steps (it then
+/// preconditions the current Jacobian; see `fsi.lu_reuse_iterations`). A
+/// fresh factorisation converges in one iteration. Right preconditioning:
+/// the tolerance applies to the true residual.
+pub const DEFAULT_OPTIONS: &str = "-fsi_ksp_type gmres -fsi_ksp_pc_side right -fsi_ksp_gmres_restart 60 \
+-fsi_ksp_max_it 60 -fsi_ksp_rtol 1e-10 -fsi_ksp_atol 1e-300 -fsi_pc_type lu -fsi_pc_factor_mat_solver_type mumps";
 
 /// The iterative solver (a preset: put these in `[solver] options` or on
 /// the command line): FGMRES with a block Gauss–Seidel preconditioner over
@@ -86,6 +92,9 @@ pub struct StepReport {
     pub residuals: Vec<f64>,
     /// Times the step was cut after a solver failure.
     pub cuts: usize,
+    /// LU factorisations done (with `fsi.lu_reuse_iterations`, fewer than
+    /// the Newton iterations).
+    pub factorisations: usize,
 }
 
 /// A residual history for messages.
@@ -133,6 +142,14 @@ pub struct Fsi<'m> {
     dirichlet_rows: Vec<Int>,
     newton_rtol: f64,
     newton_max: usize,
+    /// Keep the LU factorisation while the solves it preconditions take at
+    /// most this many GMRES iterations (0: factor every Newton iteration).
+    lu_reuse_iterations: usize,
+    /// The factorisation must be redone before the next solve (none yet, a
+    /// slow last solve, a new Δt, a restored state).
+    refactor: bool,
+    /// Δt the current factorisation was built with.
+    factored_dt: f64,
     /// Transient runs: the time step and the old level.
     pub transient: Option<Transient>,
     pub time: f64,
@@ -147,6 +164,9 @@ pub struct Transient {
     /// Node velocity vⁿ of the displacement field (structure velocity; the
     /// grid velocity in the fluid), in the displacement slots.
     velocity: Vec<f64>,
+    /// The level before (xⁿ⁻¹) and the step that led from it to xⁿ: the
+    /// velocity and pressure predictor extrapolates from it.
+    previous: Option<(Vec<f64>, f64)>,
 }
 
 macro_rules! by_dim {
@@ -248,6 +268,13 @@ impl<'m> Fsi<'m> {
             dirichlet_rows: Vec::new(),
             newton_rtol: c.solver.newton_rtol,
             newton_max: c.solver.newton_max_iterations,
+            lu_reuse_iterations: if c.fsi.solver == "lu" && !c.time.steady {
+                c.fsi.lu_reuse_iterations
+            } else {
+                0
+            },
+            refactor: true,
+            factored_dt: 0.0,
             transient: None,
             time: 0.0,
         };
@@ -258,6 +285,7 @@ impl<'m> Fsi<'m> {
                 theta: c.time.theta,
                 old: vec![0.0; f.layout.n_local()],
                 velocity: vec![0.0; f.layout.n_local()],
+                previous: None,
             });
         }
         let (idx, _) = f.dirichlet_entries(0.0);
@@ -358,18 +386,32 @@ impl<'m> Fsi<'m> {
         let tr = self.transient.as_mut().expect("a transient FSI run");
         self.state.read_local_into(&mut tr.old)?;
         let t_new = self.time + tr.dt;
-        // Predictor d = dⁿ + Δt vⁿ: the first Newton update then starts
-        // from a moved mesh close to the new one.
+        // Predictor d = dⁿ + Δt vⁿ, so that the first Newton update starts
+        // from a moved mesh close to the new one; velocity and pressure
+        // extrapolated linearly from the last two levels, which saves about
+        // one Newton iteration per step.
         {
-            let disp = &self.layout.fields[DISPLACEMENT];
+            let f = &self.layout.fields;
             let (start, d) = (self.layout.rank_start, self.mesh.dim);
             let (old, velocity, dt) = (&tr.old, &tr.velocity, tr.dt);
+            let previous = tr.previous.as_ref();
             let mesh = self.mesh;
             self.state.vector_mut().write(|v| {
                 for n in 0..mesh.n_owned_nodes {
+                    let disp = &f[DISPLACEMENT];
                     for i in 0..d {
                         let k = disp.node_local[n] as usize + i;
                         v[disp.node_dof[n] as usize - start + i] = old[k] + dt * velocity[k];
+                    }
+                    let Some((before, dt_before)) = previous else { continue };
+                    for field in [&f[VELOCITY], &f[PRESSURE]] {
+                        if field.node_dof[n] < 0 {
+                            continue;
+                        }
+                        for i in 0..field.ncomp {
+                            let k = field.node_local[n] as usize + i;
+                            v[field.node_dof[n] as usize - start + i] = old[k] + dt / dt_before * (old[k] - before[k]);
+                        }
                     }
                 }
             })?;
@@ -407,6 +449,7 @@ impl<'m> Fsi<'m> {
                     (now[k] - tr.old[k]) / (tr.theta * tr.dt) - (1.0 - tr.theta) / tr.theta * tr.velocity[k];
             }
         }
+        tr.previous = Some((tr.old.clone(), tr.dt));
         self.time = t_new;
         Ok(report)
     }
@@ -487,6 +530,7 @@ impl<'m> Fsi<'m> {
                     report.ksp_iterations.extend(r.ksp_iterations);
                     report.residuals = r.residuals;
                     report.cuts += r.cuts;
+                    report.factorisations += r.factorisations;
                 }
                 report.cuts += 1;
                 Ok(report)
@@ -508,11 +552,8 @@ impl<'m> Fsi<'m> {
         let mut last_update = f64::INFINITY;
         loop {
             self.state.read_local_into(&mut local)?;
-            self.jac.as_mut().expect("Jacobian present").zero_entries()?;
-            let (r, min_j) = by_dim!(self.mesh.dim, assemble(self, &local, Rows::Coupled, true))?;
-            // Assembled before any early return: a retry starts from it.
-            let jac = self.jac.as_mut().expect("Jacobian present");
-            jac.assemble()?;
+            // The residual alone first: the converged state needs no Jacobian.
+            let (r, min_j) = by_dim!(self.mesh.dim, assemble(self, &local, Rows::Coupled, false))?;
             let mut mj = 0.0f64;
             self.comm.all_reduce_into(&min_j, &mut mj, SystemOperation::min());
             if mj <= 0.0 {
@@ -548,8 +589,11 @@ impl<'m> Fsi<'m> {
                     history(&report.residuals)
                 )));
             }
-            rv.scale(-1.0)?;
+            self.jac.as_mut().expect("Jacobian present").zero_entries()?;
+            by_dim!(self.mesh.dim, assemble(self, &local, Rows::Coupled, true))?;
             let jac = self.jac.as_mut().expect("Jacobian present");
+            jac.assemble()?;
+            rv.scale(-1.0)?;
             jac.zero_rows_columns(&self.dirichlet_rows, 1.0, &zero, &mut rv)?;
             self.ksp.set_operators(jac, jac)?;
             if !configured {
@@ -559,7 +603,7 @@ impl<'m> Fsi<'m> {
             }
             let mut delta = Vector::new(self.comm, n)?;
             delta.set_all(0.0)?;
-            let stats = self.ksp.solve(&rv, &mut delta)?;
+            let stats = self.solve_linear(&rv, &mut delta, &mut report)?;
             report.ksp_iterations.push(stats.iterations);
             // Halve the update while it would invert a cell.
             let mut alpha = 1.0;
@@ -578,6 +622,38 @@ impl<'m> Fsi<'m> {
             report.newton_iterations += 1;
         }
         Ok(report)
+    }
+
+    /// One Newton linear solve. With LU reuse, the last factorisation
+    /// preconditions GMRES on the current Jacobian; if that does not
+    /// converge the matrix is factored and the solve repeated, and a solve
+    /// slower than `lu_reuse_iterations` has the next one refactor.
+    fn solve_linear(&mut self, rhs: &Vector, delta: &mut Vector, report: &mut StepReport) -> Result<SolveStats> {
+        let dt = self.transient.as_ref().map_or(0.0, |t| t.dt);
+        let reuse = self.lu_reuse_iterations > 0 && !self.refactor && dt == self.factored_dt;
+        self.ksp.set_reuse_preconditioner(reuse)?;
+        let mut stats = self.ksp.try_solve(rhs, delta)?;
+        if reuse && !stats.reason.converged() {
+            crate::log::debug(&format!(
+                "fsi: the kept factorisation did not converge in {} iterations; refactoring",
+                stats.iterations
+            ));
+            self.ksp.set_reuse_preconditioner(false)?;
+            delta.set_all(0.0)?;
+            stats = self.ksp.try_solve(rhs, delta)?;
+            report.factorisations += 1;
+        } else if !reuse {
+            report.factorisations += 1;
+        }
+        if stats.reason.0 < 0 {
+            return Err(Error::runtime(format!(
+                "fsi: the linear solve diverged (reason {}, {} iterations, residual {:.3e}) at Newton iteration {}; try -fsi_pc_type lu",
+                stats.reason.0, stats.iterations, stats.residual_norm, report.newton_iterations
+            )));
+        }
+        self.factored_dt = dt;
+        self.refactor = stats.iterations > self.lu_reuse_iterations;
+        Ok(stats)
     }
 
     /// Largest difference between the assembled Jacobian and central
@@ -849,6 +925,9 @@ impl<'m> Fsi<'m> {
     /// and pressure from owned-node values (node-major), displacement and
     /// structure velocity zero (no residual stress).
     pub fn set_flow_state(&mut self, velocity: &[f64], pressure: &[f64]) -> Result<()> {
+        if let Some(tr) = self.transient.as_mut() {
+            tr.previous = None;
+        }
         let d = self.mesh.dim;
         let f = &self.layout.fields;
         let start = self.layout.rank_start;
@@ -897,6 +976,7 @@ impl<'m> Fsi<'m> {
         structure_velocity: &[f64],
     ) -> Result<()> {
         self.set_flow_state(velocity, pressure)?;
+        self.refactor = true;
         let d = self.mesh.dim;
         let disp = self.layout.fields[DISPLACEMENT].clone();
         let start = self.layout.rank_start;
@@ -910,6 +990,7 @@ impl<'m> Fsi<'m> {
         })?;
         self.state.update_ghosts()?;
         if let Some(tr) = self.transient.as_mut() {
+            tr.previous = None;
             for n in 0..self.mesh.n_nodes() {
                 for i in 0..d {
                     tr.velocity[disp.node_local[n] as usize + i] = structure_velocity[n * d + i];
@@ -1032,6 +1113,10 @@ fn assemble_impl<const D: usize, const N: usize, const M: usize>(
     mut jac: Option<&mut Matrix>,
 ) -> Result<(Vec<f64>, f64)> {
     let e = Q1::<D, N>::new(2);
+    // The Neo-Hooke mesh energy is integrated at the corners: its log J
+    // barrier then guards every corner Jacobian (the inversion check's
+    // measure), not only the Gauss points'.
+    let e_mesh = Q1::<D, N>::at_vertices();
     let mesh = s.mesh;
     let nv = D + 1;
     let nu = N * nv;
@@ -1210,7 +1295,7 @@ fn assemble_impl<const D: usize, const N: usize, const M: usize>(
         let nd = N * D;
         if s.ale_neo_hooke {
             let law = Law::NeoHooke { lambda, mu };
-            solid::kernels::cell(&e, &x, &de, &law, &[0.0; D], &mut re, Some(&mut ke[..]));
+            solid::kernels::cell(&e_mesh, &x, &de, &law, &[0.0; D], &mut re, Some(&mut ke[..]));
         } else {
             ale::kernels::stiffness(&e, &x, lambda, mu, &mut ke);
             for row in 0..nd {
