@@ -104,6 +104,32 @@ fn transient_fsi_has_an_exact_jacobian_and_reaches_the_steady_state() {
     assert!(e <= 1e-6, "transient Jacobian differs by {e}");
 }
 
+/// Transient LU runs keep the factorisation as GMRES's preconditioner
+/// while it works: the answer is that of a fresh factorisation at every
+/// Newton iteration, with fewer factorisations. The 3D block, 2 ranks.
+#[test]
+fn keeping_the_lu_factorisation_gives_the_same_transient_answer() {
+    let (a, b) = (out_dir("fsi-block-refactor"), out_dir("fsi-block-reuse"));
+    let fresh = run_case(&case("fsi-block-3d.toml"), 2, &a, &["fsi.lu_reuse_iterations=0"]);
+    let kept = run_case(&case("fsi-block-3d.toml"), 2, &b, &[]);
+    for key in ["ux_tip", "uy_tip", "drag", "lift"] {
+        let (f, k) = (num(&fresh, key), num(&kept, key));
+        eprintln!("{key}: factor every iteration {f:.12e}, kept factorisation {k:.12e}");
+        assert!((f - k).abs() <= 1e-8 * f.abs(), "{key}: {k} vs {f}");
+    }
+    assert!(num(&kept, "ux_tip") > 1e-3, "the block bent");
+    let newton: f64 = std::fs::read_to_string(a.join("timeseries.csv"))
+        .unwrap()
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').nth(2).unwrap().parse::<f64>().unwrap())
+        .sum();
+    let (nf, nk) = (num(&fresh, "factorisations"), num(&kept, "factorisations"));
+    eprintln!("factorisations: {nf} (one per Newton iteration: {newton}) against {nk} kept");
+    assert_eq!(nf, newton, "without reuse every Newton iteration factors");
+    assert!(nk < nf / 2.0, "the factorisation was kept: {nk} of {nf}");
+}
+
 #[test]
 fn a_step_far_too_large_is_cut_until_it_converges() {
     // FSI2 started impulsively with 20× its time step: one step fails and is

@@ -230,19 +230,19 @@ pub fn run(
         .unwrap_or_default();
     if lc.case.problem.kind == "solid" {
         let summary = run_solid(&lc, &s, &out_dir, setup_seconds, world)?;
-        write_summary(&out_dir, &summary, rank)?;
+        write_summary_with_memory(&out_dir, summary, world)?;
     } else if lc.case.problem.kind == "fsi" {
         let summary = fsi::run(&lc, &s, &out_dir, setup_seconds, world)?;
-        write_summary(&out_dir, &summary, rank)?;
+        write_summary_with_memory(&out_dir, summary, world)?;
     } else if lc.case.problem.kind == "mesh" {
         let summary = mesh_motion::run(&lc, &s, &out_dir, setup_seconds, world)?;
-        write_summary(&out_dir, &summary, rank)?;
+        write_summary_with_memory(&out_dir, summary, world)?;
     } else if lc.case.problem.kind == "fluid" {
         let summary = fluid::run(&lc, &s, &out_dir, setup_seconds, world)?;
-        write_summary(&out_dir, &summary, rank)?;
+        write_summary_with_memory(&out_dir, summary, world)?;
     } else if sweep.is_empty() {
         let summary = run_single(&lc, &s, &out_dir, setup_seconds, world)?;
-        write_summary(&out_dir, &summary, rank)?;
+        write_summary_with_memory(&out_dir, summary, world)?;
     } else {
         // One run per kinetics, each in its own directory; one summary over all.
         let mut combined =
@@ -309,6 +309,12 @@ fn create_dir(dir: &Path, world: &SimpleCommunicator) -> Result<()> {
         )));
     }
     Ok(())
+}
+
+/// The summary with the peak memory per rank added (collective).
+fn write_summary_with_memory(dir: &Path, mut summary: serde_json::Value, world: &SimpleCommunicator) -> Result<()> {
+    summary["peak_memory_mib_per_rank"] = json!(peak_memory_mib(world));
+    write_summary(dir, &summary, world.rank() as usize)
 }
 
 fn write_summary(dir: &Path, summary: &serde_json::Value, rank: usize) -> Result<()> {
