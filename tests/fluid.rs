@@ -93,3 +93,33 @@ fn channel_obstacle_3d_one_and_two_ranks_agree() {
     assert!(dd <= 1e-8, "drag differs by {dd}");
     assert!(num(&s1, "drag") > 0.0);
 }
+
+/// The default solver (PCD Schur preconditioner) in time on 2 ranks: the
+/// 3D channel with the inflow ramped over 0.05 s, dt = 0.01, 5 steps; 1 and
+/// 2 ranks agree and every Newton step's GMRES stays far below the limit
+/// (the SIMPLE-type preconditioner gave a preconditioned residual of 1e63
+/// on this problem).
+#[test]
+fn transient_3d_channel_with_the_default_preconditioner_on_two_ranks() {
+    let (a, b) = (out_dir("fluid-3d-transient-1"), out_dir("fluid-3d-transient-2"));
+    let text = std::fs::read_to_string(case("channel-obstacle-3d.toml")).unwrap();
+    let inflow = "\"16*Um*y*z*(H - y)*(H - z)/H^4\"";
+    assert!(text.contains(inflow), "the inflow of channel-obstacle-3d.toml changed");
+    let ramped = text.replace(inflow, "\"16*Um*y*z*(H - y)*(H - z)/H^4*min(t/0.05, 1)\"");
+    let path = out_dir("fluid-3d-transient-case").join("channel-obstacle-3d-ramped.toml");
+    std::fs::write(&path, ramped).unwrap();
+    let sets = ["time.steady=false", "time.dt=0.01", "time.t_end=0.05"];
+    let s1 = run_case(&path, 1, &a, &sets);
+    let s2 = run_case(&path, 2, &b, &sets);
+    for f in ["velocity", "pressure"] {
+        let d = rel_diff(&read_field(&a, f).values, &read_field(&b, f).values);
+        eprintln!("{f}: 1 vs 2 ranks {d:.3e}");
+        assert!(d <= 1e-8, "{f} differs by {d} between 1 and 2 ranks");
+    }
+    for s in [&s1, &s2] {
+        let its = num(s, "ksp_iterations_max");
+        eprintln!("most GMRES iterations per Newton step: {its}");
+        assert!(its <= 150.0, "PCD needed {its} GMRES iterations in a Newton step");
+        assert_eq!(num(s, "steps"), 5.0);
+    }
+}

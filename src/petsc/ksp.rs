@@ -5,8 +5,13 @@ use std::ffi::CString;
 /// A Krylov solver with its own options prefix (e.g. `transport_`), so every
 /// option reads `-transport_ksp_type`, `-transport_pc_type`, ...
 pub struct Ksp {
-    raw: sys::KSP,
+    pub(crate) raw: sys::KSP,
     prefix: String,
+    /// Contexts of Rust preconditioners inside this solver (dropped after
+    /// KSPDestroy, which runs first in `drop`). Boxed: PETSc holds their
+    /// addresses, which must not move when the Vec grows.
+    #[allow(clippy::vec_box)]
+    pub(crate) shells: Vec<Box<super::shell::ShellHandle>>,
 }
 
 impl Drop for Ksp {
@@ -43,6 +48,7 @@ impl Ksp {
         let ksp = Ksp {
             raw,
             prefix: prefix.to_owned(),
+            shells: Vec::new(),
         };
         let p = CString::new(prefix).map_err(|_| PetscError::other("NUL in prefix"))?;
         chk(unsafe { sys::KSPSetOptionsPrefix(ksp.raw, p.as_ptr()) })?;
@@ -145,33 +151,8 @@ impl Ksp {
         comm: &SimpleCommunicator,
     ) -> Result<bool, PetscError> {
         self.set_up()?;
-        let mut pc: sys::PC = std::ptr::null_mut();
-        let mut n: Int = 0;
-        let mut subs: *mut sys::KSP = std::ptr::null_mut();
+        let sub = self.sub_ksp(index)?;
         unsafe {
-            chk(sys::KSPGetPC(self.raw, &mut pc))?;
-            chk(sys::PCFieldSplitGetSubKSP(pc, &mut n, &mut subs))?;
-            // The array (not the KSPs) is ours to free. PetscFree(a) is a
-            // macro for PetscFreeA(1, …, &a): it takes the pointer's address.
-            let free = |mut p: *mut sys::KSP| {
-                let addr: *mut *mut sys::KSP = &mut p;
-                sys::PetscFreeA(
-                    1,
-                    line!() as i32,
-                    c"nested_field_split".as_ptr(),
-                    c"ksp.rs".as_ptr(),
-                    addr.cast(),
-                );
-            };
-            if index as Int >= n {
-                free(subs);
-                return Err(PetscError::other(format!(
-                    "no split {index} in -{}pc_fieldsplit",
-                    self.prefix
-                )));
-            }
-            let sub = *subs.add(index);
-            free(subs);
             let mut inner: sys::PC = std::ptr::null_mut();
             chk(sys::KSPGetPC(sub, &mut inner))?;
             let mut t: sys::PCType = std::ptr::null();
@@ -184,6 +165,29 @@ impl Ksp {
             }
         }
         Ok(true)
+    }
+
+    /// The `index`-th split's KSP of this solver's (set-up) PCFIELDSPLIT.
+    #[track_caller]
+    pub(crate) fn sub_ksp(&self, index: usize) -> Result<sys::KSP, PetscError> {
+        let mut pc: sys::PC = std::ptr::null_mut();
+        let mut n: Int = 0;
+        let mut subs: *mut sys::KSP = std::ptr::null_mut();
+        unsafe {
+            chk(sys::KSPGetPC(self.raw, &mut pc))?;
+            chk(sys::PCFieldSplitGetSubKSP(pc, &mut n, &mut subs))?;
+            // The array (not the KSPs) is ours to free. PetscFree(a) is a
+            // macro for PetscFreeA(1, …, &a): it takes the pointer's address.
+            let sub = if (index as Int) < n {
+                Some(*subs.add(index))
+            } else {
+                None
+            };
+            let mut p = subs;
+            let addr: *mut *mut sys::KSP = &mut p;
+            sys::PetscFreeA(1, line!() as i32, c"sub_ksp".as_ptr(), c"ksp.rs".as_ptr(), addr.cast());
+            sub.ok_or_else(|| PetscError::other(format!("no split {index} in -{}pc_fieldsplit", self.prefix)))
+        }
     }
 
     /// Name of the configured preconditioner type (after set_from_options).

@@ -8,6 +8,7 @@ pub mod error;
 pub mod ksp;
 pub mod mat;
 pub mod options;
+pub mod shell;
 pub mod sys;
 pub mod vector;
 
@@ -15,6 +16,7 @@ pub use error::{chk, PetscError};
 pub use ksp::{ConvergedReason, Ksp, SolveStats};
 pub use mat::{Matrix, NullSpace};
 pub use options::Options;
+pub use shell::ShellPreconditioner;
 pub use vector::{GhostedVector, Vector};
 
 use mpi::traits::AsRaw;

@@ -151,6 +151,12 @@ impl Vector {
         chk(unsafe { sys::VecAXPY(self.raw, alpha, x.raw) })
     }
 
+    /// self = a .* b (entrywise).
+    #[track_caller]
+    pub fn pointwise_mult(&mut self, a: &Vector, b: &Vector) -> Result<(), PetscError> {
+        chk(unsafe { sys::VecPointwiseMult(self.raw, a.raw, b.raw) })
+    }
+
     #[track_caller]
     pub fn scale(&mut self, alpha: f64) -> Result<(), PetscError> {
         chk(unsafe { sys::VecScale(self.raw, alpha) })

@@ -10,12 +10,15 @@
 //! term (automatic differentiation of the element residual, see
 //! [`kernels`]). The linear solves run under the prefix `-fluid_`: GMRES
 //! with a Schur-complement PCFIELDSPLIT over the fields `velocity` and
-//! `pressure`, SIMPLE-type by default (BoomerAMG on the velocity block,
-//! BoomerAMG on S ≈ A11 − A10 diag(A00)⁻¹ A01); an assembled
-//! approximation (effective-viscosity pressure mass plus the PSPG block,
-//! see `schur_approximation`) is used with
-//! `-fluid_pc_fieldsplit_schur_precondition user` (Stokes-like flow), and
-//! `-fluid_pc_type lu -fluid_pc_factor_mat_solver_type mumps` solves directly.
+//! `pressure`: BoomerAMG on the velocity block and, on the Schur
+//! complement, the pressure convection–diffusion preconditioner of [`pcd`]
+//! (`-fluid_fieldsplit_pressure_pc_type shell`, the default). Alternatives
+//! by options: SIMPLE-type (`..._schur_precondition selfp` with
+//! `-fluid_fieldsplit_pressure_pc_type hypre`: BoomerAMG on
+//! A11 − A10 diag(A00)⁻¹ A01), an assembled effective-viscosity pressure
+//! mass plus the PSPG block (`..._schur_precondition user`, see
+//! `schur_approximation`), and
+//! `-fluid_pc_type lu -fluid_pc_factor_mat_solver_type mumps`.
 //!
 //! Boundary conditions by tag: `dirichlet` (velocity; no values = no-slip),
 //! `slip` (zero normal velocity on axis-aligned boundaries), `neumann`
@@ -24,6 +27,7 @@
 //! discrete equations, no velocity gradients differentiated).
 
 pub mod kernels;
+mod pcd;
 
 use crate::case::LoadedCase;
 use crate::error::{Error, Result};
@@ -37,15 +41,19 @@ use kernels::{CellData, Coefficients, MAX_POINTS};
 use mpi::collective::SystemOperation;
 use mpi::topology::SimpleCommunicator;
 use mpi::traits::*;
+use std::cell::RefCell;
+use std::rc::Rc;
 
-pub const DEFAULT_OPTIONS: &str = "-fluid_ksp_type gmres -fluid_ksp_gmres_restart 300 -fluid_ksp_rtol 1e-8 \
+pub const DEFAULT_OPTIONS: &str = "-fluid_ksp_type gmres -fluid_ksp_gmres_restart 300 \
+-fluid_ksp_gmres_cgs_refinement_type refine_ifneeded -fluid_ksp_rtol 1e-8 \
 -fluid_ksp_atol 1e-300 -fluid_ksp_max_it 3000 -fluid_pc_type fieldsplit -fluid_pc_fieldsplit_type schur \
--fluid_pc_fieldsplit_schur_fact_type upper -fluid_pc_fieldsplit_schur_precondition selfp \
+-fluid_pc_fieldsplit_schur_fact_type upper -fluid_pc_fieldsplit_schur_precondition a11 \
 -fluid_fieldsplit_velocity_ksp_type preonly -fluid_fieldsplit_velocity_pc_type hypre \
--fluid_fieldsplit_pressure_ksp_type preonly -fluid_fieldsplit_pressure_pc_type hypre \
--fluid_fieldsplit_pressure_pc_hypre_boomeramg_coarsen_type HMIS \
--fluid_fieldsplit_pressure_pc_hypre_boomeramg_interp_type ext+i \
--fluid_fieldsplit_pressure_pc_hypre_boomeramg_strong_threshold 0.5";
+-fluid_fieldsplit_pressure_ksp_type preonly -fluid_fieldsplit_pressure_pc_type shell \
+-fluid_pcd_laplace_ksp_type preonly -fluid_pcd_laplace_pc_type hypre \
+-fluid_pcd_laplace_pc_hypre_boomeramg_coarsen_type HMIS -fluid_pcd_laplace_pc_hypre_boomeramg_interp_type ext+i \
+-fluid_pcd_laplace_pc_hypre_boomeramg_strong_threshold 0.5 \
+-fluid_pcd_mass_ksp_type preonly -fluid_pcd_mass_pc_type hypre";
 
 #[derive(Debug, Clone, Copy, PartialEq)]
 enum BcKind {
@@ -95,6 +103,9 @@ pub struct Fluid<'m> {
     /// Assembled Schur approximation (with `..._schur_precondition user`).
     schur_pre: Option<Matrix>,
     schur_user: bool,
+    /// The PCD Schur preconditioner (with `..._fieldsplit_pressure_pc_type shell`).
+    pcd: Option<Rc<RefCell<pcd::Pcd>>>,
+    pressure_pattern: crate::fem::sparsity::Preallocation,
     ksp: Ksp,
     ksp_configured: bool,
     /// Velocity and pressure at the new level (Newton iterate).
@@ -198,6 +209,8 @@ impl<'m> Fluid<'m> {
             pressure,
             schur_pre: Some(schur_pre),
             schur_user: false,
+            pcd: None,
+            pressure_pattern: pp,
             ksp,
             ksp_configured: false,
             state,
@@ -406,16 +419,47 @@ impl<'m> Fluid<'m> {
                 assembled?;
             }
             self.configure_ksp()?;
+            if let Some(pcd) = &self.pcd {
+                pcd.borrow_mut().update(self, &local)?;
+            }
             let mut delta = Vector::new(self.comm, n)?;
             delta.set_all(0.0)?;
             let stats = self.ksp.solve(&rv, &mut delta)?;
             report.ksp_iterations.push(stats.iterations);
-            last_update = delta.norm2()?;
-            self.state.vector_mut().axpy(1.0, &delta)?;
-            self.state.update_ghosts()?;
+            let step = self.line_search(&delta, norm, t_new)?;
+            last_update = step * delta.norm2()?;
             report.newton_iterations += 1;
         }
         Ok(report)
+    }
+
+    /// Add α δ to the iterate, α = 1, 1/2, … (at most 10 halvings) until
+    /// the residual falls below (1 − 10⁻⁴ α) |R|: the full Newton step
+    /// diverges where the derivative of the stabilisation parameters meets
+    /// a large strong residual (e.g. the step after an impulsive start).
+    /// Returns α.
+    fn line_search(&mut self, delta: &Vector, norm: f64, t_new: f64) -> Result<f64> {
+        let mut alpha = 1.0;
+        let mut local = Vec::new();
+        for halvings in 0..=10 {
+            self.state.vector_mut().axpy(alpha, delta)?;
+            self.state.update_ghosts()?;
+            if halvings == 10 {
+                break;
+            }
+            self.state.read_local_into(&mut local)?;
+            let r = by_dim!(self.mesh.dim, assemble(self, &local, t_new, false))?;
+            let mut rv = self.local_to_global(&r)?;
+            super::zero_rows(&mut rv, &self.dirichlet_rows, self.layout.rank_start)?;
+            let trial = rv.norm2()?;
+            if trial.is_finite() && trial <= (1.0 - 1e-4 * alpha) * norm {
+                break;
+            }
+            crate::log::debug(&format!("fluid line search: |R| = {trial:.3e} with α = {alpha}"));
+            self.state.vector_mut().axpy(-alpha, delta)?;
+            alpha *= 0.5;
+        }
+        Ok(alpha)
     }
 
     /// Operators every solve; options, splits and the Schur preconditioner once.
@@ -433,6 +477,11 @@ impl<'m> Fluid<'m> {
             self.ksp.field_split("pressure", &pres, self.comm, 1)?;
             let sp = self.schur_pre.as_ref().expect("built with the solver");
             self.schur_user = self.ksp.use_schur_preconditioner(sp)?;
+            if self.ksp.schur_shell_requested()? {
+                let pcd = Rc::new(RefCell::new(pcd::Pcd::new(self, &self.pressure_pattern)?));
+                self.ksp.set_schur_shell(pcd.clone())?;
+                self.pcd = Some(pcd);
+            }
         }
         self.ksp_configured = true;
         Ok(())
@@ -599,23 +648,16 @@ fn schur_approximation<const D: usize, const N: usize, const NF: usize, const M:
 ) -> Result<()> {
     let e = Q1::<D, N>::new(2);
     let mesh = s.mesh;
-    let field = &s.pressure.fields[0];
     let vel = s.velocity_field();
     let mut x = vec![0.0; N * D];
     let mut dofs = vec![0 as Int; N];
     let mut me = vec![0.0; N * N];
     let mut g = [[0.0; D]; N];
     for c in 0..mesh.n_cells() {
-        let reg = mesh.cell_region[c];
-        if !field.lives_on(reg) {
+        let Some((rho, mu)) = gather_pressure_cell::<D>(s, c, &mut dofs, &mut x) else {
             continue;
-        }
-        let (rho, mu) = (s.density[reg as usize], s.viscosity[reg as usize]);
+        };
         let nodes = mesh.cell(c);
-        for (a, &n) in nodes.iter().enumerate() {
-            dofs[a] = field.node_dof[n];
-            x[a * D..(a + 1) * D].copy_from_slice(&s.x_step[n * D..(n + 1) * D]);
-        }
         let volume: f64 = (0..e.rule.len())
             .map(|q| e.gradients(q, &x, &mut g) * e.rule.weights[q])
             .sum();
@@ -646,6 +688,21 @@ fn schur_approximation<const D: usize, const N: usize, const NF: usize, const M:
         m.add_values(&dofs, &dofs, &me)?;
     }
     Ok(())
+}
+
+/// For a fluid cell `c`: its pressure-split dofs and step-configuration
+/// coordinates into `dofs` and `x`; returns (ρ, μ), or None off the fluid.
+fn gather_pressure_cell<const D: usize>(s: &Fluid, c: usize, dofs: &mut [Int], x: &mut [f64]) -> Option<(f64, f64)> {
+    let reg = s.mesh.cell_region[c];
+    let field = &s.pressure.fields[0];
+    if !field.lives_on(reg) {
+        return None;
+    }
+    for (a, &n) in s.mesh.cell(c).iter().enumerate() {
+        dofs[a] = field.node_dof[n];
+        x[a * D..(a + 1) * D].copy_from_slice(&s.x_step[n * D..(n + 1) * D]);
+    }
+    Some((s.density[reg as usize], s.viscosity[reg as usize]))
 }
 
 /// Cell data gathered from the local arrays.
