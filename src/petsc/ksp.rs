@@ -170,24 +170,7 @@ impl Ksp {
     /// The `index`-th split's KSP of this solver's (set-up) PCFIELDSPLIT.
     #[track_caller]
     pub(crate) fn sub_ksp(&self, index: usize) -> Result<sys::KSP, PetscError> {
-        let mut pc: sys::PC = std::ptr::null_mut();
-        let mut n: Int = 0;
-        let mut subs: *mut sys::KSP = std::ptr::null_mut();
-        unsafe {
-            chk(sys::KSPGetPC(self.raw, &mut pc))?;
-            chk(sys::PCFieldSplitGetSubKSP(pc, &mut n, &mut subs))?;
-            // The array (not the KSPs) is ours to free. PetscFree(a) is a
-            // macro for PetscFreeA(1, …, &a): it takes the pointer's address.
-            let sub = if (index as Int) < n {
-                Some(*subs.add(index))
-            } else {
-                None
-            };
-            let mut p = subs;
-            let addr: *mut *mut sys::KSP = &mut p;
-            sys::PetscFreeA(1, line!() as i32, c"sub_ksp".as_ptr(), c"ksp.rs".as_ptr(), addr.cast());
-            sub.ok_or_else(|| PetscError::other(format!("no split {index} in -{}pc_fieldsplit", self.prefix)))
-        }
+        sub_ksp_of(self.raw, index, &self.prefix)
     }
 
     /// Name of the configured preconditioner type (after set_from_options).
@@ -244,6 +227,35 @@ impl Ksp {
             chk(sys::PCFieldSplitSetSchurPre(pc, kind, sp.raw))?;
         }
         Ok(true)
+    }
+}
+
+/// The `index`-th split's KSP of the (set-up) PCFIELDSPLIT of `ksp`.
+#[track_caller]
+pub(crate) fn sub_ksp_of(ksp: sys::KSP, index: usize, prefix: &str) -> Result<sys::KSP, PetscError> {
+    let mut pc: sys::PC = std::ptr::null_mut();
+    let mut n: Int = 0;
+    let mut subs: *mut sys::KSP = std::ptr::null_mut();
+    unsafe {
+        chk(sys::KSPGetPC(ksp, &mut pc))?;
+        chk(sys::PCFieldSplitGetSubKSP(pc, &mut n, &mut subs))?;
+        let sub = if (index as Int) < n {
+            Some(*subs.add(index))
+        } else {
+            None
+        };
+        // The array (not the KSPs) is ours to free. PetscFree(a) is a
+        // macro for PetscFreeA(1, …, &a): it takes the pointer's address.
+        let mut p = subs;
+        let addr: *mut *mut sys::KSP = &mut p;
+        sys::PetscFreeA(
+            1,
+            line!() as i32,
+            c"sub_ksp_of".as_ptr(),
+            c"ksp.rs".as_ptr(),
+            addr.cast(),
+        );
+        sub.ok_or_else(|| PetscError::other(format!("no split {index} in -{prefix}pc_fieldsplit")))
     }
 }
 

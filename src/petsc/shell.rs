@@ -41,47 +41,66 @@ unsafe extern "C" fn shell_apply(pc: sys::PC, x: sys::Vec, y: sys::Vec) -> sys::
     }
 }
 
+/// The PC's type name (empty if unset).
+unsafe fn pc_type_of(pc: sys::PC) -> Result<Vec<u8>, PetscError> {
+    let mut t: sys::PCType = std::ptr::null();
+    chk(unsafe { sys::PCGetType(pc, &mut t) })?;
+    Ok(if t.is_null() {
+        Vec::new()
+    } else {
+        unsafe { std::ffi::CStr::from_ptr(t) }.to_bytes().to_vec()
+    })
+}
+
 impl Ksp {
-    /// The Schur-complement split's PC (split 1 of this solver's
-    /// PCFIELDSPLIT) if the options made it `shell`; sets the solver up.
+    /// The Schur-complement split's PC (split 1 of a Schur PCFIELDSPLIT) if
+    /// the options made it `shell`. `path` leads to that field split: []
+    /// for this solver's own, [1] for the one inside its split 1. Sets the
+    /// solvers on the way up.
     #[track_caller]
-    fn schur_shell_pc(&mut self) -> Result<Option<sys::PC>, PetscError> {
+    fn schur_shell_pc(&mut self, path: &[usize]) -> Result<Option<sys::PC>, PetscError> {
         if self.pc_type()? != "fieldsplit" {
             return Ok(None);
         }
         self.set_up()?;
+        let mut ksp = self.raw;
+        for &index in path {
+            ksp = super::ksp::sub_ksp_of(ksp, index, self.prefix())?;
+            chk(unsafe { sys::KSPSetUp(ksp) })?;
+        }
+        let mut pc: sys::PC = std::ptr::null_mut();
         let mut composite: sys::PCCompositeType = 0;
-        let mut outer: sys::PC = std::ptr::null_mut();
         unsafe {
-            chk(sys::KSPGetPC(self.raw, &mut outer))?;
-            chk(sys::PCFieldSplitGetType(outer, &mut composite))?;
+            chk(sys::KSPGetPC(ksp, &mut pc))?;
+            if pc_type_of(pc)? != b"fieldsplit" {
+                return Ok(None);
+            }
+            chk(sys::PCFieldSplitGetType(pc, &mut composite))?;
         }
         if composite != sys::PC_COMPOSITE_SCHUR {
             return Ok(None);
         }
-        let sub = self.sub_ksp(1)?;
-        let mut pc: sys::PC = std::ptr::null_mut();
-        let mut t: sys::PCType = std::ptr::null();
+        let sub = super::ksp::sub_ksp_of(ksp, 1, self.prefix())?;
+        let mut schur_pc: sys::PC = std::ptr::null_mut();
         unsafe {
-            chk(sys::KSPGetPC(sub, &mut pc))?;
-            chk(sys::PCGetType(pc, &mut t))?;
-            let shell = !t.is_null() && std::ffi::CStr::from_ptr(t).to_bytes() == b"shell";
-            Ok(shell.then_some(pc))
+            chk(sys::KSPGetPC(sub, &mut schur_pc))?;
+            Ok((pc_type_of(schur_pc)? == b"shell").then_some(schur_pc))
         }
     }
 
     /// Whether the options ask for a Rust preconditioner on the Schur
-    /// complement (`-<prefix>fieldsplit_<name>_pc_type shell` on split 1).
+    /// complement of the field split at `path` (see `schur_shell_pc`), e.g.
+    /// `-<prefix>fieldsplit_pressure_pc_type shell`.
     #[track_caller]
-    pub fn schur_shell_requested(&mut self) -> Result<bool, PetscError> {
-        Ok(self.schur_shell_pc()?.is_some())
+    pub fn schur_shell_requested(&mut self, path: &[usize]) -> Result<bool, PetscError> {
+        Ok(self.schur_shell_pc(path)?.is_some())
     }
 
-    /// Make `pre` the apply of the Schur split's shell preconditioner.
+    /// Make `pre` the apply of that Schur split's shell preconditioner.
     #[track_caller]
-    pub fn set_schur_shell(&mut self, pre: ShellHandle) -> Result<(), PetscError> {
+    pub fn set_schur_shell(&mut self, path: &[usize], pre: ShellHandle) -> Result<(), PetscError> {
         let pc = self
-            .schur_shell_pc()?
+            .schur_shell_pc(path)?
             .ok_or_else(|| PetscError::other(format!("-{}: the Schur split's PC is not a shell", self.prefix())))?;
         let handle: Box<ShellHandle> = Box::new(pre);
         let ctx = &*handle as *const ShellHandle as *mut c_void;

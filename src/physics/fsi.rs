@@ -27,11 +27,14 @@ use crate::fem::{DofLayout, Q1};
 use crate::mesh::LocalMesh;
 use crate::petsc::{GhostedVector, Int, Ksp, Matrix, Options, SolveStats, Vector};
 use crate::physics::fluid::kernels::{self as fluid_kernels, CellData, Coefficients, MAX_POINTS};
+use crate::physics::fluid::pcd::{split_layout, Pcd, PcdSetup, PcdState};
 use crate::physics::materials::{lame, Law};
 use crate::physics::{ale, solid};
 use mpi::collective::SystemOperation;
 use mpi::topology::SimpleCommunicator;
 use mpi::traits::*;
+use std::cell::RefCell;
+use std::rc::Rc;
 
 /// GMRES rather than preonly, so that a transient run can keep an LU
 /// factorisation over several Newton iterations and time steps (it then
@@ -43,21 +46,27 @@ pub const DEFAULT_OPTIONS: &str = "-fsi_ksp_type gmres -fsi_ksp_pc_side right -f
 
 /// The iterative solver (a preset: put these in `[solver] options` or on
 /// the command line): FGMRES with a block Gauss–Seidel preconditioner over
-/// displacement (BoomerAMG, systems AMG with the displacement components)
-/// and fluid (itself a Schur-complement split of velocity and pressure with
-/// BoomerAMG on both, as the fluid solver's default), each block solved by
-/// GMRES to 1e-2 (one application of each needs 550–1500 outer iterations
-/// on FSI1 H8, inner solves 14–31).
+/// displacement (BoomerAMG) and fluid (a Schur-complement split of velocity
+/// and pressure: BoomerAMG on the velocity block, the fluid solver's PCD
+/// preconditioner on the Schur complement, inner options `-fsi_pcd_`),
+/// each block solved by GMRES to 1e-6. Accurate blocks keep the outer
+/// iterations at 5 per Newton step from FSI1 H16 to H2; at 1e-2 they grew
+/// from 15 to 41 (the inner solves then stop on a preconditioned residual
+/// that says little about the error).
 pub const FIELDSPLIT_OPTIONS: &str = "-fsi_ksp_type fgmres -fsi_ksp_gmres_restart 200 -fsi_ksp_rtol 1e-8 \
 -fsi_ksp_atol 1e-300 -fsi_ksp_max_it 2000 -fsi_pc_type fieldsplit -fsi_pc_fieldsplit_type multiplicative \
--fsi_fieldsplit_displacement_ksp_type gmres -fsi_fieldsplit_displacement_ksp_rtol 1e-2 \
--fsi_fieldsplit_displacement_ksp_max_it 300 -fsi_fieldsplit_displacement_pc_type hypre \
--fsi_fieldsplit_fluid_ksp_type gmres -fsi_fieldsplit_fluid_ksp_rtol 1e-2 -fsi_fieldsplit_fluid_ksp_max_it 300 \
+-fsi_fieldsplit_displacement_ksp_type gmres -fsi_fieldsplit_displacement_ksp_rtol 1e-6 \
+-fsi_fieldsplit_displacement_ksp_max_it 500 -fsi_fieldsplit_displacement_pc_type hypre \
+-fsi_fieldsplit_fluid_ksp_type gmres -fsi_fieldsplit_fluid_ksp_rtol 1e-6 -fsi_fieldsplit_fluid_ksp_max_it 500 \
+-fsi_fieldsplit_fluid_ksp_gmres_restart 100 -fsi_fieldsplit_fluid_ksp_gmres_cgs_refinement_type refine_ifneeded \
 -fsi_fieldsplit_fluid_pc_type fieldsplit \
 -fsi_fieldsplit_fluid_pc_fieldsplit_type schur -fsi_fieldsplit_fluid_pc_fieldsplit_schur_fact_type upper \
--fsi_fieldsplit_fluid_pc_fieldsplit_schur_precondition selfp \
+-fsi_fieldsplit_fluid_pc_fieldsplit_schur_precondition a11 \
 -fsi_fieldsplit_fluid_fieldsplit_velocity_ksp_type preonly -fsi_fieldsplit_fluid_fieldsplit_velocity_pc_type hypre \
--fsi_fieldsplit_fluid_fieldsplit_pressure_ksp_type preonly -fsi_fieldsplit_fluid_fieldsplit_pressure_pc_type hypre";
+-fsi_fieldsplit_fluid_fieldsplit_pressure_ksp_type preonly -fsi_fieldsplit_fluid_fieldsplit_pressure_pc_type shell \
+-fsi_pcd_laplace_ksp_type preonly -fsi_pcd_laplace_pc_type hypre \
+-fsi_pcd_laplace_pc_hypre_boomeramg_coarsen_type HMIS -fsi_pcd_laplace_pc_hypre_boomeramg_interp_type ext+i \
+-fsi_pcd_laplace_pc_hypre_boomeramg_strong_threshold 0.5 -fsi_pcd_mass_ksp_type preonly -fsi_pcd_mass_pc_type hypre";
 
 /// Field indices in the layout.
 const DISPLACEMENT: usize = 0;
@@ -138,6 +147,11 @@ pub struct Fsi<'m> {
     ksp: Ksp,
     /// The PCFIELDSPLIT splits are given to PETSc once.
     splits_defined: bool,
+    /// With the fieldsplit preset: the PCD preconditioner of the fluid
+    /// block's Schur complement (`fluid::pcd`).
+    pcd: Option<Rc<RefCell<Pcd>>>,
+    /// Do-nothing / traction boundaries of the fluid (for PCD).
+    outflow_tags: Vec<u32>,
     pub state: GhostedVector,
     dirichlet_rows: Vec<Int>,
     newton_rtol: f64,
@@ -219,6 +233,10 @@ impl<'m> Fsi<'m> {
             let tags = b.tags.iter().filter_map(|t| mesh.boundary_id(t)).collect();
             velocity_bcs.push(VelocityBc { tags, values });
         }
+        let outflow_tags: Vec<u32> = flow_bcs()
+            .filter(|(_, b)| b.kind == "neumann")
+            .flat_map(|(_, b)| b.tags.iter().filter_map(|t| mesh.boundary_id(t)))
+            .collect();
         let slip_tags: Vec<u32> = flow_bcs()
             .filter(|(_, b)| b.kind == "slip")
             .flat_map(|(_, b)| b.tags.iter().filter_map(|t| mesh.boundary_id(t)))
@@ -264,6 +282,8 @@ impl<'m> Fsi<'m> {
             jac: Some(jac),
             ksp,
             splits_defined: false,
+            pcd: None,
+            outflow_tags,
             state,
             dirichlet_rows: Vec::new(),
             newton_rtol: c.solver.newton_rtol,
@@ -478,8 +498,25 @@ impl<'m> Fsi<'m> {
         let offset: u64 = counts[..self.comm.rank() as usize].iter().sum();
         let vel: Vec<Int> = (0..nv).map(|i| (offset as usize + i) as Int).collect();
         let pres: Vec<Int> = (0..np).map(|i| (offset as usize + nv + i) as Int).collect();
-        self.ksp
+        let nested = self
+            .ksp
             .nested_field_split(1, &[("velocity", &vel, d), ("pressure", &pres, 1)], self.comm)?;
+        if nested && self.ksp.schur_shell_requested(&[1])? {
+            let pressure = split_layout(self.mesh, &self.layout, PRESSURE, self.comm);
+            let pattern = preallocate(self.mesh, &pressure, |_, _, _| true);
+            let setup = PcdSetup {
+                mesh: self.mesh,
+                comm: self.comm,
+                pressure: &pressure,
+                pattern: &pattern,
+                outflow_tags: self.outflow_tags.clone(),
+                inflow_tags: self.velocity_bcs.iter().flat_map(|b| b.tags.iter().copied()).collect(),
+                prefix: "fsi_pcd_",
+            };
+            let pcd = Rc::new(RefCell::new(Pcd::new(&setup)?));
+            self.ksp.set_schur_shell(&[1], pcd.clone())?;
+            self.pcd = Some(pcd);
+        }
         self.splits_defined = true;
         Ok(())
     }
@@ -601,6 +638,7 @@ impl<'m> Fsi<'m> {
                 self.define_splits()?;
                 configured = true;
             }
+            self.update_pcd(&local)?;
             let mut delta = Vector::new(self.comm, n)?;
             delta.set_all(0.0)?;
             let stats = self.solve_linear(&rv, &mut delta, &mut report)?;
@@ -622,6 +660,41 @@ impl<'m> Fsi<'m> {
             report.newton_iterations += 1;
         }
         Ok(report)
+    }
+
+    /// Rebuild the PCD operators (if used) for the iterate `local`: the
+    /// fluid on x = X + θd + (1−θ)dⁿ with c = u − (d − dⁿ)/Δt, as in the
+    /// assembly (X + d and c = u when steady).
+    fn update_pcd(&self, local: &[f64]) -> Result<()> {
+        let Some(pcd) = &self.pcd else {
+            return Ok(());
+        };
+        let d = self.mesh.dim;
+        let (disp, vel) = (&self.layout.fields[DISPLACEMENT], &self.layout.fields[VELOCITY]);
+        let nn = self.mesh.n_nodes();
+        let (mut positions, mut wind) = (vec![0.0; nn * d], vec![0.0; nn * d]);
+        let (dt, theta) = self.transient.as_ref().map_or((None, 1.0), |t| (Some(t.dt), t.theta));
+        for n in 0..nn {
+            for i in 0..d {
+                let k = disp.node_local[n] as usize + i;
+                let old = self.transient.as_ref().map_or(0.0, |t| t.old[k]);
+                positions[n * d + i] = self.mesh.node(n)[i] + theta * local[k] + (1.0 - theta) * old;
+                if vel.node_local[n] >= 0 {
+                    let grid = dt.map_or(0.0, |dt| (local[k] - old) / dt);
+                    wind[n * d + i] = local[vel.node_local[n] as usize + i] - grid;
+                }
+            }
+        }
+        let state = PcdState {
+            density: &self.density,
+            viscosity: &self.viscosity,
+            positions: &positions,
+            wind: &wind,
+            dt,
+            theta,
+            moved: true,
+        };
+        pcd.borrow_mut().update(self.mesh, &state)
     }
 
     /// One Newton linear solve. With LU reuse, the last factorisation

@@ -27,7 +27,7 @@
 //! discrete equations, no velocity gradients differentiated).
 
 pub mod kernels;
-mod pcd;
+pub mod pcd;
 
 use crate::case::LoadedCase;
 use crate::error::{Error, Result};
@@ -184,7 +184,7 @@ impl<'m> Fluid<'m> {
         let pre = preallocate(mesh, &layout, |_, _, _| true);
         let n = layout.n_owned;
         let jac = Matrix::aij(comm, n, n, &pre.diag, &pre.offdiag)?;
-        let pressure = pressure_layout(mesh, &layout, comm);
+        let pressure = pcd::split_layout(mesh, &layout, 1, comm);
         let pp = preallocate(mesh, &pressure, |_, _, _| true);
         let np = pressure.n_owned;
         let schur_pre = Matrix::aij(comm, np, np, &pp.diag, &pp.offdiag)?;
@@ -420,7 +420,17 @@ impl<'m> Fluid<'m> {
             }
             self.configure_ksp()?;
             if let Some(pcd) = &self.pcd {
-                pcd.borrow_mut().update(self, &local)?;
+                let wind = self.wind(&local);
+                let state = pcd::PcdState {
+                    density: &self.density,
+                    viscosity: &self.viscosity,
+                    positions: &self.x_step,
+                    wind: &wind,
+                    dt: self.dt,
+                    theta: self.theta,
+                    moved: self.moves(),
+                };
+                pcd.borrow_mut().update(self.mesh, &state)?;
             }
             let mut delta = Vector::new(self.comm, n)?;
             delta.set_all(0.0)?;
@@ -477,14 +487,42 @@ impl<'m> Fluid<'m> {
             self.ksp.field_split("pressure", &pres, self.comm, 1)?;
             let sp = self.schur_pre.as_ref().expect("built with the solver");
             self.schur_user = self.ksp.use_schur_preconditioner(sp)?;
-            if self.ksp.schur_shell_requested()? {
-                let pcd = Rc::new(RefCell::new(pcd::Pcd::new(self, &self.pressure_pattern)?));
-                self.ksp.set_schur_shell(pcd.clone())?;
+            if self.ksp.schur_shell_requested(&[])? {
+                let tags = |kind: BcKind| -> Vec<u32> {
+                    let of_kind = self.bcs.iter().filter(|b| b.kind == kind);
+                    of_kind.flat_map(|b| b.tags.iter().copied()).collect()
+                };
+                let setup = pcd::PcdSetup {
+                    mesh: self.mesh,
+                    comm: self.comm,
+                    pressure: &self.pressure,
+                    pattern: &self.pressure_pattern,
+                    outflow_tags: tags(BcKind::Neumann),
+                    inflow_tags: tags(BcKind::Dirichlet),
+                    prefix: "fluid_pcd_",
+                };
+                let pcd = Rc::new(RefCell::new(pcd::Pcd::new(&setup)?));
+                self.ksp.set_schur_shell(&[], pcd.clone())?;
                 self.pcd = Some(pcd);
             }
         }
         self.ksp_configured = true;
         Ok(())
+    }
+
+    /// c = u − u_G at every local node (n × D) of the local vector `local`.
+    fn wind(&self, local: &[f64]) -> Vec<f64> {
+        let d = self.mesh.dim;
+        let vel = self.velocity_field();
+        let mut c = vec![0.0; self.mesh.n_nodes() * d];
+        for n in 0..self.mesh.n_nodes() {
+            if vel.node_local[n] >= 0 {
+                for i in 0..d {
+                    c[n * d + i] = local[vel.node_local[n] as usize + i] - self.grid_velocity[n * d + i];
+                }
+            }
+        }
+        c
     }
 
     fn local_to_global(&self, local: &[f64]) -> Result<Vector> {
@@ -610,23 +648,6 @@ fn slip_components(mesh: &LocalMesh, bcs: &[Bc], file: &str) -> Result<Vec<(usiz
         .flat_map(|b| b.tags.iter().copied())
         .collect();
     super::axis_aligned_faces(mesh, &tags, file)
-}
-
-/// The pressure field numbered on its own, as the rows of the pressure
-/// split (for the Schur-complement preconditioner matrix).
-fn pressure_layout(mesh: &LocalMesh, layout: &DofLayout, comm: &SimpleCommunicator) -> DofLayout {
-    let p = &layout.fields[1];
-    let size = comm.size() as usize;
-    let mut starts = vec![0u64; size];
-    let mut lens = vec![0u64; size];
-    comm.all_gather_into(&(p.owned_start as u64), &mut starts[..]);
-    comm.all_gather_into(&(p.owned_len as u64), &mut lens[..]);
-    let field_starts: Vec<usize> = starts.iter().map(|&v| v as usize).collect();
-    let mut block_starts = vec![0usize; size];
-    for r in 1..size {
-        block_starts[r] = block_starts[r - 1] + lens[r - 1] as usize;
-    }
-    layout.single_field(1, mesh, &field_starts, &block_starts)
 }
 
 /// The assembled Schur approximation for `-fluid_pc_fieldsplit_schur_precondition user`:

@@ -37,17 +37,69 @@
 //! the iterations double. Enclosed flows (no `neumann` boundary) pin one
 //! pressure node instead.
 
-use super::{BcKind, Fluid};
 use crate::error::Result;
 use crate::fem::sparsity::Preallocation;
-use crate::fem::Q1;
+use crate::fem::{DofLayout, FaceQ1, Q1};
+use crate::mesh::LocalMesh;
 use crate::petsc::{GhostedVector, Int, Ksp, Matrix, PetscError, ShellPreconditioner, Vector};
 use mpi::collective::SystemOperation;
+use mpi::topology::SimpleCommunicator;
 use mpi::traits::*;
+
+/// Field `field` of `layout` numbered on its own, as the rows of its split
+/// (e.g. the pressure split of a Schur PCFIELDSPLIT: rank by rank, in the
+/// layout's order).
+pub fn split_layout(mesh: &LocalMesh, layout: &DofLayout, field: usize, comm: &SimpleCommunicator) -> DofLayout {
+    let p = &layout.fields[field];
+    let size = comm.size() as usize;
+    let mut starts = vec![0u64; size];
+    let mut lens = vec![0u64; size];
+    comm.all_gather_into(&(p.owned_start as u64), &mut starts[..]);
+    comm.all_gather_into(&(p.owned_len as u64), &mut lens[..]);
+    let field_starts: Vec<usize> = starts.iter().map(|&v| v as usize).collect();
+    let mut block_starts = vec![0usize; size];
+    for r in 1..size {
+        block_starts[r] = block_starts[r - 1] + lens[r - 1] as usize;
+    }
+    layout.single_field(field, mesh, &field_starts, &block_starts)
+}
+
+/// Where PCD lives: the mesh, the pressure numbered as the rows of the
+/// Schur split, and the boundaries that matter.
+pub struct PcdSetup<'a> {
+    pub mesh: &'a LocalMesh,
+    pub comm: &'a SimpleCommunicator,
+    /// The pressure field alone, numbered as the Schur split's rows.
+    pub pressure: &'a DofLayout,
+    /// Its nonzero pattern (one scalar field).
+    pub pattern: &'a Preallocation,
+    /// Outflow (do-nothing or traction) boundaries: A_p, F_p held there.
+    pub outflow_tags: Vec<u32>,
+    /// Velocity Dirichlet boundaries: the Robin term where c·n < 0.
+    pub inflow_tags: Vec<u32>,
+    /// Options prefix of the two inner solves, e.g. `fluid_pcd_`.
+    pub prefix: &'a str,
+}
+
+/// The flow the operators are built for (one Newton iterate).
+pub struct PcdState<'a> {
+    /// Per region: density and viscosity.
+    pub density: &'a [f64],
+    pub viscosity: &'a [f64],
+    /// Local node positions of the configuration the fluid is assembled on (n × D).
+    pub positions: &'a [f64],
+    /// Local node values of c = u − u_G (n × D).
+    pub wind: &'a [f64],
+    /// None: steady.
+    pub dt: Option<f64>,
+    pub theta: f64,
+    /// The mesh changed since the last update (A_p is rebuilt).
+    pub moved: bool,
+}
 
 /// The PCD operators, rebuilt every Newton step (the wind changes), A_p
 /// only when the mesh moves.
-pub(super) struct Pcd {
+pub struct Pcd {
     laplace: Matrix,
     convection_diffusion: Matrix,
     /// M_p + τ_M F_p.
@@ -58,18 +110,24 @@ pub(super) struct Pcd {
     work_f: Vector,
     /// Per local node: its pressure is held at zero in A_p and F_p.
     held: Vec<bool>,
+    inflow_tags: Vec<u32>,
+    /// Per local node: its pressure-split row, or −1.
+    node_dof: Vec<Int>,
+    region_mask: u64,
     laplace_ready: bool,
 }
 
 impl Pcd {
-    pub(super) fn new(s: &Fluid, pattern: &Preallocation) -> Result<Pcd> {
-        let comm = s.comm;
-        let np = s.pressure.n_owned;
+    pub fn new(setup: &PcdSetup) -> Result<Pcd> {
+        let comm = setup.comm;
+        let np = setup.pressure.n_owned;
+        let pattern = setup.pattern;
         let matrix = || Matrix::aij(comm, np, np, &pattern.diag, &pattern.offdiag);
-        let mut laplace_solver = Ksp::new(comm, "fluid_pcd_laplace_")?;
+        let mut laplace_solver = Ksp::new(comm, &format!("{}laplace_", setup.prefix))?;
         laplace_solver.set_from_options()?;
-        let mut mass_solver = Ksp::new(comm, "fluid_pcd_mass_")?;
+        let mut mass_solver = Ksp::new(comm, &format!("{}mass_", setup.prefix))?;
         mass_solver.set_from_options()?;
+        let field = &setup.pressure.fields[0];
         Ok(Pcd {
             laplace: matrix()?,
             convection_diffusion: matrix()?,
@@ -78,24 +136,27 @@ impl Pcd {
             mass_solver,
             work: Vector::new(comm, np)?,
             work_f: Vector::new(comm, np)?,
-            held: held_nodes(s)?,
+            held: held_nodes(setup)?,
+            inflow_tags: setup.inflow_tags.clone(),
+            node_dof: field.node_dof.clone(),
+            region_mask: field.region_mask,
             laplace_ready: false,
         })
     }
 
-    /// Assemble the operators for the iterate `local` (the fluid's local vector).
-    pub(super) fn update(&mut self, s: &Fluid, local: &[f64]) -> Result<()> {
-        let with_laplace = !self.laplace_ready || s.moves();
+    /// Assemble the operators for the flow `state`.
+    pub fn update(&mut self, mesh: &LocalMesh, state: &PcdState) -> Result<()> {
+        let with_laplace = !self.laplace_ready || state.moved;
         if with_laplace {
             self.laplace.zero_entries()?;
         }
         self.convection_diffusion.zero_entries()?;
         self.stabilised_mass.zero_entries()?;
         // Assemble (collectively) even after a local error, then report it.
-        let assembled = if s.mesh.dim == 2 {
-            self.assemble::<2, 4, 2>(s, local, with_laplace)
+        let assembled = if mesh.dim == 2 {
+            self.assemble::<2, 4, 2>(mesh, state, with_laplace)
         } else {
-            self.assemble::<3, 8, 4>(s, local, with_laplace)
+            self.assemble::<3, 8, 4>(mesh, state, with_laplace)
         };
         if with_laplace {
             self.laplace.assemble()?;
@@ -112,17 +173,19 @@ impl Pcd {
         Ok(())
     }
 
+    fn in_fluid(&self, region: u32) -> bool {
+        self.region_mask & (1u64 << region) != 0
+    }
+
     fn assemble<const D: usize, const N: usize, const NF: usize>(
         &mut self,
-        s: &Fluid,
-        local: &[f64],
+        mesh: &LocalMesh,
+        state: &PcdState,
         with_laplace: bool,
     ) -> Result<()> {
         let e = Q1::<D, N>::new(2);
-        let mesh = s.mesh;
-        let vel = s.velocity_field();
-        let (theta, inv_dt) = match s.dt {
-            Some(dt) => (s.theta, 1.0 / dt),
+        let (theta, inv_dt) = match state.dt {
+            Some(dt) => (state.theta, 1.0 / dt),
             None => (1.0, 0.0),
         };
         let mut x = [0.0; 24];
@@ -131,13 +194,17 @@ impl Pcd {
         let mut g = [[0.0; D]; N];
         let (mut ke, mut fe, mut se) = ([0.0; 64], [0.0; 64], [0.0; 64]);
         for c in 0..mesh.n_cells() {
-            let Some((rho, mu)) = super::gather_pressure_cell::<D>(s, c, &mut dofs, &mut x) else {
+            let reg = mesh.cell_region[c];
+            if !self.in_fluid(reg) {
                 continue;
-            };
+            }
+            let (rho, mu) = (state.density[reg as usize], state.viscosity[reg as usize]);
             let nodes = mesh.cell(c);
             for (a, &n) in nodes.iter().enumerate() {
+                dofs[a] = self.node_dof[n];
+                x[a * D..(a + 1) * D].copy_from_slice(&state.positions[n * D..(n + 1) * D]);
                 for i in 0..D {
-                    wind[a][i] = local[vel.node_local[n] as usize + i] - s.grid_velocity[n * D + i];
+                    wind[a][i] = state.wind[n * D + i];
                 }
             }
             let x = &x[..N * D];
@@ -184,7 +251,7 @@ impl Pcd {
             self.convection_diffusion.add_values(&dofs, &dofs, &fe[..N * N])?;
             self.stabilised_mass.add_values(&dofs, &dofs, &se[..N * N])?;
         }
-        self.inflow_terms::<D, NF>(s, local, theta)
+        self.inflow_terms::<D, NF>(mesh, state, theta)
     }
 
     /// Decouple the held nodes of an element matrix, keeping their diagonal.
@@ -201,43 +268,41 @@ impl Pcd {
 
     /// The Robin condition μ∂p/∂n − ρ(c·n)p = 0 on inflow faces of velocity
     /// Dirichlet boundaries: −θρ ∫ (c·n) q p where c·n < 0 (Elman & Tuminaro 2009).
-    fn inflow_terms<const D: usize, const NF: usize>(&mut self, s: &Fluid, local: &[f64], theta: f64) -> Result<()> {
-        let face = crate::fem::FaceQ1::<D, NF>::new(2);
-        let mesh = s.mesh;
-        let field = &s.pressure.fields[0];
-        let vel = s.velocity_field();
+    fn inflow_terms<const D: usize, const NF: usize>(
+        &mut self,
+        mesh: &LocalMesh,
+        state: &PcdState,
+        theta: f64,
+    ) -> Result<()> {
+        let face = FaceQ1::<D, NF>::new(2);
+        let x = state.positions;
         let mut xf = [0.0; 12];
         let mut dofs = [0 as Int; NF];
         let mut fe = [0.0; 16];
         for f in 0..mesh.n_faces() {
-            let tag = mesh.face_tag[f];
-            if !s
-                .bcs
-                .iter()
-                .any(|b| b.kind == BcKind::Dirichlet && b.tags.contains(&tag))
-            {
+            if !self.inflow_tags.contains(&mesh.face_tag[f]) {
                 continue;
             }
             let c = mesh.face_cell[f];
             let reg = mesh.cell_region[c];
-            if !field.lives_on(reg) {
+            if !self.in_fluid(reg) {
                 continue;
             }
-            let rho = s.density[reg as usize];
+            let rho = state.density[reg as usize];
             let nodes = mesh.face(f);
             let mut centre = [0.0; 3];
             for (a, &n) in nodes.iter().enumerate() {
-                dofs[a] = field.node_dof[n];
-                xf[a * D..(a + 1) * D].copy_from_slice(&s.x_step[n * D..(n + 1) * D]);
+                dofs[a] = self.node_dof[n];
+                xf[a * D..(a + 1) * D].copy_from_slice(&x[n * D..(n + 1) * D]);
                 for i in 0..D {
-                    centre[i] += s.x_step[n * D + i] / NF as f64;
+                    centre[i] += x[n * D + i] / NF as f64;
                 }
             }
             let cell_nodes = mesh.cell(c);
             let mut cell_centre = [0.0; 3];
             for &n in cell_nodes {
                 for i in 0..D {
-                    cell_centre[i] += s.x_step[n * D + i] / cell_nodes.len() as f64;
+                    cell_centre[i] += x[n * D + i] / cell_nodes.len() as f64;
                 }
             }
             fe[..NF * NF].fill(0.0);
@@ -251,7 +316,7 @@ impl Pcd {
                 let mut cn = 0.0;
                 for (a, &n) in nodes.iter().enumerate() {
                     for i in 0..D {
-                        cn += nq[a] * (local[vel.node_local[n] as usize + i] - s.grid_velocity[n * D + i]) * nrm[i];
+                        cn += nq[a] * state.wind[n * D + i] * nrm[i];
                     }
                 }
                 if cn >= 0.0 {
@@ -284,21 +349,21 @@ impl ShellPreconditioner for Pcd {
 /// Local nodes whose pressure PCD holds at zero: those on `neumann`
 /// boundaries (known to every rank that has the node), or, with none, the
 /// pressure node numbered 0.
-fn held_nodes(s: &Fluid) -> Result<Vec<bool>> {
-    let mesh = s.mesh;
-    let field = &s.pressure.fields[0];
-    let mut marker = GhostedVector::new(s.comm, s.pressure.n_owned, &s.pressure.ghosts)?;
+fn held_nodes(setup: &PcdSetup) -> Result<Vec<bool>> {
+    let mesh = setup.mesh;
+    let pressure = setup.pressure;
+    let field = &pressure.fields[0];
+    let mut marker = GhostedVector::new(setup.comm, pressure.n_owned, &pressure.ghosts)?;
     marker.vector_mut().set_all(0.0)?;
     let mut marked: Vec<Int> = Vec::new();
-    for b in s.bcs.iter().filter(|b| b.kind == BcKind::Neumann) {
-        for f in 0..mesh.n_faces() {
-            if b.tags.contains(&mesh.face_tag[f]) {
-                marked.extend(mesh.face(f).iter().map(|&n| field.node_dof[n]).filter(|&d| d >= 0));
-            }
+    for f in 0..mesh.n_faces() {
+        if setup.outflow_tags.contains(&mesh.face_tag[f]) {
+            marked.extend(mesh.face(f).iter().map(|&n| field.node_dof[n]).filter(|&d| d >= 0));
         }
     }
     let mut any = 0u64;
-    s.comm
+    setup
+        .comm
         .all_reduce_into(&(marked.len() as u64), &mut any, SystemOperation::sum());
     if any == 0 {
         marked.extend((0..mesh.n_nodes()).map(|n| field.node_dof[n]).filter(|&d| d == 0));
