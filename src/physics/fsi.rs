@@ -49,7 +49,9 @@ pub const DEFAULT_OPTIONS: &str = "-fsi_ksp_type gmres -fsi_ksp_pc_side right -f
 /// displacement (BoomerAMG) and fluid (a Schur-complement split of velocity
 /// and pressure: BoomerAMG on the velocity block, the fluid solver's PCD
 /// preconditioner on the Schur complement, inner options `-fsi_pcd_`),
-/// each block solved by GMRES to 1e-6. Accurate blocks keep the outer
+/// each block solved by GMRES to 1e-6. BoomerAMG on both blocks with HMIS
+/// coarsening and ext+i interpolation, in 3D also one level of aggressive
+/// coarsening ([`FIELDSPLIT_OPTIONS_3D`]). Accurate blocks keep the outer
 /// iterations at 5 per Newton step from FSI1 H16 to H2; at 1e-2 they grew
 /// from 15 to 41 (the inner solves then stop on a preconditioned residual
 /// that says little about the error).
@@ -57,16 +59,31 @@ pub const FIELDSPLIT_OPTIONS: &str = "-fsi_ksp_type fgmres -fsi_ksp_gmres_restar
 -fsi_ksp_atol 1e-300 -fsi_ksp_max_it 2000 -fsi_pc_type fieldsplit -fsi_pc_fieldsplit_type multiplicative \
 -fsi_fieldsplit_displacement_ksp_type gmres -fsi_fieldsplit_displacement_ksp_rtol 1e-6 \
 -fsi_fieldsplit_displacement_ksp_max_it 500 -fsi_fieldsplit_displacement_pc_type hypre \
+-fsi_fieldsplit_displacement_pc_hypre_boomeramg_coarsen_type HMIS \
+-fsi_fieldsplit_displacement_pc_hypre_boomeramg_interp_type ext+i \
+-fsi_fieldsplit_displacement_pc_hypre_boomeramg_strong_threshold 0.5 \
 -fsi_fieldsplit_fluid_ksp_type gmres -fsi_fieldsplit_fluid_ksp_rtol 1e-6 -fsi_fieldsplit_fluid_ksp_max_it 500 \
 -fsi_fieldsplit_fluid_ksp_gmres_restart 100 -fsi_fieldsplit_fluid_ksp_gmres_cgs_refinement_type refine_ifneeded \
 -fsi_fieldsplit_fluid_pc_type fieldsplit \
 -fsi_fieldsplit_fluid_pc_fieldsplit_type schur -fsi_fieldsplit_fluid_pc_fieldsplit_schur_fact_type upper \
 -fsi_fieldsplit_fluid_pc_fieldsplit_schur_precondition a11 \
 -fsi_fieldsplit_fluid_fieldsplit_velocity_ksp_type preonly -fsi_fieldsplit_fluid_fieldsplit_velocity_pc_type hypre \
+-fsi_fieldsplit_fluid_fieldsplit_velocity_pc_hypre_boomeramg_coarsen_type HMIS \
+-fsi_fieldsplit_fluid_fieldsplit_velocity_pc_hypre_boomeramg_interp_type ext+i \
+-fsi_fieldsplit_fluid_fieldsplit_velocity_pc_hypre_boomeramg_strong_threshold 0.5 \
 -fsi_fieldsplit_fluid_fieldsplit_pressure_ksp_type preonly -fsi_fieldsplit_fluid_fieldsplit_pressure_pc_type shell \
 -fsi_pcd_laplace_ksp_type preonly -fsi_pcd_laplace_pc_type hypre \
 -fsi_pcd_laplace_pc_hypre_boomeramg_coarsen_type HMIS -fsi_pcd_laplace_pc_hypre_boomeramg_interp_type ext+i \
 -fsi_pcd_laplace_pc_hypre_boomeramg_strong_threshold 0.5 -fsi_pcd_mass_ksp_type preonly -fsi_pcd_mass_pc_type hypre";
+
+/// Added to [`FIELDSPLIT_OPTIONS`] on 3D meshes: aggressive coarsening,
+/// which cuts the cost of the 27-point vector stencils' V-cycles (3D FSI
+/// block, 1.4e5 unknowns, 1 rank: 62 s per step instead of 101 s; MUMPS
+/// LU 65 s). In 2D (FSI1 H4, H2) it gained nothing measurable.
+pub const FIELDSPLIT_OPTIONS_3D: &str = "-fsi_fieldsplit_displacement_pc_hypre_boomeramg_agg_nl 1 \
+-fsi_fieldsplit_displacement_pc_hypre_boomeramg_P_max 4 \
+-fsi_fieldsplit_fluid_fieldsplit_velocity_pc_hypre_boomeramg_agg_nl 1 \
+-fsi_fieldsplit_fluid_fieldsplit_velocity_pc_hypre_boomeramg_P_max 4";
 
 /// Field indices in the layout.
 const DISPLACEMENT: usize = 0;
@@ -252,6 +269,9 @@ impl<'m> Fsi<'m> {
             })?);
         }
         Options::insert_defaults(&c.solver.options)?;
+        if c.fsi.solver == "fieldsplit" && dim == 3 {
+            Options::insert_defaults(FIELDSPLIT_OPTIONS_3D)?;
+        }
         Options::insert_defaults(if c.fsi.solver == "fieldsplit" {
             FIELDSPLIT_OPTIONS
         } else {
