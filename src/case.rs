@@ -159,6 +159,14 @@ pub struct FsiSection {
     /// this many iterations; 0 factors at every Newton iteration.
     #[serde(default = "default_lu_reuse")]
     pub lu_reuse_iterations: usize,
+    /// Transient runs with "lu": keep the Jacobian itself with its
+    /// factorisation (a Newton iteration is then one residual and one
+    /// triangular solve) while every iteration reduces |R| at least by this
+    /// factor; after a slower one the next assembles and factors a fresh
+    /// Jacobian. 0: a fresh Jacobian at every iteration, preconditioned by
+    /// the kept factorisation (see `lu_reuse_iterations`).
+    #[serde(default = "default_jacobian_reuse")]
+    pub jacobian_reuse_contraction: f64,
 }
 
 fn default_periods() -> usize {
@@ -166,6 +174,9 @@ fn default_periods() -> usize {
 }
 fn default_lu_reuse() -> usize {
     10
+}
+fn default_jacobian_reuse() -> f64 {
+    0.05
 }
 fn lu() -> String {
     "lu".into()
@@ -179,6 +190,7 @@ impl Default for FsiSection {
             periods: default_periods(),
             solver: lu(),
             lu_reuse_iterations: default_lu_reuse(),
+            jacobian_reuse_contraction: default_jacobian_reuse(),
         }
     }
 }
@@ -788,6 +800,12 @@ fn validate(lc: &LoadedCase) -> Result<(), CaseError> {
                 "`{}`: use \"lu\" (MUMPS) or \"fieldsplit\" (FGMRES + AMG blocks)",
                 c.fsi.solver
             ),
+        );
+    }
+    if !(0.0..1.0).contains(&c.fsi.jacobian_reuse_contraction) {
+        return bad(
+            "fsi.jacobian_reuse_contraction",
+            "the residual contraction that keeps the Jacobian must lie in [0, 1) (0: a fresh Jacobian every iteration)",
         );
     }
     if !(c.ale.poisson > -1.0 && c.ale.poisson < 0.5) {

@@ -177,6 +177,22 @@ fn bad_override_and_missing_case() {
 }
 
 #[test]
+fn jacobian_reuse_contraction_outside_its_range() {
+    let o = biofilm(1)
+        .args(["check"])
+        .arg(case("turek-hron-fsi2.toml"))
+        .args(["--set", "fsi.jacobian_reuse_contraction=1.5"])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("fsi.jacobian_reuse_contraction") && err.contains("[0, 1)"),
+        "{err}"
+    );
+}
+
+#[test]
 fn version_names_petsc_and_mpi() {
     let o = biofilm(1).arg("--version").output().unwrap();
     assert_success(&o, "--version");

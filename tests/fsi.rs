@@ -104,30 +104,63 @@ fn transient_fsi_has_an_exact_jacobian_and_reaches_the_steady_state() {
     assert!(e <= 1e-6, "transient Jacobian differs by {e}");
 }
 
-/// Transient LU runs keep the factorisation as GMRES's preconditioner
-/// while it works: the answer is that of a fresh factorisation at every
-/// Newton iteration, with fewer factorisations. The 3D block, 2 ranks.
+/// Transient LU runs keep the factorisation (as GMRES's preconditioner for
+/// a fresh Jacobian, `fsi.jacobian_reuse_contraction = 0`), or by default
+/// the Jacobian with its factorisation while Newton contracts fast: both
+/// give the answer of a fresh factorisation at every Newton iteration, with
+/// fewer factorisations (and fewer Jacobians). The 3D block, 2 ranks.
 #[test]
-fn keeping_the_lu_factorisation_gives_the_same_transient_answer() {
-    let (a, b) = (out_dir("fsi-block-refactor"), out_dir("fsi-block-reuse"));
-    let fresh = run_case(&case("fsi-block-3d.toml"), 2, &a, &["fsi.lu_reuse_iterations=0"]);
-    let kept = run_case(&case("fsi-block-3d.toml"), 2, &b, &[]);
+fn keeping_the_jacobian_or_its_factorisation_gives_the_same_transient_answer() {
+    let dirs = [
+        out_dir("fsi-block-refactor"),
+        out_dir("fsi-block-reuse"),
+        out_dir("fsi-block-chord"),
+    ];
+    let fresh = run_case(&case("fsi-block-3d.toml"), 2, &dirs[0], &["fsi.lu_reuse_iterations=0"]);
+    let kept_lu = run_case(
+        &case("fsi-block-3d.toml"),
+        2,
+        &dirs[1],
+        &["fsi.jacobian_reuse_contraction=0"],
+    );
+    let chord = run_case(&case("fsi-block-3d.toml"), 2, &dirs[2], &[]);
     for key in ["ux_tip", "uy_tip", "drag", "lift"] {
-        let (f, k) = (num(&fresh, key), num(&kept, key));
-        eprintln!("{key}: factor every iteration {f:.12e}, kept factorisation {k:.12e}");
-        assert!((f - k).abs() <= 1e-8 * f.abs(), "{key}: {k} vs {f}");
+        let f = num(&fresh, key);
+        for (name, other) in [("kept factorisation", &kept_lu), ("kept Jacobian", &chord)] {
+            let k = num(other, key);
+            eprintln!("{key}: factor every iteration {f:.12e}, {name} {k:.12e}");
+            assert!((f - k).abs() <= 1e-8 * f.abs(), "{key}, {name}: {k} vs {f}");
+        }
     }
-    assert!(num(&kept, "ux_tip") > 1e-3, "the block bent");
-    let newton: f64 = std::fs::read_to_string(a.join("timeseries.csv"))
-        .unwrap()
-        .lines()
-        .skip(1)
-        .map(|l| l.split(',').nth(2).unwrap().parse::<f64>().unwrap())
-        .sum();
-    let (nf, nk) = (num(&fresh, "factorisations"), num(&kept, "factorisations"));
-    eprintln!("factorisations: {nf} (one per Newton iteration: {newton}) against {nk} kept");
-    assert_eq!(nf, newton, "without reuse every Newton iteration factors");
+    assert!(num(&fresh, "ux_tip") > 1e-3, "the block bent");
+    let newton = |dir: &std::path::Path| -> f64 {
+        std::fs::read_to_string(dir.join("timeseries.csv"))
+            .unwrap()
+            .lines()
+            .skip(1)
+            .map(|l| l.split(',').nth(2).unwrap().parse::<f64>().unwrap())
+            .sum()
+    };
+    let (nf, nk) = (num(&fresh, "factorisations"), num(&kept_lu, "factorisations"));
+    eprintln!(
+        "factorisations: {nf} (one per Newton iteration: {}) against {nk} kept",
+        newton(&dirs[0])
+    );
+    assert_eq!(nf, newton(&dirs[0]), "without reuse every Newton iteration factors");
+    assert_eq!(
+        num(&kept_lu, "jacobians"),
+        newton(&dirs[1]),
+        "a fresh Jacobian at every iteration"
+    );
     assert!(nk < nf / 2.0, "the factorisation was kept: {nk} of {nf}");
+    let (jc, fc, nc) = (
+        num(&chord, "jacobians"),
+        num(&chord, "factorisations"),
+        newton(&dirs[2]),
+    );
+    eprintln!("kept Jacobian: {jc} Jacobians, {fc} factorisations, {nc} Newton iterations");
+    assert_eq!(jc, fc, "every fresh Jacobian is factored");
+    assert!(jc < nc, "the Jacobian was kept over iterations: {jc} of {nc}");
 }
 
 #[test]

@@ -129,14 +129,19 @@ fn run_transient(
     let probes: Vec<(String, Vec<f64>)> = lc.case.fsi.probes.iter().map(|(k, v)| (k.clone(), v.clone())).collect();
     let forces = &lc.case.fluid.force_tags;
     // The first SERIES_COUNTERS columns count work; the rest are analysed for periodicity.
-    const SERIES_COUNTERS: usize = 6;
+    const SERIES_COUNTERS: usize = 11;
     let mut columns: Vec<String> = [
         "step",
         "time",
         "newton_iterations",
         "step_cuts",
         "factorisations",
+        "jacobians",
+        "ksp_iterations",
         "step_seconds",
+        "residual_seconds",
+        "jacobian_seconds",
+        "solve_seconds",
     ]
     .iter()
     .map(|c| c.to_string())
@@ -152,7 +157,7 @@ fn run_transient(
     let progress = crate::log::Progress::new(n_steps);
     let mut last: crate::physics::fsi::StepReport = Default::default();
     let mut history: Vec<Vec<f64>> = Vec::new();
-    let (mut most, mut cuts, mut factorisations, mut krylov) = (0, 0, 0, 0);
+    let (mut most, mut cuts, mut factorisations, mut jacobians, mut krylov) = (0, 0, 0, 0, 0);
     let mut step_seconds = Vec::with_capacity(n_steps);
     for step in 1..=n_steps {
         let t0 = std::time::Instant::now();
@@ -162,6 +167,7 @@ fn run_transient(
         most = most.max(r.newton_iterations);
         cuts += r.cuts;
         factorisations += r.factorisations;
+        jacobians += r.jacobians;
         krylov += r.ksp_iterations.iter().sum::<usize>();
         let mut row = vec![
             step as f64,
@@ -169,7 +175,12 @@ fn run_transient(
             r.newton_iterations as f64,
             r.cuts as f64,
             r.factorisations as f64,
+            r.jacobians as f64,
+            r.ksp_iterations.iter().sum::<usize>() as f64,
             seconds,
+            r.residual_seconds,
+            r.jacobian_seconds,
+            r.solve_seconds,
         ];
         if !forces.is_empty() {
             row.extend(fsi.force(forces)?);
@@ -195,6 +206,7 @@ fn run_transient(
     late.sort_by(f64::total_cmp);
     periodic.insert("step_seconds_median_second_half".into(), json!(late[late.len() / 2]));
     periodic.insert("factorisations".into(), json!(factorisations));
+    periodic.insert("jacobians".into(), json!(jacobians));
     periodic.insert("ksp_iterations_total".into(), json!(krylov));
     let t: Vec<f64> = history.iter().map(|r| r[1]).collect();
     for (c, name) in columns.iter().enumerate().skip(SERIES_COUNTERS) {

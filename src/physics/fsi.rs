@@ -35,6 +35,7 @@ use mpi::topology::SimpleCommunicator;
 use mpi::traits::*;
 use std::cell::RefCell;
 use std::rc::Rc;
+use std::time::Instant;
 
 /// GMRES rather than preonly, so that a transient run can keep an LU
 /// factorisation over several Newton iterations and time steps (it then
@@ -43,6 +44,20 @@ use std::rc::Rc;
 /// the tolerance applies to the true residual.
 pub const DEFAULT_OPTIONS: &str = "-fsi_ksp_type gmres -fsi_ksp_pc_side right -fsi_ksp_gmres_restart 60 \
 -fsi_ksp_max_it 60 -fsi_ksp_rtol 1e-10 -fsi_ksp_atol 1e-300 -fsi_pc_type lu -fsi_pc_factor_mat_solver_type mumps";
+
+/// With a kept Jacobian (`fsi.jacobian_reuse_contraction`) the factorisation
+/// is always that of the operator, so no Krylov iterations are needed.
+pub const CHORD_OPTIONS: &str = "-fsi_ksp_type preonly";
+
+/// The contraction that keeps the Jacobian: transient runs with "lu" and
+/// factorisation reuse only (0: off).
+fn chord_contraction(c: &crate::case::Case) -> f64 {
+    if c.fsi.solver == "lu" && !c.time.steady && c.fsi.lu_reuse_iterations > 0 {
+        c.fsi.jacobian_reuse_contraction
+    } else {
+        0.0
+    }
+}
 
 /// The iterative solver (a preset: put these in `[solver] options` or on
 /// the command line): FGMRES with a block Gauss–Seidel preconditioner over
@@ -121,6 +136,14 @@ pub struct StepReport {
     /// LU factorisations done (with `fsi.lu_reuse_iterations`, fewer than
     /// the Newton iterations).
     pub factorisations: usize,
+    /// Jacobians assembled (with `fsi.jacobian_reuse_contraction`, fewer
+    /// than the Newton iterations).
+    pub jacobians: usize,
+    /// Wall seconds (this rank) in residual assembly, Jacobian assembly
+    /// and linear solves (factorisation included).
+    pub residual_seconds: f64,
+    pub jacobian_seconds: f64,
+    pub solve_seconds: f64,
 }
 
 /// A residual history for messages.
@@ -176,6 +199,10 @@ pub struct Fsi<'m> {
     /// Keep the LU factorisation while the solves it preconditions take at
     /// most this many GMRES iterations (0: factor every Newton iteration).
     lu_reuse_iterations: usize,
+    /// Keep the Jacobian with its factorisation while Newton contracts |R|
+    /// by at least this factor per iteration (0: never; see
+    /// `fsi.jacobian_reuse_contraction`).
+    jacobian_reuse_contraction: f64,
     /// The factorisation must be redone before the next solve (none yet, a
     /// slow last solve, a new Δt, a restored state).
     refactor: bool,
@@ -272,6 +299,11 @@ impl<'m> Fsi<'m> {
         if c.fsi.solver == "fieldsplit" && dim == 3 {
             Options::insert_defaults(FIELDSPLIT_OPTIONS_3D)?;
         }
+        if chord_contraction(c) > 0.0 {
+            // The kept Jacobian is always the factored one: one triangular
+            // solve is the exact Newton-chord update.
+            Options::insert_defaults(CHORD_OPTIONS)?;
+        }
         Options::insert_defaults(if c.fsi.solver == "fieldsplit" {
             FIELDSPLIT_OPTIONS
         } else {
@@ -313,6 +345,7 @@ impl<'m> Fsi<'m> {
             } else {
                 0
             },
+            jacobian_reuse_contraction: chord_contraction(c),
             refactor: true,
             factored_dt: 0.0,
             transient: None,
@@ -588,6 +621,10 @@ impl<'m> Fsi<'m> {
                     report.residuals = r.residuals;
                     report.cuts += r.cuts;
                     report.factorisations += r.factorisations;
+                    report.jacobians += r.jacobians;
+                    report.residual_seconds += r.residual_seconds;
+                    report.jacobian_seconds += r.jacobian_seconds;
+                    report.solve_seconds += r.solve_seconds;
                 }
                 report.cuts += 1;
                 Ok(report)
@@ -607,10 +644,18 @@ impl<'m> Fsi<'m> {
         let mut report = StepReport::default();
         let (mut local, mut first, mut configured) = (Vec::new(), 0.0, false);
         let mut last_update = f64::INFINITY;
+        let dt = self.transient.as_ref().map_or(0.0, |t| t.dt);
+        let mut previous_norm = f64::INFINITY;
+        // The last update, when it was made with a kept Jacobian.
+        let mut kept_update: Option<(Vector, f64)> = None;
+        // The last update solved with a freshly assembled Jacobian.
+        let mut fresh_update = false;
         loop {
             self.state.read_local_into(&mut local)?;
             // The residual alone first: the converged state needs no Jacobian.
+            let clock = Instant::now();
             let (r, min_j) = by_dim!(self.mesh.dim, assemble(self, &local, Rows::Coupled, false))?;
+            report.residual_seconds += clock.elapsed().as_secs_f64();
             let mut mj = 0.0f64;
             self.comm.all_reduce_into(&min_j, &mut mj, SystemOperation::min());
             if mj <= 0.0 {
@@ -634,8 +679,28 @@ impl<'m> Fsi<'m> {
             }
             report.residuals.push(norm);
             crate::log::debug(&format!("fsi Newton {}: |R| = {norm:.3e}", report.newton_iterations));
+            if let Some((delta, alpha)) = kept_update.take() {
+                if norm > previous_norm && norm > self.newton_rtol * first {
+                    // A stale Jacobian's update that raised |R| is undone; the
+                    // contraction test then asks for a fresh Jacobian.
+                    crate::log::debug("fsi: the kept Jacobian's update raised |R|; undone");
+                    self.state.vector_mut().axpy(-alpha, &delta)?;
+                    self.state.update_ghosts()?;
+                    continue;
+                }
+            }
             let size = self.state.vector().norm2()?;
             if norm <= self.newton_rtol * first || norm == 0.0 || last_update <= 1e-13 * size {
+                break;
+            }
+            // Round-off floor (a tiny |R0|, as at the start of a ramp): once
+            // |R| is down by 1e5, an update with a fresh Jacobian that does
+            // not halve it cannot do better; the step is accepted.
+            if fresh_update && norm > 0.5 * previous_norm && norm <= 1e-5 * first {
+                crate::log::debug(&format!(
+                    "fsi: |R| = {norm:.3e} ({:.1e} |R0|) stalls at round-off; step accepted",
+                    norm / first
+                ));
                 break;
             }
             if report.newton_iterations >= self.newton_max {
@@ -646,22 +711,38 @@ impl<'m> Fsi<'m> {
                     history(&report.residuals)
                 )));
             }
-            self.jac.as_mut().expect("Jacobian present").zero_entries()?;
-            by_dim!(self.mesh.dim, assemble(self, &local, Rows::Coupled, true))?;
-            let jac = self.jac.as_mut().expect("Jacobian present");
-            jac.assemble()?;
+            // A kept Jacobian (with its factorisation) serves while Newton
+            // contracts fast enough; it already has the Dirichlet rows and
+            // columns of the identity, and rv is zero there.
+            let slow = report.newton_iterations > 0 && norm > self.jacobian_reuse_contraction * previous_norm;
+            let keep = self.jacobian_reuse_contraction > 0.0 && !self.refactor && dt == self.factored_dt && !slow;
+            previous_norm = norm;
             rv.scale(-1.0)?;
-            jac.zero_rows_columns(&self.dirichlet_rows, 1.0, &zero, &mut rv)?;
-            self.ksp.set_operators(jac, jac)?;
-            if !configured {
-                self.ksp.set_from_options()?;
-                self.define_splits()?;
-                configured = true;
+            if !keep {
+                let clock = Instant::now();
+                self.jac.as_mut().expect("Jacobian present").zero_entries()?;
+                by_dim!(self.mesh.dim, assemble(self, &local, Rows::Coupled, true))?;
+                let jac = self.jac.as_mut().expect("Jacobian present");
+                jac.assemble()?;
+                report.jacobian_seconds += clock.elapsed().as_secs_f64();
+                report.jacobians += 1;
+                jac.zero_rows_columns(&self.dirichlet_rows, 1.0, &zero, &mut rv)?;
+                self.ksp.set_operators(jac, jac)?;
+                if !configured {
+                    self.ksp.set_from_options()?;
+                    self.define_splits()?;
+                    configured = true;
+                }
+                self.update_pcd(&local)?;
+                if self.jacobian_reuse_contraction > 0.0 {
+                    self.refactor = true;
+                }
             }
-            self.update_pcd(&local)?;
             let mut delta = Vector::new(self.comm, n)?;
             delta.set_all(0.0)?;
+            let clock = Instant::now();
             let stats = self.solve_linear(&rv, &mut delta, &mut report)?;
+            report.solve_seconds += clock.elapsed().as_secs_f64();
             report.ksp_iterations.push(stats.iterations);
             // Halve the update while it would invert a cell.
             let mut alpha = 1.0;
@@ -678,6 +759,10 @@ impl<'m> Fsi<'m> {
             }
             last_update = alpha * delta.norm2()?;
             report.newton_iterations += 1;
+            fresh_update = !keep;
+            if keep {
+                kept_update = Some((delta, alpha));
+            }
         }
         Ok(report)
     }
@@ -1021,6 +1106,7 @@ impl<'m> Fsi<'m> {
         if let Some(tr) = self.transient.as_mut() {
             tr.previous = None;
         }
+        self.refactor = true;
         let d = self.mesh.dim;
         let f = &self.layout.fields;
         let start = self.layout.rank_start;
@@ -1223,6 +1309,13 @@ fn assemble_impl<const D: usize, const N: usize, const M: usize>(
     let mut ddofs = vec![0 as Int; N * D];
     let zero_force = [[0.0; D]; MAX_POINTS];
     let mut min_j = f64::INFINITY;
+    // Per-cell scratch, allocated once.
+    let (mut d_old, mut v_old, mut r_old) = (vec![0.0; N * D], vec![0.0; N * D], vec![0.0; N * D]);
+    let (mut old, mut up, mut rf) = (vec![0.0; nu], vec![0.0; nu], vec![0.0; nu]);
+    let (mut cols, mut row_pos, mut row_dof) = (vec![0 as Int; M], vec![0usize; nu], vec![0 as Int; nu]);
+    let (mut moved, mut ug) = (vec![0.0; N * D], vec![0.0; N * D]);
+    let mut kf = vec![0.0; nu * M];
+    let mut rd = vec![Dual::<M>::from_f64(0.0); nu];
     for c in 0..mesh.n_cells() {
         let reg = mesh.cell_region[c] as usize;
         let nodes = mesh.cell(c);
@@ -1244,15 +1337,12 @@ fn assemble_impl<const D: usize, const N: usize, const M: usize>(
             if let Some(tr) = &s.transient {
                 // M (d − dⁿ)/(θΔt²) − M vⁿ/(θΔt) + θ f(d) + (1 − θ) f(dⁿ)
                 let (theta, dt) = (tr.theta, tr.dt);
-                let mut d_old = vec![0.0; N * D];
-                let mut v_old = vec![0.0; N * D];
                 for (a, &n) in nodes.iter().enumerate() {
                     for i in 0..D {
                         d_old[a * D + i] = tr.old[disp.node_local[n] as usize + i];
                         v_old[a * D + i] = tr.velocity[disp.node_local[n] as usize + i];
                     }
                 }
-                let mut r_old = vec![0.0; N * D];
                 solid::kernels::cell(&e, &x, &d_old, law, &rho_b, &mut r_old, None);
                 let mass = solid::consistent_mass::<D, N>(&e, &x, s.density[reg]);
                 for k in 0..N * D {
@@ -1285,8 +1375,8 @@ fn assemble_impl<const D: usize, const N: usize, const M: usize>(
             theta,
             laplacian: s.laplacian,
         };
-        let mut d_old = vec![0.0; N * D];
-        let mut old = vec![0.0; nu];
+        d_old.fill(0.0);
+        old.fill(0.0);
         if let Some(tr) = &s.transient {
             for (a, &n) in nodes.iter().enumerate() {
                 for i in 0..D {
@@ -1297,10 +1387,6 @@ fn assemble_impl<const D: usize, const N: usize, const M: usize>(
             }
         }
         let inv_dt = dt.map_or(0.0, |dt| 1.0 / dt);
-        let mut up = vec![0.0; nu];
-        let mut cols = vec![0 as Int; M];
-        let mut row_pos = vec![0usize; nu];
-        let mut row_dof = vec![0 as Int; nu];
         for (a, &n) in nodes.iter().enumerate() {
             let redirect = rows == Rows::Coupled && s.on_structure[n];
             for i in 0..D {
@@ -1323,14 +1409,13 @@ fn assemble_impl<const D: usize, const N: usize, const M: usize>(
                 cols[nu + a * D + i] = disp.node_dof[n] + i as Int;
             }
         }
-        let moved: Vec<f64> = (0..N * D)
-            .map(|k| x[k] + theta * de[k] + (1.0 - theta) * d_old[k])
-            .collect();
+        for k in 0..N * D {
+            moved[k] = x[k] + theta * de[k] + (1.0 - theta) * d_old[k];
+        }
         {
-            let corners: Vec<&[f64]> = (0..N).map(|a| &moved[a * D..(a + 1) * D]).collect();
+            let corners: [&[f64]; N] = std::array::from_fn(|a| &moved[a * D..(a + 1) * D]);
             min_j = min_j.min(crate::mesh::corner_jacobian_min(D, &corners));
         }
-        let mut rf = vec![0.0; nu];
         if let Some(j) = jac.as_deref_mut() {
             let z: Vec<Dual<M>> = (0..M)
                 .map(|k| Dual::variable(if k < nu { up[k] } else { de[k - nu] }, k))
@@ -1346,9 +1431,7 @@ fn assemble_impl<const D: usize, const N: usize, const M: usize>(
                 force_new: &zero_force,
                 force_old: &zero_force,
             };
-            let mut rd = vec![Dual::<M>::from_f64(0.0); nu];
             fluid_kernels::cell_residual(&e, &data, &k, &z[..nu], &mut rd);
-            let mut kf = vec![0.0; nu * M];
             for i in 0..nu {
                 rf[i] = rd[i].v;
                 kf[i * M..(i + 1) * M].copy_from_slice(&rd[i].d);
@@ -1365,7 +1448,9 @@ fn assemble_impl<const D: usize, const N: usize, const M: usize>(
                 }
             }
         } else {
-            let ug: Vec<f64> = (0..N * D).map(|k| (de[k] - d_old[k]) * inv_dt).collect();
+            for k in 0..N * D {
+                ug[k] = (de[k] - d_old[k]) * inv_dt;
+            }
             let data = CellData {
                 x: &moved,
                 grid_velocity: &ug,
@@ -1388,7 +1473,8 @@ fn assemble_impl<const D: usize, const N: usize, const M: usize>(
         let nd = N * D;
         if s.ale_neo_hooke {
             let law = Law::NeoHooke { lambda, mu };
-            solid::kernels::cell(&e_mesh, &x, &de, &law, &[0.0; D], &mut re, Some(&mut ke[..]));
+            let tangent = jac.is_some().then_some(&mut ke[..]);
+            solid::kernels::cell(&e_mesh, &x, &de, &law, &[0.0; D], &mut re, tangent);
         } else {
             ale::kernels::stiffness(&e, &x, lambda, mu, &mut ke);
             for row in 0..nd {
