@@ -161,12 +161,17 @@ pub struct FsiSection {
     pub lu_reuse_iterations: usize,
     /// Transient runs with "lu": keep the Jacobian itself with its
     /// factorisation (a Newton iteration is then one residual and one
-    /// triangular solve) while every iteration reduces |R| at least by this
-    /// factor; after a slower one the next assembles and factors a fresh
-    /// Jacobian. 0: a fresh Jacobian at every iteration, preconditioned by
-    /// the kept factorisation (see `lu_reuse_iterations`).
+    /// triangular solve) while the iterations since it was assembled reduce
+    /// |R| at least by this factor each, on average; otherwise the next
+    /// iteration assembles and factors a fresh one. 0: a fresh Jacobian at
+    /// every iteration, preconditioned by the kept factorisation (see
+    /// `lu_reuse_iterations`).
     #[serde(default = "default_jacobian_reuse")]
     pub jacobian_reuse_contraction: f64,
+    /// With a kept Jacobian: Anderson acceleration of the Newton-chord
+    /// iterations over this many past iterations (0: plain chord).
+    #[serde(default = "default_anderson_depth")]
+    pub anderson_depth: usize,
 }
 
 fn default_periods() -> usize {
@@ -176,7 +181,10 @@ fn default_lu_reuse() -> usize {
     10
 }
 fn default_jacobian_reuse() -> f64 {
-    0.05
+    0.1
+}
+fn default_anderson_depth() -> usize {
+    5
 }
 fn lu() -> String {
     "lu".into()
@@ -191,6 +199,7 @@ impl Default for FsiSection {
             solver: lu(),
             lu_reuse_iterations: default_lu_reuse(),
             jacobian_reuse_contraction: default_jacobian_reuse(),
+            anderson_depth: default_anderson_depth(),
         }
     }
 }
@@ -806,6 +815,12 @@ fn validate(lc: &LoadedCase) -> Result<(), CaseError> {
         return bad(
             "fsi.jacobian_reuse_contraction",
             "the residual contraction that keeps the Jacobian must lie in [0, 1) (0: a fresh Jacobian every iteration)",
+        );
+    }
+    if c.fsi.anderson_depth > 20 {
+        return bad(
+            "fsi.anderson_depth",
+            "at most 20 past iterations (5 is the default; 0 turns it off)",
         );
     }
     if !(c.ale.poisson > -1.0 && c.ale.poisson < 0.5) {

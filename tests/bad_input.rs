@@ -177,19 +177,29 @@ fn bad_override_and_missing_case() {
 }
 
 #[test]
-fn jacobian_reuse_contraction_outside_its_range() {
-    let o = biofilm(1)
-        .args(["check"])
-        .arg(case("turek-hron-fsi2.toml"))
-        .args(["--set", "fsi.jacobian_reuse_contraction=1.5"])
-        .output()
-        .unwrap();
-    let err = String::from_utf8_lossy(&o.stderr);
-    assert_eq!(o.status.code(), Some(2), "{err}");
-    assert!(
-        err.contains("fsi.jacobian_reuse_contraction") && err.contains("[0, 1)"),
-        "{err}"
-    );
+fn kept_jacobian_settings_outside_their_range() {
+    for (set, key, hint) in [
+        (
+            "fsi.jacobian_reuse_contraction=1.5",
+            "fsi.jacobian_reuse_contraction",
+            "[0, 1)",
+        ),
+        ("fsi.anderson_depth=50", "fsi.anderson_depth", "at most 20"),
+    ] {
+        let o = biofilm(1)
+            .args(["check"])
+            .arg(case("turek-hron-fsi2.toml"))
+            .args(["--set", set])
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{err}");
+        assert!(
+            err.contains(key) && err.contains(hint) && err.contains("turek-hron-fsi2.toml"),
+            "{err}"
+        );
+        assert_eq!(err.trim().lines().count(), 1, "one line: {err}");
+    }
 }
 
 #[test]

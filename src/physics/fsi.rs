@@ -203,6 +203,8 @@ pub struct Fsi<'m> {
     /// by at least this factor per iteration (0: never; see
     /// `fsi.jacobian_reuse_contraction`).
     jacobian_reuse_contraction: f64,
+    /// Anderson acceleration depth of the kept-Jacobian iterations.
+    anderson_depth: usize,
     /// The factorisation must be redone before the next solve (none yet, a
     /// slow last solve, a new Δt, a restored state).
     refactor: bool,
@@ -346,6 +348,7 @@ impl<'m> Fsi<'m> {
                 0
             },
             jacobian_reuse_contraction: chord_contraction(c),
+            anderson_depth: c.fsi.anderson_depth,
             refactor: true,
             factored_dt: 0.0,
             transient: None,
@@ -650,6 +653,11 @@ impl<'m> Fsi<'m> {
         let mut kept_update: Option<(Vector, f64)> = None;
         // The last update solved with a freshly assembled Jacobian.
         let mut fresh_update = false;
+        // |R| and the iteration where the current Jacobian took over (this
+        // step's start, or its assembly): the contraction test averages over
+        // the iterations since.
+        let (mut base_norm, mut base_iteration) = (f64::INFINITY, 0usize);
+        let mut anderson = crate::coupling::anderson::Anderson::new(self.anderson_depth);
         loop {
             self.state.read_local_into(&mut local)?;
             // The residual alone first: the converged state needs no Jacobian.
@@ -714,9 +722,22 @@ impl<'m> Fsi<'m> {
             // A kept Jacobian (with its factorisation) serves while Newton
             // contracts fast enough; it already has the Dirichlet rows and
             // columns of the identity, and rv is zero there.
-            let slow = report.newton_iterations > 0 && norm > self.jacobian_reuse_contraction * previous_norm;
+            if report.newton_iterations == 0 {
+                (base_norm, base_iteration) = (norm, 0);
+            }
+            let since = report.newton_iterations - base_iteration;
+            let average = if since > 0 {
+                (norm / base_norm).powf(1.0 / since as f64)
+            } else {
+                0.0
+            };
+            // Slow: on average over two or more iterations, or stalling in one.
+            let slow = (since >= 2 && average > self.jacobian_reuse_contraction) || norm > 0.5 * previous_norm;
             let keep = self.jacobian_reuse_contraction > 0.0 && !self.refactor && dt == self.factored_dt && !slow;
             previous_norm = norm;
+            if !keep {
+                (base_norm, base_iteration) = (norm, report.newton_iterations);
+            }
             rv.scale(-1.0)?;
             if !keep {
                 let clock = Instant::now();
@@ -744,6 +765,18 @@ impl<'m> Fsi<'m> {
             let stats = self.solve_linear(&rv, &mut delta, &mut report)?;
             report.solve_seconds += clock.elapsed().as_secs_f64();
             report.ksp_iterations.push(stats.iterations);
+            // Anderson acceleration of the iterations that share a Jacobian.
+            let plain = if self.jacobian_reuse_contraction > 0.0 && self.anderson_depth > 0 {
+                if !keep {
+                    anderson.reset();
+                }
+                let f = delta.read(|v| v.to_vec())?;
+                let step = anderson.update(self.comm, &f);
+                delta.write(|v| v.copy_from_slice(&step))?;
+                Some(f)
+            } else {
+                None
+            };
             // Halve the update while it would invert a cell.
             let mut alpha = 1.0;
             loop {
@@ -759,6 +792,9 @@ impl<'m> Fsi<'m> {
             }
             last_update = alpha * delta.norm2()?;
             report.newton_iterations += 1;
+            if let Some(f) = plain {
+                anderson.applied(f, delta.read(|v| v.iter().map(|x| alpha * x).collect())?);
+            }
             fresh_update = !keep;
             if keep {
                 kept_update = Some((delta, alpha));
