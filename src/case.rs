@@ -163,7 +163,10 @@ pub struct FsiSection {
     /// factorisation (a Newton iteration is then one residual and one
     /// triangular solve) while the iterations since it was assembled reduce
     /// |R| at least by this factor each, on average; otherwise the next
-    /// iteration assembles and factors a fresh one. 0: a fresh Jacobian at
+    /// iteration assembles and factors a fresh one (so does an iteration
+    /// that contracts by less than 0.5, and one from which the tolerance is
+    /// not reachable at that rate within `solver.newton_max_iterations`).
+    /// 0: a fresh Jacobian at
     /// every iteration, preconditioned by the kept factorisation (see
     /// `lu_reuse_iterations`).
     #[serde(default = "default_jacobian_reuse")]
@@ -181,7 +184,7 @@ fn default_lu_reuse() -> usize {
     10
 }
 fn default_jacobian_reuse() -> f64 {
-    0.1
+    0.3
 }
 fn default_anderson_depth() -> usize {
     5

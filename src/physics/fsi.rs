@@ -59,6 +59,24 @@ fn chord_contraction(c: &crate::case::Case) -> f64 {
     }
 }
 
+/// Newton iterations to budget for after a fresh Jacobian, mid-step (FSI2
+/// on H5 needs 3 to 5).
+const ITERATIONS_AFTER_REFRESH: f64 = 6.0;
+
+/// Whether kept-Jacobian iterations contracting |R| by `contraction` each
+/// reach `target` from `norm` within `left` iterations, with
+/// [`ITERATIONS_AFTER_REFRESH`] to spare for a fresh Jacobian if not.
+fn chord_keeps_pace(contraction: f64, norm: f64, target: f64, left: usize) -> bool {
+    if norm <= target {
+        return true;
+    }
+    if !(contraction > 0.0 && contraction < 1.0) {
+        return false;
+    }
+    let needed = (target / norm).ln() / contraction.ln();
+    needed <= left as f64 - ITERATIONS_AFTER_REFRESH
+}
+
 /// The iterative solver (a preset: put these in `[solver] options` or on
 /// the command line): FGMRES with a block Gauss–Seidel preconditioner over
 /// displacement (BoomerAMG) and fluid (a Schur-complement split of velocity
@@ -731,8 +749,13 @@ impl<'m> Fsi<'m> {
             } else {
                 0.0
             };
-            // Slow: on average over two or more iterations, or stalling in one.
-            let slow = (since >= 2 && average > self.jacobian_reuse_contraction) || norm > 0.5 * previous_norm;
+            // Slow: on average over two or more iterations, stalling in one,
+            // or too slow to reach the tolerance before `newton_max` (a
+            // failed step would be cut, which upsets the θ-scheme's forces).
+            let left = self.newton_max.saturating_sub(report.newton_iterations);
+            let slow = (since >= 2 && average > self.jacobian_reuse_contraction)
+                || norm > 0.5 * previous_norm
+                || (since >= 1 && !chord_keeps_pace(average, norm, self.newton_rtol * first, left));
             let keep = self.jacobian_reuse_contraction > 0.0 && !self.refactor && dt == self.factored_dt && !slow;
             previous_norm = norm;
             if !keep {
@@ -1601,4 +1624,26 @@ fn face_normals<const D: usize, const NF: usize>(s: &Fsi, local: &[f64], tag: u3
 /// Reference coordinates of the nodes of face `f`.
 fn x_ref(mesh: &LocalMesh, f: usize) -> Vec<f64> {
     mesh.face(f).iter().flat_map(|&n| mesh.node(n).to_vec()).collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::chord_keeps_pace;
+
+    #[test]
+    fn kept_jacobian_must_reach_the_tolerance_within_the_iterations_left() {
+        // 0.1 per iteration: 8 iterations from 1 to 1e-8.
+        assert!(chord_keeps_pace(0.1, 1.0, 1e-8, 20));
+        assert!(chord_keeps_pace(0.1, 1.0, 1e-8, 15));
+        assert!(!chord_keeps_pace(0.1, 1.0, 1e-8, 14));
+        // 0.5 per iteration: 26.6 iterations, more than a budget of 25 holds.
+        assert!(!chord_keeps_pace(0.5, 1.0, 1e-8, 25));
+        // Near the end: 3.3 iterations left to do.
+        assert!(chord_keeps_pace(0.5, 1e-7, 1e-8, 10));
+        assert!(!chord_keeps_pace(0.5, 1e-7, 1e-8, 9));
+        // No contraction at all, or a rise: never keeps pace; converged: always.
+        assert!(!chord_keeps_pace(1.0, 1.0, 1e-8, 100));
+        assert!(!chord_keeps_pace(f64::NAN, 1.0, 1e-8, 100));
+        assert!(chord_keeps_pace(0.9, 1e-9, 1e-8, 0));
+    }
 }
