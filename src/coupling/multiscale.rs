@@ -573,6 +573,8 @@ fn inner_loop(
     for k in first_step..n_steps {
         if let Some(f) = fsi.as_mut() {
             let tf = Instant::now();
+            // Restarts from a checkpoint between steps must reproduce the run.
+            f.renew_jacobian();
             let r = f.step_recovering(lc.case.time.cut_factor, lc.case.time.smallest_dt())?;
             fsi_newton_max = fsi_newton_max.max(r.newton_iterations);
             let (x, u) = f.local_kinematics()?;

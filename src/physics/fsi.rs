@@ -470,6 +470,14 @@ impl<'m> Fsi<'m> {
         (idx, val)
     }
 
+    /// The next Newton iteration assembles and factors a fresh Jacobian.
+    /// The growth loop asks for this at every fast step: a kept Jacobian is
+    /// not in a checkpoint, so a run restarted between two steps then takes
+    /// the same Newton iterations as the uninterrupted one.
+    pub fn renew_jacobian(&mut self) {
+        self.refactor = true;
+    }
+
     /// Newton on the steady coupled problem from the current state.
     pub fn solve_steady(&mut self) -> Result<StepReport> {
         self.newton(0.0)
