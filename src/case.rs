@@ -166,9 +166,8 @@ pub struct FsiSection {
     /// iteration assembles and factors a fresh one (so does an iteration
     /// that contracts by less than 0.5, and one from which the tolerance is
     /// not reachable at that rate within `solver.newton_max_iterations`).
-    /// 0: a fresh Jacobian at
-    /// every iteration, preconditioned by the kept factorisation (see
-    /// `lu_reuse_iterations`).
+    /// 0: a fresh Jacobian at every iteration, preconditioned by the kept
+    /// factorisation (see `lu_reuse_iterations`).
     #[serde(default = "default_jacobian_reuse")]
     pub jacobian_reuse_contraction: f64,
     /// With a kept Jacobian: Anderson acceleration of the Newton-chord
