@@ -31,6 +31,31 @@ impl Error {
 
 pub type Result<T> = std::result::Result<T, Error>;
 
+/// `s` cut to at most `n` characters (on a character boundary), with `…`
+/// where it was cut: error lines echo input, and input can be huge.
+pub fn clip(s: &str, n: usize) -> String {
+    match s.char_indices().nth(n) {
+        Some((at, _)) => format!("{}…", &s[..at]),
+        None => s.to_owned(),
+    }
+}
+
+/// The longest error line printed: longer ones lose their middle.
+pub const MAX_LINE: usize = 300;
+
+/// `line` shortened to [`MAX_LINE`] characters by eliding its middle, so
+/// that both the location (start) and the fix (end) survive.
+pub fn one_line(line: &str) -> String {
+    let flat: String = line.split_whitespace().collect::<Vec<_>>().join(" ");
+    let n = flat.chars().count();
+    if n <= MAX_LINE {
+        return flat;
+    }
+    let head: String = flat.chars().take(MAX_LINE / 2).collect();
+    let tail: String = flat.chars().skip(n - MAX_LINE / 2 + 3).collect();
+    format!("{head} … {tail}")
+}
+
 impl fmt::Display for Error {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         f.write_str(&self.0)

@@ -4,7 +4,14 @@
 //! `sin cos tan exp log sqrt abs tanh min max`, and user constants given in
 //! the case file. Parsed once into a tree, evaluated per point.
 
+use crate::error::clip;
 use std::collections::BTreeMap;
+
+/// The most tokens an expression may have: evaluation, differentiation and
+/// dropping walk the tree recursively, so its size must stay bounded.
+pub const MAX_TOKENS: usize = 2000;
+/// The deepest nesting of parentheses, unary signs, powers and calls.
+pub const MAX_NESTING: usize = 100;
 
 #[derive(Debug, Clone, PartialEq)]
 enum Node {
@@ -46,14 +53,26 @@ impl Expr {
 
     pub fn parse(s: &str, constants: &BTreeMap<String, f64>) -> Result<Expr, String> {
         let tokens = tokenize(s)?;
+        if tokens.len() > MAX_TOKENS {
+            return Err(format!(
+                "expression `{}` has {} tokens, more than {MAX_TOKENS}; split it with [constants] or simplify it",
+                clip(s, 40),
+                tokens.len()
+            ));
+        }
         let mut p = Parser {
             tokens,
             pos: 0,
+            depth: 0,
             constants,
         };
         let root = p.expr()?;
         if p.pos != p.tokens.len() {
-            return Err(format!("unexpected `{}` in expression `{s}`", p.tokens[p.pos].text()));
+            return Err(format!(
+                "unexpected `{}` in expression `{}`",
+                clip(&p.tokens[p.pos].text(), 20),
+                clip(s, 60)
+            ));
         }
         Ok(Expr {
             root,
@@ -163,9 +182,9 @@ fn tokenize(s: &str) -> Result<Vec<Tok>, String> {
                 }
             }
             let t: String = c[st..i].iter().collect();
-            out.push(Tok::Num(
-                t.parse().map_err(|_| format!("bad number `{t}` in expression `{s}`"))?,
-            ));
+            out.push(Tok::Num(t.parse().map_err(|_| {
+                format!("bad number `{}` in expression `{}`", clip(&t, 20), clip(s, 60))
+            })?));
         } else if ch.is_ascii_alphabetic() || ch == '_' {
             let st = i;
             while i < c.len() && (c[i].is_ascii_alphanumeric() || c[i] == '_') {
@@ -176,7 +195,11 @@ fn tokenize(s: &str) -> Result<Vec<Tok>, String> {
             out.push(Tok::Op(ch));
             i += 1;
         } else {
-            return Err(format!("unexpected character `{ch}` in expression `{s}`"));
+            return Err(format!(
+                "unexpected character `{}` in expression `{}`",
+                ch.escape_default(),
+                clip(s, 60)
+            ));
         }
     }
     Ok(out)
@@ -185,6 +208,8 @@ fn tokenize(s: &str) -> Result<Vec<Tok>, String> {
 struct Parser<'a> {
     tokens: Vec<Tok>,
     pos: usize,
+    /// Current nesting, bounded by [`MAX_NESTING`] (the parser recurses).
+    depth: usize,
     constants: &'a BTreeMap<String, f64>,
 }
 
@@ -225,13 +250,21 @@ impl Parser<'_> {
         }
     }
     fn unary(&mut self) -> Result<Node, String> {
-        if self.eat('-') {
-            return Ok(Node::Neg(Box::new(self.unary()?)));
+        self.depth += 1;
+        if self.depth > MAX_NESTING {
+            return Err(format!(
+                "expression nested deeper than {MAX_NESTING} levels (parentheses, signs, powers or calls); simplify it"
+            ));
         }
-        if self.eat('+') {
-            return self.unary();
-        }
-        self.power()
+        let node = if self.eat('-') {
+            self.unary().map(|a| Node::Neg(Box::new(a)))
+        } else if self.eat('+') {
+            self.unary()
+        } else {
+            self.power()
+        };
+        self.depth -= 1;
+        node
     }
     fn power(&mut self) -> Result<Node, String> {
         let base = self.atom()?;
@@ -293,7 +326,10 @@ impl Parser<'_> {
                     "pi" => Ok(Node::Num(std::f64::consts::PI)),
                     "e" => Ok(Node::Num(std::f64::consts::E)),
                     _ => self.constants.get(&name).map(|v| Node::Num(*v)).ok_or_else(|| {
-                        format!("unknown name `{name}` (use x, y, z, t, pi, e, a function, or a key of [constants])")
+                        format!(
+                            "unknown name `{}` (use x, y, z, t, pi, e, a function, or a key of [constants])",
+                            clip(&name, 40)
+                        )
                     }),
                 }
             }
@@ -326,6 +362,29 @@ mod tests {
         assert!(Expr::parse("(1+2", &c).is_err());
         assert!(Expr::parse("1+", &c).is_err());
         assert!(Expr::parse("3", &c).unwrap().is_constant());
+    }
+
+    #[test]
+    fn deep_or_huge_expressions_are_refused_without_overflowing_the_stack() {
+        let c = BTreeMap::new();
+        let deep_minus = format!("{}x", "-".repeat(1500));
+        assert!(Expr::parse(&deep_minus, &c).unwrap_err().contains("nested deeper than"));
+        let deep_parens = format!("{}x{}", "(".repeat(900), ")".repeat(900));
+        assert!(Expr::parse(&deep_parens, &c)
+            .unwrap_err()
+            .contains("nested deeper than"));
+        let huge = format!("{}x", "-".repeat(40_000));
+        assert!(Expr::parse(&huge, &c).unwrap_err().contains("tokens"));
+        let tower = vec!["x"; 20_000].join("^");
+        let e = Expr::parse(&tower, &c).unwrap_err();
+        assert!(e.contains("tokens") && e.len() < 200, "{e}");
+        let long_sum = vec!["x"; 900].join("+");
+        assert!(Expr::parse(&long_sum, &c).is_ok());
+        // Just inside the nesting limit parses and evaluates.
+        let ok = format!("{}x{}", "(".repeat(MAX_NESTING - 1), ")".repeat(MAX_NESTING - 1));
+        assert_eq!(Expr::parse(&ok, &c).unwrap().eval(&[2.0], 0.0), 2.0);
+        let long_name = "q".repeat(10_000);
+        assert!(Expr::parse(&long_name, &c).unwrap_err().len() < 200);
     }
 }
 

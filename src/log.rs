@@ -47,6 +47,13 @@ pub fn info(msg: &str) {
     }
 }
 
+/// A warning: shown on rank 0, also with `-q`.
+pub fn warn(msg: &str) {
+    if RANK.load(Ordering::Relaxed) == 0 {
+        eprintln!("warning: {msg}");
+    }
+}
+
 #[macro_export]
 macro_rules! info {
     ($($arg:tt)*) => { $crate::log::info(&format!($($arg)*)) };

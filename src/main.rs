@@ -41,6 +41,9 @@ enum Command {
         /// Growth cases: continue from this checkpoint (checkpoint-gNNNN.h5).
         #[arg(long, value_name = "FILE")]
         restart: Option<PathBuf>,
+        /// Replace the results of an earlier run in the output directory.
+        #[arg(long)]
+        overwrite: bool,
         /// PETSc options after `--`, e.g. -- -transport_ksp_monitor.
         #[arg(last = true)]
         petsc: Vec<String>,
@@ -72,6 +75,9 @@ fn main() {
         eprintln!("error: no command; try `biofilm run CASE.toml` or `biofilm --help`");
         std::process::exit(2);
     };
+    // Before MPI and PETSc start (which takes a while): a stop request that
+    // arrives during start-up is honoured at the end of the first step.
+    biofilm::signals::install();
     let petsc_args = match &command {
         Command::Run { petsc, .. } => petsc.clone(),
         Command::Check { .. } => vec![],
@@ -85,6 +91,7 @@ fn main() {
     };
     let world = petsc.world();
     let rank = world.rank();
+    // Again: PETSc installs its own handlers for these signals.
     biofilm::signals::install();
     let quiet = matches!(command, Command::Run { quiet: true, .. });
     log::init(rank as usize, quiet);
@@ -95,11 +102,22 @@ fn main() {
             output,
             set,
             restart,
+            overwrite,
             ..
-        } => app::run(case, output.as_deref(), set, restart.as_deref(), &world),
+        } => {
+            let request = app::RunRequest {
+                output: output.as_deref(),
+                overrides: set,
+                restart: restart.as_deref(),
+                overwrite: *overwrite,
+                petsc_options: &petsc_args,
+            };
+            app::run(case, &request, &world)
+        }
         Command::Check { case, set } => app::check(case, set, &world),
     };
     if let Err(Error(msg, kind)) = result {
+        let msg = biofilm::error::one_line(&msg);
         match kind {
             ErrorKind::Input => {
                 // Every rank found the same problem: report once, stop cleanly.

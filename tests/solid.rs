@@ -37,6 +37,15 @@ fn csm1_tip_displacement_matches_turek_hron() {
     assert!(r[k + 1] < 1e-2 * r[k], "not quadratic: {r:?}");
 }
 
+/// The bound follows from where Newton stops. Both runs solve each Newton
+/// system with LU (exact up to round-off, unlike an iterative solve whose
+/// error depends on the partition) and stop once an update is at most
+/// 1e-11 |u|₂ (the update rule of `physics/solid.rs`; `newton_rtol` is set
+/// below reach so that this rule decides). Newton converges quadratically
+/// there, so the error left after the last update is smaller than that
+/// update: each run is within 1e-11 |u|₂ of the exact discrete solution,
+/// and the two differ by at most 2e-11 |u|₂ / |u|∞ relative to the largest
+/// displacement, the measure compared.
 #[test]
 fn csm1_one_and_two_ranks_agree() {
     let mut fields = vec![];
@@ -46,14 +55,22 @@ fn csm1_one_and_two_ranks_agree() {
             &case("turek-hron-csm1.toml"),
             ranks,
             &out,
-            &["mesh.file=\"meshes/turek-hron-flag-80x8.msh\""],
+            &[
+                "mesh.file=\"meshes/turek-hron-flag-80x8.msh\"",
+                "solver.newton_rtol=1e-15",
+                "solver.options=\"-solid_pc_type lu -solid_pc_factor_mat_solver_type mumps\"",
+            ],
         );
         assert_eq!(num(&s, "ranks"), ranks as f64);
         fields.push(read_field(&out, "displacement"));
     }
+    let u = &fields[0].values;
+    let norm2 = u.iter().map(|x| x * x).sum::<f64>().sqrt();
+    let norm_inf = u.iter().fold(0.0f64, |m, x| m.max(x.abs()));
+    let bound = 2e-11 * norm2 / norm_inf;
     let d = rel_diff(&fields[0].values, &fields[1].values);
-    eprintln!("CSM1 80x8: 1 vs 2 ranks max relative difference {d:.3e}");
-    assert!(d < 1e-10, "{d}");
+    eprintln!("CSM1 80x8: 1 vs 2 ranks max relative difference {d:.3e} (bound from the Newton stop {bound:.3e})");
+    assert!(d <= bound, "{d} > {bound}");
 }
 
 /// A homogeneous finite deformation prescribed on the boundary of a mesh of

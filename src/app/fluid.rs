@@ -1,17 +1,19 @@
 //! `biofilm run` for fluid cases: steady or transient Navier–Stokes, with
 //! forces, pressure probes and errors against exact solutions.
 
-use super::{write_resolved, Setup};
+use super::restart::{self, Resume};
+use super::{Output, Setup};
 use crate::case::LoadedCase;
 use crate::error::{Context, Result};
 use crate::expr::Expr;
+use crate::io::checkpoint::Record;
 use crate::io::{FieldWriter, TimeSeries};
 use crate::physics::fluid::{Fluid, StepReport};
 use crate::{info, log};
 use mpi::topology::SimpleCommunicator;
 use mpi::traits::*;
 use serde_json::json;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 /// What is observed after each solve: forces and probe pressures.
@@ -43,52 +45,181 @@ fn write_fields(w: &mut FieldWriter, fluid: &Fluid, dim: usize) -> Result<()> {
     Ok(())
 }
 
-pub(super) fn run(
-    lc: &LoadedCase,
-    s: &Setup,
-    out_dir: &Path,
-    setup_seconds: f64,
-    world: &SimpleCommunicator,
-) -> Result<serde_json::Value> {
-    let t_start = Instant::now();
-    let rank = world.rank() as usize;
-    let dim = s.mesh.dim;
-    write_resolved(lc, out_dir, rank)?;
-    let time = &lc.case.time;
+/// Newton and Krylov counts over the steps, for the summary.
+#[derive(Default)]
+struct Totals {
+    steps: usize,
+    newton_max: usize,
+    ksp_max: usize,
+    ksp_sum: usize,
+    ksp_solves: usize,
+    /// The only step's solver history (steady runs).
+    residuals: Vec<f64>,
+    ksp: Vec<usize>,
+}
+
+impl Totals {
+    fn add(&mut self, r: &StepReport) {
+        self.steps += 1;
+        self.newton_max = self.newton_max.max(r.newton_iterations);
+        self.ksp_max = self.ksp_max.max(r.ksp_iterations.iter().copied().max().unwrap_or(0));
+        self.ksp_sum += r.ksp_iterations.iter().sum::<usize>();
+        self.ksp_solves += r.ksp_iterations.len();
+        self.residuals.clone_from(&r.residuals);
+        self.ksp.clone_from(&r.ksp_iterations);
+    }
+
+    fn named(&self) -> [(&'static str, f64); 5] {
+        [
+            ("steps", self.steps as f64),
+            ("newton_max", self.newton_max as f64),
+            ("ksp_max", self.ksp_max as f64),
+            ("ksp_sum", self.ksp_sum as f64),
+            ("ksp_solves", self.ksp_solves as f64),
+        ]
+    }
+
+    fn restore(res: &Resume) -> Result<Totals> {
+        let v = |name| restart::total(&res.record, name).map_err(|e| res.damaged(e));
+        Ok(Totals {
+            steps: v("steps")? as usize,
+            newton_max: v("newton_max")? as usize,
+            ksp_max: v("ksp_max")? as usize,
+            ksp_sum: v("ksp_sum")? as usize,
+            ksp_solves: v("ksp_solves")? as usize,
+            ..Totals::default()
+        })
+    }
+}
+
+fn new_series(lc: &LoadedCase, dim: usize, rank: usize) -> TimeSeries {
     let fc = &lc.case.fluid;
-    let dt = (!time.steady).then_some(time.dt);
-    let mut fluid = Fluid::new(lc, &s.mesh, s.layout.clone(), world, dt)?;
-    let force_names = ["drag", "lift", "force_z"];
     let mut columns: Vec<String> = ["step", "time", "newton_iterations", "ksp_iterations"]
         .iter()
         .map(|c| c.to_string())
         .collect();
     if !fc.force_tags.is_empty() {
-        columns.extend(force_names[..dim].iter().map(|c| c.to_string()));
+        columns.extend(FORCE_NAMES[..dim].iter().map(|c| c.to_string()));
     }
     columns.extend(fc.pressure_probes.keys().map(|k| format!("p_{k}")));
     let refs: Vec<&str> = columns.iter().map(String::as_str).collect();
-    let mut series = TimeSeries::new(out_dir.join("timeseries.csv"), &refs, rank);
+    TimeSeries::new(PathBuf::from("timeseries.csv"), &refs, rank)
+}
+
+const FORCE_NAMES: [&str; 3] = ["drag", "lift", "force_z"];
+
+fn record(step: usize, fluid: &Fluid, r: &StepReport, o: &Observation, series: &mut TimeSeries) {
+    let mut row = vec![
+        step as f64,
+        fluid.time,
+        r.newton_iterations as f64,
+        r.ksp_iterations.iter().sum::<usize>() as f64,
+    ];
+    row.extend(&o.force);
+    row.extend(&o.pressures);
+    series.push(row);
+}
+
+/// The checkpoint after step `step` (collective).
+fn checkpoint(
+    s: &Setup,
+    world: &SimpleCommunicator,
+    fluid: &Fluid,
+    series: &TimeSeries,
+    totals: &Totals,
+    writer: Option<&FieldWriter>,
+    step: usize,
+) -> Result<Record> {
+    let mut r = restart::loop_record("fluid", &s.fingerprint, world, step, fluid.time, series);
+    restart::put_layout(&mut r, "state", s, world, &fluid.local_state()?);
+    restart::put_totals(&mut r, &totals.named());
+    if let Some(w) = writer {
+        r.put_text("fields", w.state());
+    }
+    Ok(r)
+}
+
+/// Steps to `time.t_end` from step `first` (transient runs).
+#[allow(clippy::too_many_arguments)]
+fn time_loop(
+    lc: &LoadedCase,
+    s: &Setup,
+    world: &SimpleCommunicator,
+    out_dir: &Path,
+    fluid: &mut Fluid,
+    series: &mut TimeSeries,
+    totals: &mut Totals,
+    writer: &mut Option<FieldWriter>,
+    first: usize,
+) -> Result<Observation> {
+    let time = &lc.case.time;
+    let n_steps = (time.t_end / time.dt).round().max(1.0) as usize;
+    let every = lc.case.output.every;
+    let progress = log::Progress::new(n_steps);
+    let mut last = observe(lc, fluid)?;
+    for step in first + 1..=n_steps {
+        let r = fluid.step()?;
+        last = observe(lc, fluid)?;
+        record(step, fluid, &r, &last, series);
+        progress.step(
+            step,
+            &format!(
+                "t={:.4e} Newton {} GMRES {:?}",
+                fluid.time, r.newton_iterations, r.ksp_iterations
+            ),
+        );
+        totals.add(&r);
+        let output_now = step == n_steps || (every > 0 && step % every == 0);
+        if let (Some(w), true) = (writer.as_mut(), output_now) {
+            write_fields(w, fluid, s.mesh.dim)?;
+        }
+        if step % 100 == 0 {
+            series.flush().context("writing timeseries.csv")?;
+        }
+        if restart::stop_requested(world, step, n_steps) {
+            series.flush().context("writing timeseries.csv")?;
+            let rec = checkpoint(s, world, fluid, series, totals, writer.as_ref(), step)?;
+            return Err(restart::write_and_stop(&rec, out_dir, step, world));
+        }
+    }
+    Ok(last)
+}
+
+pub(super) fn run(
+    lc: &LoadedCase,
+    s: &Setup,
+    out: &mut Output,
+    setup_seconds: f64,
+    world: &SimpleCommunicator,
+    resume: Option<&Resume>,
+) -> Result<serde_json::Value> {
+    let t_start = Instant::now();
+    let rank = world.rank() as usize;
+    let dim = s.mesh.dim;
+    let time = &lc.case.time;
+    let fc = &lc.case.fluid;
+    let dt = (!time.steady).then_some(time.dt);
+    let mut fluid = Fluid::new(lc, &s.mesh, s.layout.clone(), world, dt)?;
+    let mut series = new_series(lc, dim, rank);
+    let mut totals = Totals::default();
+    let mut first = 0;
+    if let Some(res) = resume {
+        let n_steps = (time.t_end / time.dt).round().max(1.0) as usize;
+        let (step, t) = restart::resume_loop(res, &mut series, n_steps)?;
+        fluid.resume(&restart::get_layout(res, "state", s)?, t)?;
+        totals = Totals::restore(res)?;
+        first = step;
+        info!("restart from {} after step {step} (t = {t:.6e})", res.path.display());
+    }
+    let out_dir = &out.open(lc)?;
+    series.set_path(out_dir.join("timeseries.csv"));
     let mut writer = if lc.case.output.fields {
-        Some(FieldWriter::create(out_dir, &s.mesh, world)?)
+        Some(restart::field_writer(out_dir, &s.mesh, world, resume)?)
     } else {
         None
     };
     let t0 = Instant::now();
-    let mut reports: Vec<StepReport> = Vec::new();
-    let mut last = observe(lc, &mut fluid)?;
-    let record = |step: usize, fluid: &Fluid, r: &StepReport, o: &Observation, series: &mut TimeSeries| {
-        let mut row = vec![
-            step as f64,
-            fluid.time,
-            r.newton_iterations as f64,
-            r.ksp_iterations.iter().sum::<usize>() as f64,
-        ];
-        row.extend(&o.force);
-        row.extend(&o.pressures);
-        series.push(row);
-    };
-    if dt.is_none() {
+    let last = if dt.is_none() {
         let r = fluid.solve_steady()?;
         info!(
             "steady: {} Newton iterations, |R|: {}; GMRES iterations {:?}",
@@ -100,40 +231,29 @@ pub(super) fn run(
                 .join(" "),
             r.ksp_iterations
         );
-        last = observe(lc, &mut fluid)?;
+        let last = observe(lc, &mut fluid)?;
         record(1, &fluid, &r, &last, &mut series);
-        reports.push(r);
+        totals.add(&r);
         if let Some(w) = writer.as_mut() {
             write_fields(w, &fluid, dim)?;
         }
+        last
     } else {
-        let n_steps = (time.t_end / time.dt).round().max(1.0) as usize;
-        let every = lc.case.output.every;
-        let progress = log::Progress::new(n_steps);
-        for step in 1..=n_steps {
-            let r = fluid.step()?;
-            last = observe(lc, &mut fluid)?;
-            record(step, &fluid, &r, &last, &mut series);
-            progress.step(
-                step,
-                &format!(
-                    "t={:.4e} Newton {} GMRES {:?}",
-                    fluid.time, r.newton_iterations, r.ksp_iterations
-                ),
-            );
-            reports.push(r);
-            let output_now = step == n_steps || (every > 0 && step % every == 0);
-            if let (Some(w), true) = (writer.as_mut(), output_now) {
-                write_fields(w, &fluid, dim)?;
-            }
-            if step % 100 == 0 {
-                series.flush().context("writing timeseries.csv")?;
-            }
-        }
-    }
+        time_loop(
+            lc,
+            s,
+            world,
+            out_dir,
+            &mut fluid,
+            &mut series,
+            &mut totals,
+            &mut writer,
+            first,
+        )?
+    };
     let solve_seconds = t0.elapsed().as_secs_f64();
     series.flush().context("writing timeseries.csv")?;
-    let ksp_all: Vec<usize> = reports.iter().flat_map(|r| r.ksp_iterations.iter().copied()).collect();
+    let force_names = FORCE_NAMES;
     let mut summary = json!({
         "case": lc.file(),
         "problem": "fluid",
@@ -142,16 +262,16 @@ pub(super) fn run(
         "cells": s.global_cells,
         "nodes": s.global_nodes,
         "dofs": s.layout.n_global,
-        "steps": reports.len(),
+        "steps": totals.steps,
         "final_time": fluid.time,
-        "newton_iterations_max": reports.iter().map(|r| r.newton_iterations).max().unwrap_or(0),
-        "ksp_iterations_max": ksp_all.iter().copied().max().unwrap_or(0),
-        "ksp_iterations_mean": ksp_all.iter().sum::<usize>() as f64 / ksp_all.len().max(1) as f64,
+        "newton_iterations_max": totals.newton_max,
+        "ksp_iterations_max": totals.ksp_max,
+        "ksp_iterations_mean": totals.ksp_sum as f64 / totals.ksp_solves.max(1) as f64,
         "solver": fluid.ksp_description()?,
     });
-    if reports.len() == 1 {
-        summary["newton_residuals"] = json!(reports[0].residuals);
-        summary["ksp_iterations"] = json!(reports[0].ksp_iterations);
+    if totals.steps == 1 {
+        summary["newton_residuals"] = json!(totals.residuals);
+        summary["ksp_iterations"] = json!(totals.ksp);
     }
     if !last.force.is_empty() {
         for (i, name) in force_names[..dim].iter().enumerate() {

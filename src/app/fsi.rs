@@ -1,31 +1,42 @@
 //! `biofilm run` for FSI cases, steady or transient: forces on the body,
 //! structure displacements at probes, interface stresses.
 
-use super::{write_resolved, Setup};
+use super::restart::{self, Resume};
+use super::{Output, Setup};
 use crate::case::LoadedCase;
 use crate::error::Context;
 use crate::error::Result;
 use crate::info;
+use crate::io::checkpoint::Record;
 use crate::io::{FieldWriter, TimeSeries};
-use crate::physics::fsi::Fsi;
+use crate::physics::fsi::{Fsi, FsiSnapshot, JacobianInputs};
 use mpi::topology::SimpleCommunicator;
 use mpi::traits::*;
 use serde_json::json;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 pub(super) fn run(
     lc: &LoadedCase,
     s: &Setup,
-    out_dir: &Path,
+    out: &mut Output,
     setup_seconds: f64,
     world: &SimpleCommunicator,
+    resume: Option<&Resume>,
 ) -> Result<serde_json::Value> {
     let t_start = Instant::now();
-    let rank = world.rank() as usize;
     let dim = s.mesh.dim;
-    write_resolved(lc, out_dir, rank)?;
     let mut fsi = Fsi::new(lc, &s.mesh, s.layout.clone(), world)?;
+    let mut series = TimeSeries::new(PathBuf::from("timeseries.csv"), &[], world.rank() as usize);
+    let mut totals = Totals::default();
+    let mut first = 0;
+    if !lc.case.time.steady {
+        series = new_series(lc, world.rank() as usize);
+        if let Some(res) = resume {
+            first = resume_run(s, &mut fsi, &mut series, &mut totals, res, lc)?;
+        }
+    }
+    let out_dir = &out.open(lc)?;
     let t0 = Instant::now();
     let mut periodic_summary = serde_json::Map::new();
     let r = if lc.case.time.steady {
@@ -41,7 +52,9 @@ pub(super) fn run(
         );
         r
     } else {
-        let (r, periodic) = run_transient(lc, &mut fsi, out_dir, rank)?;
+        series.set_path(out_dir.join("timeseries.csv"));
+        let stepper = Stepper { lc, s, world, out_dir };
+        let (r, periodic) = run_transient(&stepper, &mut fsi, series, totals, first)?;
         periodic_summary = periodic;
         r
     };
@@ -110,26 +123,12 @@ pub(super) fn run(
     Ok(summary)
 }
 
-/// Time steps to `time.t_end`; one row per step in timeseries.csv (Newton
-/// iterations, forces, probe displacements). Returns the last step's report
-/// with the largest Newton iteration count of all steps, and the periodic
-/// analysis of every monitored quantity that has settled into periods.
-fn run_transient(
-    lc: &LoadedCase,
-    fsi: &mut Fsi,
-    out_dir: &Path,
-    rank: usize,
-) -> Result<(
-    crate::physics::fsi::StepReport,
-    serde_json::Map<String, serde_json::Value>,
-)> {
-    let time = &lc.case.time;
+/// The first SERIES_COUNTERS columns of the time series count work; the
+/// rest are analysed for periodicity.
+const SERIES_COUNTERS: usize = 11;
+
+fn new_series(lc: &LoadedCase, rank: usize) -> TimeSeries {
     let dim = lc.dim();
-    let n_steps = (time.t_end / time.dt).round().max(1.0) as usize;
-    let probes: Vec<(String, Vec<f64>)> = lc.case.fsi.probes.iter().map(|(k, v)| (k.clone(), v.clone())).collect();
-    let forces = &lc.case.fluid.force_tags;
-    // The first SERIES_COUNTERS columns count work; the rest are analysed for periodicity.
-    const SERIES_COUNTERS: usize = 11;
     let mut columns: Vec<String> = [
         "step",
         "time",
@@ -146,29 +145,160 @@ fn run_transient(
     .iter()
     .map(|c| c.to_string())
     .collect();
-    if !forces.is_empty() {
+    if !lc.case.fluid.force_tags.is_empty() {
         columns.extend(["drag", "lift", "force_z"][..dim].iter().map(|c| c.to_string()));
     }
-    for (p, _) in &probes {
+    for p in lc.case.fsi.probes.keys() {
         columns.extend(["ux", "uy", "uz"][..dim].iter().map(|c| format!("{c}_{p}")));
     }
     let refs: Vec<&str> = columns.iter().map(String::as_str).collect();
-    let mut series = TimeSeries::new(out_dir.join("timeseries.csv"), &refs, rank);
+    TimeSeries::new(PathBuf::from("timeseries.csv"), &refs, rank)
+}
+
+/// Sums and extremes over the steps, and the last step's solver history.
+#[derive(Default)]
+struct Totals {
+    newton_max: usize,
+    cuts: usize,
+    factorisations: usize,
+    jacobians: usize,
+    krylov: usize,
+    last_residuals: Vec<f64>,
+    last_ksp: Vec<usize>,
+}
+
+impl Totals {
+    fn add(&mut self, r: &crate::physics::fsi::StepReport) {
+        self.newton_max = self.newton_max.max(r.newton_iterations);
+        self.cuts += r.cuts;
+        self.factorisations += r.factorisations;
+        self.jacobians += r.jacobians;
+        self.krylov += r.ksp_iterations.iter().sum::<usize>();
+        self.last_residuals.clone_from(&r.residuals);
+        self.last_ksp.clone_from(&r.ksp_iterations);
+    }
+}
+
+/// What a transient run needs besides its solver.
+struct Stepper<'a> {
+    lc: &'a LoadedCase,
+    s: &'a Setup,
+    world: &'a SimpleCommunicator,
+    out_dir: &'a Path,
+}
+
+/// The checkpoint after step `step` (collective).
+fn checkpoint(st: &Stepper, fsi: &Fsi, series: &TimeSeries, totals: &Totals, step: usize) -> Result<Record> {
+    let snap = fsi.snapshot()?;
+    let mut r = restart::loop_record("fsi", &st.s.fingerprint, st.world, step, snap.time, series);
+    restart::put_layout(&mut r, "state", st.s, st.world, &snap.state);
+    restart::put_layout(&mut r, "node_velocity", st.s, st.world, &snap.velocity);
+    if let Some((before, dt)) = &snap.previous {
+        restart::put_layout(&mut r, "previous", st.s, st.world, before);
+        r.put_scalar("previous_dt", *dt);
+    }
+    r.put_ints("refactor", vec![i64::from(snap.refactor)]);
+    r.put_scalar("factored_dt", snap.factored_dt);
+    if let Some(j) = &snap.factored_at {
+        restart::put_layout(&mut r, "jacobian/iterate", st.s, st.world, &j.iterate);
+        restart::put_layout(&mut r, "jacobian/old", st.s, st.world, &j.old);
+        r.put_scalar("jacobian/dt", j.dt);
+    }
+    restart::put_totals(
+        &mut r,
+        &[
+            ("newton_max", totals.newton_max as f64),
+            ("cuts", totals.cuts as f64),
+            ("factorisations", totals.factorisations as f64),
+            ("jacobians", totals.jacobians as f64),
+            ("krylov", totals.krylov as f64),
+        ],
+    );
+    r.put("last_residuals", 1, totals.last_residuals.clone());
+    r.put_ints("last_ksp", totals.last_ksp.iter().map(|&k| k as i64).collect());
+    Ok(r)
+}
+
+/// Put the solver, the rows and the totals of `res` back; the steps done.
+fn resume_run(
+    s: &Setup,
+    fsi: &mut Fsi,
+    series: &mut TimeSeries,
+    totals: &mut Totals,
+    res: &Resume,
+    lc: &LoadedCase,
+) -> Result<usize> {
+    let time = &lc.case.time;
+    let n_steps = (time.t_end / time.dt).round().max(1.0) as usize;
+    let (step, t) = restart::resume_loop(res, series, n_steps)?;
+    let r = &res.record;
+    let bad = |e: String| res.damaged(e);
+    let previous = match r.scalar("previous_dt") {
+        Ok(dt) => Some((restart::get_layout(res, "previous", s)?, dt)),
+        Err(_) => None,
+    };
+    let factored_at = match r.scalar("jacobian/dt") {
+        Ok(dt) => Some(JacobianInputs {
+            iterate: restart::get_layout(res, "jacobian/iterate", s)?,
+            old: restart::get_layout(res, "jacobian/old", s)?,
+            dt,
+        }),
+        Err(_) => None,
+    };
+    fsi.resume(FsiSnapshot {
+        state: restart::get_layout(res, "state", s)?,
+        velocity: restart::get_layout(res, "node_velocity", s)?,
+        previous,
+        time: t,
+        refactor: r.count("refactor").map_err(bad)? != 0,
+        factored_dt: r.scalar("factored_dt").map_err(bad)?,
+        factored_at,
+    })?;
+    let v = |name| restart::total(r, name).map_err(bad);
+    *totals = Totals {
+        newton_max: v("newton_max")? as usize,
+        cuts: v("cuts")? as usize,
+        factorisations: v("factorisations")? as usize,
+        jacobians: v("jacobians")? as usize,
+        krylov: v("krylov")? as usize,
+        last_residuals: r.reals_any("last_residuals").map_err(bad)?.to_vec(),
+        last_ksp: r
+            .ints("last_ksp")
+            .map_err(bad)?
+            .iter()
+            .map(|&k| k.max(0) as usize)
+            .collect(),
+    };
+    info!("restart from {} after step {step} (t = {t:.6e})", res.path.display());
+    Ok(step)
+}
+
+/// Time steps to `time.t_end`, from step `first`; one row per step in
+/// timeseries.csv (Newton iterations, forces, probe displacements).
+/// Returns the last step's report with the largest Newton iteration count
+/// of all steps, and the periodic analysis of every monitored quantity
+/// that has settled into periods.
+fn run_transient(
+    st: &Stepper,
+    fsi: &mut Fsi,
+    mut series: TimeSeries,
+    mut totals: Totals,
+    first: usize,
+) -> Result<(
+    crate::physics::fsi::StepReport,
+    serde_json::Map<String, serde_json::Value>,
+)> {
+    let lc = st.lc;
+    let time = &lc.case.time;
+    let n_steps = (time.t_end / time.dt).round().max(1.0) as usize;
+    let probes: Vec<(String, Vec<f64>)> = lc.case.fsi.probes.iter().map(|(k, v)| (k.clone(), v.clone())).collect();
+    let forces = &lc.case.fluid.force_tags;
     let progress = crate::log::Progress::new(n_steps);
-    let mut last: crate::physics::fsi::StepReport = Default::default();
-    let mut history: Vec<Vec<f64>> = Vec::new();
-    let (mut most, mut cuts, mut factorisations, mut jacobians, mut krylov) = (0, 0, 0, 0, 0);
-    let mut step_seconds = Vec::with_capacity(n_steps);
-    for step in 1..=n_steps {
+    for step in first + 1..=n_steps {
         let t0 = std::time::Instant::now();
-        let r = fsi.step_recovering(lc.case.time.cut_factor, lc.case.time.smallest_dt())?;
+        let r = fsi.step_recovering(time.cut_factor, time.smallest_dt())?;
         let seconds = t0.elapsed().as_secs_f64();
-        step_seconds.push(seconds);
-        most = most.max(r.newton_iterations);
-        cuts += r.cuts;
-        factorisations += r.factorisations;
-        jacobians += r.jacobians;
-        krylov += r.ksp_iterations.iter().sum::<usize>();
+        totals.add(&r);
         let mut row = vec![
             step as f64,
             fsi.time,
@@ -188,29 +318,47 @@ fn run_transient(
         for (_, point) in &probes {
             row.extend(fsi.displacement_at(point)?.0);
         }
-        history.push(row.clone());
         series.push(row);
         progress.step(step, &format!("t={:.4e} Newton {}", fsi.time, r.newton_iterations));
         if step % 50 == 0 {
             series.flush().context("writing timeseries.csv")?;
         }
-        last = r;
+        if restart::stop_requested(st.world, step, n_steps) {
+            series.flush().context("writing timeseries.csv")?;
+            let record = checkpoint(st, fsi, &series, &totals, step)?;
+            return Err(restart::write_and_stop(&record, st.out_dir, step, st.world));
+        }
     }
     series.flush().context("writing timeseries.csv")?;
-    // The summary reports the largest Newton count over the steps.
-    last.newton_iterations = most;
-    last.cuts = cuts;
+    let last = crate::physics::fsi::StepReport {
+        newton_iterations: totals.newton_max,
+        cuts: totals.cuts,
+        residuals: totals.last_residuals.clone(),
+        ksp_iterations: totals.last_ksp.clone(),
+        ..Default::default()
+    };
+    Ok((last, periodic_summary(lc, &series, &totals)))
+}
+
+/// Work counters, the median step time over the second half of the run,
+/// and the periodic state of every monitored column that has settled.
+fn periodic_summary(
+    lc: &LoadedCase,
+    series: &TimeSeries,
+    totals: &Totals,
+) -> serde_json::Map<String, serde_json::Value> {
+    let rows = series.rows();
     let mut periodic = serde_json::Map::new();
     // Wall time per step (rank 0), median over the second half of the run.
-    let mut late = step_seconds[step_seconds.len() / 2..].to_vec();
+    let mut late: Vec<f64> = rows[rows.len() / 2..].iter().map(|r| r[7]).collect();
     late.sort_by(f64::total_cmp);
     periodic.insert("step_seconds_median_second_half".into(), json!(late[late.len() / 2]));
-    periodic.insert("factorisations".into(), json!(factorisations));
-    periodic.insert("jacobians".into(), json!(jacobians));
-    periodic.insert("ksp_iterations_total".into(), json!(krylov));
-    let t: Vec<f64> = history.iter().map(|r| r[1]).collect();
-    for (c, name) in columns.iter().enumerate().skip(SERIES_COUNTERS) {
-        let y: Vec<f64> = history.iter().map(|r| r[c]).collect();
+    periodic.insert("factorisations".into(), json!(totals.factorisations));
+    periodic.insert("jacobians".into(), json!(totals.jacobians));
+    periodic.insert("ksp_iterations_total".into(), json!(totals.krylov));
+    let t: Vec<f64> = rows.iter().map(|r| r[1]).collect();
+    for (c, name) in series.columns().iter().enumerate().skip(SERIES_COUNTERS) {
+        let y: Vec<f64> = rows.iter().map(|r| r[c]).collect();
         let analysis = crate::coupling::periodic::analyse(&t, &y, lc.case.fsi.periods);
         // Reported when the periods agree to 5 % (a settled oscillation).
         if let Some(p) = analysis.filter(|p| p.is_settled(0.05)) {
@@ -224,5 +372,5 @@ fn run_transient(
             );
         }
     }
-    Ok((last, periodic))
+    periodic
 }

@@ -2,7 +2,7 @@
 //! extension of prescribed boundary displacements, and the quality of the
 //! moved mesh.
 
-use super::{write_resolved, Setup};
+use super::{Output, Setup};
 use crate::case::LoadedCase;
 use crate::error::{Error, Result};
 use crate::expr::Expr;
@@ -13,20 +13,17 @@ use mpi::collective::SystemOperation;
 use mpi::topology::SimpleCommunicator;
 use mpi::traits::*;
 use serde_json::json;
-use std::path::Path;
 use std::time::Instant;
 
 pub(super) fn run(
     lc: &LoadedCase,
     s: &Setup,
-    out_dir: &Path,
+    out: &mut Output,
     setup_seconds: f64,
     world: &SimpleCommunicator,
 ) -> Result<serde_json::Value> {
     let t_start = Instant::now();
-    let rank = world.rank() as usize;
     let (mesh, dim) = (&s.mesh, s.mesh.dim);
-    write_resolved(lc, out_dir, rank)?;
     let exprs = |key: &str, list: &[String]| -> Result<Vec<Expr>> {
         list.iter()
             .enumerate()
@@ -57,6 +54,7 @@ pub(super) fn run(
     let ale = &lc.case.ale;
     let t0 = Instant::now();
     let mut motion = MeshMotion::new(mesh, s.layout.clone(), world, ale.poisson, ale.stiffening)?;
+    let out_dir = &out.open(lc)?;
     let d = motion.solve(&dofs, &values)?;
     let solve_seconds = t0.elapsed().as_secs_f64();
     // Moved owned coordinates; quality over this rank's cells needs the

@@ -14,7 +14,7 @@ use crate::case::{GrowthSection, LoadedCase};
 use crate::error::{Context, Error, Result};
 use crate::fem::{DofLayout, FieldSpec};
 use crate::info;
-use crate::io::checkpoint::{self, Checkpoint, InnerState};
+use crate::io::checkpoint::{self, Checkpoint, Fingerprint, InnerState, Record};
 use crate::io::{write_atomic, FieldWriter};
 use crate::log::Progress;
 use crate::mesh::partition::{imbalance, partition_cells_weighted};
@@ -67,6 +67,121 @@ fn owned_from_dense(local: &LocalMesh, dense: &[f64], ncomp: usize) -> Vec<f64> 
         .collect()
 }
 
+/// The FSI predictor's history in a checkpoint: the level before, by
+/// field, and the step that led from it.
+fn put_previous_level(
+    r: &mut Record,
+    world: &SimpleCommunicator,
+    local: &LocalMesh,
+    layout: &DofLayout,
+    previous: Option<(Vec<f64>, f64)>,
+    n_nodes: usize,
+) {
+    let Some((before, dt)) = previous else { return };
+    let dense = crate::io::dense::gather_layout(world, local, layout, &before, n_nodes);
+    for (f, values) in layout.fields.iter().zip(dense) {
+        r.put(&format!("inner/previous/{}", f.name), f.ncomp, values);
+    }
+    r.put_scalar("inner/previous_dt", dt);
+}
+
+fn previous_level(
+    r: &Record,
+    local: &LocalMesh,
+    layout: &DofLayout,
+    n_nodes: usize,
+) -> Result<Option<(Vec<f64>, f64)>> {
+    let Ok(dt) = r.scalar("inner/previous_dt") else {
+        return Ok(None);
+    };
+    let dense: Vec<Vec<f64>> = layout
+        .fields
+        .iter()
+        .map(|f| {
+            r.reals(&format!("inner/previous/{}", f.name), n_nodes * f.ncomp)
+                .map(<[f64]>::to_vec)
+        })
+        .collect::<std::result::Result<_, _>>()
+        .map_err(Error::input)?;
+    Ok(Some((crate::io::dense::scatter_layout(local, layout, &dense), dt)))
+}
+
+/// The original ids of the interface nodes of all ranks, sorted (collective).
+fn interface_ids(world: &SimpleCommunicator, local: &LocalMesh, on_interface: &[usize]) -> Vec<usize> {
+    let mine: Vec<u64> = on_interface.iter().map(|&n| local.node_original[n] as u64).collect();
+    let mut counts = vec![0i32; world.size() as usize];
+    world.all_gather_into(&(mine.len() as i32), &mut counts[..]);
+    let displs: Vec<i32> = counts
+        .iter()
+        .scan(0, |acc, &c| {
+            let d = *acc;
+            *acc += c;
+            Some(d)
+        })
+        .collect();
+    let mut all = vec![0u64; counts.iter().sum::<i32>() as usize];
+    let mut partition = mpi::datatype::PartitionMut::new(&mut all[..], &counts[..], &displs[..]);
+    world.all_gather_varcount_into(&mine[..], &mut partition);
+    let mut ids: Vec<usize> = all.into_iter().map(|i| i as usize).collect();
+    ids.sort_unstable();
+    ids.dedup();
+    ids
+}
+
+/// The periodic analysis' history (times, the monitored signal, and J, σ,
+/// τ per step at the interface nodes, by original id) in a checkpoint.
+fn save_periods(
+    r: &mut Record,
+    world: &SimpleCommunicator,
+    local: &LocalMesh,
+    on_interface: &[usize],
+    ids: &[usize],
+    (times, signal, history): &Periods,
+) {
+    let at: BTreeMap<usize, usize> = ids.iter().enumerate().map(|(i, &n)| (n, i)).collect();
+    let mut rows = Vec::with_capacity(history.len() * ids.len() * 3);
+    for h in history {
+        let mut mine = vec![-0.0; ids.len() * 3];
+        for (&n, v) in on_interface.iter().zip(h) {
+            let k = at[&local.node_original[n]];
+            mine[3 * k..3 * k + 3].copy_from_slice(v);
+        }
+        let mut all = vec![0.0; mine.len()];
+        world.all_reduce_into(&mine[..], &mut all[..], SystemOperation::sum());
+        rows.extend(all);
+    }
+    r.put("inner/periods/times", 1, times.clone());
+    r.put("inner/periods/signal", 1, signal.clone());
+    r.put("inner/periods/history", 3, rows);
+}
+
+type Periods = (Vec<f64>, Vec<f64>, Vec<Vec<[f64; 3]>>);
+
+fn restore_periods(
+    r: &Record,
+    local: &LocalMesh,
+    on_interface: &[usize],
+    ids: &[usize],
+) -> std::result::Result<Periods, String> {
+    let times = r.reals_any("inner/periods/times")?.to_vec();
+    let signal = r.reals("inner/periods/signal", times.len())?.to_vec();
+    let rows = r.reals("inner/periods/history", times.len() * ids.len() * 3)?;
+    let at: BTreeMap<usize, usize> = ids.iter().enumerate().map(|(i, &n)| (n, i)).collect();
+    let history = rows
+        .chunks(ids.len() * 3)
+        .map(|row| {
+            on_interface
+                .iter()
+                .map(|&n| {
+                    let k = at[&local.node_original[n]];
+                    [row[3 * k], row[3 * k + 1], row[3 * k + 2]]
+                })
+                .collect()
+        })
+        .collect();
+    Ok((times, signal, history))
+}
+
 /// Seconds per phase.
 #[derive(Debug, Default, Clone, Copy)]
 struct Timers {
@@ -92,6 +207,69 @@ struct State {
     phi: Option<Vec<f64>>,
     /// Restarted inside an inner loop: where it stopped.
     resume: Option<InnerState>,
+    /// The case and initial mesh, for the checkpoints.
+    fingerprint: Fingerprint,
+    /// What the summary reports of the growth steps so far.
+    totals: Totals,
+    /// The checkpoint restarted from inside an inner loop (its solver state).
+    resume_extra: Option<Record>,
+}
+
+/// The summary's record of the growth steps done, kept in checkpoints so
+/// that a continued run reports the whole run.
+#[derive(Debug, Clone)]
+struct Totals {
+    records: Vec<serde_json::Value>,
+    balance_end_max: f64,
+    sub_steps: usize,
+    repartitions: usize,
+    jacobian_ratio_min: f64,
+    aspect_max: f64,
+}
+
+impl Totals {
+    fn new() -> Totals {
+        Totals {
+            records: Vec::new(),
+            balance_end_max: 0.0,
+            sub_steps: 0,
+            repartitions: 0,
+            jacobian_ratio_min: f64::INFINITY,
+            aspect_max: 1.0,
+        }
+    }
+
+    fn save(&self, r: &mut Record) {
+        r.put_text(
+            "totals/records",
+            serde_json::Value::Array(self.records.clone()).to_string(),
+        );
+        r.put(
+            "totals/scalars",
+            5,
+            vec![
+                self.balance_end_max,
+                self.sub_steps as f64,
+                self.repartitions as f64,
+                self.jacobian_ratio_min,
+                self.aspect_max,
+            ],
+        );
+    }
+
+    fn restore(r: &Record) -> std::result::Result<Totals, String> {
+        let records: serde_json::Value =
+            serde_json::from_str(r.text("totals/records")?).map_err(|_| "totals/records is damaged".to_string())?;
+        let v = r.reals("totals/scalars", 5)?;
+        Ok(Totals {
+            records: records.as_array().cloned().ok_or("totals/records is damaged")?,
+            balance_end_max: v[0],
+            sub_steps: v[1] as usize,
+            repartitions: v[2] as usize,
+            jacobian_ratio_min: v[3],
+            aspect_max: v[4],
+        })
+    }
 }
 
 /// What an inner loop leaves behind.
@@ -142,7 +320,7 @@ fn tag_id(mesh: &Mesh, lc: &LoadedCase, key: &str, tag: &str) -> Result<u32> {
 pub fn run(
     lc: &LoadedCase,
     mesh: Mesh,
-    out_dir: &Path,
+    out: &mut crate::io::run_dir::Output,
     restart: Option<&Path>,
     world: &SimpleCommunicator,
 ) -> Result<serde_json::Value> {
@@ -178,6 +356,10 @@ pub fn run(
     };
     let weights = cell_weights(lc, &mesh);
     let n_nodes = mesh.n_nodes();
+    let fingerprint = Fingerprint {
+        case: crate::case::case_fingerprint(&lc.case),
+        mesh: mesh.fingerprint(),
+    };
     let t0 = Instant::now();
     let part = crate::mesh::partition::partition_cells(&mesh, world).map_err(Error::input)?;
     let mut timers = Timers {
@@ -195,11 +377,17 @@ pub fn run(
         pressure: vec![0.0; n_nodes],
         phi: None,
         resume: None,
+        fingerprint: fingerprint.clone(),
+        totals: Totals::new(),
+        resume_extra: None,
     };
-    let csv_path = out_dir.join("interface.csv");
+    let csv_path = out.path().join("interface.csv");
     let mut csv_rows: Vec<String> = Vec::new();
     if let Some(path) = restart {
-        let ck = Checkpoint::read(path, n_nodes, dim, st.mesh.n_cells()).map_err(Error::input)?;
+        let rec = Record::read(path).map_err(Error::input)?;
+        rec.check_origin(path, "growth", &fingerprint).map_err(Error::input)?;
+        let ck = Checkpoint::from_record(&rec, n_nodes, dim, st.mesh.n_cells())
+            .map_err(|e| Error::input(format!("{}: {e}; restart with the case that wrote it", path.display())))?;
         if ck.growth_step >= g.steps {
             return Err(Error::input(format!(
                 "{}: the checkpoint is after growth step {} and the case has growth.steps = {}; raise growth.steps to continue",
@@ -217,6 +405,8 @@ pub fn run(
         st.pressure = ck.pressure;
         st.phi = Some(ck.phi);
         st.resume = ck.inner;
+        st.totals = Totals::restore(&rec).map_err(|e| Error::input(format!("{}: {e}", path.display())))?;
+        st.resume_extra = Some(rec);
         // The same partition when the rank count is the same.
         if ck.partition.iter().all(|&p| p < size) && (0..size).all(|r| ck.partition.contains(&r)) {
             st.part = ck.partition;
@@ -242,21 +432,19 @@ pub fn run(
             st.t_bio
         );
     }
+    let out_dir = &out.open(lc)?;
     let order = growth::interface_node_order(&st.mesh, tags.interface);
     let coord_names = ["x", "y", "z"];
     let header = format!(
         "step,t_bio,node,{},flux,normal_stress,shear_stress,speed",
         coord_names[..dim].join(",")
     );
-    let mut records = Vec::new();
-    let (mut balance_end_max, mut sub_steps_total, mut repartitions) = (0.0f64, 0usize, 0usize);
-    let (mut jacobian_ratio_min, mut aspect_max) = (f64::INFINITY, 1.0f64);
     while st.step < g.steps {
         let step = st.step;
         let local = LocalMesh::distribute(&st.mesh, &st.part, rank, size);
         let inner = inner_loop(lc, g, &st, &local, out_dir, world, &mut timers)?;
         st.resume = None;
-        balance_end_max = balance_end_max.max(inner.balance_rel);
+        st.totals.balance_end_max = st.totals.balance_end_max.max(inner.balance_rel);
 
         // Growth displacement on rank 0, broadcast as mesh-motion constraints.
         let tg = Instant::now();
@@ -317,9 +505,9 @@ pub fn run(
         let (max_speed, min_speed) = speeds
             .values()
             .fold((f64::NEG_INFINITY, f64::INFINITY), |(a, b), &v| (a.max(v), b.min(v)));
-        jacobian_ratio_min = jacobian_ratio_min.min(moved.jacobian_ratio);
-        aspect_max = aspect_max.max(moved.aspect);
-        sub_steps_total += moved.sub_steps;
+        st.totals.jacobian_ratio_min = st.totals.jacobian_ratio_min.min(moved.jacobian_ratio);
+        st.totals.aspect_max = st.totals.aspect_max.max(moved.aspect);
+        st.totals.sub_steps += moved.sub_steps;
         info!(
             "growth step {}/{}: inner loop {} steps (change {:.2e}), balance {:.2e}, growth speed {:.3e}..{:.3e} m/s, {} sub-step(s), Jacobian ratio {:.3}",
             step + 1,
@@ -336,7 +524,7 @@ pub fn run(
         let mut min_speed_all = if rank == 0 { min_speed } else { 0.0 };
         world.process_at_rank(0).broadcast_into(&mut max_speed_all);
         world.process_at_rank(0).broadcast_into(&mut min_speed_all);
-        records.push(json!({
+        st.totals.records.push(json!({
             "step": step + 1,
             "inner_steps": inner.steps,
             "inner_last_change": inner.last_change,
@@ -374,7 +562,7 @@ pub fn run(
                 imbalance(&new_part, &weights, size)
             );
             st.part = new_part;
-            repartitions += 1;
+            st.totals.repartitions += 1;
         }
 
         let tio = Instant::now();
@@ -403,7 +591,10 @@ pub fn run(
             inner: None,
         };
         let ck_path = checkpoint::path_for(out_dir, st.step);
-        ck.write(&ck_path, world)
+        let mut extra = Record::default();
+        st.totals.save(&mut extra);
+        ck.into_record(fingerprint.clone(), extra)
+            .write(&ck_path, world)
             .map_err(|e| Error::runtime(format!("writing {}: {}", ck_path.display(), e.0)))?;
         if rank == 0 && st.step > g.keep_checkpoints {
             // Only once the new one is complete.
@@ -445,12 +636,12 @@ pub fn run(
         "interface_height_max": ys.iter().cloned().fold(f64::NEG_INFINITY, f64::max),
         "interface_height_span": span(&ys),
         "interface_width": span(&xs),
-        "balance_rel_end_of_inner_loops_max": balance_end_max,
-        "jacobian_ratio_min": jacobian_ratio_min,
-        "aspect_ratio_max": aspect_max,
-        "sub_steps": sub_steps_total,
-        "repartitions": repartitions,
-        "steps": records,
+        "balance_rel_end_of_inner_loops_max": st.totals.balance_end_max,
+        "jacobian_ratio_min": st.totals.jacobian_ratio_min,
+        "aspect_ratio_max": st.totals.aspect_max,
+        "sub_steps": st.totals.sub_steps,
+        "repartitions": st.totals.repartitions,
+        "steps": st.totals.records,
         "wall_time": {
             "setup": timers.setup,
             "fsi": timers.fsi,
@@ -502,9 +693,18 @@ fn inner_loop(
     } else {
         Transport::new(lc, local, scalar_layout, world)?
     };
-    match &st.phi {
-        Some(phi) => tr.set_owned_node_values(&owned_from_dense(local, phi, 1), st.t_fast)?,
-        None => tr.set_initial(&lc.expr("initial.value", &lc.case.initial.value).map_err(Error::input)?)?,
+    let extra = st.resume_extra.as_ref().filter(|_| st.resume.is_some());
+    match (&st.phi, extra) {
+        (Some(phi), Some(rec)) => {
+            let hidden = rec.reals("inner/transport_hidden", 3).map_err(Error::input)?;
+            tr.resume(
+                &owned_from_dense(local, phi, 1),
+                st.t_fast,
+                [hidden[0], hidden[1], hidden[2]],
+            )?
+        }
+        (Some(phi), None) => tr.set_owned_node_values(&owned_from_dense(local, phi, 1), st.t_fast)?,
+        (None, _) => tr.set_initial(&lc.expr("initial.value", &lc.case.initial.value).map_err(Error::input)?)?,
     }
     // Restarted inside this loop: the FSI state and the transport's
     // kinematics of the step it stopped after.
@@ -515,6 +715,9 @@ fn inner_loop(
             &owned_from_dense(local, &st.pressure, 1),
             &local_from_dense(local, &r.structure_velocity, dim),
         )?;
+        if let Some(rec) = extra {
+            f.set_previous_level(previous_level(rec, local, &f.layout, n_nodes)?);
+        }
         let (x, u) = f.local_kinematics()?;
         tr.set_flow(&x, &u);
     }
@@ -553,7 +756,11 @@ fn inner_loop(
         None => Vec::new(),
     };
     let by_periods = g.average == "periods";
-    let (mut times, mut signal, mut history) = (Vec::new(), Vec::new(), Vec::new());
+    let interface_ids = interface_ids(world, local, &on_interface);
+    let (mut times, mut signal, mut history) = match extra {
+        Some(rec) if by_periods => restore_periods(rec, local, &on_interface, &interface_ids).map_err(Error::input)?,
+        _ => (Vec::new(), Vec::new(), Vec::new()),
+    };
     let mut periodic = None;
     let (mut fsi_newton_max, mut transport_newton_max) = st
         .resume
@@ -686,7 +893,18 @@ fn inner_loop(
                     balance: [b.mass_change, b.inflow, b.reaction, b.source],
                 }),
             };
-            ck.write(&path, world)
+            let mut extra = Record::default();
+            st.totals.save(&mut extra);
+            extra.put("inner/transport_hidden", 1, tr.hidden_state().to_vec());
+            if let Some(f) = fsi.as_ref() {
+                put_previous_level(&mut extra, world, local, &f.layout, f.previous_level(), n_nodes);
+            }
+            if by_periods {
+                let periods = (times, signal, history);
+                save_periods(&mut extra, world, local, &on_interface, &interface_ids, &periods);
+            }
+            ck.into_record(st.fingerprint.clone(), extra)
+                .write(&path, world)
                 .map_err(|e| Error::runtime(format!("writing {}: {}", path.display(), e.0)))?;
             timers.io += tio.elapsed().as_secs_f64();
             return Err(Error::interrupted(format!(

@@ -1,15 +1,259 @@
-//! Growth-run checkpoints: everything the next growth step needs, in one
-//! HDF5 file written after every growth step.
+//! Checkpoints: everything a run needs to continue exactly, in one HDF5
+//! file.
 //!
-//! The file is written under a temporary name and renamed when complete,
-//! so a run killed while writing leaves the previous checkpoint intact and
-//! never a half-written one under the final name. Reading checks that every
-//! dataset is present and has the size of the case's mesh.
+//! A checkpoint is a [`Record`]: named real, integer and text arrays, the
+//! problem kind that wrote it and the fingerprints of its case and mesh. It
+//! is written by rank 0 (which holds every array whole) under a temporary
+//! name and renamed when complete, so a run killed while writing leaves the
+//! previous checkpoint intact. Every dataset carries a Fletcher-32 checksum
+//! and the file's metadata its own, so a damaged file is refused, never
+//! read as data. Reading checks that the file is complete and was written
+//! by the same case and mesh.
 
 use super::hdf5::{H5Error, H5File};
 use mpi::topology::SimpleCommunicator;
 use mpi::traits::*;
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
+
+/// Bump when the layout changes: older files are refused by name.
+const FORMAT: i64 = 2;
+
+/// The case and the mesh a checkpoint was written with.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Fingerprint {
+    /// `key = value` lines of the solution-relevant case values.
+    pub case: String,
+    /// The mesh as built (size and digest).
+    pub mesh: String,
+}
+
+/// A checkpoint's contents.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Record {
+    /// The problem kind that wrote it.
+    pub kind: String,
+    pub fingerprint: Fingerprint,
+    /// Real arrays: (columns, row-major values).
+    pub reals: BTreeMap<String, (usize, Vec<f64>)>,
+    pub ints: BTreeMap<String, Vec<i64>>,
+    pub texts: BTreeMap<String, String>,
+}
+
+impl Record {
+    pub fn new(kind: &str, fingerprint: Fingerprint) -> Record {
+        Record {
+            kind: kind.to_owned(),
+            fingerprint,
+            ..Record::default()
+        }
+    }
+
+    pub fn put(&mut self, name: &str, cols: usize, values: Vec<f64>) {
+        self.reals.insert(name.to_owned(), (cols.max(1), values));
+    }
+
+    pub fn put_scalar(&mut self, name: &str, value: f64) {
+        self.put(name, 1, vec![value]);
+    }
+
+    pub fn put_ints(&mut self, name: &str, values: Vec<i64>) {
+        self.ints.insert(name.to_owned(), values);
+    }
+
+    pub fn put_text(&mut self, name: &str, text: String) {
+        self.texts.insert(name.to_owned(), text);
+    }
+
+    /// The real array `name` of exactly `len` values.
+    pub fn reals(&self, name: &str, len: usize) -> Result<&[f64], String> {
+        match self.reals.get(name) {
+            Some((_, v)) if v.len() == len => Ok(v),
+            Some((_, v)) => Err(format!("{name} has {} values, expected {len}", v.len())),
+            None => Err(format!("{name} is missing")),
+        }
+    }
+
+    /// The real array `name`, whatever its length.
+    pub fn reals_any(&self, name: &str) -> Result<&[f64], String> {
+        self.reals
+            .get(name)
+            .map(|(_, v)| v.as_slice())
+            .ok_or_else(|| format!("{name} is missing"))
+    }
+
+    pub fn scalar(&self, name: &str) -> Result<f64, String> {
+        self.reals(name, 1).map(|v| v[0])
+    }
+
+    pub fn ints(&self, name: &str) -> Result<&[i64], String> {
+        self.ints
+            .get(name)
+            .map(Vec::as_slice)
+            .ok_or_else(|| format!("{name} is missing"))
+    }
+
+    /// A count stored as an integer: not negative.
+    pub fn count(&self, name: &str) -> Result<usize, String> {
+        match self.ints(name)? {
+            [v] if *v >= 0 => Ok(*v as usize),
+            [v] => Err(format!("{name} is {v}, not a count")),
+            v => Err(format!("{name} has {} values, expected 1", v.len())),
+        }
+    }
+
+    pub fn text(&self, name: &str) -> Result<&str, String> {
+        self.texts
+            .get(name)
+            .map(String::as_str)
+            .ok_or_else(|| format!("{name} is missing"))
+    }
+
+    /// Collective: rank 0 writes its copy under a temporary name, renames
+    /// it to `path` and names it in `checkpoint.latest`.
+    pub fn write(&self, path: &Path, comm: &SimpleCommunicator) -> Result<(), H5Error> {
+        let result = if comm.rank() == 0 {
+            self.write_file(path).map_err(|e| e.0)
+        } else {
+            Ok(())
+        };
+        let mut ok = u8::from(result.is_ok());
+        comm.process_at_rank(0).broadcast_into(&mut ok);
+        if ok == 0 {
+            return Err(H5Error(result.err().unwrap_or_else(|| {
+                format!("rank 0 could not write the checkpoint {}", path.display())
+            })));
+        }
+        Ok(())
+    }
+
+    /// Write the file by this process alone (what rank 0 does in
+    /// [`Record::write`]).
+    pub fn write_file(&self, path: &Path) -> Result<(), H5Error> {
+        let tmp = super::run_dir::temporary_name(path);
+        {
+            let f = H5File::create_checksummed(&tmp)?;
+            f.write_text("/kind", &self.kind, true)?;
+            f.write_text("/fingerprint/case", &self.fingerprint.case, true)?;
+            f.write_text("/fingerprint/mesh", &self.fingerprint.mesh, true)?;
+            let mut index = String::new();
+            for (name, (cols, v)) in &self.reals {
+                f.write_rows_f64(&format!("/real/{name}"), v.len() / cols, *cols, 0, v)?;
+                index.push_str(&format!("real {name}\n"));
+            }
+            for (name, v) in &self.ints {
+                f.write_rows_i64(&format!("/int/{name}"), v.len(), 1, 0, v)?;
+                index.push_str(&format!("int {name}\n"));
+            }
+            for (name, t) in &self.texts {
+                f.write_text(&format!("/text/{name}"), t, true)?;
+                index.push_str(&format!("text {name}\n"));
+            }
+            f.write_text("/index", &index, true)?;
+            // Written last: a file without it was not finished.
+            f.write_rows_i64("/complete", 1, 1, 0, &[FORMAT])?;
+            f.flush()?;
+        }
+        super::hdf5::seal(&tmp)?;
+        std::fs::rename(&tmp, path)
+            .map_err(|e| H5Error(format!("could not rename {} to {}: {e}", tmp.display(), path.display())))?;
+        // Job scripts restart from the file named here.
+        if let (Some(dir), Some(name)) = (path.parent(), path.file_name()) {
+            let latest = dir.join(LATEST);
+            super::write_atomic(&latest, &format!("{}\n", name.to_string_lossy()))
+                .map_err(|e| H5Error(format!("writing {}: {e}", latest.display())))?;
+        }
+        Ok(())
+    }
+
+    /// Read `path` (every rank reads it whole); errors name the file.
+    pub fn read(path: &Path) -> Result<Record, String> {
+        let name = path.display();
+        let damaged = |what: String| format!("{name}: not a usable checkpoint ({what}); restart from an earlier one");
+        // The seal first: the HDF5 library never parses a damaged file.
+        super::hdf5::verify_seal(path).map_err(damaged)?;
+        let f = H5File::open(path).map_err(|e| damaged(e.0))?;
+        match f.read_i64("/complete") {
+            Ok((_, v)) if v == [FORMAT] => {}
+            Ok((_, v)) => {
+                return Err(format!(
+                    "{name}: written in checkpoint format {v:?}, this biofilm reads format {FORMAT}; restart with the version that wrote it"
+                ))
+            }
+            Err(_) => return Err(damaged("incomplete, or not a biofilm checkpoint".into())),
+        }
+        let text = |key: &str| f.read_text(key).map_err(|e| damaged(e.0));
+        let mut r = Record::new(
+            &text("/kind")?,
+            Fingerprint {
+                case: text("/fingerprint/case")?,
+                mesh: text("/fingerprint/mesh")?,
+            },
+        );
+        for line in text("/index")?.lines() {
+            let Some((kind, key)) = line.split_once(' ') else {
+                return Err(damaged("a damaged index".into()));
+            };
+            match kind {
+                "real" => {
+                    let (dims, v) = f.read_f64(&format!("/real/{key}")).map_err(|e| damaged(e.0))?;
+                    r.put(key, dims.get(1).copied().unwrap_or(1), v);
+                }
+                "int" => {
+                    let (_, v) = f.read_i64(&format!("/int/{key}")).map_err(|e| damaged(e.0))?;
+                    r.put_ints(key, v);
+                }
+                "text" => {
+                    r.put_text(key, text(&format!("/text/{key}"))?);
+                }
+                _ => return Err(damaged("a damaged index".into())),
+            }
+        }
+        Ok(r)
+    }
+
+    /// Refuse a checkpoint of another problem kind, case or mesh.
+    pub fn check_origin(&self, path: &Path, kind: &str, now: &Fingerprint) -> Result<(), String> {
+        let name = path.display();
+        if self.kind != kind {
+            return Err(format!(
+                "{name}: a checkpoint of a {} run, this case is a {kind} run; restart with the case that wrote it",
+                self.kind
+            ));
+        }
+        if self.fingerprint.mesh != now.mesh {
+            return Err(format!(
+                "{name}: written on another mesh ({}; this case's: {}); restart with the case and mesh that wrote it",
+                self.fingerprint.mesh, now.mesh
+            ));
+        }
+        if let Some(d) = crate::case::first_difference(&self.fingerprint.case, &now.case) {
+            return Err(format!(
+                "{name}: written by another case: {d}; restart with the case that wrote it"
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// The file (next to the checkpoints) that names the newest one.
+pub const LATEST: &str = "checkpoint.latest";
+
+/// The checkpoint file after growth step `step`.
+pub fn path_for(dir: &Path, step: usize) -> PathBuf {
+    dir.join(format!("checkpoint-g{step:04}.h5"))
+}
+
+/// The checkpoint written `inner` steps into the inner loop after growth
+/// step `step`.
+pub fn inner_path_for(dir: &Path, step: usize, inner: usize) -> PathBuf {
+    dir.join(format!("checkpoint-g{step:04}-i{inner:06}.h5"))
+}
+
+/// The checkpoint of a time-stepping run after step `step`.
+pub fn step_path_for(dir: &Path, step: usize) -> PathBuf {
+    dir.join(format!("checkpoint-s{step:07}.h5"))
+}
 
 /// The state between two growth steps, by node of the whole mesh.
 #[derive(Debug, Clone, PartialEq)]
@@ -52,181 +296,98 @@ pub struct InnerState {
     pub balance: [f64; 4],
 }
 
-/// The file (next to the checkpoints) that names the newest one.
-pub const LATEST: &str = "checkpoint.latest";
-
-/// The checkpoint file after growth step `step`.
-pub fn path_for(dir: &Path, step: usize) -> PathBuf {
-    dir.join(format!("checkpoint-g{step:04}.h5"))
-}
-
-/// The checkpoint written `inner` steps into the inner loop after growth
-/// step `step`.
-pub fn inner_path_for(dir: &Path, step: usize, inner: usize) -> PathBuf {
-    dir.join(format!("checkpoint-g{step:04}-i{inner:06}.h5"))
-}
+const SUM_NAMES: [&str; 3] = ["inner/sum_flux", "inner/sum_normal_stress", "inner/sum_shear_stress"];
 
 impl Checkpoint {
-    fn n_nodes(&self) -> usize {
-        self.phi.len()
-    }
-
-    /// Collective. Rank 0's copy is written (all ranks hold the same).
-    pub fn write(&self, path: &Path, comm: &SimpleCommunicator) -> Result<(), H5Error> {
-        let tmp = path.with_extension("h5.tmp");
-        let root = comm.rank() == 0;
-        let rows = |n: usize| if root { n } else { 0 };
-        {
-            let f = H5File::create(&tmp, comm)?;
-            let (n, d) = (self.n_nodes(), self.dim);
-            let pick = |v: &[f64]| if root { v.to_vec() } else { Vec::new() };
-            f.write_rows_f64("/coords", n, d, 0, &pick(&self.coords)[..rows(n) * d])?;
-            f.write_rows_f64("/velocity", n, d, 0, &pick(&self.velocity)[..rows(n) * d])?;
-            f.write_rows_f64("/pressure", n, 1, 0, &pick(&self.pressure)[..rows(n)])?;
-            f.write_rows_f64("/phi", n, 1, 0, &pick(&self.phi)[..rows(n)])?;
-            let part: Vec<i64> = if root {
-                self.partition.iter().map(|&p| p as i64).collect()
-            } else {
-                Vec::new()
-            };
-            f.write_rows_i64("/partition", self.partition.len(), 1, 0, &part)?;
-            f.write_rows_f64("/time", 1, 2, 0, &[self.t_bio, self.t_fast][..rows(1) * 2])?;
-            if let Some(inner) = &self.inner {
-                f.write_rows_f64(
-                    "/inner/displacement",
-                    n,
-                    d,
-                    0,
-                    &pick(&inner.displacement)[..rows(n) * d],
-                )?;
-                f.write_rows_f64(
-                    "/inner/structure_velocity",
-                    n,
-                    d,
-                    0,
-                    &pick(&inner.structure_velocity)[..rows(n) * d],
-                )?;
-                for (name, v) in ["flux", "normal_stress", "shear_stress"].iter().zip(&inner.sums) {
-                    f.write_rows_f64(&format!("/inner/sum_{name}"), n, 1, 0, &pick(v)[..rows(n)])?;
-                }
-                let mut scalars = vec![inner.last_change];
-                scalars.extend(inner.balance);
-                f.write_rows_f64("/inner/scalars", 1, 5, 0, &scalars[..rows(1) * 5])?;
-                let meta = [
+    /// The growth state as a record (plus whatever `extra` the run adds).
+    pub fn into_record(self, fingerprint: Fingerprint, mut r: Record) -> Record {
+        r.kind = "growth".into();
+        r.fingerprint = fingerprint;
+        let d = self.dim;
+        r.put_ints("growth_step", vec![self.growth_step as i64]);
+        r.put_ints("dim", vec![d as i64]);
+        r.put_ints("has_flow", vec![i64::from(self.has_flow)]);
+        r.put("time", 2, vec![self.t_bio, self.t_fast]);
+        r.put("coords", d, self.coords);
+        r.put("velocity", d, self.velocity);
+        r.put("pressure", 1, self.pressure);
+        r.put("phi", 1, self.phi);
+        r.put_ints("partition", self.partition.iter().map(|&p| p as i64).collect());
+        if let Some(inner) = self.inner {
+            r.put_ints(
+                "inner/meta",
+                vec![
                     inner.steps_done as i64,
                     inner.fsi_newton_max as i64,
                     inner.transport_newton_max as i64,
-                ];
-                f.write_rows_i64("/inner/meta", 1, 3, 0, &meta[..rows(1) * 3])?;
+                ],
+            );
+            r.put("inner/displacement", d, inner.displacement);
+            r.put("inner/structure_velocity", d, inner.structure_velocity);
+            for (name, v) in SUM_NAMES.iter().zip(inner.sums) {
+                r.put(name, 1, v);
             }
-            // Written last: a file without it was not finished.
-            let meta = [self.growth_step as i64, n as i64, d as i64, i64::from(self.has_flow)];
-            f.write_rows_i64("/meta", 1, 4, 0, &meta[..rows(1) * 4])?;
-            f.flush()?;
+            let mut scalars = vec![inner.last_change];
+            scalars.extend(inner.balance);
+            r.put("inner/scalars", 5, scalars);
         }
-        comm.barrier();
-        let mut renamed = 1u8;
-        if root {
-            if let Err(e) = std::fs::rename(&tmp, path) {
-                crate::log::info(&format!("checkpoint: renaming {}: {e}", tmp.display()));
-                renamed = 0;
-            }
-        }
-        comm.process_at_rank(0).broadcast_into(&mut renamed);
-        if renamed == 0 {
-            return Err(H5Error(format!(
-                "could not rename {} to {}",
-                tmp.display(),
-                path.display()
-            )));
-        }
-        // Job scripts restart from the file named here.
-        if root {
-            if let (Some(dir), Some(name)) = (path.parent(), path.file_name()) {
-                let latest = dir.join(LATEST);
-                super::write_atomic(&latest, &format!("{}\n", name.to_string_lossy()))
-                    .map_err(|e| H5Error(format!("writing {}: {e}", latest.display())))?;
-            }
-        }
-        Ok(())
+        r
     }
 
-    /// Read and check against the mesh size (`n_nodes`, `dim`, `n_cells`).
-    pub fn read(path: &Path, n_nodes: usize, dim: usize, n_cells: usize) -> Result<Checkpoint, String> {
-        let name = path.display();
-        let broken = |e: H5Error| format!("{name}: not a usable checkpoint ({}); restart from an earlier one", e.0);
-        let f = H5File::open(path).map_err(broken)?;
-        let (_, meta) = f.read_i64("/meta").map_err(broken)?;
-        if meta.len() != 4 {
-            return Err(format!(
-                "{name}: /meta has {} values, expected 4; not a biofilm checkpoint",
-                meta.len()
-            ));
-        }
-        let (step, n, d, has_flow) = (meta[0] as usize, meta[1] as usize, meta[2] as usize, meta[3] != 0);
+    /// The growth state of `r`, checked against the mesh size.
+    pub fn from_record(r: &Record, n_nodes: usize, dim: usize, n_cells: usize) -> Result<Checkpoint, String> {
+        let d = r.count("dim")?;
+        let n = r.reals_any("phi")?.len();
         if n != n_nodes || d != dim {
             return Err(format!(
-                "{name}: the checkpoint is for a {d}D mesh of {n} nodes, the case's mesh is {dim}D with {n_nodes}; restart with the case that wrote it"
+                "the checkpoint is for a {d}D mesh of {n} nodes, the case's mesh is {dim}D with {n_nodes}"
             ));
         }
-        let read = |key: &str, len: usize| -> Result<Vec<f64>, String> {
-            let (_, v) = f.read_f64(key).map_err(broken)?;
-            if v.len() != len {
-                return Err(format!(
-                    "{name}: {key} has {} values, expected {len}; the file is damaged",
-                    v.len()
-                ));
+        let finite = |key: &str, len: usize| -> Result<Vec<f64>, String> {
+            let v = r.reals(key, len)?;
+            match v.iter().all(|x| x.is_finite()) {
+                true => Ok(v.to_vec()),
+                false => Err(format!("{key} holds non-finite values")),
             }
-            if v.iter().any(|x| !x.is_finite()) {
-                return Err(format!("{name}: {key} holds non-finite values; the file is damaged"));
-            }
-            Ok(v)
         };
-        let (_, part) = f.read_i64("/partition").map_err(broken)?;
-        if part.len() != n_cells {
-            return Err(format!(
-                "{name}: /partition has {} cells, the mesh {n_cells}; restart with the case that wrote it",
-                part.len()
-            ));
+        let part = r.ints("partition")?;
+        if part.len() != n_cells || part.iter().any(|&p| p < 0) {
+            return Err(format!("partition has {} cells, the mesh {n_cells}", part.len()));
         }
-        let time = read("/time", 2)?;
-        let inner = match f.read_i64("/inner/meta") {
+        let time = finite("time", 2)?;
+        let inner = match r.ints("inner/meta") {
             Err(_) => None,
-            Ok((_, meta)) if meta.len() == 3 => {
-                let scalars = read("/inner/scalars", 5)?;
+            Ok(meta) if meta.len() == 3 && meta.iter().all(|&m| m >= 0) => {
+                let scalars = finite("inner/scalars", 5)?;
                 Some(InnerState {
                     steps_done: meta[0] as usize,
                     fsi_newton_max: meta[1] as usize,
                     transport_newton_max: meta[2] as usize,
-                    displacement: read("/inner/displacement", n * d)?,
-                    structure_velocity: read("/inner/structure_velocity", n * d)?,
+                    displacement: finite("inner/displacement", n * d)?,
+                    structure_velocity: finite("inner/structure_velocity", n * d)?,
                     sums: [
-                        read("/inner/sum_flux", n)?,
-                        read("/inner/sum_normal_stress", n)?,
-                        read("/inner/sum_shear_stress", n)?,
+                        finite(SUM_NAMES[0], n)?,
+                        finite(SUM_NAMES[1], n)?,
+                        finite(SUM_NAMES[2], n)?,
                     ],
                     last_change: scalars[0],
                     balance: [scalars[1], scalars[2], scalars[3], scalars[4]],
                 })
             }
-            Ok(_) => {
-                return Err(format!(
-                    "{name}: /inner/meta is damaged; restart from an earlier checkpoint"
-                ))
-            }
+            Ok(_) => return Err("inner/meta is damaged".into()),
         };
         Ok(Checkpoint {
             inner,
-            growth_step: step,
+            growth_step: r.count("growth_step")?,
             t_bio: time[0],
             t_fast: time[1],
             dim: d,
-            coords: read("/coords", n * d)?,
-            has_flow,
-            velocity: read("/velocity", n * d)?,
-            pressure: read("/pressure", n)?,
-            phi: read("/phi", n)?,
-            partition: part.into_iter().map(|p| p as usize).collect(),
+            coords: finite("coords", n * d)?,
+            has_flow: r.count("has_flow")? != 0,
+            velocity: finite("velocity", n * d)?,
+            pressure: finite("pressure", n)?,
+            phi: finite("phi", n)?,
+            partition: part.iter().map(|&p| p as usize).collect(),
         })
     }
 }

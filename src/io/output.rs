@@ -9,12 +9,10 @@ use mpi::traits::*;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
-/// Write `text` to `path` atomically (temporary file, then rename).
+/// Write `text` to `path` atomically (a temporary name of this run, then
+/// rename), so that a reader never sees half a file.
 pub fn write_atomic(path: &Path, text: &str) -> std::io::Result<()> {
-    let tmp = path.with_extension(format!(
-        "{}.tmp",
-        path.extension().and_then(|e| e.to_str()).unwrap_or("")
-    ));
+    let tmp = super::run_dir::temporary_name(path);
     std::fs::write(&tmp, text)?;
     std::fs::rename(&tmp, path)
 }
@@ -81,6 +79,73 @@ impl FieldWriter {
         };
         w.write_geometry(&mesh.coords[..mesh.n_owned_nodes * mesh.dim])?;
         Ok(w)
+    }
+
+    /// What a checkpoint needs to continue this writer: its steps and
+    /// geometries, one line each (times as exact bit patterns).
+    pub fn state(&self) -> String {
+        let mut s = format!("geometry {} {}\n", self.geometry_version, self.current_geometry);
+        for st in &self.steps {
+            let _ = write!(s, "step {:016x} {}", st.time.to_bits(), st.geometry);
+            for (name, ncomp, path) in &st.fields {
+                let _ = write!(s, " {name}:{ncomp}:{path}");
+            }
+            s.push('\n');
+        }
+        s
+    }
+
+    /// Continue writing into `<dir>/fields.h5` after the steps of `state`
+    /// (from [`FieldWriter::state`]); steps written later are replaced.
+    pub fn resume(
+        dir: &Path,
+        mesh: &LocalMesh,
+        comm: &SimpleCommunicator,
+        state: &str,
+    ) -> Result<FieldWriter, H5Error> {
+        let bad = || H5Error(format!("{}: the checkpoint's output state is damaged", dir.display()));
+        let h5 = H5File::reopen(&dir.join("fields.h5"), comm)?;
+        let rank = comm.rank() as usize;
+        let mut lines = state.lines();
+        let head: Vec<&str> = lines.next().ok_or_else(bad)?.split(' ').collect();
+        let (Some(version), Some(current)) = (head.get(1).and_then(|v| v.parse().ok()), head.get(2)) else {
+            return Err(bad());
+        };
+        let mut steps = Vec::new();
+        for line in lines {
+            let parts: Vec<&str> = line.split(' ').collect();
+            if parts.len() < 3 || parts[0] != "step" {
+                return Err(bad());
+            }
+            let time = u64::from_str_radix(parts[1], 16)
+                .map(f64::from_bits)
+                .map_err(|_| bad())?;
+            let mut fields = Vec::new();
+            for f in &parts[3..] {
+                let v: Vec<&str> = f.splitn(3, ':').collect();
+                let ncomp = v.get(1).and_then(|n| n.parse().ok()).ok_or_else(bad)?;
+                fields.push((v[0].to_string(), ncomp, v.get(2).ok_or_else(bad)?.to_string()));
+            }
+            steps.push(StepEntry {
+                time,
+                geometry: parts[2].to_string(),
+                fields,
+            });
+        }
+        Ok(FieldWriter {
+            h5,
+            h5_name: "fields.h5".into(),
+            xdmf: dir.join("fields.xdmf"),
+            steps,
+            dim: mesh.dim,
+            n_nodes: mesh.n_global_nodes(),
+            n_cells: mesh.n_global_cells(),
+            node_offset: mesh.node_offsets[rank],
+            n_owned_nodes: mesh.n_owned_nodes,
+            geometry_version: version,
+            current_geometry: current.to_string(),
+            rank,
+        })
     }
 
     /// Write the owned node coordinates (again, after the mesh moved).
@@ -177,6 +242,25 @@ impl TimeSeries {
         debug_assert_eq!(row.len(), self.columns.len());
         self.rows.push(row);
     }
+    /// The rows so far (a checkpoint keeps them exactly).
+    pub fn rows(&self) -> &[Vec<f64>] {
+        &self.rows
+    }
+
+    pub fn columns(&self) -> &[String] {
+        &self.columns
+    }
+
+    /// Where [`TimeSeries::flush`] writes.
+    pub fn set_path(&mut self, path: PathBuf) {
+        self.path = path;
+    }
+
+    /// Continue after `rows` (a restart): they replace what is held.
+    pub fn restore_rows(&mut self, rows: Vec<Vec<f64>>) {
+        self.rows = rows;
+    }
+
     pub fn flush(&self) -> std::io::Result<()> {
         if self.rank != 0 {
             return Ok(());

@@ -281,6 +281,7 @@ pub fn build(spec: &BlockSpec) -> Mesh {
         face_tag,
         face_cell,
         boundaries,
+        cell_label: Vec::new(),
     }
 }
 

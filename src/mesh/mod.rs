@@ -56,6 +56,9 @@ pub struct Mesh {
     /// A cell containing the face; normals point out of this cell.
     pub face_cell: Vec<usize>,
     pub boundaries: Vec<String>,
+    /// The file's element tag of each cell (empty for generated meshes),
+    /// so that messages name the element a user can find.
+    pub cell_label: Vec<u64>,
 }
 
 impl Mesh {
@@ -105,17 +108,76 @@ impl Mesh {
 
     /// Smallest Jacobian determinant over the cell corners (≤ 0: inverted).
     pub fn min_corner_jacobian(&self) -> f64 {
-        let mut min = f64::INFINITY;
+        self.worst_cell().map_or(f64::INFINITY, |(_, j)| j)
+    }
+
+    /// The cell with the smallest corner Jacobian, and that Jacobian.
+    pub fn worst_cell(&self) -> Option<(usize, f64)> {
+        let mut worst: Option<(usize, f64)> = None;
         for c in 0..self.n_cells() {
             let x: Vec<&[f64]> = self.cell(c).iter().map(|&n| self.node(n)).collect();
-            min = min.min(corner_jacobian_min(self.dim, &x));
+            let j = corner_jacobian_min(self.dim, &x);
+            match worst {
+                Some((_, w)) if w <= j => {}
+                _ => worst = Some((c, j)),
+            }
         }
-        min
+        worst
+    }
+
+    /// A digest of the mesh as built (nodes, cells, regions, tagged faces):
+    /// a checkpoint restarts only on the mesh that wrote it.
+    pub fn fingerprint(&self) -> String {
+        let mut h = Fnv::default();
+        self.coords.iter().for_each(|x| h.write(&x.to_le_bytes()));
+        self.cells.iter().for_each(|&n| h.write(&(n as u64).to_le_bytes()));
+        self.cell_region.iter().for_each(|&r| h.write(&r.to_le_bytes()));
+        self.faces.iter().for_each(|&n| h.write(&(n as u64).to_le_bytes()));
+        self.face_tag.iter().for_each(|&t| h.write(&t.to_le_bytes()));
+        for name in self.regions.iter().chain(&self.boundaries) {
+            h.write(name.as_bytes());
+        }
+        format!(
+            "{}D, {} nodes, {} cells, digest {:016x}",
+            self.dim,
+            self.n_nodes(),
+            self.n_cells(),
+            h.0
+        )
+    }
+
+    /// How a message names cell `c`: the file's element tag when known.
+    pub fn cell_name(&self, c: usize) -> String {
+        match self.cell_label.get(c) {
+            Some(tag) => format!("element {tag}"),
+            None => format!("cell {c}"),
+        }
     }
 }
 
-/// Minimum over the corners of the Q1 map's Jacobian determinant.
+/// 64-bit FNV-1a: a stable digest (not a defence against forgery).
+struct Fnv(u64);
+
+impl Default for Fnv {
+    fn default() -> Self {
+        Fnv(0xcbf2_9ce4_8422_2325)
+    }
+}
+
+impl Fnv {
+    fn write(&mut self, bytes: &[u8]) {
+        for &b in bytes {
+            self.0 = (self.0 ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3);
+        }
+    }
+}
+
+/// Minimum over the corners of the Q1 map's Jacobian determinant; −∞
+/// when a coordinate is not finite (such a cell is never acceptable).
 pub fn corner_jacobian_min(dim: usize, x: &[&[f64]]) -> f64 {
+    if x.iter().any(|p| p.iter().any(|v| !v.is_finite())) {
+        return f64::NEG_INFINITY;
+    }
     let sub = |a: &[f64], b: &[f64]| -> [f64; 3] {
         let mut d = [0.0; 3];
         for k in 0..a.len() {

@@ -40,6 +40,20 @@ pub struct SolveStats {
     pub residual_norm: f64,
 }
 
+/// Check the solver types named in the options database (and in the
+/// case's `options`) for each prefix, by configuring a throw-away KSP and
+/// PC from them: an unknown `-<prefix>ksp_type` or `-<prefix>pc_type` is
+/// an error here, before the run writes anything.
+pub fn check_solver_options(case_options: &str, prefixes: &[&str], comm: &SimpleCommunicator) -> Result<(), String> {
+    super::Options::insert_defaults(case_options).map_err(|e| e.message)?;
+    for p in prefixes {
+        let mut ksp = Ksp::new(comm, p).map_err(|e| e.message)?;
+        ksp.set_from_options()
+            .map_err(|e| format!("the -{p} solver: {}; see -help for the types this PETSc has", e.message))?;
+    }
+    Ok(())
+}
+
 impl Ksp {
     #[track_caller]
     pub fn new(comm: &SimpleCommunicator, prefix: &str) -> Result<Ksp, PetscError> {

@@ -13,7 +13,7 @@ pub mod sys;
 pub mod vector;
 
 pub use error::{chk, PetscError};
-pub use ksp::{ConvergedReason, Ksp, SolveStats};
+pub use ksp::{check_solver_options, ConvergedReason, Ksp, SolveStats};
 pub use mat::{Matrix, NullSpace};
 pub use options::Options;
 pub use shell::ShellPreconditioner;

@@ -39,6 +39,32 @@ impl Options {
     }
 }
 
+impl Options {
+    /// Options of the database that nothing has read, restricted to names
+    /// starting with one of `prefixes` (without the leading `-`), as
+    /// `-options_left` would list them.
+    pub fn unused(prefixes: &[&str]) -> Vec<String> {
+        let mut n: sys::PetscInt = 0;
+        let mut names: *mut *mut std::os::raw::c_char = std::ptr::null_mut();
+        let mut values: *mut *mut std::os::raw::c_char = std::ptr::null_mut();
+        let code = unsafe { sys::PetscOptionsLeftGet(std::ptr::null_mut(), &mut n, &mut names, &mut values) };
+        if code != 0 || n <= 0 {
+            return Vec::new();
+        }
+        let mut out = Vec::new();
+        for i in 0..n as usize {
+            let name = unsafe { std::ffi::CStr::from_ptr(*names.add(i)) }
+                .to_string_lossy()
+                .into_owned();
+            if prefixes.iter().any(|p| name.starts_with(p)) {
+                out.push(name);
+            }
+        }
+        unsafe { sys::PetscOptionsLeftRestore(std::ptr::null_mut(), &mut n, &mut names, &mut values) };
+        out
+    }
+}
+
 /// Split "-a 1 -b -c x" into [("-a", Some("1")), ("-b", None), ("-c", Some("x"))].
 /// A token is a value when it does not start with '-' followed by a letter
 /// (so negative numbers are values).

@@ -228,9 +228,37 @@ pub struct Fsi<'m> {
     refactor: bool,
     /// Δt the current factorisation was built with.
     factored_dt: f64,
+    /// What the Jacobian in the matrix was assembled at (iterate, old
+    /// level, Δt), and what the factorisation in use was built from: a
+    /// restart rebuilds the kept factorisation from these.
+    assembled_at: Option<JacobianInputs>,
+    factored_at: Option<JacobianInputs>,
     /// Transient runs: the time step and the old level.
     pub transient: Option<Transient>,
     pub time: f64,
+}
+
+/// The state a Jacobian was assembled at: the iterate, the old level and
+/// Δt (local vectors in the layout; the old level is empty when steady).
+#[derive(Debug, Clone, PartialEq)]
+pub struct JacobianInputs {
+    pub iterate: Vec<f64>,
+    pub old: Vec<f64>,
+    pub dt: f64,
+}
+
+/// Everything a transient FSI run carries from one step to the next (local
+/// vectors in the layout): what a checkpoint holds to continue exactly.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FsiSnapshot {
+    pub state: Vec<f64>,
+    pub velocity: Vec<f64>,
+    pub previous: Option<(Vec<f64>, f64)>,
+    pub time: f64,
+    pub refactor: bool,
+    pub factored_dt: f64,
+    /// The inputs of the kept factorisation (when one is kept).
+    pub factored_at: Option<JacobianInputs>,
 }
 
 /// One-step-θ state: the old level (local vectors in the layout).
@@ -369,6 +397,8 @@ impl<'m> Fsi<'m> {
             anderson_depth: c.fsi.anderson_depth,
             refactor: true,
             factored_dt: 0.0,
+            assembled_at: None,
+            factored_at: None,
             transient: None,
             time: 0.0,
         };
@@ -778,6 +808,11 @@ impl<'m> Fsi<'m> {
                 jac.assemble()?;
                 report.jacobian_seconds += clock.elapsed().as_secs_f64();
                 report.jacobians += 1;
+                self.assembled_at = Some(JacobianInputs {
+                    iterate: local.clone(),
+                    old: self.transient.as_ref().map_or(Vec::new(), |t| t.old.clone()),
+                    dt,
+                });
                 jac.zero_rows_columns(&self.dirichlet_rows, 1.0, &zero, &mut rv)?;
                 self.ksp.set_operators(jac, jac)?;
                 if !configured {
@@ -887,8 +922,10 @@ impl<'m> Fsi<'m> {
             delta.set_all(0.0)?;
             stats = self.ksp.try_solve(rhs, delta)?;
             report.factorisations += 1;
+            self.factored_at = self.assembled_at.clone();
         } else if !reuse {
             report.factorisations += 1;
+            self.factored_at = self.assembled_at.clone();
         }
         if stats.reason.0 < 0 {
             return Err(Error::runtime(format!(
@@ -1243,6 +1280,89 @@ impl<'m> Fsi<'m> {
                 }
             }
         }
+        Ok(())
+    }
+
+    /// The level before the current one and the step that led from it
+    /// (the predictor's history), as local vectors of the layout.
+    pub fn previous_level(&self) -> Option<(Vec<f64>, f64)> {
+        self.transient.as_ref().and_then(|t| t.previous.clone())
+    }
+
+    pub fn set_previous_level(&mut self, previous: Option<(Vec<f64>, f64)>) {
+        if let Some(t) = self.transient.as_mut() {
+            t.previous = previous;
+        }
+    }
+
+    /// What a checkpoint needs to continue this transient run exactly.
+    pub fn snapshot(&self) -> Result<FsiSnapshot> {
+        let tr = self.transient.as_ref().expect("a transient FSI run");
+        let mut state = Vec::new();
+        self.state.read_local_into(&mut state)?;
+        Ok(FsiSnapshot {
+            state,
+            velocity: tr.velocity.clone(),
+            previous: tr.previous.clone(),
+            time: self.time,
+            refactor: self.refactor,
+            factored_dt: self.factored_dt,
+            factored_at: if self.refactor { None } else { self.factored_at.clone() },
+        })
+    }
+
+    /// Continue from `snap` as if the steps before had just been taken: the
+    /// kept Jacobian is assembled and factored again from the inputs it was
+    /// built from, so the next Newton iterations are those of the
+    /// uninterrupted run.
+    pub fn resume(&mut self, snap: FsiSnapshot) -> Result<()> {
+        let n = self.layout.n_owned;
+        self.state.vector_mut().write(|v| v.copy_from_slice(&snap.state[..n]))?;
+        self.state.update_ghosts()?;
+        self.time = snap.time;
+        let tr = self.transient.as_mut().expect("a transient FSI run");
+        tr.old.clone_from(&snap.state);
+        tr.velocity = snap.velocity;
+        tr.previous = snap.previous;
+        self.refactor = snap.refactor;
+        self.factored_dt = snap.factored_dt;
+        if let (false, Some(inputs)) = (snap.refactor, snap.factored_at) {
+            self.refactor_at(&inputs)?;
+        }
+        Ok(())
+    }
+
+    /// Assemble the Jacobian at `inputs` and factor it (set up the solver),
+    /// with the old level and Δt it was built with.
+    fn refactor_at(&mut self, inputs: &JacobianInputs) -> Result<()> {
+        let tr = self.transient.as_mut().expect("a transient FSI run");
+        let old = std::mem::replace(&mut tr.old, inputs.old.clone());
+        let dt = std::mem::replace(&mut tr.dt, inputs.dt);
+        let result = self.assemble_and_factor(&inputs.iterate);
+        let tr = self.transient.as_mut().expect("a transient FSI run");
+        (tr.old, tr.dt) = (old, dt);
+        result?;
+        self.assembled_at = Some(inputs.clone());
+        self.factored_at = Some(inputs.clone());
+        Ok(())
+    }
+
+    fn assemble_and_factor(&mut self, iterate: &[f64]) -> Result<()> {
+        self.jac.as_mut().expect("Jacobian present").zero_entries()?;
+        by_dim!(self.mesh.dim, assemble(self, iterate, Rows::Coupled, true))?;
+        let n = self.layout.n_owned;
+        let mut zero = Vector::new(self.comm, n)?;
+        zero.set_all(0.0)?;
+        let mut rhs = Vector::new(self.comm, n)?;
+        rhs.set_all(0.0)?;
+        let jac = self.jac.as_mut().expect("Jacobian present");
+        jac.assemble()?;
+        jac.zero_rows_columns(&self.dirichlet_rows, 1.0, &zero, &mut rhs)?;
+        self.ksp.set_operators(jac, jac)?;
+        self.ksp.set_from_options()?;
+        self.define_splits()?;
+        self.update_pcd(iterate)?;
+        self.ksp.set_up()?;
         Ok(())
     }
 

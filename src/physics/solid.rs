@@ -25,6 +25,13 @@ use mpi::traits::*;
 pub const DEFAULT_OPTIONS: &str = "-solid_ksp_type gmres -solid_ksp_gmres_restart 200 -solid_pc_type gamg \
 -solid_ksp_rtol 1e-12 -solid_ksp_atol 1e-300 -solid_ksp_max_it 2000";
 
+/// Transient runs: GAMG builds its interpolation afresh at every set-up
+/// (PETSc keeps the first one by default), so that every solve depends on
+/// its matrix alone and a run continued from a checkpoint repeats the
+/// uninterrupted one exactly. It costs time (2.4x on the cantilever case);
+/// `-solid_pc_gamg_reuse_interpolation true` trades exact restarts for it.
+pub const DYNAMIC_OPTIONS: &str = "-solid_pc_gamg_reuse_interpolation false";
+
 pub mod kernels {
     //! Element residual and tangent of total-Lagrangian hyperelasticity.
     use crate::fem::Q1;
@@ -295,6 +302,29 @@ impl<'m> Solid<'m> {
         (idx, val)
     }
 
+    /// What a checkpoint keeps of a transient run: displacement, velocity
+    /// and the old level's f_int − f_ext (owned dof arrays).
+    pub fn dynamic_state(&self) -> Result<[Vec<f64>; 3]> {
+        let dy = self.dynamics.as_ref().expect("a transient solid run");
+        Ok([
+            self.u.vector().read(|v| v.to_vec())?,
+            dy.v.read(|v| v.to_vec())?,
+            dy.r_old.read(|v| v.to_vec())?,
+        ])
+    }
+
+    /// Continue a transient run (after [`Solid::start_dynamics`]) from a
+    /// [`Solid::dynamic_state`].
+    pub fn resume_dynamics(&mut self, state: &[Vec<f64>; 3]) -> Result<()> {
+        self.u.vector_mut().write(|v| v.copy_from_slice(&state[0]))?;
+        self.u.update_ghosts()?;
+        let dy = self.dynamics.as_mut().expect("a transient solid run");
+        dy.d_old.write(|v| v.copy_from_slice(&state[0]))?;
+        dy.v.write(|v| v.copy_from_slice(&state[1]))?;
+        dy.r_old.write(|v| v.copy_from_slice(&state[2]))?;
+        Ok(())
+    }
+
     /// Start a transient run from rest displacement with nodal velocity
     /// `v0(X)` (Dirichlet dofs keep zero velocity).
     pub fn start_dynamics(&mut self, dt: f64, theta: f64, v0: &[Expr]) -> Result<()> {
@@ -322,6 +352,7 @@ impl<'m> Solid<'m> {
         let (r, _) = by_dim!(d, assemble(self, &local, 1.0, false))?;
         let r_old = self.local_to_global(&r)?;
         self.ksp.set_operators(&self.jac, &self.jac)?;
+        Options::insert_defaults(DYNAMIC_OPTIONS)?;
         self.ksp.set_from_options()?;
         self.dynamics = Some(Dynamics {
             dt,

@@ -1332,6 +1332,42 @@ impl<'m> Transport<'m> {
         Ok(())
     }
 
+    /// What a checkpoint keeps of this solver besides Φ (from
+    /// [`Transport::owned_node_values`]): the residual scale of its Newton
+    /// test and the counters of its summary.
+    pub fn hidden_state(&self) -> [f64; 3] {
+        [
+            self.residual_scale,
+            self.min_jacobian,
+            self.timings.jacobian_assemblies as f64,
+        ]
+    }
+
+    /// Continue at time `t` from the owned node values `values` and the
+    /// [`Transport::hidden_state`] `hidden` of a checkpoint, as if the steps
+    /// before had just been taken (no boundary data imposed anew).
+    pub fn resume(&mut self, values: &[f64], t: f64, hidden: [f64; 3]) -> Result<()> {
+        let field = self.field().clone();
+        let start = self.layout.rank_start;
+        let n_owned = self.mesh.n_owned_nodes;
+        self.phi.vector_mut().write(|v| {
+            for n in 0..n_owned {
+                if field.node_dof[n] >= 0 {
+                    v[field.node_dof[n] as usize - start] = values[n];
+                }
+            }
+        })?;
+        self.phi.update_ghosts()?;
+        self.phi.read_local_into(&mut self.phi_old)?;
+        if !self.external {
+            // The kinematics at t, where the next step starts.
+            self.set_kinematics(t, None);
+        }
+        [self.residual_scale, self.min_jacobian] = [hidden[0], hidden[1]];
+        self.timings.jacobian_assemblies = hidden[2] as usize;
+        Ok(())
+    }
+
     /// Global min, max and integral of Φ.
     pub fn statistics(&self) -> Result<(f64, f64, f64)> {
         let vals = self.owned_node_values()?;

@@ -146,3 +146,53 @@ pub fn numbers(v: &Value, key: &str) -> Vec<f64> {
         .map(|x| x.as_f64().expect("numbers"))
         .collect()
 }
+
+/// Every file under `dir` with its bytes (a directory's state, to show
+/// that a refused run changed nothing).
+pub fn snapshot(dir: &Path) -> std::collections::BTreeMap<PathBuf, Vec<u8>> {
+    let mut out = std::collections::BTreeMap::new();
+    if !dir.exists() {
+        return out;
+    }
+    let mut stack = vec![dir.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        for e in std::fs::read_dir(&d).unwrap().flatten() {
+            let p = e.path();
+            if e.file_type().unwrap().is_dir() {
+                out.insert(p.clone(), Vec::new());
+                stack.push(p);
+            } else {
+                out.insert(p.clone(), std::fs::read(&p).unwrap());
+            }
+        }
+    }
+    out
+}
+
+/// Run `biofilm` with `args` and expect exit `code` with one stderr line
+/// (for codes 2 and 3) and no panic; return that line.
+pub fn expect_exit(mut c: Command, code: i32, what: &str) -> String {
+    let o = c.output().expect("cannot start biofilm");
+    let err = String::from_utf8_lossy(&o.stderr).to_string();
+    assert_eq!(
+        o.status.code(),
+        Some(code),
+        "{what}: exit {:?}, stderr:\n{err}",
+        o.status
+    );
+    assert!(
+        !err.contains("panicked") && !err.contains("backtrace") && !err.contains("Signal:"),
+        "{what}: {err}"
+    );
+    let lines: Vec<&str> = err
+        .lines()
+        .filter(|l| !l.trim().is_empty() && (l.starts_with("error") || l.starts_with("stopped")))
+        .collect();
+    assert_eq!(lines.len(), 1, "{what}: one error line expected, got:\n{err}");
+    assert!(
+        lines[0].chars().count() <= 320,
+        "{what}: error line too long ({})",
+        lines[0].len()
+    );
+    lines[0].to_string()
+}

@@ -345,6 +345,25 @@ impl<'m> Fluid<'m> {
         Ok(())
     }
 
+    /// The state between two steps (local values of the layout).
+    pub fn local_state(&self) -> Result<Vec<f64>> {
+        let mut v = Vec::new();
+        self.state.read_local_into(&mut v)?;
+        Ok(v)
+    }
+
+    /// Continue at `time` from a [`Fluid::local_state`], as if the steps
+    /// before had just been taken.
+    pub fn resume(&mut self, local: &[f64], time: f64) -> Result<()> {
+        let n = self.layout.n_owned;
+        self.state.vector_mut().write(|v| v.copy_from_slice(&local[..n]))?;
+        self.state.update_ghosts()?;
+        self.state.read_local_into(&mut self.old)?;
+        self.time = time;
+        self.set_kinematics(time, None);
+        Ok(())
+    }
+
     /// Steady solve (Newton from the current state).
     pub fn solve_steady(&mut self) -> Result<StepReport> {
         self.newton(0.0)

@@ -6,6 +6,12 @@
 // `!(x > 0.0)` is deliberate: it also rejects NaN.
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 
+mod fingerprint;
+mod finite;
+pub use fingerprint::{case_fingerprint, first_difference};
+pub use finite::check_expressions_on_mesh;
+
+use crate::error::clip;
 use crate::expr::Expr;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
@@ -635,11 +641,20 @@ pub type CaseError = String;
 /// Read, apply `--set key=value` overrides, parse and validate.
 pub fn load(path: &Path, overrides: &[String]) -> Result<LoadedCase, CaseError> {
     let file = path.display().to_string();
-    let text = std::fs::read_to_string(path).map_err(|e| format!("{file}: cannot read case file: {e}"))?;
+    let bytes = std::fs::read(path).map_err(|e| format!("{file}: cannot read case file: {e}"))?;
+    let text = String::from_utf8(bytes).map_err(|_| format!("{file}: not a text file (UTF-8 TOML expected)"))?;
+    parse(&text, path, overrides)
+}
+
+/// [`load`] from the text of `path`.
+pub fn parse(text: &str, path: &Path, overrides: &[String]) -> Result<LoadedCase, CaseError> {
+    let file = path.display().to_string();
+    let text = text.to_owned();
     let mut value: toml::Table = toml::from_str(&text).map_err(|e| toml_error(&file, &text, &e))?;
     for o in overrides {
-        apply_override(&mut value, o).map_err(|e| format!("{file}: --set {o}: {e}"))?;
+        apply_override(&mut value, o).map_err(|e| format!("{file}: --set {}: {e}", clip(o, 80)))?;
     }
+    finite::check_table(&file, &value)?;
     let case: Case = if overrides.is_empty() {
         toml::from_str(&text).map_err(|e| toml_error(&file, &text, &e))?
     } else {
@@ -669,9 +684,9 @@ fn toml_error(file: &str, text: &str, e: &toml::de::Error) -> String {
         Some(span) => {
             let line = text[..span.start.min(text.len())].matches('\n').count() + 1;
             let src = text.lines().nth(line - 1).unwrap_or("").trim();
-            format!("{file}:{line}: {msg} (at `{src}`)")
+            format!("{file}:{line}: {} (at `{}`)", clip(&msg, 160), clip(src, 60))
         }
-        None => format!("{file}: {msg}"),
+        None => format!("{file}: {}", clip(&msg, 160)),
     }
 }
 

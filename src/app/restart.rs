@@ -1,0 +1,172 @@
+//! Stopping a time-stepping run on a signal and continuing it exactly.
+//!
+//! At the end of every step the runners ask [`stop_requested`]; on a stop
+//! request they fill a [`Record`] with their solver state, their loop
+//! position, the rows of their time series, their running totals and the
+//! state of their field output, write it as `checkpoint-sNNNNNNN.h5` and
+//! stop with exit code 75. `--restart` reads it back before anything is
+//! written, and the run continues as if it had not stopped: the same
+//! iterations, the same rows, the same summary (wall times aside).
+
+use super::Setup;
+use crate::error::{Error, Result};
+use crate::io::checkpoint::{self, Fingerprint, Record};
+use crate::io::dense;
+use crate::io::{FieldWriter, TimeSeries};
+use crate::mesh::LocalMesh;
+use mpi::topology::SimpleCommunicator;
+use mpi::traits::*;
+use std::path::{Path, PathBuf};
+
+/// A checkpoint to continue from, and where it came from.
+pub struct Resume {
+    pub record: Record,
+    pub path: PathBuf,
+}
+
+impl Resume {
+    /// A restored value's error, naming the file.
+    pub fn damaged(&self, e: String) -> Error {
+        Error::input(format!("{}: {e}; restart from another checkpoint", self.path.display()))
+    }
+}
+
+/// Whether any rank was asked to stop, checked after step `step` of
+/// `n_steps` (collective; never after the last step, which ends the run).
+pub fn stop_requested(world: &SimpleCommunicator, step: usize, n_steps: usize) -> bool {
+    step < n_steps && crate::signals::stop_requested(world)
+}
+
+/// A record for this run's checkpoint, with the loop position and the
+/// time series filled in.
+pub fn loop_record(
+    kind: &str,
+    fingerprint: &Fingerprint,
+    world: &SimpleCommunicator,
+    step: usize,
+    t: f64,
+    series: &TimeSeries,
+) -> Record {
+    let mut r = Record::new(kind, fingerprint.clone());
+    r.put_ints("loop/step", vec![step as i64]);
+    r.put_ints("loop/ranks", vec![i64::from(world.size())]);
+    r.put_scalar("loop/time", t);
+    let cols = series.columns().len();
+    r.put("series", cols, series.rows().iter().flatten().copied().collect());
+    r.put_text("series/columns", series.columns().join(","));
+    r
+}
+
+/// Write `record` after step `step` and stop: the error that ends the run
+/// with exit code 75 names the file to continue from.
+pub fn write_and_stop(record: &Record, out_dir: &Path, step: usize, world: &SimpleCommunicator) -> Error {
+    let path = checkpoint::step_path_for(out_dir, step);
+    if let Err(e) = record.write(&path, world) {
+        return Error::runtime(format!("writing {}: {}", path.display(), e.0));
+    }
+    Error::interrupted(format!(
+        "stop requested; the state after step {step} is saved in {}: continue with --restart {}",
+        path.display(),
+        path.display()
+    ))
+}
+
+/// The loop position of a checkpoint: (steps done, time reached), with the
+/// time series' rows put back into `series`.
+pub fn resume_loop(res: &Resume, series: &mut TimeSeries, n_steps: usize) -> Result<(usize, f64)> {
+    resume_loop_of(&res.record, series, n_steps).map_err(|e| res.damaged(e))
+}
+
+fn resume_loop_of(r: &Record, series: &mut TimeSeries, n_steps: usize) -> std::result::Result<(usize, f64), String> {
+    let step = r.count("loop/step")?;
+    if step == 0 || step >= n_steps {
+        return Err(format!(
+            "the checkpoint is after step {step}, the case runs {n_steps} steps; give a later time.t_end to continue"
+        ));
+    }
+    let columns = r.text("series/columns")?;
+    if columns != series.columns().join(",") {
+        return Err("its time series has other columns than this case's".into());
+    }
+    let cols = series.columns().len();
+    let flat = r.reals_any("series")?;
+    if flat.len() != step * cols {
+        return Err(format!(
+            "its time series has {} values, expected {}",
+            flat.len(),
+            step * cols
+        ));
+    }
+    series.restore_rows(flat.chunks(cols).map(<[f64]>::to_vec).collect());
+    Ok((step, r.scalar("loop/time")?))
+}
+
+/// The field output of a run: created anew, or continued after the steps
+/// a checkpoint names (on the rank count that wrote it).
+pub fn field_writer(
+    out_dir: &Path,
+    mesh: &LocalMesh,
+    world: &SimpleCommunicator,
+    resume: Option<&Resume>,
+) -> Result<FieldWriter> {
+    let Some(res) = resume else {
+        return Ok(FieldWriter::create(out_dir, mesh, world)?);
+    };
+    let state = res.record.text("fields").map_err(|e| res.damaged(e))?;
+    let ranks = res.record.count("loop/ranks").map_err(|e| res.damaged(e))?;
+    if ranks != world.size() as usize {
+        return Err(Error::input(format!(
+            "{}: written on {ranks} ranks; a run with field output continues on the same number of ranks",
+            res.path.display()
+        )));
+    }
+    FieldWriter::resume(out_dir, mesh, world, state).map_err(|e| Error::input(e.0))
+}
+
+/// Named running totals of a runner (sums, maxima), saved and restored
+/// together.
+pub fn put_totals(r: &mut Record, totals: &[(&str, f64)]) {
+    for (name, v) in totals {
+        r.put_scalar(&format!("totals/{name}"), *v);
+    }
+}
+
+pub fn total(r: &Record, name: &str) -> std::result::Result<f64, String> {
+    r.scalar(&format!("totals/{name}"))
+}
+
+/// A `--restart` file: read, and checked against this run's kind, case
+/// and mesh. Errors are input errors naming the file.
+pub fn read(path: &Path, kind: &str, fingerprint: &Fingerprint) -> Result<Resume> {
+    let record = Record::read(path).map_err(Error::input)?;
+    record.check_origin(path, kind, fingerprint).map_err(Error::input)?;
+    Ok(Resume {
+        record,
+        path: path.to_path_buf(),
+    })
+}
+
+/// A local vector of the set-up's layout (or an owned dof array: only
+/// owned entries are read), one whole-mesh array per field. Collective.
+pub fn put_layout(r: &mut Record, name: &str, s: &Setup, world: &SimpleCommunicator, local: &[f64]) {
+    let dense = dense::gather_layout(world, &s.mesh, &s.layout, local, s.global_nodes);
+    for (f, values) in s.layout.fields.iter().zip(dense) {
+        r.put(&format!("{name}/{}", f.name), f.ncomp, values);
+    }
+}
+
+/// The local vector of the set-up's layout saved by [`put_layout`] (its
+/// first `n_owned` entries are the owned dof array).
+pub fn get_layout(res: &Resume, name: &str, s: &Setup) -> Result<Vec<f64>> {
+    let dense: Vec<Vec<f64>> = s
+        .layout
+        .fields
+        .iter()
+        .map(|f| {
+            let key = format!("{name}/{}", f.name);
+            res.record.reals(&key, s.global_nodes * f.ncomp).map(<[f64]>::to_vec)
+        })
+        .collect::<std::result::Result<_, _>>()
+        .map_err(|e| res.damaged(e))?;
+    Ok(dense::scatter_layout(&s.mesh, &s.layout, &dense))
+}

@@ -1,0 +1,83 @@
+//! What a checkpoint remembers of the case that wrote it: every value that
+//! shapes the solution, so that a restart with a different case is refused
+//! naming the first key that differs. Keys that a continued run may change
+//! (how long it runs, what it writes) are left out.
+
+use super::Case;
+
+/// Keys (dotted prefixes) that do not enter the solution.
+const FREE_KEYS: [&str; 6] = [
+    "output",
+    "problem.description",
+    "time.t_end",
+    "growth.steps",
+    "growth.keep_checkpoints",
+    "verification",
+];
+
+/// `key = value` lines of every solution-relevant value, sorted.
+pub fn case_fingerprint(case: &Case) -> String {
+    let value = toml::Value::try_from(case).unwrap_or(toml::Value::Table(toml::Table::new()));
+    let mut lines = Vec::new();
+    flatten("", &value, &mut lines);
+    lines.retain(|l| {
+        let key = l.split(" = ").next().unwrap_or("");
+        !FREE_KEYS.iter().any(|f| key == *f || key.starts_with(&format!("{f}.")))
+    });
+    lines.sort();
+    lines.join("\n")
+}
+
+fn flatten(prefix: &str, v: &toml::Value, out: &mut Vec<String>) {
+    match v {
+        toml::Value::Table(t) => {
+            for (k, item) in t {
+                let key = if prefix.is_empty() {
+                    k.clone()
+                } else {
+                    format!("{prefix}.{k}")
+                };
+                flatten(&key, item, out);
+            }
+        }
+        other => out.push(format!("{prefix} = {other}")),
+    }
+}
+
+/// The first difference between two fingerprints, as "key: was → is".
+pub fn first_difference(saved: &str, now: &str) -> Option<String> {
+    let split = |s: &str| -> std::collections::BTreeMap<String, String> {
+        s.lines()
+            .filter_map(|l| l.split_once(" = "))
+            .map(|(k, v)| (k.to_owned(), v.to_owned()))
+            .collect()
+    };
+    let (a, b) = (split(saved), split(now));
+    let keys: std::collections::BTreeSet<&String> = a.keys().chain(b.keys()).collect();
+    let found = keys.into_iter().find_map(|k| {
+        let (x, y) = (a.get(k), b.get(k));
+        (x != y).then(|| {
+            let show = |v: Option<&String>| v.map_or("(unset)".to_string(), |v| crate::error::clip(v, 40));
+            format!("{k} = {} in the checkpoint, {} in this case", show(x), show(y))
+        })
+    });
+    found
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn differences_name_the_key_and_free_keys_are_ignored() {
+        let a = "materials.flag.young = 1e6\ntime.dt = 0.01";
+        let b = "materials.flag.young = 2e6\ntime.dt = 0.01";
+        let d = first_difference(a, b).unwrap();
+        assert!(
+            d.starts_with("materials.flag.young = 1e6 in the checkpoint, 2e6"),
+            "{d}"
+        );
+        assert_eq!(first_difference(a, a), None);
+        assert!(first_difference(a, "time.dt = 0.01").unwrap().contains("(unset)"));
+    }
+}

@@ -1,0 +1,273 @@
+//! Every time-stepping run stops on SIGUSR1 at the end of the step it is
+//! in, with a checkpoint and exit code 75, and `--restart` continues it to
+//! the same results as the uninterrupted run: the same time series, the
+//! same fields, the same summary (wall times and memory aside). On one
+//! rank the computation is deterministic and the results are bit for bit
+//! the same; a checkpoint of another case or mesh, or a damaged one, is
+//! refused with exit code 2 and nothing written.
+
+mod common;
+use biofilm::io::hdf5::H5File;
+use common::*;
+use serde_json::Value;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::time::{Duration, Instant};
+
+fn run_cmd(case_path: &Path, ranks: usize, out: &Path, sets: &[&str]) -> Command {
+    let mut c = biofilm(ranks);
+    c.arg("run").arg(case_path).arg("-o").arg(out).arg("-q");
+    c.args(sets.iter().flat_map(|s| ["--set", s]));
+    c
+}
+
+/// A deterministic pseudo-random fraction in [0, 1) for `seed`.
+fn fraction(seed: u64) -> f64 {
+    let x = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+    (x >> 11) as f64 / (1u64 << 53) as f64
+}
+
+/// Run into `out` and send SIGUSR1 after `delay`; the exit code.
+fn run_and_signal(c: &mut Command, delay: Duration) -> Option<i32> {
+    let mut child = c.spawn().expect("cannot start biofilm");
+    std::thread::sleep(delay);
+    unsafe { libc::kill(child.id() as i32, libc::SIGUSR1) };
+    child.wait().unwrap().code()
+}
+
+/// Stop a run of `case` at a pseudo-random time, continue it with
+/// `--restart`; returns (uninterrupted, restarted) output directories.
+fn stopped_and_continued(name: &str, case_path: &Path, ranks: usize, sets: &[&str], seed: u64) -> (PathBuf, PathBuf) {
+    let full = out_dir(&format!("{name}-full"));
+    let t0 = Instant::now();
+    let o = run_cmd(case_path, ranks, &full, sets).output().unwrap();
+    assert_success(&o, &format!("{name}: uninterrupted run"));
+    let seconds = t0.elapsed().as_secs_f64();
+    for attempt in 0..6 {
+        let part = out_dir(&format!("{name}-part"));
+        // Somewhere between the first steps and the last ones.
+        let at = seconds * (0.2 + 0.5 * fraction(seed + attempt)) * 0.8f64.powi(attempt as i32);
+        let code = run_and_signal(&mut run_cmd(case_path, ranks, &part, sets), Duration::from_secs_f64(at));
+        match code {
+            Some(75) => {}
+            Some(0) => continue, // finished before the signal: try earlier
+            other => panic!("{name}: a stopped run exits with 75, not {other:?}"),
+        }
+        let latest = std::fs::read_to_string(part.join("checkpoint.latest")).unwrap();
+        let ck = part.join(latest.trim());
+        eprintln!(
+            "{name}: stopped after {at:.2} s of {seconds:.2} s, checkpoint {}",
+            ck.display()
+        );
+        let o = run_cmd(case_path, ranks, &part, sets)
+            .arg("--restart")
+            .arg(&ck)
+            .output()
+            .unwrap();
+        assert_success(&o, &format!("{name}: restart from {}", ck.display()));
+        return (full, part);
+    }
+    panic!("{name}: the run always finished before the signal");
+}
+
+/// Wall-clock columns and keys, which no two runs share.
+const TIMING_COLUMNS: [&str; 4] = ["step_seconds", "residual_seconds", "jacobian_seconds", "solve_seconds"];
+const TIMING_KEYS: [&str; 3] = [
+    "wall_time",
+    "peak_memory_mib_per_rank",
+    "step_seconds_median_second_half",
+];
+
+/// Largest difference of the two time series (timing columns aside),
+/// relative to the largest magnitude of its column.
+fn series_difference(a: &Path, b: &Path) -> f64 {
+    let read = |p: &Path| -> (Vec<String>, Vec<Vec<f64>>) {
+        let text = std::fs::read_to_string(p.join("timeseries.csv")).unwrap();
+        let mut lines = text.lines();
+        let header = lines.next().unwrap().split(',').map(str::to_owned).collect();
+        let rows = lines
+            .map(|l| l.split(',').map(|v| v.parse().unwrap()).collect())
+            .collect();
+        (header, rows)
+    };
+    let ((ha, ra), (hb, rb)) = (read(a), read(b));
+    assert_eq!(ha, hb, "same columns");
+    assert_eq!(ra.len(), rb.len(), "same number of rows");
+    let mut worst = 0.0f64;
+    for (c, name) in ha.iter().enumerate() {
+        if TIMING_COLUMNS.contains(&name.as_str()) {
+            continue;
+        }
+        let scale = ra.iter().fold(0.0f64, |m, r| m.max(r[c].abs())).max(1e-300);
+        for (x, y) in ra.iter().zip(&rb) {
+            worst = worst.max((x[c] - y[c]).abs() / scale);
+        }
+    }
+    worst
+}
+
+/// The summary without its wall times and memory.
+fn summary_without_timing(dir: &Path) -> Value {
+    let mut s = read_summary(dir);
+    for k in TIMING_KEYS {
+        s.as_object_mut().unwrap().remove(k);
+    }
+    s
+}
+
+/// Every output step of every field in `names`, compared bit for bit.
+fn assert_same_fields(a: &Path, b: &Path, names: &[&str]) {
+    let (fa, fb) = (
+        H5File::open(&a.join("fields.h5")).unwrap(),
+        H5File::open(&b.join("fields.h5")).unwrap(),
+    );
+    for name in names {
+        let mut step = 0;
+        while let Ok((_, x)) = fa.read_f64(&format!("/fields/{name}/{step}")) {
+            let (_, y) = fb
+                .read_f64(&format!("/fields/{name}/{step}"))
+                .expect("the same output steps");
+            assert!(x == y, "field {name}, output step {step} differs");
+            step += 1;
+        }
+        assert!(step > 0, "no output of {name}");
+        assert!(
+            fb.read_f64(&format!("/fields/{name}/{step}")).is_err(),
+            "no extra output steps"
+        );
+    }
+    let xdmf = |d: &Path| std::fs::read_to_string(d.join("fields.xdmf")).unwrap();
+    assert_eq!(xdmf(a), xdmf(b), "fields.xdmf");
+}
+
+/// On one rank: identical time series, summary and fields.
+fn bit_identical(name: &str, case_name: &str, sets: &[&str], fields: &[&str], seed: u64) {
+    let (full, part) = stopped_and_continued(name, &case(case_name), 1, sets, seed);
+    let d = series_difference(&full, &part);
+    eprintln!("{name}: largest relative difference of the time series {d:e}");
+    assert_eq!(d, 0.0, "{name}: the time series differ");
+    assert_eq!(
+        summary_without_timing(&full),
+        summary_without_timing(&part),
+        "{name}: summary"
+    );
+    if !fields.is_empty() {
+        assert_same_fields(&full, &part, fields);
+    }
+}
+
+#[test]
+fn transport_continues_bit_for_bit() {
+    let sets = ["time.dt=1e-4", "time.t_end=0.1", "output.every=100"];
+    bit_identical("restart-heat", "heat-transient-2d.toml", &sets, &["u"], 1);
+}
+
+#[test]
+fn a_moving_mesh_fluid_continues_bit_for_bit() {
+    let sets = ["time.dt=0.004", "time.t_end=0.2", "output.every=10"];
+    bit_identical(
+        "restart-fluid",
+        "mms-fluid-ale.toml",
+        &sets,
+        &["velocity", "pressure"],
+        2,
+    );
+}
+
+#[test]
+fn elastodynamics_continues_bit_for_bit() {
+    let sets = ["time.t_end=60.0"];
+    bit_identical("restart-solid", "cantilever-vibration.toml", &sets, &[], 3);
+}
+
+/// FSI2 on the coarsest mesh: 200 steps, flapping under way, with the
+/// kept Jacobian and its factorisation carried across the stop.
+const FSI2_COARSE: &[&str] = &["mesh.file=meshes/turek-hron-fsi-H16.msh", "time.t_end=1.0"];
+
+#[test]
+fn fsi2_continues_bit_for_bit_with_its_kept_jacobian() {
+    bit_identical("restart-fsi2", "turek-hron-fsi2.toml", FSI2_COARSE, &[], 4);
+}
+
+#[test]
+fn fsi2_on_two_ranks_continues_as_close_as_two_uninterrupted_runs_agree() {
+    // MUMPS' parallel factorisation is not bitwise reproducible, so two
+    // uninterrupted runs on 2 ranks differ by round-off that the flapping
+    // amplifies; the restarted run must stay within that spread (a lost
+    // Jacobian or predictor would cost the Newton tolerance, 1e-8, at once).
+    let (full, part) = stopped_and_continued("restart-fsi2-2r", &case("turek-hron-fsi2.toml"), 2, FSI2_COARSE, 5);
+    let again = out_dir("restart-fsi2-2r-again");
+    let o = run_cmd(&case("turek-hron-fsi2.toml"), 2, &again, FSI2_COARSE)
+        .output()
+        .unwrap();
+    assert_success(&o, "second uninterrupted run");
+    let (spread, restarted) = (series_difference(&full, &again), series_difference(&full, &part));
+    eprintln!("2 ranks: uninterrupted runs differ by {spread:e}, the restarted run by {restarted:e}");
+    assert!(
+        restarted <= 10.0 * spread.max(1e-12),
+        "restart {restarted:e} vs spread {spread:e}"
+    );
+}
+
+/// The coarse finger of the growth tests, on one rank.
+const FINGER: &[&str] = &[
+    "mesh.x.cells=[10, 4, 18]",
+    "mesh.y.cells=[10, 10]",
+    "growth.inner_steps_first=24",
+    "growth.inner_steps=6",
+    "constants.T_RAMP=0.05",
+    "growth.steps=3",
+];
+
+#[test]
+fn a_growth_run_continues_bit_for_bit_and_reports_the_whole_run() {
+    let (full, part) = stopped_and_continued("restart-growth", &case("finger-deformable.toml"), 1, FINGER, 6);
+    let read = |d: &Path| std::fs::read_to_string(d.join("interface.csv")).unwrap();
+    assert_eq!(read(&full), read(&part), "interface.csv");
+    let (a, b) = (summary_without_timing(&full), summary_without_timing(&part));
+    assert_eq!(a["steps"], b["steps"], "every growth step in the summary");
+    assert_eq!(a, b, "summary");
+}
+
+#[test]
+fn a_checkpoint_of_another_case_or_mesh_or_a_damaged_one_is_refused() {
+    let heat = ["time.dt=1e-4", "time.t_end=0.1", "output.every=100"];
+    let (_, part) = stopped_and_continued("restart-refused", &case("heat-transient-2d.toml"), 1, &heat, 7);
+    let ck = part.join(std::fs::read_to_string(part.join("checkpoint.latest")).unwrap().trim());
+    let target = out_dir("restart-refused-target");
+    let before = snapshot(&target);
+    let refused = |sets: &[&str], file: &Path, expect: &[&str]| {
+        let mut c = run_cmd(&case("heat-transient-2d.toml"), 1, &target, sets);
+        c.arg("--restart").arg(file);
+        let line = expect_exit(c, 2, "refused restart");
+        eprintln!("{line}");
+        for e in expect {
+            assert!(line.contains(e), "`{line}` should mention `{e}`");
+        }
+        assert!(
+            before == snapshot(&target),
+            "a refused restart wrote into the directory"
+        );
+    };
+    let mut other_case = heat.to_vec();
+    other_case.push("materials.domain.diffusivity=0.2");
+    refused(&other_case, &ck, &["another case", "materials.domain.diffusivity"]);
+    let mut other_mesh = heat.to_vec();
+    other_mesh.push("mesh.x={points=[0.0,1.0],cells=[31]}");
+    refused(&other_mesh, &ck, &["another mesh"]);
+    // One flipped bit in the data of Φ: found by its checksum.
+    let bytes = std::fs::read(&ck).unwrap();
+    let phi = H5File::open(&ck).unwrap().read_f64("/real/phi").unwrap().1;
+    let probe = phi[phi.len() / 2].to_le_bytes();
+    let at = bytes
+        .windows(8)
+        .position(|w| w == probe)
+        .expect("Φ's bytes in the file");
+    let mut flipped = bytes.clone();
+    flipped[at + 3] ^= 0x10;
+    let bad = target.parent().unwrap().join("restart-flipped.h5");
+    std::fs::write(&bad, &flipped).unwrap();
+    refused(&heat, &bad, &["restart-flipped.h5", "not a usable checkpoint"]);
+    std::fs::write(&bad, &bytes[..bytes.len() / 2]).unwrap();
+    refused(&heat, &bad, &["restart-flipped.h5", "checkpoint"]);
+}
