@@ -53,6 +53,10 @@ enum Command {
         case: PathBuf,
         #[arg(long = "set", value_name = "KEY=VALUE")]
         set: Vec<String>,
+        /// PETSc options after `--`: their solver types are checked and
+        /// options that no solver of the case reads are refused.
+        #[arg(last = true)]
+        petsc: Vec<String>,
     },
 }
 
@@ -80,7 +84,7 @@ fn main() {
     biofilm::signals::install();
     let petsc_args = match &command {
         Command::Run { petsc, .. } => petsc.clone(),
-        Command::Check { .. } => vec![],
+        Command::Check { petsc, .. } => petsc.clone(),
     };
     let petsc = match petsc::Petsc::initialize("biofilm", &petsc_args) {
         Ok(p) => p,
@@ -114,7 +118,7 @@ fn main() {
             };
             app::run(case, &request, &world)
         }
-        Command::Check { case, set } => app::check(case, set, &world),
+        Command::Check { case, set, petsc } => app::check(case, set, petsc, &world),
     };
     if let Err(Error(msg, kind)) = result {
         let msg = biofilm::error::one_line(&msg);

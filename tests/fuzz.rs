@@ -300,11 +300,18 @@ fn the_checkpoint_reader_survives_damaged_contents_behind_a_valid_seal() {
     sample_checkpoint(&original);
     let seeds = [read(&original)];
     let damaged = dir.join("damaged.h5");
-    let budget_inputs = 2_000;
+    let budget = std::env::var("BIOFILM_FUZZ_SECONDS")
+        .ok()
+        .and_then(|s| s.parse::<f64>().ok());
     let mut rng = Rng(7);
     let start = Instant::now();
     let mut refused = 0;
-    for i in 0..budget_inputs {
+    let mut i = 0u64;
+    while match budget {
+        Some(s) => start.elapsed().as_secs_f64() < s,
+        None => i < 2_000,
+    } {
+        i += 1;
         let mut bytes = mutate(&seeds[0], &mut rng, &["\0", "\u{ff}"]);
         if bytes.len() < biofilm::io::hdf5::USER_BLOCK {
             bytes.resize(biofilm::io::hdf5::USER_BLOCK, 0);
@@ -319,7 +326,7 @@ fn the_checkpoint_reader_survives_damaged_contents_behind_a_valid_seal() {
         }
     }
     eprintln!(
-        "fuzz sealed checkpoint contents: {budget_inputs} inputs ({refused} refused) in {:.1} s, no crash",
+        "fuzz sealed checkpoint contents: {i} inputs ({refused} refused) in {:.1} s, no crash",
         start.elapsed().as_secs_f64()
     );
 }

@@ -128,3 +128,67 @@ fn slurm_script_checkpoints_on_the_walltime_signal_and_resubmits_itself() {
         );
     }
 }
+
+#[test]
+fn slurm_script_chains_a_transient_fsi_run_the_same_way() {
+    let dir = out_dir("jobs-slurm-fsi2");
+    let mesh = case("meshes/turek-hron-fsi-H16.msh");
+    let text = std::fs::read_to_string(case("turek-hron-fsi2.toml"))
+        .unwrap()
+        .replace("meshes/turek-hron-fsi-H5.msh", &mesh.to_string_lossy())
+        .replace("t_end = 15.0", "t_end = 1.0");
+    let case_file = dir.join("fsi2-coarse.toml");
+    std::fs::write(&case_file, text).unwrap();
+    let bin = dir.join("bin");
+    std::fs::create_dir_all(&bin).unwrap();
+    let record = dir.join("sbatch.calls");
+    let fake = bin.join("sbatch");
+    std::fs::write(&fake, format!("#!/bin/sh\necho \"$@\" >> {}\n", record.display())).unwrap();
+    std::fs::set_permissions(&fake, std::fs::Permissions::from_mode(0o755)).unwrap();
+    let path = format!("{}:{}", bin.display(), std::env::var("PATH").unwrap());
+    let out = dir.join("run");
+    let job = |id: &str| {
+        let mut c = Command::new("bash");
+        c.arg(root().join("scripts").join("slurm-job.sh"))
+            .arg(&case_file)
+            .arg(&out)
+            .current_dir(root())
+            .env("PATH", &path)
+            .env("SLURM_JOB_ID", id)
+            .env("BIOFILM", env!("CARGO_BIN_EXE_biofilm"))
+            .env("BIOFILM_LAUNCH", "mpirun --oversubscribe --bind-to none -n 2")
+            .env("OMPI_ALLOW_RUN_AS_ROOT", "1")
+            .env("OMPI_ALLOW_RUN_AS_ROOT_CONFIRM", "1")
+            .env("OMPI_MCA_btl_vader_single_copy_mechanism", "none")
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped());
+        c
+    };
+    // The walltime warning once 50 steps are written.
+    let first = job("201").spawn().unwrap();
+    let t0 = Instant::now();
+    let rows = || std::fs::read_to_string(out.join("timeseries.csv")).map_or(0, |t| t.lines().count());
+    while rows() < 51 {
+        assert!(t0.elapsed().as_secs() < 300, "no steps written");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    unsafe { libc::kill(first.id() as i32, libc::SIGUSR1) };
+    let o = first.wait_with_output().unwrap();
+    let log1 = std::fs::read_to_string(out.join("job-201.log")).unwrap_or_default();
+    assert_eq!(
+        o.status.code(),
+        Some(75),
+        "the job ends with the checkpoint code:\n{log1}"
+    );
+    let calls = std::fs::read_to_string(&record).expect("sbatch was called");
+    assert!(calls.contains("--dependency=afterany:201"), "{calls}");
+    let latest = std::fs::read_to_string(out.join("checkpoint.latest")).unwrap();
+    assert!(latest.starts_with("checkpoint-s"), "{latest}");
+    let o = job("202").output().unwrap();
+    let log2 = std::fs::read_to_string(out.join("job-202.log")).unwrap_or_default();
+    assert_eq!(o.status.code(), Some(0), "{log2}");
+    assert!(log2.contains("--restart"), "{log2}");
+    let s = read_summary(&out);
+    assert!((num(&s, "final_time") - 1.0).abs() < 1e-9, "{s}");
+    assert_eq!(rows(), 201, "every step in the time series once");
+}

@@ -138,6 +138,32 @@ fn misspelled_options_are_reported() {
     assert!(err.contains("warning") && err.contains("-transport_ksp_rtoll"), "{err}");
 }
 
+#[test]
+fn check_refuses_options_that_no_solver_reads() {
+    let check = |opts: &[&str]| {
+        let mut c = biofilm(1);
+        c.arg("check").arg(case(HEAT)).arg("--").args(opts);
+        c
+    };
+    let line = expect_exit(check(&["-transport_ksp_rtoll", "1e-3"]), 2, "misspelled");
+    assert!(line.contains("-transport_ksp_rtoll") && line.contains(HEAT), "{line}");
+    let line = expect_exit(check(&["-fsi_ksp_rtol", "1e-3"]), 2, "another solver's");
+    assert!(line.contains("-fsi_ksp_rtol"), "{line}");
+    let line = expect_exit(check(&["-transport_pc_type", "nosuchpc"]), 2, "unknown type");
+    assert!(line.contains("nosuchpc"), "{line}");
+    let o = check(&[
+        "-transport_ksp_rtol",
+        "1e-3",
+        "-transport_pc_type",
+        "gamg",
+        "-transport_pc_gamg_threshold",
+        "0.02",
+    ])
+    .output()
+    .unwrap();
+    assert_success(&o, "check with valid options");
+}
+
 /// The heat case on `mesh` (a .msh text): its one error line.
 fn mesh_refused(name: &str, mesh: &str, expect: &[&str]) {
     let dir = out_dir(name);

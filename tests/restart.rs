@@ -271,3 +271,55 @@ fn a_checkpoint_of_another_case_or_mesh_or_a_damaged_one_is_refused() {
     std::fs::write(&bad, &bytes[..bytes.len() / 2]).unwrap();
     refused(&heat, &bad, &["restart-flipped.h5", "checkpoint"]);
 }
+
+#[test]
+fn a_rank_killed_ends_the_job_within_30_s_and_the_last_checkpoint_restarts() {
+    let out = out_dir("restart-killed");
+    let mut sets = FINGER.to_vec();
+    sets.push("growth.steps=4");
+    let mut job = run_cmd(&case("finger-deformable.toml"), 2, &out, &sets)
+        .spawn()
+        .unwrap();
+    // Once the first growth step is saved, SIGKILL one rank.
+    let t0 = Instant::now();
+    while !out.join("checkpoint-g0001.h5").exists() {
+        assert!(t0.elapsed().as_secs() < 300, "no checkpoint written");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let ranks = std::process::Command::new("pgrep")
+        .arg("-P")
+        .arg(job.id().to_string())
+        .output()
+        .unwrap();
+    let pids: Vec<i32> = String::from_utf8_lossy(&ranks.stdout)
+        .lines()
+        .filter_map(|l| l.trim().parse().ok())
+        .collect();
+    assert!(!pids.is_empty(), "the ranks are children of mpirun");
+    let killed_at = Instant::now();
+    unsafe { libc::kill(*pids.last().unwrap(), libc::SIGKILL) };
+    let status = loop {
+        if let Some(s) = job.try_wait().unwrap() {
+            break s;
+        }
+        assert!(
+            killed_at.elapsed().as_secs() < 30,
+            "the job still runs 30 s after a rank died"
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    };
+    eprintln!(
+        "a rank killed: the job ended after {:.1} s ({status:?})",
+        killed_at.elapsed().as_secs_f64()
+    );
+    assert!(!status.success());
+    let latest = std::fs::read_to_string(out.join("checkpoint.latest")).unwrap();
+    let ck = out.join(latest.trim());
+    let o = run_cmd(&case("finger-deformable.toml"), 2, &out, &sets)
+        .arg("--restart")
+        .arg(&ck)
+        .output()
+        .unwrap();
+    assert_success(&o, &format!("restart from {} after the kill", ck.display()));
+    assert_eq!(num(&read_summary(&out), "growth_steps"), 4.0);
+}

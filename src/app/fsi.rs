@@ -67,6 +67,7 @@ pub(super) fn run(
         "cells": s.global_cells,
         "nodes": s.global_nodes,
         "dofs": s.layout.n_global,
+        "final_time": fsi.time,
         "newton_iterations_max": r.newton_iterations,
         "step_cuts": r.cuts,
         "newton_residuals": r.residuals,

@@ -185,9 +185,27 @@ pub fn setup(lc: &LoadedCase, world: &SimpleCommunicator) -> Result<Setup> {
 }
 
 /// `biofilm check`: everything up to the solve.
-pub fn check(path: &Path, overrides: &[String], world: &SimpleCommunicator) -> Result<()> {
+pub fn check(path: &Path, overrides: &[String], petsc_options: &[String], world: &SimpleCommunicator) -> Result<()> {
     let lc = case::load(path, overrides)?;
     let s = setup(&lc, world)?;
+    crate::petsc::check_solver_options(&lc.case.solver.options, solver_prefixes(&lc.case.problem.kind), world)
+        .map_err(|e| Error::input(format!("{}: solver options: {e}", lc.file())))?;
+    // Sub-solvers (field splits, multigrid levels, block solvers, PCD) read
+    // their options only when the solver is set up, which `check` does not.
+    let unused: Vec<String> = unused_user_options(&lc, petsc_options)
+        .into_iter()
+        .filter(|n| {
+            !["fieldsplit_", "mg_levels_", "mg_coarse_", "sub_", "pcd_", "redundant_"]
+                .iter()
+                .any(|p| n.contains(p))
+        })
+        .collect();
+    if let Some(first) = unused.first() {
+        return Err(Error::input(format!(
+            "{}: PETSc option -{first} is read by no solver of this case (misspelled, or for another problem kind); fix or remove it",
+            lc.file()
+        )));
+    }
     let owned = s.layout.n_owned as u64;
     let mut min_owned = 0u64;
     let mut max_owned = 0u64;
@@ -317,6 +335,28 @@ fn report_unused_options(lc: &LoadedCase, command_line: &[String]) {
             lc.file()
         ));
     }
+}
+
+/// The user's options (command line, `[solver] options`) of the solvers'
+/// prefixes that nothing has read so far.
+fn unused_user_options(lc: &LoadedCase, command_line: &[String]) -> Vec<String> {
+    let all: Vec<&str> = ["transport_", "solid_", "fluid_", "fsi_", "ale_"].to_vec();
+    let mut given: Vec<String> = command_line
+        .iter()
+        .filter_map(|a| a.strip_prefix('-'))
+        .map(str::to_owned)
+        .collect();
+    if let Ok(case_options) = crate::petsc::options::parse_option_string(&lc.case.solver.options) {
+        given.extend(
+            case_options
+                .into_iter()
+                .map(|(n, _)| n.trim_start_matches('-').to_owned()),
+        );
+    }
+    crate::petsc::Options::unused(&all)
+        .into_iter()
+        .filter(|n| given.contains(n))
+        .collect()
 }
 
 fn run_growth(lc: &LoadedCase, out: &mut Output, restart: Option<&Path>, world: &SimpleCommunicator) -> Result<()> {
