@@ -48,6 +48,10 @@ const NUMBERS: [&str; 12] = [
     "2147483648",
 ];
 
+/// A long run of two-byte characters: messages that echo input must cut
+/// it on a character boundary.
+const LONG_WIDE: &str = "ééééééééééééééééééééééééééééééééééééééééééééééééééééééééééééééééééé";
+
 /// One to four mutations of `input`, with `words` of its format.
 fn mutate(input: &[u8], rng: &mut Rng, words: &[&str]) -> Vec<u8> {
     let mut v = input.to_vec();
@@ -183,6 +187,7 @@ fn the_case_reader_survives_mutated_cases() {
         "\n",
         "#",
         "refine = 6",
+        LONG_WIDE,
     ];
     let file = case("fuzzed.toml");
     let n = fuzz("case", &seeds, &words, |bytes| {
@@ -215,6 +220,7 @@ fn the_mesh_reader_survives_mutated_meshes() {
         "5 ",
         "3 ",
         "1e308 ",
+        LONG_WIDE,
     ];
     let n = fuzz("msh", &seeds, &words, |bytes| {
         let text = String::from_utf8_lossy(bytes);
@@ -237,7 +243,7 @@ fn the_expression_parser_survives_mutated_expressions() {
     .map(|s| s.as_bytes().to_vec())
     .collect();
     let words = [
-        "(", ")", "^", "-", "+", "sin(", "max(", ",", "x", "1e308", "/0", "e", "pi", "--", "((((", "D", "k",
+        "(", ")", "^", "-", "+", "sin(", "max(", ",", "x", "1e308", "/0", "e", "pi", "--", "((((", "D", "k", LONG_WIDE,
     ];
     let mut constants = BTreeMap::new();
     constants.insert("D".to_string(), 0.1);

@@ -227,6 +227,17 @@ fn a_growth_run_continues_bit_for_bit_and_reports_the_whole_run() {
     let (a, b) = (summary_without_timing(&full), summary_without_timing(&part));
     assert_eq!(a["steps"], b["steps"], "every growth step in the summary");
     assert_eq!(a, b, "summary");
+    // The rigid finger on the same mesh is another case: refused.
+    let ck = full.join("checkpoint-g0002.h5");
+    let target = out_dir("restart-growth-rigid");
+    let mut c = run_cmd(&case("finger-rigid.toml"), 1, &target, FINGER);
+    c.arg("--restart").arg(&ck);
+    let line = expect_exit(c, 2, "a deformable finger's checkpoint for the rigid finger");
+    assert!(
+        line.contains("another case") && line.contains("checkpoint-g0002.h5"),
+        "{line}"
+    );
+    assert!(snapshot(&target).is_empty(), "nothing written");
 }
 
 #[test]

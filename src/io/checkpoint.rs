@@ -391,3 +391,39 @@ impl Checkpoint {
         })
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn growth_record(step: i64) -> Record {
+        let ck = Checkpoint {
+            growth_step: 1,
+            t_bio: 86400.0,
+            t_fast: 0.5,
+            dim: 2,
+            coords: vec![0.0; 8],
+            has_flow: false,
+            velocity: vec![0.0; 8],
+            pressure: vec![0.0; 4],
+            phi: vec![1.0; 4],
+            partition: vec![0],
+            inner: None,
+        };
+        let mut r = ck.into_record(Fingerprint::default(), Record::default());
+        r.put_ints("growth_step", vec![step]);
+        r
+    }
+
+    #[test]
+    fn counts_in_a_record_must_not_be_negative() {
+        assert_eq!(
+            Checkpoint::from_record(&growth_record(3), 4, 2, 1).unwrap().growth_step,
+            3
+        );
+        let e = Checkpoint::from_record(&growth_record(-5), 4, 2, 1).unwrap_err();
+        assert!(e.contains("growth_step is -5, not a count"), "{e}");
+        let e = Checkpoint::from_record(&growth_record(3), 5, 2, 1).unwrap_err();
+        assert!(e.contains("4 nodes") && e.contains("5"), "{e}");
+    }
+}
