@@ -10,9 +10,10 @@ use common::*;
 fn dfg_2d_1_matches_the_benchmark() {
     let out = out_dir("fluid-dfg-2d-1");
     let s = run_case(&case("dfg-2d-1.toml"), 2, &out, &[]);
-    within(num(&s, "c_d"), 5.57953523384, 0.005, "c_d");
-    within(num(&s, "c_l"), 0.010618948146, 0.05, "c_l");
-    within(num(&s, "delta_p"), 0.11752016697, 0.01, "delta_p");
+    // At most twice the errors of this mesh (-0.041 %, -0.88 %, -0.27 %).
+    within(num(&s, "c_d"), 5.57953523384, 0.00082, "c_d");
+    within(num(&s, "c_l"), 0.010618948146, 0.0176, "c_l");
+    within(num(&s, "delta_p"), 0.11752016697, 0.0054, "delta_p");
     // The pressure points are mesh nodes (to the precision of the .msh file).
     assert!(num(&s, "probe_distance_front") < 1e-9 && num(&s, "probe_distance_back") < 1e-9);
     // Newton: at most 6 iterations to 1e-8 relative, quadratic at the end.
@@ -41,8 +42,9 @@ fn turek_hron_cfd1_drag_and_lift() {
         &out,
         &["mesh.file=\"meshes/turek-hron-cfd-H8.msh\""],
     );
-    within(num(&s, "drag"), 14.29, 0.01, "drag");
-    within(num(&s, "lift"), 1.119, 0.05, "lift");
+    // At most twice the errors of this mesh (-0.088 %, -1.41 %).
+    within(num(&s, "drag"), 14.29, 0.0017, "drag");
+    within(num(&s, "lift"), 1.119, 0.0282, "lift");
     assert!(num(&s, "newton_iterations_max") <= 6.0);
 }
 
@@ -78,12 +80,15 @@ fn uniform_flow_stays_uniform_on_a_moving_mesh() {
     assert_eq!(num(&s, "steps"), 10.0);
 }
 
-/// 3D channel with an obstacle: 1 and 2 ranks agree.
+/// 3D channel with an obstacle: 1 and 2 ranks agree. Both are solved to
+/// Newton and GMRES tolerances of 1e-10 (the case's 1e-8 would be as
+/// large as the bound), 100 times below the agreement asked for.
 #[test]
 fn channel_obstacle_3d_one_and_two_ranks_agree() {
     let (a, b) = (out_dir("fluid-3d-1"), out_dir("fluid-3d-2"));
-    let s1 = run_case(&case("channel-obstacle-3d.toml"), 1, &a, &[]);
-    let s2 = run_case(&case("channel-obstacle-3d.toml"), 2, &b, &[]);
+    let tight = ["solver.newton_rtol=1e-10", "solver.options=\"-fluid_ksp_rtol 1e-10\""];
+    let s1 = run_case(&case("channel-obstacle-3d.toml"), 1, &a, &tight);
+    let s2 = run_case(&case("channel-obstacle-3d.toml"), 2, &b, &tight);
     for f in ["velocity", "pressure"] {
         let d = rel_diff(&read_field(&a, f).values, &read_field(&b, f).values);
         eprintln!("{f}: 1 vs 2 ranks {d:.3e}");

@@ -9,10 +9,11 @@ use common::*;
 fn turek_hron_fsi1_matches_the_benchmark() {
     let out = out_dir("fsi1");
     let s = run_case(&case("turek-hron-fsi1.toml"), 2, &out, &[]);
-    within(num(&s, "uy_A"), 8.209e-4, 0.02, "uy_A");
-    within(num(&s, "ux_A"), 2.270e-5, 0.03, "ux_A");
-    within(num(&s, "drag"), 14.295, 0.01, "drag");
-    within(num(&s, "lift"), 0.7638, 0.03, "lift");
+    // At most twice the errors of this mesh (-0.84 %, -0.16 %, -0.068 %, +0.55 %).
+    within(num(&s, "uy_A"), 8.209e-4, 0.0167, "uy_A");
+    within(num(&s, "ux_A"), 2.270e-5, 0.0031, "ux_A");
+    within(num(&s, "drag"), 14.295, 0.0013, "drag");
+    within(num(&s, "lift"), 0.7638, 0.0109, "lift");
     let r = numbers(&s, "newton_residuals");
     eprintln!("Newton residuals {r:?}");
     assert!(r.len() - 1 <= 6, "{} Newton iterations", r.len() - 1);

@@ -39,7 +39,11 @@ fn hexahedra_converge_at_orders_2_and_1() {
 /// (θ = 0.5) second order in time (fine mesh, so the space error is small).
 #[test]
 fn theta_scheme_time_orders() {
-    for (theta, expected, dts, refine) in [(1.0, 1.0, [0.2, 0.1, 0.05], 2), (0.5, 2.0, [0.25, 0.125, 0.0625], 3)] {
+    // At most twice the deviations of the fitted orders (0.0240, 0.0615).
+    for (theta, expected, slack, dts, refine) in [
+        (1.0, 1.0, 0.048, [0.2, 0.1, 0.05], 2),
+        (0.5, 2.0, 0.12, [0.25, 0.125, 0.0625], 3),
+    ] {
         let mut err = vec![];
         for dt in dts {
             let out = out_dir(&format!("theta-{theta}-{dt}"));
@@ -59,7 +63,7 @@ fn theta_scheme_time_orders() {
         let order = fitted_order(&dts, &err);
         eprintln!("theta {theta}: errors {err:?}, order {order:.3}");
         assert!(
-            (order - expected).abs() < 0.15,
+            (order - expected).abs() < slack,
             "theta {theta}: time order {order}, expected {expected}"
         );
     }

@@ -18,7 +18,8 @@ fn csm1_tip_displacement_matches_turek_hron() {
         100.0 * ex,
         100.0 * ey
     );
-    assert!(ex.abs() < 0.01 && ey.abs() < 0.01, "ux {ex:e}, uy {ey:e}");
+    // At most twice the error of this mesh (-0.40 %, -0.20 %).
+    assert!(ex.abs() < 0.0079 && ey.abs() < 0.004, "ux {ex:e}, uy {ey:e}");
     // One load step, quadratic convergence: ≤ 8 Newton iterations.
     let newton = num(&s, "newton_iterations_max");
     assert!(newton <= 8.0, "{newton} Newton iterations");
@@ -116,7 +117,8 @@ fn cantilever_energy_is_conserved_by_crank_nicolson_and_damped_by_theta_066() {
     let s = run_case(&case("cantilever-vibration.toml"), 2, &out, &[]);
     let drift = num(&s, "energy_max_rel_drift");
     eprintln!("theta 0.5: largest relative energy drift over 10 periods {drift:.3e}");
-    assert!(drift <= 1e-6, "{drift}");
+    // At most twice the drift of this mesh and step (1.26e-7).
+    assert!(drift <= 2.5e-7, "{drift}");
     // It really vibrated: the tip moved through zero several times.
     let text = std::fs::read_to_string(out.join("timeseries.csv")).unwrap();
     let uy: Vec<f64> = text

@@ -26,10 +26,16 @@ fn kinetics_benchmarks_match_the_exact_solutions() {
     for name in ["kinetics-batch.toml", "kinetics-column.toml"] {
         let out = out_dir(&format!("kin-{name}"));
         let s = run_case(&case(name), 1, &out, &[]);
-        for kin in ["zero", "first", "monod"] {
+        // At most twice the errors of these meshes and steps.
+        let bounds = if name.contains("batch") {
+            [3.0e-6, 9.5e-4, 1.39e-4]
+        } else {
+            [6.0e-7, 2.0e-6, 3.4e-7]
+        };
+        for (kin, bound) in ["zero", "first", "monod"].into_iter().zip(bounds) {
             let e = num(&s, &format!("max_rel_error_{kin}"));
             eprintln!("{name} {kin}: max relative error {e:.3e}");
-            assert!(e < 1e-3, "{name} {kin}: {e}");
+            assert!(e < bound, "{name} {kin}: {e} (bound {bound:e})");
             assert!(e > 0.0);
         }
         let balance = num(&s, "mass_balance_max_rel");
@@ -45,7 +51,8 @@ fn kinetics_benchmarks_match_the_exact_solutions() {
 
 #[test]
 fn theta_scheme_orders_on_the_monod_batch() {
-    for (theta, expected) in [(0.66, 1.0), (0.5, 2.0)] {
+    // At most twice the deviations of the fitted orders (2.26e-3, 3.8e-6).
+    for (theta, expected, slack) in [(0.66, 1.0, 0.0045), (0.5, 2.0, 7e-6)] {
         let dts = [3456.0, 1728.0, 864.0];
         let mut errs = vec![];
         for dt in dts {
@@ -65,7 +72,7 @@ fn theta_scheme_orders_on_the_monod_batch() {
         }
         let order = fitted_order(&dts, &errs);
         eprintln!("theta {theta}: errors {errs:?}, order {order:.3}");
-        assert!((order - expected).abs() < 0.15, "theta {theta}: order {order}");
+        assert!((order - expected).abs() < slack, "theta {theta}: order {order}");
     }
 }
 
