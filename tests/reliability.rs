@@ -176,6 +176,12 @@ fn mesh_refused(name: &str, mesh: &str, expect: &[&str]) {
     t.insert("mesh".into(), toml::Value::Table(m));
     let case_path = dir.join("case.toml");
     std::fs::write(&case_path, toml::to_string(&t).unwrap()).unwrap();
+    let mut check = biofilm(1);
+    check.arg("check").arg(&case_path);
+    let line = expect_exit(check, 2, name);
+    for e in expect {
+        assert!(line.contains(e), "{name}: check: `{line}` should mention `{e}`");
+    }
     let out = earlier_run(&format!("{name}-out"));
     let before = snapshot(&out);
     let line = expect_exit(run_into(&case_path, &out, &[], &["--overwrite"]), 2, name);

@@ -186,7 +186,42 @@ const FSI2_COARSE: &[&str] = &["mesh.file=meshes/turek-hron-fsi-H16.msh", "time.
 
 #[test]
 fn fsi2_continues_bit_for_bit_with_its_kept_jacobian() {
-    bit_identical("restart-fsi2", "turek-hron-fsi2.toml", FSI2_COARSE, &[], 4);
+    let sets = ["mesh.file=meshes/turek-hron-fsi-H16.msh", "time.t_end=1.5"];
+    bit_identical("restart-fsi2", "turek-hron-fsi2.toml", &sets, &["displacement", "velocity", "pressure"], 4);
+}
+
+#[test]
+fn a_signal_during_start_up_stops_the_run_after_its_first_step() {
+    let out = out_dir("restart-early");
+    let sets = ["time.dt=1e-4", "time.t_end=0.1"];
+    let mut child = run_cmd(&case("heat-transient-2d.toml"), 1, &out, &sets).spawn().unwrap();
+    // The moment the program catches SIGUSR1 (/proc/PID/status, SigCgt)
+    // is when the signal is sent. PETSc's start-up catches SIGHUP: not yet
+    // caught then, so the handler was installed before PETSc started.
+    let caught = |pid: u32| -> u64 {
+        let status = std::fs::read_to_string(format!("/proc/{pid}/status")).unwrap_or_default();
+        status
+            .lines()
+            .find_map(|l| l.strip_prefix("SigCgt:"))
+            .and_then(|m| u64::from_str_radix(m.trim(), 16).ok())
+            .unwrap_or(0)
+    };
+    let bit = |sig: i32| 1u64 << (sig - 1);
+    let t0 = Instant::now();
+    let mask = loop {
+        let m = caught(child.id());
+        if m & bit(libc::SIGUSR1) != 0 {
+            break m;
+        }
+        assert!(t0.elapsed().as_secs() < 30, "the handler was never installed");
+        std::thread::sleep(Duration::from_micros(200));
+    };
+    unsafe { libc::kill(child.id() as i32, libc::SIGUSR1) };
+    assert_eq!(mask & bit(libc::SIGHUP), 0, "SIGUSR1 was caught only after PETSc started");
+    let code = child.wait().unwrap().code();
+    assert_eq!(code, Some(75), "a signal during start-up is a stop request, not a kill");
+    let latest = std::fs::read_to_string(out.join("checkpoint.latest")).unwrap();
+    assert_eq!(latest.trim(), "checkpoint-s0000001.h5", "stopped after the first step");
 }
 
 #[test]
@@ -224,6 +259,11 @@ fn a_growth_run_continues_bit_for_bit_and_reports_the_whole_run() {
     let (full, part) = stopped_and_continued("restart-growth", &case("finger-deformable.toml"), 1, FINGER, 6);
     let read = |d: &Path| std::fs::read_to_string(d.join("interface.csv")).unwrap();
     assert_eq!(read(&full), read(&part), "interface.csv");
+    for step in 0..3 {
+        let dir = format!("growth-{step:04}");
+        let names = ["concentration", "displacement", "velocity", "pressure", "interface_flux"];
+        assert_same_fields(&full.join(&dir), &part.join(&dir), &names);
+    }
     let (a, b) = (summary_without_timing(&full), summary_without_timing(&part));
     assert_eq!(a["steps"], b["steps"], "every growth step in the summary");
     assert_eq!(a, b, "summary");
@@ -263,6 +303,12 @@ fn a_checkpoint_of_another_case_or_mesh_or_a_damaged_one_is_refused() {
     let mut other_case = heat.to_vec();
     other_case.push("materials.domain.diffusivity=0.2");
     refused(&other_case, &ck, &["another case", "materials.domain.diffusivity"]);
+    // Into the directory of the run itself: nothing there changes either.
+    let own = snapshot(&part);
+    let mut c = run_cmd(&case("heat-transient-2d.toml"), 1, &part, &other_case);
+    c.arg("--restart").arg(&ck);
+    expect_exit(c, 2, "refused restart into its own directory");
+    assert!(own == snapshot(&part), "a refused restart changed the run's directory");
     let mut other_mesh = heat.to_vec();
     other_mesh.push("mesh.x={points=[0.0,1.0],cells=[31]}");
     refused(&other_mesh, &ck, &["another mesh"]);
