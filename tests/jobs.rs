@@ -35,6 +35,26 @@ fn coarse_case(dir: &Path) -> std::path::PathBuf {
     p
 }
 
+/// `bash scripts/slurm-job.sh CASE OUT` as job `id`, with the fake
+/// scheduler first on `path` and the ranks launched by mpirun.
+fn slurm_job(case_file: &Path, out: &Path, path: &str, id: &str) -> Command {
+    let mut c = Command::new("bash");
+    c.arg(root().join("scripts").join("slurm-job.sh"))
+        .arg(case_file)
+        .arg(out)
+        .current_dir(root())
+        .env("PATH", path)
+        .env("SLURM_JOB_ID", id)
+        .env("BIOFILM", env!("CARGO_BIN_EXE_biofilm"))
+        .env("BIOFILM_LAUNCH", "mpirun --oversubscribe --bind-to none -n 2")
+        .env("OMPI_ALLOW_RUN_AS_ROOT", "1")
+        .env("OMPI_ALLOW_RUN_AS_ROOT_CONFIRM", "1")
+        .env("OMPI_MCA_btl_vader_single_copy_mechanism", "none")
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped());
+    c
+}
+
 #[test]
 fn slurm_script_checkpoints_on_the_walltime_signal_and_resubmits_itself() {
     let dir = out_dir("jobs-slurm");
@@ -56,23 +76,7 @@ fn slurm_script_checkpoints_on_the_walltime_signal_and_resubmits_itself() {
     let path = format!("{}:{}", bin.display(), std::env::var("PATH").unwrap());
     let out = dir.join("run");
     let script = root().join("scripts").join("slurm-job.sh");
-    let job = |id: &str| {
-        let mut c = Command::new("bash");
-        c.arg(&script)
-            .arg(&case_file)
-            .arg(&out)
-            .current_dir(root())
-            .env("PATH", &path)
-            .env("SLURM_JOB_ID", id)
-            .env("BIOFILM", env!("CARGO_BIN_EXE_biofilm"))
-            .env("BIOFILM_LAUNCH", "mpirun --oversubscribe --bind-to none -n 2")
-            .env("OMPI_ALLOW_RUN_AS_ROOT", "1")
-            .env("OMPI_ALLOW_RUN_AS_ROOT_CONFIRM", "1")
-            .env("OMPI_MCA_btl_vader_single_copy_mechanism", "none")
-            .stdout(Stdio::null())
-            .stderr(Stdio::piped());
-        c
-    };
+    let job = |id: &str| slurm_job(&case_file, &out, &path, id);
 
     // First job: SLURM's walltime warning (SIGUSR1 to the batch shell)
     // arrives during the second inner loop.
@@ -147,23 +151,7 @@ fn slurm_script_chains_a_transient_fsi_run_the_same_way() {
     std::fs::set_permissions(&fake, std::fs::Permissions::from_mode(0o755)).unwrap();
     let path = format!("{}:{}", bin.display(), std::env::var("PATH").unwrap());
     let out = dir.join("run");
-    let job = |id: &str| {
-        let mut c = Command::new("bash");
-        c.arg(root().join("scripts").join("slurm-job.sh"))
-            .arg(&case_file)
-            .arg(&out)
-            .current_dir(root())
-            .env("PATH", &path)
-            .env("SLURM_JOB_ID", id)
-            .env("BIOFILM", env!("CARGO_BIN_EXE_biofilm"))
-            .env("BIOFILM_LAUNCH", "mpirun --oversubscribe --bind-to none -n 2")
-            .env("OMPI_ALLOW_RUN_AS_ROOT", "1")
-            .env("OMPI_ALLOW_RUN_AS_ROOT_CONFIRM", "1")
-            .env("OMPI_MCA_btl_vader_single_copy_mechanism", "none")
-            .stdout(Stdio::null())
-            .stderr(Stdio::piped());
-        c
-    };
+    let job = |id: &str| slurm_job(&case_file, &out, &path, id);
     // The walltime warning once 50 steps are written.
     let first = job("201").spawn().unwrap();
     let t0 = Instant::now();

@@ -187,14 +187,22 @@ const FSI2_COARSE: &[&str] = &["mesh.file=meshes/turek-hron-fsi-H16.msh", "time.
 #[test]
 fn fsi2_continues_bit_for_bit_with_its_kept_jacobian() {
     let sets = ["mesh.file=meshes/turek-hron-fsi-H16.msh", "time.t_end=1.5"];
-    bit_identical("restart-fsi2", "turek-hron-fsi2.toml", &sets, &["displacement", "velocity", "pressure"], 4);
+    bit_identical(
+        "restart-fsi2",
+        "turek-hron-fsi2.toml",
+        &sets,
+        &["displacement", "velocity", "pressure"],
+        4,
+    );
 }
 
 #[test]
 fn a_signal_during_start_up_stops_the_run_after_its_first_step() {
     let out = out_dir("restart-early");
     let sets = ["time.dt=1e-4", "time.t_end=0.1"];
-    let mut child = run_cmd(&case("heat-transient-2d.toml"), 1, &out, &sets).spawn().unwrap();
+    let mut child = run_cmd(&case("heat-transient-2d.toml"), 1, &out, &sets)
+        .spawn()
+        .unwrap();
     // The moment the program catches SIGUSR1 (/proc/PID/status, SigCgt)
     // is when the signal is sent. PETSc's start-up catches SIGHUP: not yet
     // caught then, so the handler was installed before PETSc started.
@@ -217,7 +225,11 @@ fn a_signal_during_start_up_stops_the_run_after_its_first_step() {
         std::thread::sleep(Duration::from_micros(200));
     };
     unsafe { libc::kill(child.id() as i32, libc::SIGUSR1) };
-    assert_eq!(mask & bit(libc::SIGHUP), 0, "SIGUSR1 was caught only after PETSc started");
+    assert_eq!(
+        mask & bit(libc::SIGHUP),
+        0,
+        "SIGUSR1 was caught only after PETSc started"
+    );
     let code = child.wait().unwrap().code();
     assert_eq!(code, Some(75), "a signal during start-up is a stop request, not a kill");
     let latest = std::fs::read_to_string(out.join("checkpoint.latest")).unwrap();
@@ -261,7 +273,13 @@ fn a_growth_run_continues_bit_for_bit_and_reports_the_whole_run() {
     assert_eq!(read(&full), read(&part), "interface.csv");
     for step in 0..3 {
         let dir = format!("growth-{step:04}");
-        let names = ["concentration", "displacement", "velocity", "pressure", "interface_flux"];
+        let names = [
+            "concentration",
+            "displacement",
+            "velocity",
+            "pressure",
+            "interface_flux",
+        ];
         assert_same_fields(&full.join(&dir), &part.join(&dir), &names);
     }
     let (a, b) = (summary_without_timing(&full), summary_without_timing(&part));

@@ -15,6 +15,7 @@ use crate::error::{Context, Error, Result};
 use crate::fem::{DofLayout, FieldSpec};
 use crate::info;
 use crate::io::checkpoint::{self, Checkpoint, Fingerprint, InnerState, Record};
+use crate::io::dense;
 use crate::io::{write_atomic, FieldWriter};
 use crate::log::Progress;
 use crate::mesh::partition::{imbalance, partition_cells_weighted};
@@ -32,41 +33,6 @@ use std::fmt::Write as _;
 use std::path::Path;
 use std::time::Instant;
 
-/// Whole-mesh arrays on every rank of the values at the owned nodes of
-/// `local` (`ncomp` per node).
-fn to_dense(comm: &SimpleCommunicator, local: &LocalMesh, owned: &[f64], ncomp: usize, n_nodes: usize) -> Vec<f64> {
-    let mut mine = vec![0.0; n_nodes * ncomp];
-    for l in 0..local.n_owned_nodes {
-        let m = local.node_original[l];
-        mine[m * ncomp..(m + 1) * ncomp].copy_from_slice(&owned[l * ncomp..(l + 1) * ncomp]);
-    }
-    // Each node has one owner, so the sum is exact.
-    let mut all = vec![0.0; n_nodes * ncomp];
-    comm.all_reduce_into(&mine[..], &mut all[..], SystemOperation::sum());
-    all
-}
-
-/// The values at every local node (owned and ghost) of `local` from a
-/// whole-mesh array.
-fn local_from_dense(local: &LocalMesh, dense: &[f64], ncomp: usize) -> Vec<f64> {
-    (0..local.n_nodes())
-        .flat_map(|l| {
-            let m = local.node_original[l];
-            dense[m * ncomp..(m + 1) * ncomp].to_vec()
-        })
-        .collect()
-}
-
-/// The owned-node values of `local` from a whole-mesh array.
-fn owned_from_dense(local: &LocalMesh, dense: &[f64], ncomp: usize) -> Vec<f64> {
-    (0..local.n_owned_nodes)
-        .flat_map(|l| {
-            let m = local.node_original[l];
-            dense[m * ncomp..(m + 1) * ncomp].to_vec()
-        })
-        .collect()
-}
-
 /// The FSI predictor's history in a checkpoint: the level before, by
 /// field, and the step that led from it.
 fn put_previous_level(
@@ -78,7 +44,7 @@ fn put_previous_level(
     n_nodes: usize,
 ) {
     let Some((before, dt)) = previous else { return };
-    let dense = crate::io::dense::gather_layout(world, local, layout, &before, n_nodes);
+    let dense = dense::gather_layout(world, local, layout, &before, n_nodes);
     for (f, values) in layout.fields.iter().zip(dense) {
         r.put(&format!("inner/previous/{}", f.name), f.ncomp, values);
     }
@@ -103,7 +69,7 @@ fn previous_level(
         })
         .collect::<std::result::Result<_, _>>()
         .map_err(Error::input)?;
-    Ok(Some((crate::io::dense::scatter_layout(local, layout, &dense), dt)))
+    Ok(Some((dense::scatter_layout(local, layout, &dense), dt)))
 }
 
 /// The original ids of the interface nodes of all ranks, sorted (collective).
@@ -680,8 +646,8 @@ fn inner_loop(
         f.time = st.t_fast;
         if st.has_flow {
             f.set_flow_state(
-                &owned_from_dense(local, &st.velocity, dim),
-                &owned_from_dense(local, &st.pressure, 1),
+                &dense::scatter_nodes(local, &st.velocity, dim, false),
+                &dense::scatter_nodes(local, &st.pressure, 1, false),
             )?;
         }
         Some(f)
@@ -698,22 +664,22 @@ fn inner_loop(
         (Some(phi), Some(rec)) => {
             let hidden = rec.reals("inner/transport_hidden", 3).map_err(Error::input)?;
             tr.resume(
-                &owned_from_dense(local, phi, 1),
+                &dense::scatter_nodes(local, phi, 1, false),
                 st.t_fast,
                 [hidden[0], hidden[1], hidden[2]],
             )?
         }
-        (Some(phi), None) => tr.set_owned_node_values(&owned_from_dense(local, phi, 1), st.t_fast)?,
+        (Some(phi), None) => tr.set_owned_node_values(&dense::scatter_nodes(local, phi, 1, false), st.t_fast)?,
         (None, _) => tr.set_initial(&lc.expr("initial.value", &lc.case.initial.value).map_err(Error::input)?)?,
     }
     // Restarted inside this loop: the FSI state and the transport's
     // kinematics of the step it stopped after.
     if let (Some(r), Some(f)) = (&st.resume, fsi.as_mut()) {
         f.restore(
-            &owned_from_dense(local, &r.displacement, dim),
-            &owned_from_dense(local, &st.velocity, dim),
-            &owned_from_dense(local, &st.pressure, 1),
-            &local_from_dense(local, &r.structure_velocity, dim),
+            &dense::scatter_nodes(local, &r.displacement, dim, false),
+            &dense::scatter_nodes(local, &st.velocity, dim, false),
+            &dense::scatter_nodes(local, &st.pressure, 1, false),
+            &dense::scatter_nodes(local, &r.structure_velocity, dim, true),
         )?;
         if let Some(rec) = extra {
             f.set_previous_level(previous_level(rec, local, &f.layout, n_nodes)?);
@@ -732,9 +698,9 @@ fn inner_loop(
     let no = local.n_owned_nodes;
     let mut sum = match &st.resume {
         Some(r) => InterfaceData {
-            flux: owned_from_dense(local, &r.sums[0], 1),
-            normal_stress: owned_from_dense(local, &r.sums[1], 1),
-            shear_stress: owned_from_dense(local, &r.sums[2], 1),
+            flux: dense::scatter_nodes(local, &r.sums[0], 1, false),
+            normal_stress: dense::scatter_nodes(local, &r.sums[1], 1, false),
+            shear_stress: dense::scatter_nodes(local, &r.sums[2], 1, false),
         },
         None => InterfaceData::zeros(no),
     };
@@ -874,18 +840,18 @@ fn inner_loop(
                 dim,
                 coords: st.mesh.coords.clone(),
                 has_flow: flow,
-                velocity: to_dense(world, local, &u, dim, n_nodes),
-                pressure: to_dense(world, local, &p, 1, n_nodes),
-                phi: to_dense(world, local, &tr.owned_node_values()?, 1, n_nodes),
+                velocity: dense::gather_nodes(world, local, &u, dim, n_nodes),
+                pressure: dense::gather_nodes(world, local, &p, 1, n_nodes),
+                phi: dense::gather_nodes(world, local, &tr.owned_node_values()?, 1, n_nodes),
                 partition: st.part.clone(),
                 inner: Some(InnerState {
                     steps_done: k + 1,
-                    displacement: to_dense(world, local, &d, dim, n_nodes),
-                    structure_velocity: to_dense(world, local, &vs, dim, n_nodes),
+                    displacement: dense::gather_nodes(world, local, &d, dim, n_nodes),
+                    structure_velocity: dense::gather_nodes(world, local, &vs, dim, n_nodes),
                     sums: [
-                        to_dense(world, local, &sum.flux, 1, n_nodes),
-                        to_dense(world, local, &sum.normal_stress, 1, n_nodes),
-                        to_dense(world, local, &sum.shear_stress, 1, n_nodes),
+                        dense::gather_nodes(world, local, &sum.flux, 1, n_nodes),
+                        dense::gather_nodes(world, local, &sum.normal_stress, 1, n_nodes),
+                        dense::gather_nodes(world, local, &sum.shear_stress, 1, n_nodes),
                     ],
                     fsi_newton_max,
                     transport_newton_max,
@@ -986,13 +952,13 @@ fn inner_loop(
         steps,
         t_end: t,
         data: InterfaceData {
-            flux: to_dense(world, local, &data_owned.flux, 1, n_nodes),
-            normal_stress: to_dense(world, local, &data_owned.normal_stress, 1, n_nodes),
-            shear_stress: to_dense(world, local, &data_owned.shear_stress, 1, n_nodes),
+            flux: dense::gather_nodes(world, local, &data_owned.flux, 1, n_nodes),
+            normal_stress: dense::gather_nodes(world, local, &data_owned.normal_stress, 1, n_nodes),
+            shear_stress: dense::gather_nodes(world, local, &data_owned.shear_stress, 1, n_nodes),
         },
-        velocity: to_dense(world, local, &velocity, dim, n_nodes),
-        pressure: to_dense(world, local, &pressure, 1, n_nodes),
-        phi: to_dense(world, local, &phi, 1, n_nodes),
+        velocity: dense::gather_nodes(world, local, &velocity, dim, n_nodes),
+        pressure: dense::gather_nodes(world, local, &pressure, 1, n_nodes),
+        phi: dense::gather_nodes(world, local, &phi, 1, n_nodes),
         balance_rel,
         balance,
         fsi_newton_max,
@@ -1052,7 +1018,7 @@ fn move_mesh(
                 }
             }
             let disp = motion.solve(&idx, &val)?;
-            let dense = to_dense(world, &local, &disp, d, cur.n_nodes());
+            let dense = dense::gather_nodes(world, &local, &disp, d, cur.n_nodes());
             let moved: Vec<f64> = cur.coords.iter().zip(&dense).map(|(x, u)| x + u).collect();
             let (ratio, asp) = growth::quality_after_move(&cur, &moved);
             worst = worst.min(ratio);

@@ -392,17 +392,23 @@ impl H5File {
     }
 
     pub fn read_text(&self, name: &str) -> Result<String, H5Error> {
+        let (_, data) = self.read_raw::<u8>(name, Kind::U8)?;
+        String::from_utf8(data).map_err(|_| H5Error(format!("{name} is not text")))
+    }
+
+    /// A whole dataset of `kind` read into `T` values (dimensions, values).
+    fn read_raw<T: Default + Clone>(&self, name: &str, kind: Kind) -> Result<(Vec<usize>, Vec<T>), H5Error> {
         let _guard = library_lock();
         let (dset, dims) = self.dims(name)?;
-        let n = self.checked_len(&dims, 1, name);
+        let n = self.checked_len(&dims, std::mem::size_of::<T>(), name);
         let n = n.inspect_err(|_| unsafe {
             h5::H5Dclose(dset);
         })?;
-        let mut data = vec![0u8; n];
+        let mut data = vec![T::default(); n];
         let r = unsafe {
             h5::H5Dread(
                 dset,
-                Self::native(Kind::U8),
+                Self::native(kind),
                 H5S_ALL,
                 H5S_ALL,
                 H5P_DEFAULT,
@@ -411,7 +417,7 @@ impl H5File {
         };
         unsafe { h5::H5Dclose(dset) };
         check(r as i64, &format!("reading {name}"))?;
-        String::from_utf8(data).map_err(|_| H5Error(format!("{name} is not text")))
+        Ok((dims, data))
     }
 
     /// Elements of a dataset of `dims`, refused when more than the file
@@ -453,48 +459,10 @@ impl H5File {
 
     /// Whole dataset: (dimensions, row-major values).
     pub fn read_f64(&self, name: &str) -> Result<(Vec<usize>, Vec<f64>), H5Error> {
-        let _guard = library_lock();
-        let (dset, dims) = self.dims(name)?;
-        let n = self.checked_len(&dims, 8, name);
-        let n = n.inspect_err(|_| unsafe {
-            h5::H5Dclose(dset);
-        })?;
-        let mut data = vec![0f64; n];
-        let r = unsafe {
-            h5::H5Dread(
-                dset,
-                Self::native(Kind::F64),
-                H5S_ALL,
-                H5S_ALL,
-                H5P_DEFAULT,
-                data.as_mut_ptr().cast(),
-            )
-        };
-        unsafe { h5::H5Dclose(dset) };
-        check(r as i64, &format!("reading {name}"))?;
-        Ok((dims, data))
+        self.read_raw(name, Kind::F64)
     }
 
     pub fn read_i64(&self, name: &str) -> Result<(Vec<usize>, Vec<i64>), H5Error> {
-        let _guard = library_lock();
-        let (dset, dims) = self.dims(name)?;
-        let n = self.checked_len(&dims, 8, name);
-        let n = n.inspect_err(|_| unsafe {
-            h5::H5Dclose(dset);
-        })?;
-        let mut data = vec![0i64; n];
-        let r = unsafe {
-            h5::H5Dread(
-                dset,
-                Self::native(Kind::I64),
-                H5S_ALL,
-                H5S_ALL,
-                H5P_DEFAULT,
-                data.as_mut_ptr().cast(),
-            )
-        };
-        unsafe { h5::H5Dclose(dset) };
-        check(r as i64, &format!("reading {name}"))?;
-        Ok((dims, data))
+        self.read_raw(name, Kind::I64)
     }
 }

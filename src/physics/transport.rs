@@ -1315,6 +1315,16 @@ impl<'m> Transport<'m> {
     /// Φ (and Φⁿ) from values at the owned nodes, e.g. a warm start; the
     /// Dirichlet values at `t` are imposed.
     pub fn set_owned_node_values(&mut self, values: &[f64], t: f64) -> Result<()> {
+        self.write_owned_node_values(values)?;
+        let dv = self.dirichlet_values(t)?;
+        self.impose(&dv)?;
+        self.phi.update_ghosts()?;
+        self.phi.read_local_into(&mut self.phi_old)?;
+        Ok(())
+    }
+
+    /// Φ at the owned nodes (ghosts not updated).
+    fn write_owned_node_values(&mut self, values: &[f64]) -> Result<()> {
         let field = self.field().clone();
         let start = self.layout.rank_start;
         let n_owned = self.mesh.n_owned_nodes;
@@ -1325,10 +1335,6 @@ impl<'m> Transport<'m> {
                 }
             }
         })?;
-        let dv = self.dirichlet_values(t)?;
-        self.impose(&dv)?;
-        self.phi.update_ghosts()?;
-        self.phi.read_local_into(&mut self.phi_old)?;
         Ok(())
     }
 
@@ -1347,16 +1353,7 @@ impl<'m> Transport<'m> {
     /// [`Transport::hidden_state`] `hidden` of a checkpoint, as if the steps
     /// before had just been taken (no boundary data imposed anew).
     pub fn resume(&mut self, values: &[f64], t: f64, hidden: [f64; 3]) -> Result<()> {
-        let field = self.field().clone();
-        let start = self.layout.rank_start;
-        let n_owned = self.mesh.n_owned_nodes;
-        self.phi.vector_mut().write(|v| {
-            for n in 0..n_owned {
-                if field.node_dof[n] >= 0 {
-                    v[field.node_dof[n] as usize - start] = values[n];
-                }
-            }
-        })?;
+        self.write_owned_node_values(values)?;
         self.phi.update_ghosts()?;
         self.phi.read_local_into(&mut self.phi_old)?;
         if !self.external {
