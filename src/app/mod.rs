@@ -313,23 +313,7 @@ pub fn run(path: &Path, req: &RunRequest, world: &SimpleCommunicator) -> Result<
 /// solvers' prefixes that nothing used: misspelled, or for a solver this
 /// run does not have (rank 0).
 fn report_unused_options(lc: &LoadedCase, command_line: &[String]) {
-    let all: Vec<&str> = ["transport_", "solid_", "fluid_", "fsi_", "ale_"].to_vec();
-    let mut given: Vec<String> = command_line
-        .iter()
-        .filter_map(|a| a.strip_prefix('-'))
-        .map(str::to_owned)
-        .collect();
-    if let Ok(case_options) = crate::petsc::options::parse_option_string(&lc.case.solver.options) {
-        given.extend(
-            case_options
-                .into_iter()
-                .map(|(n, _)| n.trim_start_matches('-').to_owned()),
-        );
-    }
-    for name in crate::petsc::Options::unused(&all)
-        .into_iter()
-        .filter(|n| given.contains(n))
-    {
+    for name in unused_user_options(lc, command_line) {
         crate::log::warn(&format!(
             "{}: PETSc option -{name} was never used (misspelled, or for a solver this run does not have)",
             lc.file()

@@ -144,31 +144,16 @@ pub enum Kind {
 impl H5File {
     /// Create (truncate) `path` for collective writing by all ranks of `comm`.
     pub fn create(path: &Path, comm: &SimpleCommunicator) -> Result<H5File, H5Error> {
-        let _guard = library_lock();
-        unsafe {
-            check(h5::H5open() as i64, "H5open")?;
-            h5::H5Eset_auto2(0, None, std::ptr::null_mut());
-            let fapl = check(h5::H5Pcreate(h5::H5P_CLS_FILE_ACCESS_ID_g), "H5Pcreate")?;
-            check(
-                h5::H5Pset_fapl_mpio(fapl, comm.as_raw(), mpi::ffi::RSMPI_INFO_NULL) as i64,
-                "H5Pset_fapl_mpio",
-            )?;
-            let name = cstr(&path.to_string_lossy());
-            let id = h5::H5Fcreate(name.as_ptr(), H5F_ACC_TRUNC, H5P_DEFAULT, fapl);
-            h5::H5Pclose(fapl);
-            let id = check(id, &format!("creating {}", path.display()))?;
-            Ok(H5File {
-                id,
-                parallel: true,
-                checksummed: false,
-                replace: false,
-            })
-        }
+        Self::open_parallel(path, comm, false)
     }
 
     /// Open `path`, written by [`H5File::create`], for collective writing
     /// again; datasets written anew replace those of the same name.
     pub fn reopen(path: &Path, comm: &SimpleCommunicator) -> Result<H5File, H5Error> {
+        Self::open_parallel(path, comm, true)
+    }
+
+    fn open_parallel(path: &Path, comm: &SimpleCommunicator, existing: bool) -> Result<H5File, H5Error> {
         let _guard = library_lock();
         unsafe {
             check(h5::H5open() as i64, "H5open")?;
@@ -179,14 +164,23 @@ impl H5File {
                 "H5Pset_fapl_mpio",
             )?;
             let name = cstr(&path.to_string_lossy());
-            let id = h5::H5Fopen(name.as_ptr(), H5F_ACC_RDWR, fapl);
+            let id = if existing {
+                h5::H5Fopen(name.as_ptr(), H5F_ACC_RDWR, fapl)
+            } else {
+                h5::H5Fcreate(name.as_ptr(), H5F_ACC_TRUNC, H5P_DEFAULT, fapl)
+            };
             h5::H5Pclose(fapl);
-            let id = check(id, &format!("opening {} to continue it", path.display()))?;
+            let what = if existing {
+                "opening (to continue it)"
+            } else {
+                "creating"
+            };
+            let id = check(id, &format!("{what} {}", path.display()))?;
             Ok(H5File {
                 id,
                 parallel: true,
                 checksummed: false,
-                replace: true,
+                replace: existing,
             })
         }
     }
