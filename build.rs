@@ -82,9 +82,9 @@ fn main() {
     emit_link_flags(&pkg_config(&["--libs", "PETSc"]));
     generate(
         "petsc",
-        "#include <petscksp.h>\n",
+        "#include <petscsnes.h>\n",
         &petsc_inc,
-        "(Petsc|Mat|Vec|KSP|PC|IS|PETSC_|petsc).*",
+        "(Petsc|Mat|Vec|KSP|PC|IS|SNES|PETSC_|petsc).*",
     );
 
     let hdf5_cflags = pkg_config(&["--cflags", "hdf5-openmpi"]);

@@ -27,6 +27,11 @@ impl Error {
     pub fn interrupted(msg: impl Into<String>) -> Error {
         Error(msg.into(), ErrorKind::Interrupted)
     }
+
+    /// The same error, said to have happened in `place` ("step 12").
+    pub fn at(self, place: impl fmt::Display) -> Error {
+        Error(format!("{place}: {}", self.0), self.1)
+    }
 }
 
 pub type Result<T> = std::result::Result<T, Error>;

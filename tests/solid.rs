@@ -40,15 +40,15 @@ fn csm1_tip_displacement_matches_turek_hron() {
 
 /// The bound follows from where Newton stops. Both runs solve each Newton
 /// system with LU (exact up to round-off, unlike an iterative solve whose
-/// error depends on the partition) and stop once an update is at most
-/// 1e-11 |u|₂ (the update rule of `physics/solid.rs`; `newton_rtol` is set
-/// below reach so that this rule decides). Newton converges quadratically
-/// there, so the error left after the last update is smaller than that
-/// update: each run is within 1e-11 |u|₂ of the exact discrete solution,
-/// and the two differ by at most 2e-11 |u|₂ / |u|∞ relative to the largest
-/// displacement, the measure compared.
+/// error depends on the partition) and stop once |R| ≤ rtol |R0|, with
+/// rtol = solver.newton_rtol = 1e-10 and R0 = −f (the gravity load, from
+/// u = 0). Gravity on a cantilever loads mainly its softest mode, so
+/// |K⁻¹| |f| ≈ |u|, and the two solutions, each within |K⁻¹| rtol |f| of
+/// the exact discrete one, differ by at most 2 rtol |u|₂; relative to the
+/// largest displacement (the measure compared) 2 rtol |u|₂ / |u|∞.
 #[test]
 fn csm1_one_and_two_ranks_agree() {
+    let rtol = 1e-10;
     let mut fields = vec![];
     for ranks in [1, 2] {
         let out = out_dir(&format!("csm1-ranks-{ranks}"));
@@ -58,8 +58,8 @@ fn csm1_one_and_two_ranks_agree() {
             &out,
             &[
                 "mesh.file=\"meshes/turek-hron-flag-80x8.msh\"",
-                "solver.newton_rtol=1e-15",
-                "solver.options=\"-solid_pc_type lu -solid_pc_factor_mat_solver_type mumps\"",
+                &format!("solver.newton_rtol={rtol}"),
+                "solver.options=\"-solid_ksp_type preonly -solid_pc_type lu -solid_pc_factor_mat_solver_type mumps\"",
             ],
         );
         assert_eq!(num(&s, "ranks"), ranks as f64);
@@ -68,9 +68,9 @@ fn csm1_one_and_two_ranks_agree() {
     let u = &fields[0].values;
     let norm2 = u.iter().map(|x| x * x).sum::<f64>().sqrt();
     let norm_inf = u.iter().fold(0.0f64, |m, x| m.max(x.abs()));
-    let bound = 2e-11 * norm2 / norm_inf;
+    let bound = 2.0 * rtol * norm2 / norm_inf;
     let d = rel_diff(&fields[0].values, &fields[1].values);
-    eprintln!("CSM1 80x8: 1 vs 2 ranks max relative difference {d:.3e} (bound from the Newton stop {bound:.3e})");
+    eprintln!("CSM1 80x8: 1 vs 2 ranks max relative difference {d:.3e} (bound from the Newton tolerance {bound:.3e})");
     assert!(d <= bound, "{d} > {bound}");
 }
 
@@ -130,13 +130,7 @@ fn cantilever_energy_is_conserved_by_crank_nicolson_and_damped_by_theta_066() {
     eprintln!("theta 0.5: {crossings} zero crossings of the tip deflection");
     assert!(crossings >= 18, "{crossings} zero crossings");
     let out = out_dir("vibration-066");
-    // Newton stalls near 1e-9 relative for θ = 0.66 here (round-off, also with LU): 1e-8.
-    let s = run_case(
-        &case("cantilever-vibration.toml"),
-        1,
-        &out,
-        &["time.theta=0.66", "solver.newton_rtol=1e-8"],
-    );
+    let s = run_case(&case("cantilever-vibration.toml"), 1, &out, &["time.theta=0.66"]);
     let (e0, e1) = (num(&s, "energy_initial"), num(&s, "energy_final"));
     eprintln!("theta 0.66: energy {e0:.4e} -> {e1:.4e}");
     assert!(e1 < 0.5 * e0, "theta 0.66 should dissipate: {e0} -> {e1}");

@@ -299,7 +299,7 @@ fn time_loop(
     let every = run.lc.case.output.every;
     let progress = log::Progress::new(n_steps);
     for step in first + 1..=n_steps {
-        let r = run.solver.step(*t)?;
+        let r = run.solver.step(*t).map_err(|e| e.at(format!("step {step}")))?;
         if step == first + 1 {
             info!("solver: {} (options prefix -transport_)", run.solver.ksp_description()?);
         }

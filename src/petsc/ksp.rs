@@ -69,6 +69,18 @@ impl Ksp {
         Ok(ksp)
     }
 
+    /// A second owner of an existing KSP (e.g. a SNES's): PETSc's reference
+    /// count keeps it alive until both are gone.
+    #[track_caller]
+    pub(crate) fn adopt(raw: sys::KSP, prefix: &str) -> Result<Ksp, PetscError> {
+        chk(unsafe { sys::PetscObjectReference(raw as sys::PetscObject) })?;
+        Ok(Ksp {
+            raw,
+            prefix: prefix.to_owned(),
+            shells: Vec::new(),
+        })
+    }
+
     #[track_caller]
     pub fn prefix(&self) -> &str {
         &self.prefix

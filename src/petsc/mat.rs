@@ -93,9 +93,11 @@ impl Matrix {
         chk(unsafe { sys::MatZeroRowsColumns(self.raw, rows.len() as Int, rows.as_ptr(), diag, x.raw, b.raw) })
     }
 
-    /// Replace rows (not columns) of constrained dofs by `diag`.
+    /// Replace rows (not columns) of constrained dofs by `diag`, keeping
+    /// the nonzero pattern for the next assembly.
     #[track_caller]
     pub fn zero_rows(&mut self, rows: &[Int], diag: f64) -> Result<(), PetscError> {
+        chk(unsafe { sys::MatSetOption(self.raw, sys::MAT_KEEP_NONZERO_PATTERN, sys::PETSC_TRUE) })?;
         chk(unsafe {
             sys::MatZeroRows(
                 self.raw,

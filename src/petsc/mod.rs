@@ -9,6 +9,7 @@ pub mod ksp;
 pub mod mat;
 pub mod options;
 pub mod shell;
+pub mod snes;
 pub mod sys;
 pub mod vector;
 
@@ -17,6 +18,7 @@ pub use ksp::{check_solver_options, ConvergedReason, Ksp, SolveStats};
 pub use mat::{Matrix, NullSpace};
 pub use options::Options;
 pub use shell::ShellPreconditioner;
+pub use snes::{Eval, NonlinearProblem, Snes, SnesOutcome, Tolerances};
 pub use vector::{GhostedVector, Vector};
 
 use mpi::traits::AsRaw;

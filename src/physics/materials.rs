@@ -1,6 +1,10 @@
 //! Hyperelastic laws of the biofilm (paper eq. 1) as small pure functions
-//! of the deformation gradient F: strain energy W, first Piola–Kirchhoff
-//! stress P = ∂W/∂F and its tangent A = ∂P/∂F. `D` = 2 is plane strain.
+//! of the displacement gradient H = F − I: strain energy W, first
+//! Piola–Kirchhoff stress P = ∂W/∂F and its tangent A = ∂P/∂F. `D` = 2 is
+//! plane strain. The strain is formed from H, not from F: E = ½(FᵀF − I)
+//! computed from F loses the digits of a small strain (with |E| ~ 1e-5, the
+//! stress would carry a relative error of 1e-11, and so would every
+//! residual built on it).
 
 pub type Mat<const D: usize> = [[f64; D]; D];
 /// A[i][J][k][L] = ∂P_iJ/∂F_kL.
@@ -21,10 +25,6 @@ pub enum Law {
     NeoHooke { lambda: f64, mu: f64 },
 }
 
-fn det<const D: usize>(f: &Mat<D>) -> f64 {
-    crate::fem::element::invert(f).0
-}
-
 fn inverse<const D: usize>(f: &Mat<D>) -> Mat<D> {
     crate::fem::element::invert(f).1
 }
@@ -40,11 +40,11 @@ impl Law {
     }
 
     /// Strain energy per reference volume. Non-finite for J ≤ 0 (Neo-Hooke).
-    pub fn energy<const D: usize>(&self, f: &Mat<D>) -> f64 {
+    pub fn energy<const D: usize>(&self, h: &Mat<D>) -> f64 {
+        let e = green_lagrange(h);
+        let tr: f64 = (0..D).map(|i| e[i][i]).sum();
         match *self {
             Law::StVenantKirchhoff { lambda, mu } => {
-                let e = green_lagrange(f);
-                let tr: f64 = (0..D).map(|i| e[i][i]).sum();
                 let ee: f64 = (0..D)
                     .flat_map(|i| (0..D).map(move |j| (i, j)))
                     .map(|(i, j)| e[i][j] * e[i][j])
@@ -52,36 +52,36 @@ impl Law {
                 0.5 * lambda * tr * tr + mu * ee
             }
             Law::NeoHooke { lambda, mu } => {
-                let j = det(f);
-                let trc: f64 = (0..D)
-                    .flat_map(|i| (0..D).map(move |k| (i, k)))
-                    .map(|(i, k)| f[i][k] * f[i][k])
-                    .sum();
-                let lnj = j.ln();
-                0.5 * mu * (trc - D as f64) - mu * lnj + 0.5 * lambda * lnj * lnj
+                // tr C − D = 2 tr E.
+                let lnj = ln_det(h);
+                mu * tr - mu * lnj + 0.5 * lambda * lnj * lnj
             }
         }
     }
 
-    /// First Piola–Kirchhoff stress P(F).
-    pub fn stress<const D: usize>(&self, f: &Mat<D>) -> Mat<D> {
+    /// First Piola–Kirchhoff stress P(F), F = I + H.
+    pub fn stress<const D: usize>(&self, h: &Mat<D>) -> Mat<D> {
         let mut p = [[0.0; D]; D];
         match *self {
             Law::StVenantKirchhoff { .. } => {
-                let s = self.pk2_svk(f);
+                // P = F S = S + H S.
+                let s = self.pk2_svk(h);
                 for i in 0..D {
                     for j in 0..D {
-                        p[i][j] = (0..D).map(|m| f[i][m] * s[m][j]).sum();
+                        p[i][j] = s[i][j] + (0..D).map(|m| h[i][m] * s[m][j]).sum::<f64>();
                     }
                 }
             }
             Law::NeoHooke { lambda, mu } => {
-                let fi = inverse(f);
-                let lnj = det(f).ln();
+                // P = μ (F − F⁻ᵀ) + λ ln J F⁻ᵀ, with F − F⁻ᵀ = F⁻ᵀ (FᵀF − I) = 2 F⁻ᵀ E.
+                let fi = inverse(&plus_identity(h));
+                let e = green_lagrange(h);
+                let lnj = ln_det(h);
                 for i in 0..D {
                     for j in 0..D {
                         // F^{-T}_iJ = F^{-1}_Ji
-                        p[i][j] = mu * (f[i][j] - fi[j][i]) + lambda * lnj * fi[j][i];
+                        let fe: f64 = (0..D).map(|m| fi[m][i] * e[m][j]).sum();
+                        p[i][j] = 2.0 * mu * fe + lambda * lnj * fi[j][i];
                     }
                 }
             }
@@ -90,11 +90,12 @@ impl Law {
     }
 
     /// Tangent A = ∂P/∂F.
-    pub fn tangent<const D: usize>(&self, f: &Mat<D>) -> Tangent<D> {
+    pub fn tangent<const D: usize>(&self, h: &Mat<D>) -> Tangent<D> {
         let mut a = [[[[0.0; D]; D]; D]; D];
+        let f = &plus_identity(h);
         match *self {
             Law::StVenantKirchhoff { lambda, mu } => {
-                let s = self.pk2_svk(f);
+                let s = self.pk2_svk(h);
                 let mut ff = [[0.0; D]; D]; // F Fᵀ
                 for i in 0..D {
                     for k in 0..D {
@@ -120,7 +121,7 @@ impl Law {
             }
             Law::NeoHooke { lambda, mu } => {
                 let fi = inverse(f);
-                let lnj = det(f).ln();
+                let lnj = ln_det(h);
                 for i in 0..D {
                     for jj in 0..D {
                         for k in 0..D {
@@ -139,11 +140,11 @@ impl Law {
         a
     }
 
-    fn pk2_svk<const D: usize>(&self, f: &Mat<D>) -> Mat<D> {
+    fn pk2_svk<const D: usize>(&self, h: &Mat<D>) -> Mat<D> {
         let Law::StVenantKirchhoff { lambda, mu } = *self else {
             unreachable!()
         };
-        let e = green_lagrange(f);
+        let e = green_lagrange(h);
         let tr: f64 = (0..D).map(|i| e[i][i]).sum();
         let mut s = [[0.0; D]; D];
         for i in 0..D {
@@ -155,16 +156,48 @@ impl Law {
     }
 }
 
-/// E = ½(FᵀF − I).
-pub fn green_lagrange<const D: usize>(f: &Mat<D>) -> Mat<D> {
+/// E = ½(H + Hᵀ + HᵀH) = ½(FᵀF − I).
+pub fn green_lagrange<const D: usize>(h: &Mat<D>) -> Mat<D> {
     let mut e = [[0.0; D]; D];
     for i in 0..D {
         for j in 0..D {
-            let c: f64 = (0..D).map(|k| f[k][i] * f[k][j]).sum();
-            e[i][j] = 0.5 * (c - if i == j { 1.0 } else { 0.0 });
+            let hh: f64 = (0..D).map(|k| h[k][i] * h[k][j]).sum();
+            e[i][j] = 0.5 * (h[i][j] + h[j][i] + hh);
         }
     }
     e
+}
+
+/// F = I + H.
+pub fn plus_identity<const D: usize>(h: &Mat<D>) -> Mat<D> {
+    let mut f = *h;
+    for (i, row) in f.iter_mut().enumerate() {
+        row[i] += 1.0;
+    }
+    f
+}
+
+/// det(I + H) − 1 from H: the sums of its principal minors, without the
+/// cancellation of det(F) − 1.
+pub fn det_minus_one<const D: usize>(h: &Mat<D>) -> f64 {
+    let minor = |i: usize, j: usize| h[i][i] * h[j][j] - h[i][j] * h[j][i];
+    if D == 2 {
+        h[0][0] + h[1][1] + minor(0, 1)
+    } else {
+        let det3 = h[0][0] * minor(1, 2) - h[0][1] * (h[1][0] * h[2][2] - h[1][2] * h[2][0])
+            + h[0][2] * (h[1][0] * h[2][1] - h[1][1] * h[2][0]);
+        h[0][0] + h[1][1] + h[2][2] + minor(0, 1) + minor(0, 2) + minor(1, 2) + det3
+    }
+}
+
+/// ln det(I + H) (non-finite for det ≤ 0).
+fn ln_det<const D: usize>(h: &Mat<D>) -> f64 {
+    let d = det_minus_one(h);
+    if d > -1.0 {
+        d.ln_1p()
+    } else {
+        f64::NAN
+    }
 }
 
 #[cfg(test)]
@@ -188,8 +221,17 @@ mod tests {
         [Law::StVenantKirchhoff { lambda, mu }, Law::NeoHooke { lambda, mu }]
     }
 
+    /// H = F − I of a sample deformation.
+    fn sample_h<const D: usize>() -> Mat<D> {
+        let mut h = sample::<D>();
+        for (i, row) in h.iter_mut().enumerate() {
+            row[i] -= 1.0;
+        }
+        h
+    }
+
     fn check<const D: usize>() {
-        let f0 = sample::<D>();
+        let f0 = sample_h::<D>();
         for law in laws() {
             let p = law.stress(&f0);
             let a = law.tangent(&f0);
@@ -246,10 +288,31 @@ mod tests {
     }
 
     #[test]
+    fn small_strains_keep_their_digits() {
+        // A strain of 1e-7: formed from F = I + H it keeps about 9 digits,
+        // formed from H all 16.
+        let (lambda, mu) = lame(1.0e6, 0.3);
+        let h = [[1e-7, 2e-8], [-3e-8, 5e-8]];
+        for law in [Law::StVenantKirchhoff { lambda, mu }, Law::NeoHooke { lambda, mu }] {
+            let p = law.stress(&h);
+            // Linear elasticity plus the quadratic terms (relative 1e-7).
+            let tr = h[0][0] + h[1][1];
+            let lin = |i: usize, j: usize| mu * (h[i][j] + h[j][i]) + if i == j { lambda * tr } else { 0.0 };
+            for i in 0..2 {
+                for j in 0..2 {
+                    let rel = (p[i][j] - lin(i, j)).abs() / lin(0, 0).abs();
+                    assert!(rel < 1e-6, "{law:?} P[{i}][{j}] = {} vs {}", p[i][j], lin(i, j));
+                }
+            }
+            assert!((det_minus_one(&h) - (1.5e-7 + 1e-7 * 5e-8 + 6e-16)).abs() < 1e-22);
+        }
+    }
+
+    #[test]
     fn stress_free_reference_and_small_strain_limit() {
         let (lambda, mu) = lame(1.0e3, 0.3);
         for law in [Law::StVenantKirchhoff { lambda, mu }, Law::NeoHooke { lambda, mu }] {
-            let id = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
+            let id = [[0.0; 3]; 3]; // H = 0: F = I
             let p = law.stress(&id);
             assert!(p.iter().flatten().all(|v| v.abs() < 1e-12), "{law:?}");
             // Linear elasticity at F = I: A_iJkL = λ δ_iJ δ_kL + μ (δ_ik δ_JL + δ_iL δ_Jk).

@@ -16,14 +16,18 @@ use crate::expr::Expr;
 use crate::fem::sparsity::preallocate;
 use crate::fem::{DofLayout, FaceQ1, FieldDofs, Q1};
 use crate::mesh::LocalMesh;
-use crate::petsc::{GhostedVector, Int, Ksp, Matrix, NullSpace, Options, Vector};
+use crate::petsc::snes::hint_for;
+use crate::petsc::{Eval, GhostedVector, Int, Matrix, NonlinearProblem, NullSpace, Options, Snes, Tolerances, Vector};
 use crate::physics::materials::Law;
 use mpi::collective::SystemOperation;
 use mpi::topology::SimpleCommunicator;
 use mpi::traits::*;
 
+/// GMRES with right preconditioning, so that the tolerance bounds the true
+/// residual (Newton's residual cannot fall below what the linear solves
+/// leave).
 pub const DEFAULT_OPTIONS: &str = "-solid_ksp_type gmres -solid_ksp_gmres_restart 200 -solid_pc_type gamg \
--solid_ksp_rtol 1e-12 -solid_ksp_atol 1e-300 -solid_ksp_max_it 2000";
+-solid_ksp_pc_side right -solid_ksp_rtol 1e-12 -solid_ksp_atol 1e-300 -solid_ksp_max_it 2000";
 
 /// Transient runs: GAMG builds its interpolation afresh at every set-up
 /// (PETSc keeps the first one by default), so that every solve depends on
@@ -61,10 +65,8 @@ pub mod kernels {
         for q in 0..e.rule.len() {
             let det = e.gradients(q, x, &mut g);
             let w = det * e.rule.weights[q];
+            // The displacement gradient H = F − I (the law forms the strain from it).
             let mut f = [[0.0; D]; D];
-            for i in 0..D {
-                f[i][i] = 1.0;
-            }
             for a in 0..N {
                 for i in 0..D {
                     for jj in 0..D {
@@ -72,7 +74,7 @@ pub mod kernels {
                     }
                 }
             }
-            min_j = min_j.min(crate::fem::element::invert(&f).0);
+            min_j = min_j.min(1.0 + crate::physics::materials::det_minus_one(&f));
             let p = law.stress(&f);
             for a in 0..N {
                 for i in 0..D {
@@ -114,10 +116,8 @@ pub fn cell_energy<const D: usize, const N: usize>(e: &Q1<D, N>, x: &[f64], u: &
     let mut total = 0.0;
     for q in 0..e.rule.len() {
         let det = e.gradients(q, x, &mut g);
+        // H = F − I.
         let mut f = [[0.0; D]; D];
-        for i in 0..D {
-            f[i][i] = 1.0;
-        }
         for a in 0..N {
             for i in 0..D {
                 for jj in 0..D {
@@ -159,12 +159,18 @@ pub struct Solid<'m> {
     gravity: Vec<f64>,
     bcs: Vec<Bc>,
     jac: Matrix,
-    ksp: Ksp,
+    /// Newton (SNES, prefix `-solid_`) with its linear solver; taken out of
+    /// the solver while it solves.
+    snes: Option<Snes>,
+    /// The largest size of the element forces so far (sqrt of the sum over
+    /// cells of |r_e|²): the terms that cancel in the assembled residual,
+    /// whose round-off is its absolute tolerance.
+    force_scale: f64,
+    /// Σ |r_e|² over this rank's cells of the last assembly.
+    element_terms2: f64,
     _near_null: NullSpace,
     pub u: GhostedVector,
     dirichlet_rows: Vec<Int>,
-    newton_rtol: f64,
-    newton_max: usize,
     pre: crate::fem::sparsity::Preallocation,
     pub dynamics: Option<Dynamics>,
 }
@@ -183,6 +189,145 @@ macro_rules! by_dim {
     ($dim:expr, $f:ident ( $($arg:expr),* )) => {
         if $dim == 2 { $f::<2, 4, 2>($($arg),*) } else { $f::<3, 8, 4>($($arg),*) }
     };
+}
+
+/// A solid's nonlinear step: the residual (zero on Dirichlet rows, or the
+/// distance to their values) and the Jacobian, given f_int − f_ext.
+trait SolidStep {
+    fn residual(&mut self, solid: &mut Solid, x: &Vector, local: &[f64], f: &mut Vector) -> Result<Eval>;
+    fn jacobian(&mut self, solid: &mut Solid, local: &[f64]) -> Result<Eval>;
+    fn absolute_tolerance(&self) -> f64 {
+        f64::MIN_POSITIVE
+    }
+}
+
+/// Quasi-static equilibrium at a load factor.
+struct StaticStep {
+    factor: f64,
+    /// The Dirichlet values at this factor (zero elsewhere).
+    target: Vector,
+    /// The round-off level of the residual (see `Solid::measure_forces`).
+    floor: f64,
+}
+
+impl SolidStep for StaticStep {
+    fn residual(&mut self, solid: &mut Solid, x: &Vector, local: &[f64], f: &mut Vector) -> Result<Eval> {
+        let r = match solid.internal_residual(local, self.factor, false)? {
+            Ok(r) => r,
+            Err(why) => {
+                return Ok(Eval::Outside(format!(
+                    "{why} at load factor {}; use more solid.load_steps",
+                    self.factor
+                )))
+            }
+        };
+        self.floor = solid.force_scale * ROUND_OFF;
+        f.copy_from(&r)?;
+        let start = solid.layout.rank_start;
+        let rows: Vec<usize> = solid.dirichlet_rows.iter().map(|&r| r as usize - start).collect();
+        let (g, u) = (
+            self.target.read(|v| rows.iter().map(|&i| v[i]).collect::<Vec<f64>>())?,
+            x.read(|v| rows.iter().map(|&i| v[i]).collect::<Vec<f64>>())?,
+        );
+        f.write(|v| rows.iter().enumerate().for_each(|(k, &i)| v[i] = u[k] - g[k]))?;
+        Ok(Eval::Ok)
+    }
+
+    fn jacobian(&mut self, solid: &mut Solid, local: &[f64]) -> Result<Eval> {
+        solid.jac.zero_entries()?;
+        if let Err(why) = solid.internal_residual(local, self.factor, true)? {
+            return Ok(Eval::Outside(why));
+        }
+        solid.jac.assemble()?;
+        self.floor = solid.force_scale * ROUND_OFF;
+        solid.jac.zero_rows(&solid.dirichlet_rows, 1.0)?;
+        Ok(Eval::Ok)
+    }
+
+    fn absolute_tolerance(&self) -> f64 {
+        self.floor.max(f64::MIN_POSITIVE)
+    }
+}
+
+/// Relative round-off of an assembled force: many element contributions
+/// summed per node, each to machine precision (CSM1's residual stalls at
+/// 1.2e-13 of its element forces).
+const ROUND_OFF: f64 = 1e-12;
+
+/// One step of elastodynamics: M a + θ r(d) + (1 − θ) r(dⁿ) = 0.
+struct DynamicStep {
+    /// The round-off level of the residual (see `Solid::measure_forces`).
+    floor: f64,
+    /// The last state (local values) and its f_int − f_ext.
+    last: Option<(Vec<f64>, Vector)>,
+}
+
+impl SolidStep for DynamicStep {
+    fn residual(&mut self, solid: &mut Solid, x: &Vector, local: &[f64], f: &mut Vector) -> Result<Eval> {
+        let r_new = match solid.internal_residual(local, 1.0, false)? {
+            Ok(r) => r,
+            Err(why) => return Ok(Eval::Outside(format!("{why}; reduce dt"))),
+        };
+        self.floor = solid.force_scale * ROUND_OFF;
+        let n = solid.layout.n_owned;
+        let dy = solid.dynamics.as_ref().expect("start_dynamics first");
+        let (dt, theta) = (dy.dt, dy.theta);
+        // acc = (d − dⁿ)/(θΔt²) − vⁿ/(θΔt)
+        let mut acc = Vector::new(solid.comm, n)?;
+        acc.copy_from(x)?;
+        acc.axpy(-1.0, &dy.d_old)?;
+        acc.scale(1.0 / (theta * dt * dt))?;
+        acc.axpy(-1.0 / (theta * dt), &dy.v)?;
+        dy.mass.mult(&acc, f)?;
+        f.axpy(theta, &r_new)?;
+        f.axpy(1.0 - theta, &dy.r_old)?;
+        solid.zero_dirichlet(f)?;
+        self.last = Some((local.to_vec(), r_new));
+        Ok(Eval::Ok)
+    }
+
+    fn jacobian(&mut self, solid: &mut Solid, local: &[f64]) -> Result<Eval> {
+        solid.jac.zero_entries()?;
+        if let Err(why) = solid.internal_residual(local, 1.0, true)? {
+            return Ok(Eval::Outside(why));
+        }
+        solid.jac.assemble()?;
+        let dy = solid.dynamics.as_ref().expect("start_dynamics first");
+        // J = θ K + M/(θΔt²)
+        solid.jac.scale(dy.theta)?;
+        solid.jac.axpy(1.0 / (dy.theta * dy.dt * dy.dt), &dy.mass)?;
+        self.floor = solid.force_scale * ROUND_OFF;
+        let n = solid.layout.n_owned;
+        let (zero, mut b) = (Vector::new(solid.comm, n)?, Vector::new(solid.comm, n)?);
+        solid.jac.zero_rows_columns(&solid.dirichlet_rows, 1.0, &zero, &mut b)?;
+        Ok(Eval::Ok)
+    }
+
+    fn absolute_tolerance(&self) -> f64 {
+        self.floor.max(f64::MIN_POSITIVE)
+    }
+}
+
+/// A solid step as SNES sees it.
+struct SolidProblem<'a, 'm> {
+    solid: &'a mut Solid<'m>,
+    step: &'a mut dyn SolidStep,
+}
+
+impl NonlinearProblem for SolidProblem<'_, '_> {
+    fn residual(&mut self, x: &Vector, f: &mut Vector) -> std::result::Result<Eval, String> {
+        let local = self.solid.local_of(x).map_err(|e| e.0)?;
+        self.step.residual(self.solid, x, &local, f).map_err(|e| e.0)
+    }
+
+    fn jacobian(&mut self, x: &Vector, _j: &mut Matrix) -> std::result::Result<Eval, String> {
+        let local = self.solid.local_of(x).map_err(|e| e.0)?;
+        self.step.jacobian(self.solid, &local).map_err(|e| e.0)
+    }
+
+    fn absolute_tolerance(&self) -> Option<f64> {
+        Some(self.step.absolute_tolerance())
+    }
 }
 
 impl<'m> Solid<'m> {
@@ -250,7 +395,14 @@ impl<'m> Solid<'m> {
         jac.set_block_size(dim)?;
         let near_null = super::rigid_body_modes(comm, mesh, &layout)?;
         jac.set_near_null_space(&near_null)?;
-        let ksp = Ksp::new(comm, "solid_")?;
+        let tolerances = Tolerances {
+            rtol: c.solver.newton_rtol,
+            atol: f64::MIN_POSITIVE,
+            max_it: c.solver.newton_max_iterations,
+        };
+        let mut snes = Snes::new(comm, "solid_", n, tolerances)?;
+        snes.set_jacobian(&jac)?;
+        snes.set_from_options()?;
         let u = GhostedVector::new(comm, n, &layout.ghosts)?;
         let mut s = Solid {
             mesh,
@@ -261,12 +413,12 @@ impl<'m> Solid<'m> {
             gravity,
             bcs,
             jac,
-            ksp,
+            snes: Some(snes),
+            force_scale: 0.0,
+            element_terms2: 0.0,
             _near_null: near_null,
             u,
             dirichlet_rows: Vec::new(),
-            newton_rtol: c.solver.newton_rtol,
-            newton_max: c.solver.newton_max_iterations,
             pre: pre_copy,
             dynamics: None,
         };
@@ -351,9 +503,8 @@ impl<'m> Solid<'m> {
         self.u.read_local_into(&mut local)?;
         let (r, _) = by_dim!(d, assemble(self, &local, 1.0, false))?;
         let r_old = self.local_to_global(&r)?;
-        self.ksp.set_operators(&self.jac, &self.jac)?;
         Options::insert_defaults(DYNAMIC_OPTIONS)?;
-        self.ksp.set_from_options()?;
+        self.snes.as_mut().expect("the solid's SNES").set_from_options()?;
         self.dynamics = Some(Dynamics {
             dt,
             theta,
@@ -367,85 +518,95 @@ impl<'m> Solid<'m> {
 
     /// Advance one time step (Newton on the new displacement).
     pub fn step_dynamic(&mut self) -> Result<LoadStep> {
-        let dyn_ = self.dynamics.as_ref().expect("start_dynamics first");
-        let (dt, theta) = (dyn_.dt, dyn_.theta);
-        let n = self.layout.n_owned;
-        let mut step = LoadStep {
-            factor: 1.0,
-            ..Default::default()
+        let mut problem = DynamicStep {
+            floor: self.force_scale * ROUND_OFF,
+            last: None,
         };
+        let outcome = self.solve_with(&mut problem, "the time step")?;
+        // Converged: new velocity, old level for the next step.
         let mut local = Vec::new();
-        let (mut first, mut last_update) = (0.0, f64::INFINITY);
-        loop {
-            self.u.read_local_into(&mut local)?;
-            self.jac.zero_entries()?;
-            let (r, min_j) = by_dim!(self.mesh.dim, assemble(self, &local, 1.0, true))?;
-            let mut mj = 0.0f64;
-            self.comm.all_reduce_into(&min_j, &mut mj, SystemOperation::min());
-            if mj <= 0.0 {
-                return Err(Error::runtime(format!(
-                    "solid: an element inverted (det F = {mj:.3e}); reduce dt"
-                )));
-            }
-            self.jac.assemble()?;
-            let r_new = self.local_to_global(&r)?;
-            let dy = self.dynamics.as_ref().expect("dynamics");
-            // acc = (d − dⁿ)/(θΔt²) − vⁿ/(θΔt)
-            let mut acc = Vector::new(self.comm, n)?;
-            acc.copy_from(self.u.vector())?;
-            acc.axpy(-1.0, &dy.d_old)?;
-            acc.scale(1.0 / (theta * dt * dt))?;
-            acc.axpy(-1.0 / (theta * dt), &dy.v)?;
-            let mut rv = Vector::new(self.comm, n)?;
-            dy.mass.mult(&acc, &mut rv)?;
-            // The residual sums inertia and θ-weighted forces; it cannot fall
-            // below round-off of these terms.
-            let floor = 1e-12 * (rv.norm2()? + theta * r_new.norm2()? + (1.0 - theta) * dy.r_old.norm2()?);
-            rv.axpy(theta, &r_new)?;
-            rv.axpy(1.0 - theta, &dy.r_old)?;
-            self.zero_dirichlet(&mut rv)?;
-            let norm = rv.norm2()?;
-            if step.newton_iterations == 0 {
-                first = norm;
-            }
-            step.residuals.push(norm);
-            if norm <= self.newton_rtol * first || norm <= floor || last_update <= 1e-11 * self.u.vector().norm2()? {
-                // Converged: new velocity, old level for the next step.
-                let dy = self.dynamics.as_mut().expect("dynamics");
-                let mut v_new = Vector::new(self.comm, n)?;
-                v_new.copy_from(self.u.vector())?;
-                v_new.axpy(-1.0, &dy.d_old)?;
-                v_new.scale(1.0 / (theta * dt))?;
-                v_new.axpy(-(1.0 - theta) / theta, &dy.v)?;
-                dy.v = v_new;
-                dy.d_old.copy_from(self.u.vector())?;
-                dy.r_old = r_new;
-                break;
-            }
-            if step.newton_iterations >= self.newton_max {
-                return Err(Error::runtime(format!(
-                    "solid: Newton did not converge in {} iterations (|R|/|R0| = {:.3e}); reduce dt",
-                    self.newton_max,
-                    norm / first
-                )));
-            }
-            // J = θ K + M/(θΔt²)
-            self.jac.scale(theta)?;
-            self.jac.axpy(1.0 / (theta * dt * dt), &dy.mass)?;
-            rv.scale(-1.0)?;
-            let zero = Vector::new(self.comm, n)?;
-            self.jac.zero_rows_columns(&self.dirichlet_rows, 1.0, &zero, &mut rv)?;
-            self.ksp.set_operators(&self.jac, &self.jac)?;
-            let mut delta = Vector::new(self.comm, n)?;
-            delta.set_all(0.0)?;
-            let stats = self.ksp.solve(&rv, &mut delta)?;
-            step.ksp_iterations += stats.iterations;
-            last_update = delta.norm2()?;
-            self.u.vector_mut().axpy(1.0, &delta)?;
-            self.u.update_ghosts()?;
-            step.newton_iterations += 1;
+        self.u.read_local_into(&mut local)?;
+        let r_new = match problem.last.take() {
+            Some((x, r)) if x == local => r,
+            _ => match self.internal_residual(&local, 1.0, false)? {
+                Ok(r) => r,
+                Err(why) => return Err(Error::runtime(format!("solid: {why}; reduce dt"))),
+            },
+        };
+        let n = self.layout.n_owned;
+        let dy = self.dynamics.as_mut().expect("dynamics");
+        let (dt, theta) = (dy.dt, dy.theta);
+        let mut v_new = Vector::new(self.comm, n)?;
+        v_new.copy_from(self.u.vector())?;
+        v_new.axpy(-1.0, &dy.d_old)?;
+        v_new.scale(1.0 / (theta * dt))?;
+        v_new.axpy(-(1.0 - theta) / theta, &dy.v)?;
+        dy.v = v_new;
+        dy.d_old.copy_from(self.u.vector())?;
+        dy.r_old = r_new;
+        Ok(outcome)
+    }
+
+    /// Newton (SNES) on `problem` from the current displacement; the
+    /// displacement is its solution. `what` names the solve in errors.
+    fn solve_with(&mut self, problem: &mut dyn SolidStep, what: &str) -> Result<LoadStep> {
+        let mut snes = self.snes.take().expect("the solid's SNES");
+        let mut x = Vector::new(self.comm, self.layout.n_owned)?;
+        x.copy_from(self.u.vector())?;
+        let solved = snes.solve(
+            &mut SolidProblem {
+                solid: self,
+                step: problem,
+            },
+            &mut x,
+        );
+        self.snes = Some(snes);
+        let outcome = solved.map_err(Error::runtime)?;
+        self.u.vector_mut().copy_from(&x)?;
+        self.u.update_ghosts()?;
+        if !outcome.converged() {
+            return Err(Error::runtime(format!(
+                "solid: the nonlinear solve of {what} did not converge ({} {}){}",
+                outcome.reason_name,
+                outcome.history(),
+                hint_for(outcome.reason)
+            )));
         }
-        Ok(step)
+        Ok(LoadStep {
+            factor: 1.0,
+            newton_iterations: outcome.iterations,
+            ksp_iterations: outcome.linear_iterations,
+            residuals: outcome.residuals,
+        })
+    }
+
+    /// The displacement `x` in the ghosted state; its local values.
+    fn local_of(&mut self, x: &Vector) -> Result<Vec<f64>> {
+        self.u.vector_mut().copy_from(x)?;
+        self.u.update_ghosts()?;
+        let mut local = Vec::new();
+        self.u.read_local_into(&mut local)?;
+        Ok(local)
+    }
+
+    /// f_int − f_ext at `local` (global), or the element that inverted.
+    fn internal_residual(
+        &mut self,
+        local: &[f64],
+        factor: f64,
+        jacobian: bool,
+    ) -> Result<std::result::Result<Vector, String>> {
+        let (r, min_j) = by_dim!(self.mesh.dim, assemble(self, local, factor, jacobian))?;
+        let mut mj = 0.0f64;
+        self.comm.all_reduce_into(&min_j, &mut mj, SystemOperation::min());
+        let mut terms2 = 0.0f64;
+        self.comm
+            .all_reduce_into(&self.element_terms2, &mut terms2, SystemOperation::sum());
+        self.force_scale = self.force_scale.max(terms2.sqrt());
+        if mj <= 0.0 {
+            return Ok(Err(format!("an element inverted (det F = {mj:.3e})")));
+        }
+        Ok(Ok(self.local_to_global(&r)?))
     }
 
     /// (kinetic ½ vᵀMv, strain ∫W) of the current state (all ranks).
@@ -473,98 +634,30 @@ impl<'m> Solid<'m> {
     /// Solve the quasi-static problem in `steps` load increments.
     pub fn solve_static(&mut self, steps: usize) -> Result<Vec<LoadStep>> {
         let mut out = Vec::new();
-        self.ksp.set_operators(&self.jac, &self.jac)?;
         for s in 1..=steps {
             let factor = s as f64 / steps as f64;
-            out.push(self.newton(factor)?);
+            out.push(self.load_step(factor)?);
         }
         Ok(out)
     }
 
-    fn newton(&mut self, factor: f64) -> Result<LoadStep> {
-        // Increment of the Dirichlet values, imposed through the first
-        // Newton update so that it spreads smoothly into the interior.
+    /// Newton at load factor `factor`: the Dirichlet rows' residual is the
+    /// distance to their new values, so the first update carries the
+    /// increment and (through the Jacobian's coupling) spreads it smoothly
+    /// into the interior.
+    fn load_step(&mut self, factor: f64) -> Result<LoadStep> {
         let (idx, val) = self.dirichlet_entries(factor);
         let mut target = Vector::new(self.comm, self.layout.n_owned)?;
         target.set_all(0.0)?;
         target.set_values(&idx, &val)?;
         target.assemble()?;
-        let mut increment = Vector::new(self.comm, self.layout.n_owned)?;
-        increment.set_all(0.0)?;
-        {
-            let start = self.layout.rank_start;
-            let rows: Vec<usize> = self.dirichlet_rows.iter().map(|&r| r as usize - start).collect();
-            let (t, u): (Vec<f64>, Vec<f64>) = (
-                target.read(|v| rows.iter().map(|&i| v[i]).collect())?,
-                self.u.vector().read(|v| rows.iter().map(|&i| v[i]).collect())?,
-            );
-            increment.write(|v| {
-                for (k, &i) in rows.iter().enumerate() {
-                    v[i] = t[k] - u[k];
-                }
-            })?;
-        }
-        let mut step = LoadStep {
+        let mut problem = StaticStep {
             factor,
-            ..Default::default()
+            target,
+            floor: self.force_scale * ROUND_OFF,
         };
-        let mut first = 0.0;
-        let mut last_update = f64::INFINITY;
-        let mut local = Vec::new();
-        loop {
-            self.u.read_local_into(&mut local)?;
-            self.jac.zero_entries()?;
-            let (r, min_j) = by_dim!(self.mesh.dim, assemble(self, &local, factor, true))?;
-            let mut mj = 0.0f64;
-            self.comm.all_reduce_into(&min_j, &mut mj, SystemOperation::min());
-            if mj <= 0.0 {
-                return Err(Error::runtime(format!(
-                    "solid: an element inverted (det F = {mj:.3e}) at load factor {factor}; use more solid.load_steps"
-                )));
-            }
-            self.jac.assemble()?;
-            let mut rv = self.local_to_global(&r)?;
-            self.zero_dirichlet(&mut rv)?;
-            let norm = rv.norm2()?;
-            if step.newton_iterations == 0 {
-                first = norm;
-            }
-            step.residuals.push(norm);
-            crate::log::debug(&format!("solid Newton {}: |R| = {norm:.3e}", step.newton_iterations));
-            // Converged: the residual fell by rtol, or the last update was at the
-            // round-off level of the displacement (the residual cannot fall further).
-            let pending = step.newton_iterations == 0 && increment.norm_inf()? > 0.0;
-            if !pending && (norm <= self.newton_rtol * first || last_update <= 1e-11 * self.u.vector().norm2()?) {
-                break;
-            }
-            if step.newton_iterations >= self.newton_max {
-                return Err(Error::runtime(format!(
-                    "solid: Newton did not converge in {} iterations at load factor {factor} (|R|/|R0| = {:.3e}); use more solid.load_steps",
-                    self.newton_max,
-                    norm / first
-                )));
-            }
-            // δ = increment on the Dirichlet rows (then zero), with the
-            // right-hand side corrected for it.
-            rv.scale(-1.0)?;
-            if step.newton_iterations > 0 {
-                increment.set_all(0.0)?;
-            }
-            self.jac
-                .zero_rows_columns(&self.dirichlet_rows, 1.0, &increment, &mut rv)?;
-            if step.newton_iterations == 0 && factor <= 1.0 {
-                self.ksp.set_from_options()?;
-            }
-            self.ksp.set_operators(&self.jac, &self.jac)?;
-            let mut delta = Vector::new(self.comm, self.layout.n_owned)?;
-            delta.set_all(0.0)?;
-            let stats = self.ksp.solve(&rv, &mut delta)?;
-            step.ksp_iterations += stats.iterations;
-            last_update = delta.norm2()?;
-            self.u.vector_mut().axpy(1.0, &delta)?;
-            self.u.update_ghosts()?;
-            step.newton_iterations += 1;
-        }
+        let mut step = self.solve_with(&mut problem, &format!("load factor {factor}"))?;
+        step.factor = factor;
         Ok(step)
     }
 
@@ -602,7 +695,7 @@ impl<'m> Solid<'m> {
     }
 
     pub fn ksp_description(&self) -> Result<String> {
-        Ok(format!("{} + {}", self.ksp.ksp_type()?, self.ksp.pc_type()?))
+        Ok(self.snes.as_ref().expect("the solid's SNES").description()?)
     }
 }
 
@@ -685,6 +778,7 @@ fn assemble<const D: usize, const N: usize, const NF: usize>(
     let mut pos = vec![0 as Int; N];
     let mut dofs = vec![0 as Int; nd];
     let mut min_j = f64::INFINITY;
+    let mut terms2 = 0.0;
     for c in 0..mesh.n_cells() {
         let reg = mesh.cell_region[c] as usize;
         mesh.cell_coords_into(c, &mut x);
@@ -710,6 +804,7 @@ fn assemble<const D: usize, const N: usize, const NF: usize>(
             jacobian.then_some(&mut ke[..]),
         );
         min_j = min_j.min(mj);
+        terms2 += re.iter().map(|v| v * v).sum::<f64>();
         for a in 0..N {
             for i in 0..D {
                 r[pos[a] as usize + i] += re[a * D + i];
@@ -745,6 +840,7 @@ fn assemble<const D: usize, const N: usize, const NF: usize>(
             }
         }
     }
+    s.element_terms2 = terms2;
     Ok((r, min_j))
 }
 

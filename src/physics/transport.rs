@@ -27,7 +27,8 @@ use crate::fem::assembly::cell_local_into;
 use crate::fem::csr::ScalarPattern;
 use crate::fem::{DofLayout, FaceQ1, FieldDofs, Q1};
 use crate::mesh::LocalMesh;
-use crate::petsc::{GhostedVector, Int, Ksp, Matrix, Options, Vector};
+use crate::petsc::snes::hint_for;
+use crate::petsc::{Eval, GhostedVector, Int, Matrix, NonlinearProblem, Options, Snes, Tolerances, Vector};
 use crate::physics::kinetics::Kinetics;
 use mpi::collective::SystemOperation;
 use mpi::topology::SimpleCommunicator;
@@ -553,11 +554,11 @@ pub struct Transport<'m> {
     theta: f64,
     dt: Option<f64>,
     supg: bool,
-    newton_rtol: f64,
-    newton_max: usize,
     pattern: ScalarPattern,
     jac: Matrix,
-    ksp: Ksp,
+    /// Newton (SNES) with its linear solver, prefix `-transport_`; taken out
+    /// of the solver while it solves.
+    snes: Option<Snes>,
     /// Φ at the new level (solved for) and Φⁿ (local values).
     pub phi: GhostedVector,
     phi_old: Vec<f64>,
@@ -601,6 +602,110 @@ macro_rules! by_dim {
     ($dim:expr, $f:ident :: <$flag:literal> ( $($arg:expr),* )) => {
         if $dim == 2 { $f::<2, 4, 2, $flag>($($arg),*) } else { $f::<3, 8, 4, $flag>($($arg),*) }
     };
+}
+
+/// The last residual of a step's nonlinear solve: its state (local
+/// values), the residual with the Dirichlet rows (for the balance) and
+/// the step's integrals.
+struct LastResidual {
+    x: Vec<f64>,
+    f: Vector,
+    ints: [f64; 4],
+}
+
+/// One step's nonlinear problem for SNES: the θ-scheme residual in Φⁿ⁺¹
+/// (zero on Dirichlet rows, whose Jacobian rows are the identity).
+struct StepProblem<'a, 'm> {
+    tr: &'a mut Transport<'m>,
+    r_old: &'a [f64],
+    t: f64,
+    t_new: f64,
+    last: Option<LastResidual>,
+    first_jacobian: bool,
+}
+
+impl StepProblem<'_, '_> {
+    /// Φ = x in the solver's ghosted vector; its local values.
+    fn local_of(&mut self, x: &Vector) -> Result<Vec<f64>> {
+        self.tr.phi.vector_mut().copy_from(x)?;
+        self.tr.phi.update_ghosts()?;
+        let mut local = Vec::new();
+        self.tr.phi.read_local_into(&mut local)?;
+        Ok(local)
+    }
+
+    fn residual_into(&mut self, x: &Vector, f: &mut Vector) -> Result<Eval> {
+        let local = self.local_of(x)?;
+        let tr = &mut *self.tr;
+        let t0 = std::time::Instant::now();
+        let (fl, jv, ints, min_det) = by_dim!(
+            tr.mesh.dim,
+            assemble_implicit::<true>(tr, &local, self.r_old, self.t, self.t_new, false, None)
+        );
+        debug_assert!(jv.is_none());
+        let mut md = 0.0f64;
+        tr.comm.all_reduce_into(&min_det, &mut md, SystemOperation::min());
+        tr.min_jacobian = tr.min_jacobian.min(md);
+        if md <= 0.0 {
+            return Ok(Eval::Outside(format!(
+                "a cell is inverted at t = {:.6e} (Jacobian {md:.3e}): the mesh motion is too large",
+                self.t_new
+            )));
+        }
+        let full = tr.local_to_global(&fl)?;
+        f.copy_from(&full)?;
+        tr.zero_dirichlet(f)?;
+        tr.timings.assembly += t0.elapsed().as_secs_f64();
+        self.last = Some(LastResidual {
+            x: local,
+            f: full,
+            ints,
+        });
+        Ok(Eval::Ok)
+    }
+
+    fn jacobian_into(&mut self, x: &Vector) -> Result<()> {
+        let local = self.local_of(x)?;
+        let tr = &mut *self.tr;
+        tr.assemble_jacobian(&local, self.r_old, self.t, self.t_new)?;
+        if std::mem::take(&mut self.first_jacobian) {
+            // Size of the terms that cancel in F: |J Φ| on the free rows;
+            // its round-off level is the absolute tolerance.
+            let mut jphi = Vector::new(tr.comm, tr.layout.n_owned)?;
+            tr.jac.mult(x, &mut jphi)?;
+            tr.zero_dirichlet(&mut jphi)?;
+            tr.residual_scale = tr.residual_scale.max(jphi.norm2()?);
+        }
+        let zero = Vector::new(tr.comm, tr.layout.n_owned)?;
+        let mut b = Vector::new(tr.comm, tr.layout.n_owned)?;
+        tr.jac.zero_rows_columns(&tr.dirichlet_rows, 1.0, &zero, &mut b)?;
+        Ok(())
+    }
+}
+
+impl NonlinearProblem for StepProblem<'_, '_> {
+    fn residual(&mut self, x: &Vector, f: &mut Vector) -> std::result::Result<Eval, String> {
+        self.residual_into(x, f).map_err(|e| e.0)
+    }
+
+    fn jacobian(&mut self, x: &Vector, _j: &mut Matrix) -> std::result::Result<Eval, String> {
+        self.jacobian_into(x).map(|_| Eval::Ok).map_err(|e| e.0)
+    }
+
+    fn absolute_tolerance(&self) -> Option<f64> {
+        // The round-off level of the largest terms of the run (a state that
+        // is already converged, or has decayed to nothing); never 0, so an
+        // exact state converges at once.
+        Some((1e-14 * self.tr.residual_scale).max(f64::MIN_POSITIVE))
+    }
+
+    fn precheck(&mut self, x: &Vector, y: &mut Vector) -> std::result::Result<bool, String> {
+        let step = self.tr.positivity_step(x, y).map_err(|e| e.0)?;
+        if step < 1.0 {
+            y.scale(step).map_err(|e| e.to_string())?;
+        }
+        Ok(step < 1.0)
+    }
 }
 
 impl<'m> Transport<'m> {
@@ -703,9 +808,14 @@ impl<'m> Transport<'m> {
             &zeros,
         )?;
         let matrix_setup = t0.elapsed().as_secs_f64();
-        let mut ksp = Ksp::new(comm, "transport_")?;
-        ksp.set_operators(&jac, &jac)?;
-        ksp.set_from_options()?;
+        let tolerances = Tolerances {
+            rtol: c.solver.newton_rtol,
+            atol: 0.0,
+            max_it: c.solver.newton_max_iterations,
+        };
+        let mut snes = Snes::new(comm, "transport_", layout.n_owned, tolerances)?;
+        snes.set_jacobian(&jac)?;
+        snes.set_from_options()?;
         let phi = GhostedVector::new(comm, layout.n_owned, &layout.ghosts)?;
         let nloc = mesh.n_nodes();
         let mut s = Transport {
@@ -717,11 +827,9 @@ impl<'m> Transport<'m> {
             theta: c.time.theta,
             dt: if c.time.steady { None } else { Some(c.time.dt) },
             supg: c.transport.supg,
-            newton_rtol: c.solver.newton_rtol,
-            newton_max: c.solver.newton_max_iterations,
             pattern,
             jac,
-            ksp,
+            snes: Some(snes),
             phi,
             phi_old: Vec::new(),
             x_old: mesh.coords.clone(),
@@ -946,89 +1054,63 @@ impl<'m> Transport<'m> {
         };
         self.timings.assembly += t0.elapsed().as_secs_f64();
 
-        // Newton from Φⁿ with the new Dirichlet values.
+        // Newton (SNES) from Φⁿ with the new Dirichlet values.
         let dv = self.dirichlet_values(t_new)?;
         self.impose(&dv)?;
         self.phi.update_ghosts()?;
-        let mut report = StepReport::default();
-        let mut first_norm = 0.0;
-        let mut local = Vec::new();
-        let mut last_ints;
-        let mut f_vec;
-        loop {
-            self.phi.read_local_into(&mut local)?;
-            let t0 = std::time::Instant::now();
-            let (f, jv, ints, min_det) = by_dim!(
-                self.mesh.dim,
-                assemble_implicit::<true>(self, &local, &r_old, t, t_new, false, None)
-            );
-            let mut md = 0.0f64;
-            self.comm.all_reduce_into(&min_det, &mut md, SystemOperation::min());
-            self.min_jacobian = self.min_jacobian.min(md);
-            if md <= 0.0 {
-                return Err(Error::runtime(format!(
-                    "transport: a cell is inverted at t = {t_new:.6e} (Jacobian {md:.3e}); the mesh motion is too large"
-                )));
-            }
-            debug_assert!(jv.is_none());
-            f_vec = self.local_to_global(&f)?;
-            last_ints = ints;
-            self.timings.assembly += t0.elapsed().as_secs_f64();
-            // Residual of the free rows.
-            let mut free = f_vec.duplicate()?;
-            free.copy_from(&f_vec)?;
-            self.zero_dirichlet(&mut free)?;
-            let norm = free.norm2()?;
-            if report.newton_iterations == 0 {
-                first_norm = norm;
-            }
-            // Relative decrease, or the round-off level of the largest terms of the
-            // run (a state that is already converged, or has decayed to nothing).
-            let mut converged = norm <= self.newton_rtol * first_norm || norm <= 1e-14 * self.residual_scale;
-            if !converged {
-                self.assemble_jacobian(&local, &r_old, t, t_new)?;
-                if report.newton_iterations == 0 {
-                    // Size of the terms that cancel in F: |J Φ| on the free rows.
-                    let mut jphi = Vector::new(self.comm, self.layout.n_owned)?;
-                    self.jac.mult(self.phi.vector(), &mut jphi)?;
-                    self.zero_dirichlet(&mut jphi)?;
-                    self.residual_scale = self.residual_scale.max(jphi.norm2()?);
-                    converged = norm <= 1e-14 * self.residual_scale;
-                }
-            }
-            crate::log::debug(&format!(
-                "transport Newton {}: |F| = {norm:.3e}",
-                report.newton_iterations
-            ));
-            report.residual = if first_norm > 0.0 { norm / first_norm } else { 0.0 };
-            if converged {
-                break;
-            }
-            if report.newton_iterations >= self.newton_max {
-                return Err(Error::runtime(format!(
-                    "transport: Newton did not converge in {} iterations at t = {t_new:.6e} (|F|/|F0| = {:.3e}); reduce dt or raise solver.newton_max_iterations",
-                    self.newton_max, report.residual
-                )));
-            }
-            // J δ = −F with δ = 0 on Dirichlet rows.
-            let t0 = std::time::Instant::now();
-            let mut rhs = free;
-            rhs.scale(-1.0)?;
-            let zero = Vector::new(self.comm, self.layout.n_owned)?;
-            let mut b = Vector::new(self.comm, self.layout.n_owned)?;
-            self.jac.zero_rows_columns(&self.dirichlet_rows, 1.0, &zero, &mut b)?;
-            self.ksp.set_operators(&self.jac, &self.jac)?;
-            let mut delta = Vector::new(self.comm, self.layout.n_owned)?;
-            delta.set_all(0.0)?;
-            let stats = self.ksp.solve(&rhs, &mut delta)?;
-            let step = self.positivity_step(&delta)?;
-            self.phi.vector_mut().axpy(step, &delta)?;
-            self.phi.update_ghosts()?;
-            self.timings.solve += t0.elapsed().as_secs_f64();
-            report.ksp_iterations += stats.iterations;
-            report.ksp_iterations_max_solve = report.ksp_iterations_max_solve.max(stats.iterations);
-            report.newton_iterations += 1;
+        let mut snes = self.snes.take().expect("the transport's SNES");
+        let mut x = Vector::new(self.comm, self.layout.n_owned)?;
+        x.copy_from(self.phi.vector())?;
+        let clock = std::time::Instant::now();
+        let (assembly_before, jacobian_before) = (self.timings.assembly, self.timings.jacobian_assembly);
+        let mut problem = StepProblem {
+            tr: self,
+            r_old: &r_old,
+            t,
+            t_new,
+            last: None,
+            first_jacobian: true,
+        };
+        let solved = snes.solve(&mut problem, &mut x);
+        let last = problem.last.take();
+        self.snes = Some(snes);
+        let outcome = solved.map_err(Error::runtime)?;
+        let callbacks = (self.timings.assembly - assembly_before) + (self.timings.jacobian_assembly - jacobian_before);
+        self.timings.solve += (clock.elapsed().as_secs_f64() - callbacks).max(0.0);
+        if !outcome.converged() {
+            return Err(Error::runtime(format!(
+                "transport: the nonlinear solve at t = {t_new:.6e} did not converge ({} {}){}",
+                outcome.reason_name,
+                outcome.history(),
+                hint_for(outcome.reason)
+            )));
         }
+        // The state of the last residual evaluation is the solution's.
+        self.phi.vector_mut().copy_from(&x)?;
+        self.phi.update_ghosts()?;
+        let mut local = Vec::new();
+        self.phi.read_local_into(&mut local)?;
+        let (f_vec, last_ints) = match last {
+            Some(l) if l.x == local => (l.f, l.ints),
+            _ => {
+                let (f, _, ints, _) = by_dim!(
+                    self.mesh.dim,
+                    assemble_implicit::<true>(self, &local, &r_old, t, t_new, false, None)
+                );
+                (self.local_to_global(&f)?, ints)
+            }
+        };
+        let mut report = StepReport {
+            newton_iterations: outcome.iterations,
+            ksp_iterations: outcome.linear_iterations,
+            ksp_iterations_max_solve: outcome.linear_per_iteration.iter().copied().max().unwrap_or(0),
+            ..StepReport::default()
+        };
+        let (first, last_norm) = (outcome.residuals.first(), outcome.residuals.last());
+        report.residual = match (first, last_norm) {
+            (Some(&f0), Some(&fl)) if f0 > 0.0 => fl / f0,
+            _ => 0.0,
+        };
         // Balance of the step. Dirichlet inflow = Δt Σ_D F_i.
         let scale = dt.unwrap_or(1.0);
         let theta = if dt.is_some() { self.theta } else { 1.0 };
@@ -1172,7 +1254,10 @@ impl<'m> Transport<'m> {
     /// Fraction of the Newton update that keeps Φ ≥ 0 where it is positive
     /// (Monod and zero-order rates switch off at 0 and the update from a
     /// linearisation can overshoot it). 1 for the other kinetics.
-    fn positivity_step(&self, delta: &Vector) -> Result<f64> {
+    /// The largest fraction (at most 1) of the update `x − y` (a Newton
+    /// search direction `y`) that keeps a positive Φ positive, where the
+    /// kinetics need it.
+    fn positivity_step(&self, x: &Vector, y: &Vector) -> Result<f64> {
         let limited = self
             .regions
             .iter()
@@ -1181,11 +1266,11 @@ impl<'m> Transport<'m> {
             return Ok(1.0);
         }
         let mut step = 1.0f64;
-        self.phi.vector().read(|p| {
-            delta.read(|d| {
+        x.read(|p| {
+            y.read(|d| {
                 for (pi, di) in p.iter().zip(d) {
-                    if *pi > 0.0 && pi + di < 0.0 {
-                        step = step.min(0.99 * pi / -di);
+                    if *pi > 0.0 && pi - di < 0.0 {
+                        step = step.min(0.99 * pi / di);
                     }
                 }
             })
@@ -1399,7 +1484,7 @@ impl<'m> Transport<'m> {
     }
 
     pub fn ksp_description(&self) -> Result<String> {
-        Ok(format!("{} + {}", self.ksp.ksp_type()?, self.ksp.pc_type()?))
+        Ok(self.snes.as_ref().expect("the transport's SNES").description()?)
     }
 }
 

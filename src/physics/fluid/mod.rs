@@ -36,7 +36,7 @@ use crate::fem::dual::{Dual, Scalar};
 use crate::fem::sparsity::preallocate;
 use crate::fem::{DofLayout, FaceQ1, Q1};
 use crate::mesh::LocalMesh;
-use crate::petsc::{GhostedVector, Int, Ksp, Matrix, Options, Vector};
+use crate::petsc::{Eval, GhostedVector, Int, Matrix, NonlinearProblem, Options, Snes, Tolerances, Vector};
 use kernels::{CellData, Coefficients, MAX_POINTS};
 use mpi::collective::SystemOperation;
 use mpi::topology::SimpleCommunicator;
@@ -106,8 +106,12 @@ pub struct Fluid<'m> {
     /// The PCD Schur preconditioner (with `..._fieldsplit_pressure_pc_type shell`).
     pcd: Option<Rc<RefCell<pcd::Pcd>>>,
     pressure_pattern: crate::fem::sparsity::Preallocation,
-    ksp: Ksp,
+    /// Newton (SNES, prefix `-fluid_`) with its linear solver; taken out of
+    /// the solver while it solves.
+    snes: Option<Snes>,
     ksp_configured: bool,
+    /// The largest |J x| on the free rows so far (see `ROUND_OFF`).
+    residual_scale: f64,
     /// Velocity and pressure at the new level (Newton iterate).
     pub state: GhostedVector,
     /// Local (owned + ghost) values of the old level.
@@ -119,12 +123,40 @@ pub struct Fluid<'m> {
     x_step: Vec<f64>,
     grid_velocity: Vec<f64>,
     dirichlet_rows: Vec<Int>,
-    newton_rtol: f64,
-    newton_max: usize,
     pub time: f64,
     pub dt: Option<f64>,
     pub theta: f64,
 }
+
+/// One solve's nonlinear problem for SNES: the fluid residual at the new
+/// level (zero on Dirichlet rows, whose Jacobian rows are the identity).
+struct FluidStep<'a, 'm> {
+    fluid: &'a mut Fluid<'m>,
+    t_new: f64,
+}
+
+impl NonlinearProblem for FluidStep<'_, '_> {
+    fn residual(&mut self, x: &Vector, f: &mut Vector) -> std::result::Result<Eval, String> {
+        let local = self.fluid.local_of(x).map_err(|e| e.0)?;
+        self.fluid.residual_at(&local, self.t_new, f).map_err(|e| e.0)?;
+        Ok(Eval::Ok)
+    }
+
+    fn jacobian(&mut self, x: &Vector, _j: &mut Matrix) -> std::result::Result<Eval, String> {
+        let local = self.fluid.local_of(x).map_err(|e| e.0)?;
+        self.fluid.jacobian_at(&local, self.t_new).map_err(|e| e.0)?;
+        Ok(Eval::Ok)
+    }
+
+    fn absolute_tolerance(&self) -> Option<f64> {
+        Some((ROUND_OFF * self.fluid.residual_scale).max(f64::MIN_POSITIVE))
+    }
+}
+
+/// Relative round-off of the assembled residual against the size of its
+/// terms (|J x| on the free rows): its absolute tolerance, so that a state
+/// that is already exact (a uniform flow) converges.
+const ROUND_OFF: f64 = 1e-13;
 
 impl<'m> Fluid<'m> {
     /// `dt = None` for a steady problem.
@@ -188,7 +220,20 @@ impl<'m> Fluid<'m> {
         let pp = preallocate(mesh, &pressure, |_, _, _| true);
         let np = pressure.n_owned;
         let schur_pre = Matrix::aij(comm, np, np, &pp.diag, &pp.offdiag)?;
-        let ksp = Ksp::new(comm, "fluid_")?;
+        let tolerances = Tolerances {
+            rtol: c.solver.newton_rtol,
+            atol: f64::MIN_POSITIVE,
+            max_it: c.solver.newton_max_iterations,
+        };
+        // The default line search: a secant search on |F|² (`l2`). The full
+        // Newton step can diverge where the derivative of the stabilisation
+        // parameters meets a large strong residual (e.g. a start from rest),
+        // and there the Newton direction need not descend, which `bt`
+        // cannot handle.
+        Options::insert_defaults("-fluid_snes_linesearch_type l2")?;
+        let mut snes = Snes::new(comm, "fluid_", n, tolerances)?;
+        snes.set_jacobian(&jac)?;
+        snes.set_from_options()?;
         let state = GhostedVector::new(comm, n, &layout.ghosts)?;
         let nn = mesh.n_nodes();
         let x0 = mesh.coords[..nn * dim].to_vec();
@@ -211,8 +256,9 @@ impl<'m> Fluid<'m> {
             schur_user: false,
             pcd: None,
             pressure_pattern: pp,
-            ksp,
+            snes: Some(snes),
             ksp_configured: false,
+            residual_scale: 0.0,
             state,
             old,
             x_old: x0.clone(),
@@ -220,8 +266,6 @@ impl<'m> Fluid<'m> {
             x_step: x0,
             grid_velocity: vec![0.0; nn * dim],
             dirichlet_rows: Vec::new(),
-            newton_rtol: c.solver.newton_rtol,
-            newton_max: c.solver.newton_max_iterations,
             time: 0.0,
             dt,
             theta,
@@ -391,122 +435,118 @@ impl<'m> Fluid<'m> {
         self.state.vector_mut().set_values(&idx, &val)?;
         self.state.vector_mut().assemble()?;
         self.state.update_ghosts()?;
-        let mut report = StepReport::default();
+        let mut snes = self.snes.take().expect("the fluid's SNES");
+        let configured = self.configure_ksp(&mut snes, t_new);
+        let mut x = Vector::new(self.comm, self.layout.n_owned)?;
+        x.copy_from(self.state.vector())?;
+        let solved = configured.map_err(|e| e.0).and_then(|_| {
+            let mut problem = FluidStep { fluid: self, t_new };
+            snes.solve(&mut problem, &mut x)
+        });
+        self.snes = Some(snes);
+        let outcome = solved.map_err(Error::runtime)?;
+        self.state.vector_mut().copy_from(&x)?;
+        self.state.update_ghosts()?;
+        if !outcome.converged() {
+            return Err(Error::runtime(format!(
+                "fluid: the nonlinear solve at t = {t_new:.6e} did not converge ({} {}){}",
+                outcome.reason_name,
+                outcome.history(),
+                crate::petsc::snes::hint_for(outcome.reason)
+            )));
+        }
+        Ok(StepReport {
+            newton_iterations: outcome.iterations,
+            ksp_iterations: outcome.linear_per_iteration,
+            residuals: outcome.residuals,
+        })
+    }
+
+    /// The residual at the local values `local` (zero on Dirichlet rows).
+    fn residual_at(&mut self, local: &[f64], t_new: f64, f: &mut Vector) -> Result<()> {
+        let r = by_dim!(self.mesh.dim, assemble(self, local, t_new, false))?;
+        let rv = self.local_to_global(&r)?;
+        f.copy_from(&rv)?;
+        super::zero_rows(f, &self.dirichlet_rows, self.layout.rank_start)
+    }
+
+    /// The Jacobian at `local` (identity rows and columns for Dirichlet
+    /// dofs), the Schur approximation when the solver uses it, and the PCD
+    /// operators.
+    fn jacobian_at(&mut self, local: &[f64], t_new: f64) -> Result<()> {
+        self.jac.zero_entries()?;
+        by_dim!(self.mesh.dim, assemble(self, local, t_new, true))?;
+        self.jac.assemble()?;
         let n = self.layout.n_owned;
-        let zero = {
-            let mut z = Vector::new(self.comm, n)?;
-            z.set_all(0.0)?;
-            z
-        };
-        let mut local = Vec::new();
-        let mut first = 0.0;
-        let mut last_update = f64::INFINITY;
-        loop {
-            self.state.read_local_into(&mut local)?;
-            self.jac.zero_entries()?;
-            let r = by_dim!(self.mesh.dim, assemble(self, &local, t_new, true))?;
-            self.jac.assemble()?;
-            let mut rv = self.local_to_global(&r)?;
-            super::zero_rows(&mut rv, &self.dirichlet_rows, self.layout.rank_start)?;
-            let norm = rv.norm2()?;
-            if report.newton_iterations == 0 {
-                first = norm;
-            }
-            report.residuals.push(norm);
-            crate::log::debug(&format!("fluid Newton {}: |R| = {norm:.3e}", report.newton_iterations));
-            // Converged: the residual fell by rtol, or the last update was at
-            // the round-off level of the solution.
-            let size = self.state.vector().norm2()?;
-            if norm <= self.newton_rtol * first || norm == 0.0 || last_update <= 1e-13 * size {
-                break;
-            }
-            if report.newton_iterations >= self.newton_max {
-                return Err(Error::runtime(format!(
-                    "fluid: Newton did not converge in {} iterations at t = {t_new:.6e} (|R|/|R0| = {:.3e}); reduce time.dt or raise solver.newton_max_iterations",
-                    self.newton_max,
-                    norm / first
-                )));
-            }
-            rv.scale(-1.0)?;
-            self.jac.zero_rows_columns(&self.dirichlet_rows, 1.0, &zero, &mut rv)?;
-            if self.schur_user || !self.ksp_configured {
-                let mut sp = self.schur_pre.take().expect("built with the solver");
-                sp.zero_entries()?;
-                let assembled = by_dim!(self.mesh.dim, schur_approximation(self, &local, &mut sp));
-                sp.assemble()?;
-                self.schur_pre = Some(sp);
-                assembled?;
-            }
-            self.configure_ksp()?;
-            if let Some(pcd) = &self.pcd {
-                let wind = self.wind(&local);
-                let state = pcd::PcdState {
-                    density: &self.density,
-                    viscosity: &self.viscosity,
-                    positions: &self.x_step,
-                    wind: &wind,
-                    dt: self.dt,
-                    theta: self.theta,
-                    moved: self.moves(),
-                };
-                pcd.borrow_mut().update(self.mesh, &state)?;
-            }
-            let mut delta = Vector::new(self.comm, n)?;
-            delta.set_all(0.0)?;
-            let stats = self.ksp.solve(&rv, &mut delta)?;
-            report.ksp_iterations.push(stats.iterations);
-            let step = self.line_search(&delta, norm, t_new)?;
-            last_update = step * delta.norm2()?;
-            report.newton_iterations += 1;
+        let mut jx = Vector::new(self.comm, n)?;
+        self.jac.mult(self.state.vector(), &mut jx)?;
+        super::zero_rows(&mut jx, &self.dirichlet_rows, self.layout.rank_start)?;
+        self.residual_scale = self.residual_scale.max(jx.norm2()?);
+        let (zero, mut b) = (Vector::new(self.comm, n)?, Vector::new(self.comm, n)?);
+        self.jac.zero_rows_columns(&self.dirichlet_rows, 1.0, &zero, &mut b)?;
+        if self.schur_user {
+            let mut sp = self.schur_pre.take().expect("built with the solver");
+            sp.zero_entries()?;
+            let assembled = by_dim!(self.mesh.dim, schur_approximation(self, local, &mut sp));
+            sp.assemble()?;
+            self.schur_pre = Some(sp);
+            assembled?;
         }
-        Ok(report)
+        if let Some(pcd) = &self.pcd {
+            let wind = self.wind(local);
+            let state = pcd::PcdState {
+                density: &self.density,
+                viscosity: &self.viscosity,
+                positions: &self.x_step,
+                wind: &wind,
+                dt: self.dt,
+                theta: self.theta,
+                moved: self.moves(),
+            };
+            pcd.borrow_mut().update(self.mesh, &state)?;
+        }
+        Ok(())
     }
 
-    /// Add α δ to the iterate, α = 1, 1/2, … (at most 10 halvings) until
-    /// the residual falls below (1 − 10⁻⁴ α) |R|: the full Newton step
-    /// diverges where the derivative of the stabilisation parameters meets
-    /// a large strong residual (e.g. the step after an impulsive start).
-    /// Returns α.
-    fn line_search(&mut self, delta: &Vector, norm: f64, t_new: f64) -> Result<f64> {
-        let mut alpha = 1.0;
+    /// The local values of the iterate `x` (also put into the state).
+    fn local_of(&mut self, x: &Vector) -> Result<Vec<f64>> {
+        self.state.vector_mut().copy_from(x)?;
+        self.state.update_ghosts()?;
         let mut local = Vec::new();
-        for halvings in 0..=10 {
-            self.state.vector_mut().axpy(alpha, delta)?;
-            self.state.update_ghosts()?;
-            if halvings == 10 {
-                break;
-            }
-            self.state.read_local_into(&mut local)?;
-            let r = by_dim!(self.mesh.dim, assemble(self, &local, t_new, false))?;
-            let mut rv = self.local_to_global(&r)?;
-            super::zero_rows(&mut rv, &self.dirichlet_rows, self.layout.rank_start)?;
-            let trial = rv.norm2()?;
-            if trial.is_finite() && trial <= (1.0 - 1e-4 * alpha) * norm {
-                break;
-            }
-            crate::log::debug(&format!("fluid line search: |R| = {trial:.3e} with α = {alpha}"));
-            self.state.vector_mut().axpy(-alpha, delta)?;
-            alpha *= 0.5;
-        }
-        Ok(alpha)
+        self.state.read_local_into(&mut local)?;
+        Ok(local)
     }
 
-    /// Operators every solve; options, splits and the Schur preconditioner once.
-    fn configure_ksp(&mut self) -> Result<()> {
-        self.ksp.set_operators(&self.jac, &self.jac)?;
+    /// The field splits, the Schur preconditioner and the PCD shell, once,
+    /// before the first solve: they need an assembled operator, so the
+    /// Jacobian of the first iterate is assembled here.
+    fn configure_ksp(&mut self, snes: &mut Snes, t_new: f64) -> Result<()> {
         if self.ksp_configured {
             return Ok(());
         }
-        self.ksp.set_from_options()?;
-        if self.ksp.pc_type()? == "fieldsplit" {
+        let mut local = Vec::new();
+        self.state.read_local_into(&mut local)?;
+        self.jacobian_at(&local, t_new)?;
+        if !self.schur_user {
+            let mut sp = self.schur_pre.take().expect("built with the solver");
+            sp.zero_entries()?;
+            let assembled = by_dim!(self.mesh.dim, schur_approximation(self, &local, &mut sp));
+            sp.assemble()?;
+            self.schur_pre = Some(sp);
+            assembled?;
+        }
+        let ksp = snes.ksp();
+        ksp.set_operators(&self.jac, &self.jac)?;
+        ksp.set_from_options()?;
+        if ksp.pc_type()? == "fieldsplit" {
             let d = self.mesh.dim;
             let vel = self.velocity_field().owned_indices();
             let pres = self.pressure_field().owned_indices();
-            self.ksp.field_split("velocity", &vel, self.comm, d)?;
-            self.ksp.field_split("pressure", &pres, self.comm, 1)?;
+            ksp.field_split("velocity", &vel, self.comm, d)?;
+            ksp.field_split("pressure", &pres, self.comm, 1)?;
             let sp = self.schur_pre.as_ref().expect("built with the solver");
-            self.schur_user = self.ksp.use_schur_preconditioner(sp)?;
-            if self.ksp.schur_shell_requested(&[])? {
+            self.schur_user = ksp.use_schur_preconditioner(sp)?;
+            if ksp.schur_shell_requested(&[])? {
                 let tags = |kind: BcKind| -> Vec<u32> {
                     let of_kind = self.bcs.iter().filter(|b| b.kind == kind);
                     of_kind.flat_map(|b| b.tags.iter().copied()).collect()
@@ -521,7 +561,7 @@ impl<'m> Fluid<'m> {
                     prefix: "fluid_pcd_",
                 };
                 let pcd = Rc::new(RefCell::new(pcd::Pcd::new(&setup)?));
-                self.ksp.set_schur_shell(&[], pcd.clone())?;
+                ksp.set_schur_shell(&[], pcd.clone())?;
                 self.pcd = Some(pcd);
             }
         }
@@ -655,7 +695,7 @@ impl<'m> Fluid<'m> {
     }
 
     pub fn ksp_description(&self) -> Result<String> {
-        Ok(format!("{} + {}", self.ksp.ksp_type()?, self.ksp.pc_type()?))
+        Ok(self.snes.as_ref().expect("the fluid's SNES").description()?)
     }
 }
 

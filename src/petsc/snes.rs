@@ -1,0 +1,426 @@
+//! PETSc's nonlinear solver (SNES) for problems stated in Rust.
+//!
+//! A field states its problem as a [`NonlinearProblem`]: the residual F(x),
+//! the Jacobian, and which states are admissible (an inverted cell or a
+//! non-finite residual is a domain error, which SNES's line search and the
+//! callers' step cutting handle). Every callback catches Rust errors and
+//! panics and hands PETSc an error code; the message comes back from
+//! [`Snes::solve`]. A solve succeeds only if SNES reports convergence: the
+//! residual below its absolute or relative tolerance (the step tolerance is
+//! off, so a stalled Newton method is never success).
+
+use super::{chk, raw_comm, sys, Int, Ksp, Matrix, PetscError, Vector};
+use mpi::topology::SimpleCommunicator;
+use std::ffi::{CStr, CString};
+use std::mem::ManuallyDrop;
+use std::os::raw::c_void;
+
+/// Whether a state is admissible.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Eval {
+    Ok,
+    /// Outside the problem's domain (an inverted cell, a non-finite value):
+    /// the line search backs off, or the solve stops with
+    /// `DIVERGED_FUNCTION_DOMAIN` / `DIVERGED_JACOBIAN_DOMAIN`.
+    Outside(String),
+}
+
+/// A nonlinear problem F(x) = 0 on owned global vectors.
+pub trait NonlinearProblem {
+    fn residual(&mut self, x: &Vector, f: &mut Vector) -> Result<Eval, String>;
+    /// The Jacobian at `x` into `j` (the matrix given to [`Snes::new`]).
+    fn jacobian(&mut self, x: &Vector, j: &mut Matrix) -> Result<Eval, String>;
+    /// Modify the Newton update `-y` before the line search (e.g. shorten
+    /// it so a positive field stays positive); true if changed.
+    fn precheck(&mut self, _x: &Vector, _y: &mut Vector) -> Result<bool, String> {
+        Ok(false)
+    }
+    /// An absolute tolerance on |F| that the problem learns while solving
+    /// (asked before the solve and after every residual and Jacobian).
+    fn absolute_tolerance(&self) -> Option<f64> {
+        None
+    }
+}
+
+/// What to try after a nonlinear solve failed for `reason`.
+pub fn hint_for(reason: i32) -> &'static str {
+    match reason {
+        -4 => "; the residual is not finite: check the case's expressions, material values and time step at this time",
+        -5 | -9 => "; reduce time.dt, or raise solver.newton_max_iterations",
+        -3 => "; the linear solver failed: try a direct solve (-<prefix>pc_type lu -<prefix>pc_factor_mat_solver_type mumps)",
+        -1 | -10 => "; a state outside the problem's domain (an inverted cell, a non-finite value): reduce time.dt",
+        -6 => "; the line search failed: reduce time.dt or try -<prefix>snes_linesearch_type bt",
+        _ => "",
+    }
+}
+
+/// What a solve did.
+#[derive(Debug, Clone, Default)]
+pub struct SnesOutcome {
+    /// PETSc's converged reason (> 0 converged, < 0 diverged) and its name.
+    pub reason: i32,
+    pub reason_name: String,
+    pub iterations: usize,
+    pub linear_iterations: usize,
+    /// |F| at each iteration, from the initial one.
+    pub residuals: Vec<f64>,
+    /// Krylov iterations of each iteration's linear solve.
+    pub linear_per_iteration: Vec<usize>,
+}
+
+impl SnesOutcome {
+    pub fn converged(&self) -> bool {
+        self.reason > 0
+    }
+
+    /// "after 3 iterations; |F|: 1.2e0 3.4e-5 …" for messages.
+    pub fn history(&self) -> String {
+        let norms: Vec<String> = self.residuals.iter().map(|v| format!("{v:.2e}")).collect();
+        match norms.is_empty() {
+            true => format!("after {} iterations", self.iterations),
+            false => format!("after {} iterations; |F|: {}", self.iterations, norms.join(" ")),
+        }
+    }
+}
+
+/// The problem and the first error of a solve, behind the callbacks.
+struct Context<'a> {
+    problem: &'a mut dyn NonlinearProblem,
+    error: Option<String>,
+}
+
+/// Run `f` for a callback: errors and panics are kept in the context and
+/// become a PETSc error code.
+unsafe fn guarded(
+    ctx: *mut c_void,
+    f: impl FnOnce(&mut dyn NonlinearProblem) -> Result<(), String>,
+) -> sys::PetscErrorCode {
+    if ctx.is_null() {
+        return sys::PETSC_ERR_ARG_WRONGSTATE as sys::PetscErrorCode;
+    }
+    let ctx = unsafe { &mut *(ctx as *mut Context) };
+    let problem = &mut *ctx.problem;
+    let outcome = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| f(problem)));
+    let message = match outcome {
+        Ok(Ok(())) => return 0,
+        Ok(Err(e)) => e,
+        Err(panic) => format!(
+            "internal error (panic) in a nonlinear solver callback: {}",
+            panic
+                .downcast_ref::<String>()
+                .cloned()
+                .or_else(|| panic.downcast_ref::<&str>().map(|s| s.to_string()))
+                .unwrap_or_default()
+        ),
+    };
+    ctx.error.get_or_insert(message);
+    sys::PETSC_ERR_USER as sys::PetscErrorCode
+}
+
+unsafe extern "C" fn snes_function(snes: sys::SNES, x: sys::Vec, f: sys::Vec, ctx: *mut c_void) -> sys::PetscErrorCode {
+    unsafe {
+        guarded(ctx, |p| {
+            let xv = ManuallyDrop::new(Vector { raw: x });
+            let mut fv = ManuallyDrop::new(Vector { raw: f });
+            let eval = p.residual(&xv, &mut fv)?;
+            if let Some(atol) = p.absolute_tolerance() {
+                set_atol(snes, atol).map_err(|e| e.to_string())?;
+            }
+            match eval {
+                Eval::Ok => Ok(()),
+                Eval::Outside(why) => {
+                    crate::log::debug(&format!("nonlinear solve: residual outside the domain: {why}"));
+                    chk(sys::SNESSetFunctionDomainError(snes)).map_err(|e| e.to_string())
+                }
+            }
+        })
+    }
+}
+
+unsafe extern "C" fn snes_jacobian(
+    snes: sys::SNES,
+    x: sys::Vec,
+    j: sys::Mat,
+    _p: sys::Mat,
+    ctx: *mut c_void,
+) -> sys::PetscErrorCode {
+    unsafe {
+        guarded(ctx, |p| {
+            let xv = ManuallyDrop::new(Vector { raw: x });
+            let mut jm = ManuallyDrop::new(Matrix { raw: j });
+            let eval = p.jacobian(&xv, &mut jm)?;
+            if let Some(atol) = p.absolute_tolerance() {
+                set_atol(snes, atol).map_err(|e| e.to_string())?;
+            }
+            match eval {
+                Eval::Ok => Ok(()),
+                Eval::Outside(why) => {
+                    crate::log::debug(&format!("nonlinear solve: Jacobian outside the domain: {why}"));
+                    chk(sys::SNESSetJacobianDomainError(snes)).map_err(|e| e.to_string())
+                }
+            }
+        })
+    }
+}
+
+/// After each Newton iteration: the Krylov iterations its linear solve took.
+unsafe extern "C" fn snes_monitor(snes: sys::SNES, it: Int, _fnorm: f64, ctx: *mut c_void) -> sys::PetscErrorCode {
+    if it == 0 || ctx.is_null() {
+        return 0;
+    }
+    let linear = unsafe { &mut *(ctx as *mut Vec<usize>) };
+    let mut ksp: sys::KSP = std::ptr::null_mut();
+    let mut n: Int = 0;
+    unsafe {
+        if sys::SNESGetKSP(snes, &mut ksp) == 0 && sys::KSPGetIterationNumber(ksp, &mut n) == 0 {
+            linear.push(n.max(0) as usize);
+        }
+    }
+    0
+}
+
+unsafe extern "C" fn snes_precheck(
+    _ls: sys::SNESLineSearch,
+    x: sys::Vec,
+    y: sys::Vec,
+    changed: *mut sys::PetscBool,
+    ctx: *mut c_void,
+) -> sys::PetscErrorCode {
+    unsafe {
+        guarded(ctx, |p| {
+            let xv = ManuallyDrop::new(Vector { raw: x });
+            let mut yv = ManuallyDrop::new(Vector { raw: y });
+            let did = p.precheck(&xv, &mut yv)?;
+            *changed = if did { sys::PETSC_TRUE } else { sys::PETSC_FALSE };
+            Ok(())
+        })
+    }
+}
+
+/// Only the absolute tolerance of `snes` changes.
+fn set_atol(snes: sys::SNES, atol: f64) -> Result<(), PetscError> {
+    let d = sys::PETSC_DEFAULT as f64;
+    chk(unsafe { sys::SNESSetTolerances(snes, atol, d, d, sys::PETSC_DEFAULT, sys::PETSC_DEFAULT) })
+}
+
+/// A SNES with its own options prefix; its KSP and PC share it, so every
+/// `-<prefix>ksp_*`/`-<prefix>pc_*` option applies to its linear solves.
+pub struct Snes {
+    raw: sys::SNES,
+    prefix: String,
+    /// Residual storage and the Jacobian matrix given to SNES.
+    residual: Vector,
+    /// The SNES's own KSP (a second reference; dropped after the SNES).
+    ksp: Ksp,
+    history: Vec<f64>,
+    /// Krylov iterations of each Newton iteration's linear solve (filled by
+    /// a monitor; boxed because PETSc holds the address of the Vec itself,
+    /// which must not move with the Snes).
+    #[allow(clippy::box_collection)]
+    linear: Box<Vec<usize>>,
+}
+
+impl Drop for Snes {
+    fn drop(&mut self) {
+        unsafe {
+            sys::SNESDestroy(&mut self.raw);
+        }
+    }
+}
+
+/// The name of a converged reason (`CONVERGED_FNORM_RELATIVE`, …).
+pub fn reason_name(reason: i32) -> String {
+    let names = unsafe { sys::SNESConvergedReasons };
+    // PETSc's table is indexed by the reason itself, -11 to 6.
+    if names.is_null() || !(-11..=6).contains(&reason) {
+        return format!("reason {reason}");
+    }
+    let p = unsafe { *names.offset(reason as isize) };
+    if p.is_null() {
+        return format!("reason {reason}");
+    }
+    unsafe { CStr::from_ptr(p) }.to_string_lossy().into_owned()
+}
+
+impl Snes {
+    /// A Newton solver (`newtonls`, full steps) for `n_owned` unknowns per
+    /// rank under `prefix`, with tolerances `rtol`/`atol` on |F| and at most
+    /// `max_it` iterations; `-<prefix>snes_*` options override all of it.
+    #[track_caller]
+    pub fn new(
+        comm: &SimpleCommunicator,
+        prefix: &str,
+        n_owned: usize,
+        tolerances: Tolerances,
+    ) -> Result<Snes, PetscError> {
+        let mut raw: sys::SNES = std::ptr::null_mut();
+        chk(unsafe { sys::SNESCreate(raw_comm(comm), &mut raw) })?;
+        let p = CString::new(prefix).map_err(|_| PetscError::other("NUL in prefix"))?;
+        chk(unsafe { sys::SNESSetOptionsPrefix(raw, p.as_ptr()) })?;
+        let t = CString::new("newtonls").expect("no NUL");
+        chk(unsafe { sys::SNESSetType(raw, t.as_ptr()) })?;
+        let residual = Vector::new(comm, n_owned)?;
+        let mut ksp_raw: sys::KSP = std::ptr::null_mut();
+        chk(unsafe { sys::SNESGetKSP(raw, &mut ksp_raw) })?;
+        let ksp = Ksp::adopt(ksp_raw, prefix)?;
+        let mut s = Snes {
+            raw,
+            prefix: prefix.to_owned(),
+            residual,
+            ksp,
+            history: vec![0.0; 1000],
+            linear: Box::default(),
+        };
+        let lp = &mut *s.linear as *mut Vec<usize> as *mut c_void;
+        chk(unsafe { sys::SNESMonitorSet(raw, Some(snes_monitor), lp, None) })?;
+        s.set_tolerances(tolerances)?;
+        // Full Newton steps unless the options ask for a line search.
+        super::Options::insert_defaults(&format!("-{prefix}snes_linesearch_type basic"))?;
+        chk(unsafe {
+            sys::SNESSetConvergenceHistory(
+                raw,
+                s.history.as_mut_ptr(),
+                std::ptr::null_mut(),
+                s.history.len() as Int,
+                sys::PETSC_TRUE,
+            )
+        })?;
+        Ok(s)
+    }
+
+    pub fn prefix(&self) -> &str {
+        &self.prefix
+    }
+
+    /// The linear solver (configure field splits, shells, … on it).
+    pub fn ksp(&mut self) -> &mut Ksp {
+        &mut self.ksp
+    }
+
+    #[track_caller]
+    pub fn set_tolerances(&mut self, t: Tolerances) -> Result<(), PetscError> {
+        // stol = 0: a small update is never convergence by itself. No
+        // divergence test: a Newton method far from the solution may raise
+        // |F| before it converges (the iteration limit still ends it).
+        chk(unsafe { sys::SNESSetTolerances(self.raw, t.atol, t.rtol, 0.0, t.max_it as Int, -1) })?;
+        chk(unsafe { sys::SNESSetDivergenceTolerance(self.raw, -1.0) })
+    }
+
+    /// The absolute tolerance alone (e.g. a round-off level found during a solve).
+    #[track_caller]
+    pub fn set_atol(&mut self, atol: f64) -> Result<(), PetscError> {
+        set_atol(self.raw, atol)
+    }
+
+    /// Read `-<prefix>snes_*`, `-<prefix>ksp_*`, `-<prefix>pc_*` (once the
+    /// Jacobian is attached with [`Snes::set_jacobian`]).
+    #[track_caller]
+    pub fn set_from_options(&mut self) -> Result<(), PetscError> {
+        chk(unsafe { sys::SNESSetFromOptions(self.raw) })
+    }
+
+    /// Attach the Jacobian matrix (also the preconditioning matrix).
+    #[track_caller]
+    pub fn set_jacobian(&mut self, j: &Matrix) -> Result<(), PetscError> {
+        chk(unsafe { sys::SNESSetJacobian(self.raw, j.raw, j.raw, Some(snes_jacobian), std::ptr::null_mut()) })
+    }
+
+    /// Solve F(x) = 0 from `x` (overwritten with the solution). Converged
+    /// or not, the outcome says what happened; an error means a callback
+    /// failed (its message) or PETSc did.
+    pub fn solve(&mut self, problem: &mut dyn NonlinearProblem, x: &mut Vector) -> Result<SnesOutcome, String> {
+        if let Some(atol) = problem.absolute_tolerance() {
+            self.set_atol(atol).map_err(|e| e.to_string())?;
+        }
+        self.linear.clear();
+        let mut ctx = Context { problem, error: None };
+        let cp = &mut ctx as *mut Context as *mut c_void;
+        let code = unsafe {
+            let mut ls: sys::SNESLineSearch = std::ptr::null_mut();
+            let set = sys::SNESSetFunction(self.raw, self.residual.raw, Some(snes_function), cp);
+            let set = set.max(sys::SNESSetJacobian(
+                self.raw,
+                std::ptr::null_mut(),
+                std::ptr::null_mut(),
+                Some(snes_jacobian),
+                cp,
+            ));
+            let set = set.max(sys::SNESGetLineSearch(self.raw, &mut ls));
+            let set = set.max(sys::SNESLineSearchSetPreCheck(ls, Some(snes_precheck), cp));
+            if set != 0 {
+                set
+            } else {
+                sys::SNESSolve(self.raw, std::ptr::null_mut(), x.raw)
+            }
+        };
+        // The callbacks must not keep a pointer to this frame.
+        unsafe {
+            sys::SNESSetFunction(self.raw, self.residual.raw, Some(snes_function), std::ptr::null_mut());
+            sys::SNESSetJacobian(
+                self.raw,
+                std::ptr::null_mut(),
+                std::ptr::null_mut(),
+                Some(snes_jacobian),
+                std::ptr::null_mut(),
+            );
+        }
+        if let Some(e) = ctx.error.take() {
+            return Err(e);
+        }
+        chk(code).map_err(|e| e.to_string())?;
+        self.outcome().map_err(|e| e.to_string())
+    }
+
+    fn outcome(&self) -> Result<SnesOutcome, PetscError> {
+        let (mut reason, mut its, mut lits, mut n) = (0, 0, 0, 0);
+        let mut hist: *mut f64 = std::ptr::null_mut();
+        unsafe {
+            chk(sys::SNESGetConvergedReason(self.raw, &mut reason))?;
+            chk(sys::SNESGetIterationNumber(self.raw, &mut its))?;
+            chk(sys::SNESGetLinearSolveIterations(self.raw, &mut lits))?;
+            chk(sys::SNESGetConvergenceHistory(
+                self.raw,
+                &mut hist,
+                std::ptr::null_mut(),
+                &mut n,
+            ))?;
+        }
+        let residuals = if hist.is_null() {
+            Vec::new()
+        } else {
+            unsafe { std::slice::from_raw_parts(hist, n.max(0) as usize) }.to_vec()
+        };
+        Ok(SnesOutcome {
+            reason,
+            reason_name: reason_name(reason),
+            iterations: its.max(0) as usize,
+            linear_iterations: lits.max(0) as usize,
+            residuals,
+            linear_per_iteration: (*self.linear).clone(),
+        })
+    }
+
+    /// "newtonls (basic line search) with gmres + hypre" for logs.
+    pub fn description(&self) -> Result<String, PetscError> {
+        let mut t: sys::SNESType = std::ptr::null();
+        chk(unsafe { sys::SNESGetType(self.raw, &mut t) })?;
+        let name = if t.is_null() {
+            String::new()
+        } else {
+            unsafe { CStr::from_ptr(t) }.to_string_lossy().into_owned()
+        };
+        Ok(format!(
+            "{name} with {} + {}",
+            self.ksp.ksp_type()?,
+            self.ksp.pc_type()?
+        ))
+    }
+}
+
+/// SNES tolerances on |F| and the iteration limit.
+#[derive(Debug, Clone, Copy)]
+pub struct Tolerances {
+    pub rtol: f64,
+    pub atol: f64,
+    pub max_it: usize,
+}
