@@ -193,7 +193,7 @@ fn a_step_that_cannot_be_cut_enough_stops_with_the_step_and_residuals() {
     eprintln!("{}", err.trim());
     assert_eq!(o.status.code(), Some(3), "{err}");
     assert!(err.contains("fsi:") && err.contains("t = 2.000000e-1") && err.contains("Δt = 1.000e-1"));
-    assert!(err.contains("|R| history:"), "names the last residuals: {err}");
+    assert!(err.contains("|F|:"), "names the last residuals: {err}");
     assert!(!err.contains("panicked") && !out.join("summary.json").exists());
 }
 

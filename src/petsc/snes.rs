@@ -40,6 +40,35 @@ pub trait NonlinearProblem {
     fn absolute_tolerance(&self) -> Option<f64> {
         None
     }
+    /// The problem's own line search (`-<prefix>snes_linesearch_type
+    /// shell`): from `x` with residual `f` (norm `fnorm`) and the Newton
+    /// direction `y` (the full step is x − y; `linear`: whether its linear
+    /// solve converged, and its iterations), put the new state into `x` and
+    /// its residual into `f` and return the new |F|, or `None` if no step is
+    /// acceptable.
+    fn line_search(
+        &mut self,
+        _x: &mut Vector,
+        _f: &mut Vector,
+        _y: &Vector,
+        _fnorm: f64,
+        _linear: (bool, usize),
+    ) -> Result<Option<f64>, String> {
+        Err("this problem has no line search of its own; choose another -snes_linesearch_type".into())
+    }
+    /// |F| of the iterate whose Jacobian is asked for next (told before
+    /// every Jacobian).
+    fn observe_norm(&mut self, _fnorm: f64) {}
+    /// Whether the linear solver keeps its preconditioner for the next
+    /// solve (asked after every Jacobian; `None`: PETSc's default).
+    fn reuse_preconditioner(&self) -> Option<bool> {
+        None
+    }
+    /// Convergence besides |F| ≤ max(atol, rtol |F0|) (tested after it):
+    /// a residual that has reached the round-off floor of its terms.
+    fn converged_at_floor(&mut self, _iteration: usize, _fnorm: f64) -> bool {
+        false
+    }
 }
 
 /// What to try after a nonlinear solve failed for `reason`.
@@ -148,9 +177,18 @@ unsafe extern "C" fn snes_jacobian(
         guarded(ctx, |p| {
             let xv = ManuallyDrop::new(Vector { raw: x });
             let mut jm = ManuallyDrop::new(Matrix { raw: j });
+            let mut fnorm = 0.0;
+            chk(sys::SNESGetFunctionNorm(snes, &mut fnorm)).map_err(|e| e.to_string())?;
+            p.observe_norm(fnorm);
             let eval = p.jacobian(&xv, &mut jm)?;
             if let Some(atol) = p.absolute_tolerance() {
                 set_atol(snes, atol).map_err(|e| e.to_string())?;
+            }
+            if let Some(reuse) = p.reuse_preconditioner() {
+                let mut ksp: sys::KSP = std::ptr::null_mut();
+                chk(sys::SNESGetKSP(snes, &mut ksp)).map_err(|e| e.to_string())?;
+                let flag = if reuse { sys::PETSC_TRUE } else { sys::PETSC_FALSE };
+                chk(sys::KSPSetReusePreconditioner(ksp, flag)).map_err(|e| e.to_string())?;
             }
             match eval {
                 Eval::Ok => Ok(()),
@@ -159,6 +197,70 @@ unsafe extern "C" fn snes_jacobian(
                     chk(sys::SNESSetJacobianDomainError(snes)).map_err(|e| e.to_string())
                 }
             }
+        })
+    }
+}
+
+unsafe extern "C" fn snes_line_search(ls: sys::SNESLineSearch, ctx: *mut c_void) -> sys::PetscErrorCode {
+    unsafe {
+        guarded(ctx, |p| {
+            let (mut x, mut f, mut y, mut w, mut g) = (
+                std::ptr::null_mut(),
+                std::ptr::null_mut(),
+                std::ptr::null_mut(),
+                std::ptr::null_mut(),
+                std::ptr::null_mut(),
+            );
+            let (mut xnorm, mut fnorm, mut ynorm) = (0.0, 0.0, 0.0);
+            let mut snes: sys::SNES = std::ptr::null_mut();
+            let mut ksp: sys::KSP = std::ptr::null_mut();
+            let mut reason: sys::KSPConvergedReason = 0;
+            chk(sys::SNESLineSearchGetVecs(ls, &mut x, &mut f, &mut y, &mut w, &mut g)).map_err(|e| e.to_string())?;
+            chk(sys::SNESLineSearchGetNorms(ls, &mut xnorm, &mut fnorm, &mut ynorm)).map_err(|e| e.to_string())?;
+            chk(sys::SNESLineSearchGetSNES(ls, &mut snes)).map_err(|e| e.to_string())?;
+            chk(sys::SNESGetKSP(snes, &mut ksp)).map_err(|e| e.to_string())?;
+            chk(sys::KSPGetConvergedReason(ksp, &mut reason)).map_err(|e| e.to_string())?;
+            let mut its: Int = 0;
+            chk(sys::KSPGetIterationNumber(ksp, &mut its)).map_err(|e| e.to_string())?;
+            let mut xv = ManuallyDrop::new(Vector { raw: x });
+            let mut fv = ManuallyDrop::new(Vector { raw: f });
+            let yv = ManuallyDrop::new(Vector { raw: y });
+            match p.line_search(&mut xv, &mut fv, &yv, fnorm, (reason > 0, its.max(0) as usize))? {
+                Some(new_fnorm) => {
+                    let (xn, yn) = (
+                        xv.norm2().map_err(|e| e.to_string())?,
+                        yv.norm2().map_err(|e| e.to_string())?,
+                    );
+                    chk(sys::SNESLineSearchSetNorms(ls, xn, new_fnorm, yn)).map_err(|e| e.to_string())
+                }
+                None => {
+                    chk(sys::SNESLineSearchSetReason(ls, sys::SNES_LINESEARCH_FAILED_USER)).map_err(|e| e.to_string())
+                }
+            }
+        })
+    }
+}
+
+/// PETSc's default test, then the problem's round-off floor.
+unsafe extern "C" fn snes_converged(
+    snes: sys::SNES,
+    it: Int,
+    xnorm: f64,
+    snorm: f64,
+    fnorm: f64,
+    reason: *mut sys::SNESConvergedReason,
+    ctx: *mut c_void,
+) -> sys::PetscErrorCode {
+    unsafe {
+        let code = sys::SNESConvergedDefault(snes, it, xnorm, snorm, fnorm, reason, std::ptr::null_mut());
+        if code != 0 || *reason != sys::SNES_CONVERGED_ITERATING || ctx.is_null() {
+            return code;
+        }
+        guarded(ctx, |p| {
+            if fnorm.is_finite() && p.converged_at_floor(it.max(0) as usize, fnorm) {
+                *reason = sys::SNES_CONVERGED_FNORM_ABS;
+            }
+            Ok(())
         })
     }
 }
@@ -312,6 +414,13 @@ impl Snes {
         set_atol(self.raw, atol)
     }
 
+    /// How many failed linear solves a solve survives (its line search
+    /// sees whether the last one converged).
+    #[track_caller]
+    pub fn set_max_linear_solve_failures(&mut self, n: usize) -> Result<(), PetscError> {
+        chk(unsafe { sys::SNESSetMaxLinearSolveFailures(self.raw, n as Int) })
+    }
+
     /// Read `-<prefix>snes_*`, `-<prefix>ksp_*`, `-<prefix>pc_*` (once the
     /// Jacobian is attached with [`Snes::set_jacobian`]).
     #[track_caller]
@@ -347,6 +456,8 @@ impl Snes {
             ));
             let set = set.max(sys::SNESGetLineSearch(self.raw, &mut ls));
             let set = set.max(sys::SNESLineSearchSetPreCheck(ls, Some(snes_precheck), cp));
+            let set = set.max(sys::SNESLineSearchShellSetUserFunc(ls, Some(snes_line_search), cp));
+            let set = set.max(sys::SNESSetConvergenceTest(self.raw, Some(snes_converged), cp, None));
             if set != 0 {
                 set
             } else {

@@ -25,7 +25,7 @@ use crate::fem::dual::{Dual, Scalar};
 use crate::fem::sparsity::preallocate;
 use crate::fem::{DofLayout, Q1};
 use crate::mesh::LocalMesh;
-use crate::petsc::{GhostedVector, Int, Ksp, Matrix, Options, SolveStats, Vector};
+use crate::petsc::{GhostedVector, Int, Ksp, Matrix, Options, Snes, Tolerances, Vector};
 use crate::physics::fluid::kernels::{self as fluid_kernels, CellData, Coefficients, MAX_POINTS};
 use crate::physics::fluid::pcd::{split_layout, Pcd, PcdSetup, PcdState};
 use crate::physics::materials::{lame, Law};
@@ -66,7 +66,7 @@ const ITERATIONS_AFTER_REFRESH: f64 = 6.0;
 /// Whether kept-Jacobian iterations contracting |R| by `contraction` each
 /// reach `target` from `norm` within `left` iterations, with
 /// [`ITERATIONS_AFTER_REFRESH`] to spare for a fresh Jacobian if not.
-fn chord_keeps_pace(contraction: f64, norm: f64, target: f64, left: usize) -> bool {
+pub(super) fn chord_keeps_pace(contraction: f64, norm: f64, target: f64, left: usize) -> bool {
     if norm <= target {
         return true;
     }
@@ -164,14 +164,9 @@ pub struct StepReport {
     pub solve_seconds: f64,
 }
 
-/// A residual history for messages.
-fn history(r: &[f64]) -> String {
-    r.iter().map(|v| format!("{v:.2e}")).collect::<Vec<_>>().join(" ")
-}
-
 /// Which rows the assembly fills.
 #[derive(Clone, Copy, PartialEq)]
-enum Rows {
+pub(super) enum Rows {
     /// The coupled system.
     Coupled,
     /// The fluid momentum rows only, at the velocity rows of every node
@@ -180,8 +175,8 @@ enum Rows {
 }
 
 pub struct Fsi<'m> {
-    mesh: &'m LocalMesh,
-    comm: &'m SimpleCommunicator,
+    pub(super) mesh: &'m LocalMesh,
+    pub(super) comm: &'m SimpleCommunicator,
     pub layout: DofLayout,
     is_fluid: Vec<bool>,
     density: Vec<f64>,
@@ -201,8 +196,14 @@ pub struct Fsi<'m> {
     /// The structure is held in place (a rigid body in the flow).
     rigid: bool,
     /// In an Option so that assembly can fill it while reading the solver.
-    jac: Option<Matrix>,
-    ksp: Ksp,
+    pub(super) jac: Option<Matrix>,
+    /// Newton (SNES, prefix `-fsi_`) with its linear solver; taken out of
+    /// the solver while it solves.
+    snes: Option<Snes>,
+    /// The linear solver has its operators, options and field splits.
+    configured: bool,
+    /// The largest |J x| on the free rows so far (see `fsi_newton`).
+    pub(super) residual_scale: f64,
     /// The PCFIELDSPLIT splits are given to PETSc once.
     splits_defined: bool,
     /// With the fieldsplit preset: the PCD preconditioner of the fluid
@@ -211,28 +212,28 @@ pub struct Fsi<'m> {
     /// Do-nothing / traction boundaries of the fluid (for PCD).
     outflow_tags: Vec<u32>,
     pub state: GhostedVector,
-    dirichlet_rows: Vec<Int>,
-    newton_rtol: f64,
-    newton_max: usize,
+    pub(super) dirichlet_rows: Vec<Int>,
+    pub(super) newton_rtol: f64,
+    pub(super) newton_max: usize,
     /// Keep the LU factorisation while the solves it preconditions take at
     /// most this many GMRES iterations (0: factor every Newton iteration).
-    lu_reuse_iterations: usize,
+    pub(super) lu_reuse_iterations: usize,
     /// Keep the Jacobian with its factorisation while Newton contracts |R|
     /// by at least this factor per iteration (0: never; see
     /// `fsi.jacobian_reuse_contraction`).
-    jacobian_reuse_contraction: f64,
+    pub(super) jacobian_reuse_contraction: f64,
     /// Anderson acceleration depth of the kept-Jacobian iterations.
-    anderson_depth: usize,
+    pub(super) anderson_depth: usize,
     /// The factorisation must be redone before the next solve (none yet, a
     /// slow last solve, a new Δt, a restored state).
-    refactor: bool,
+    pub(super) refactor: bool,
     /// Δt the current factorisation was built with.
-    factored_dt: f64,
+    pub(super) factored_dt: f64,
     /// What the Jacobian in the matrix was assembled at (iterate, old
     /// level, Δt), and what the factorisation in use was built from: a
     /// restart rebuilds the kept factorisation from these.
-    assembled_at: Option<JacobianInputs>,
-    factored_at: Option<JacobianInputs>,
+    pub(super) assembled_at: Option<JacobianInputs>,
+    pub(super) factored_at: Option<JacobianInputs>,
     /// Transient runs: the time step and the old level.
     pub transient: Option<Transient>,
     pub time: f64,
@@ -266,7 +267,7 @@ pub struct Transient {
     pub dt: f64,
     pub theta: f64,
     /// dⁿ, uⁿ, pⁿ.
-    old: Vec<f64>,
+    pub(super) old: Vec<f64>,
     /// Node velocity vⁿ of the displacement field (structure velocity; the
     /// grid velocity in the fluid), in the displacement slots.
     velocity: Vec<f64>,
@@ -360,7 +361,20 @@ impl<'m> Fsi<'m> {
         let n = layout.n_owned;
         let pre = preallocate(mesh, &layout, |_, _, _| true);
         let jac = Matrix::aij(comm, n, n, &pre.diag, &pre.offdiag)?;
-        let ksp = Ksp::new(comm, "fsi_")?;
+        // The problem's own line search (Anderson acceleration, halving on
+        // inverted cells; see `fsi_newton`) unless the options name another.
+        Options::insert_defaults("-fsi_snes_linesearch_type shell")?;
+        let tolerances = Tolerances {
+            rtol: c.solver.newton_rtol,
+            atol: f64::MIN_POSITIVE,
+            max_it: c.solver.newton_max_iterations,
+        };
+        let mut snes = Snes::new(comm, "fsi_", n, tolerances)?;
+        snes.set_jacobian(&jac)?;
+        // A kept factorisation that fails as a preconditioner is refactored
+        // by the next iteration, not the end of the solve.
+        snes.set_max_linear_solve_failures(c.solver.newton_max_iterations)?;
+        snes.set_from_options()?;
         let state = GhostedVector::new(comm, n, &layout.ghosts)?;
         let ale_lame = ale_coefficients(mesh, comm, &is_fluid, c.ale.poisson, c.ale.stiffening);
         let mut f = Fsi {
@@ -380,7 +394,9 @@ impl<'m> Fsi<'m> {
             fixed_tags,
             rigid: c.growth.as_ref().is_some_and(|g| g.rigid),
             jac: Some(jac),
-            ksp,
+            snes: Some(snes),
+            configured: false,
+            residual_scale: 0.0,
             splits_defined: false,
             pcd: None,
             outflow_tags,
@@ -441,7 +457,7 @@ impl<'m> Fsi<'m> {
 
     /// (global dofs, values) of all constraints: fluid velocity on its
     /// boundaries and u = 0 on Γ (steady), d = 0 on the fixed boundaries.
-    fn dirichlet_entries(&self, t: f64) -> (Vec<Int>, Vec<f64>) {
+    pub(super) fn dirichlet_entries(&self, t: f64) -> (Vec<Int>, Vec<f64>) {
         let d = self.mesh.dim;
         let (disp, vel) = (&self.layout.fields[DISPLACEMENT], &self.layout.fields[VELOCITY]);
         let (mut idx, mut val) = (Vec::new(), Vec::new());
@@ -590,8 +606,8 @@ impl<'m> Fsi<'m> {
     /// and fluid mesh) and "fluid" (velocity and pressure), and inside the
     /// fluid split, if it is a field split itself, "velocity" and
     /// "pressure" (see `FIELDSPLIT_OPTIONS`).
-    fn define_splits(&mut self) -> Result<()> {
-        if self.splits_defined || self.ksp.pc_type()? != "fieldsplit" {
+    fn define_splits(&mut self, ksp: &mut Ksp) -> Result<()> {
+        if self.splits_defined || ksp.pc_type()? != "fieldsplit" {
             return Ok(());
         }
         let d = self.mesh.dim;
@@ -600,8 +616,8 @@ impl<'m> Fsi<'m> {
         let mut fluid = f[VELOCITY].owned_indices();
         fluid.extend(f[PRESSURE].owned_indices());
         let (nv, np) = (f[VELOCITY].owned_len, f[PRESSURE].owned_len);
-        self.ksp.field_split("displacement", &disp, self.comm, d)?;
-        self.ksp.field_split("fluid", &fluid, self.comm, 1)?;
+        ksp.field_split("displacement", &disp, self.comm, d)?;
+        ksp.field_split("fluid", &fluid, self.comm, 1)?;
         // The fluid split's rows: this rank's velocity then pressure rows,
         // after those of the lower ranks.
         let size = self.comm.size() as usize;
@@ -610,10 +626,8 @@ impl<'m> Fsi<'m> {
         let offset: u64 = counts[..self.comm.rank() as usize].iter().sum();
         let vel: Vec<Int> = (0..nv).map(|i| (offset as usize + i) as Int).collect();
         let pres: Vec<Int> = (0..np).map(|i| (offset as usize + nv + i) as Int).collect();
-        let nested = self
-            .ksp
-            .nested_field_split(1, &[("velocity", &vel, d), ("pressure", &pres, 1)], self.comm)?;
-        if nested && self.ksp.schur_shell_requested(&[1])? {
+        let nested = ksp.nested_field_split(1, &[("velocity", &vel, d), ("pressure", &pres, 1)], self.comm)?;
+        if nested && ksp.schur_shell_requested(&[1])? {
             let pressure = split_layout(self.mesh, &self.layout, PRESSURE, self.comm);
             let pattern = preallocate(self.mesh, &pressure, |_, _, _| true);
             let setup = PcdSetup {
@@ -626,7 +640,7 @@ impl<'m> Fsi<'m> {
                 prefix: "fsi_pcd_",
             };
             let pcd = Rc::new(RefCell::new(Pcd::new(&setup)?));
-            self.ksp.set_schur_shell(&[1], pcd.clone())?;
+            ksp.set_schur_shell(&[1], pcd.clone())?;
             self.pcd = Some(pcd);
         }
         self.splits_defined = true;
@@ -697,182 +711,63 @@ impl<'m> Fsi<'m> {
         self.state.vector_mut().set_values(&idx, &val)?;
         self.state.vector_mut().assemble()?;
         self.state.update_ghosts()?;
-        let n = self.layout.n_owned;
-        let mut zero = Vector::new(self.comm, n)?;
-        zero.set_all(0.0)?;
-        let mut report = StepReport::default();
-        let (mut local, mut first, mut configured) = (Vec::new(), 0.0, false);
-        let mut last_update = f64::INFINITY;
-        let dt = self.transient.as_ref().map_or(0.0, |t| t.dt);
-        let mut previous_norm = f64::INFINITY;
-        // The last update, when it was made with a kept Jacobian.
-        let mut kept_update: Option<(Vector, f64)> = None;
-        // The last update solved with a freshly assembled Jacobian.
-        let mut fresh_update = false;
-        // |R| and the iteration where the current Jacobian took over (this
-        // step's start, or its assembly): the contraction test averages over
-        // the iterations since.
-        let (mut base_norm, mut base_iteration) = (f64::INFINITY, 0usize);
-        let mut anderson = crate::coupling::anderson::Anderson::new(self.anderson_depth);
-        loop {
-            self.state.read_local_into(&mut local)?;
-            // The residual alone first: the converged state needs no Jacobian.
-            let clock = Instant::now();
-            let (r, min_j) = by_dim!(self.mesh.dim, assemble(self, &local, Rows::Coupled, false))?;
-            report.residual_seconds += clock.elapsed().as_secs_f64();
-            let mut mj = 0.0f64;
-            self.comm.all_reduce_into(&min_j, &mut mj, SystemOperation::min());
-            if mj <= 0.0 {
-                return Err(Error::runtime(format!(
-                    "fsi: an element inverted (Jacobian {mj:.3e}) at Newton iteration {}",
-                    report.newton_iterations
-                )));
-            }
-            let mut rv = super::local_to_global(self.comm, &self.layout, &r)?;
-            super::zero_rows(&mut rv, &self.dirichlet_rows, self.layout.rank_start)?;
-            let norm = rv.norm2()?;
-            if !norm.is_finite() {
-                return Err(Error::runtime(format!(
-                    "fsi: the residual is not finite at Newton iteration {} (|R| history: {})",
-                    report.newton_iterations,
-                    history(&report.residuals)
-                )));
-            }
-            if report.newton_iterations == 0 {
-                first = norm;
-            }
-            report.residuals.push(norm);
-            crate::log::debug(&format!("fsi Newton {}: |R| = {norm:.3e}", report.newton_iterations));
-            if let Some((delta, alpha)) = kept_update.take() {
-                if norm > previous_norm && norm > self.newton_rtol * first {
-                    // A stale Jacobian's update that raised |R| is undone; the
-                    // contraction test then asks for a fresh Jacobian.
-                    crate::log::debug("fsi: the kept Jacobian's update raised |R|; undone");
-                    self.state.vector_mut().axpy(-alpha, &delta)?;
-                    self.state.update_ghosts()?;
-                    continue;
-                }
-            }
-            let size = self.state.vector().norm2()?;
-            if norm <= self.newton_rtol * first || norm == 0.0 || last_update <= 1e-13 * size {
-                break;
-            }
-            // Round-off floor (a tiny |R0|, as at the start of a ramp): once
-            // |R| is down by 1e5, an update with a fresh Jacobian that does
-            // not halve it cannot do better; the step is accepted.
-            if fresh_update && norm > 0.5 * previous_norm && norm <= 1e-5 * first {
-                crate::log::debug(&format!(
-                    "fsi: |R| = {norm:.3e} ({:.1e} |R0|) stalls at round-off; step accepted",
-                    norm / first
-                ));
-                break;
-            }
-            if report.newton_iterations >= self.newton_max {
-                return Err(Error::runtime(format!(
-                    "fsi: Newton did not converge in {} iterations (|R|/|R0| = {:.3e}, |R| history: {}); raise solver.newton_max_iterations",
-                    self.newton_max,
-                    norm / first,
-                    history(&report.residuals)
-                )));
-            }
-            // A kept Jacobian (with its factorisation) serves while Newton
-            // contracts fast enough; it already has the Dirichlet rows and
-            // columns of the identity, and rv is zero there.
-            if report.newton_iterations == 0 {
-                (base_norm, base_iteration) = (norm, 0);
-            }
-            let since = report.newton_iterations - base_iteration;
-            let average = if since > 0 {
-                (norm / base_norm).powf(1.0 / since as f64)
-            } else {
-                0.0
-            };
-            // Slow: on average over two or more iterations, stalling in one,
-            // or too slow to reach the tolerance before `newton_max` (a
-            // failed step would be cut, which upsets the θ-scheme's forces).
-            let left = self.newton_max.saturating_sub(report.newton_iterations);
-            let slow = (since >= 2 && average > self.jacobian_reuse_contraction)
-                || norm > 0.5 * previous_norm
-                || (since >= 1 && !chord_keeps_pace(average, norm, self.newton_rtol * first, left));
-            let keep = self.jacobian_reuse_contraction > 0.0 && !self.refactor && dt == self.factored_dt && !slow;
-            previous_norm = norm;
-            if !keep {
-                (base_norm, base_iteration) = (norm, report.newton_iterations);
-            }
-            rv.scale(-1.0)?;
-            if !keep {
-                let clock = Instant::now();
-                self.jac.as_mut().expect("Jacobian present").zero_entries()?;
-                by_dim!(self.mesh.dim, assemble(self, &local, Rows::Coupled, true))?;
-                let jac = self.jac.as_mut().expect("Jacobian present");
-                jac.assemble()?;
-                report.jacobian_seconds += clock.elapsed().as_secs_f64();
-                report.jacobians += 1;
-                self.assembled_at = Some(JacobianInputs {
-                    iterate: local.clone(),
-                    old: self.transient.as_ref().map_or(Vec::new(), |t| t.old.clone()),
-                    dt,
-                });
-                jac.zero_rows_columns(&self.dirichlet_rows, 1.0, &zero, &mut rv)?;
-                self.ksp.set_operators(jac, jac)?;
-                if !configured {
-                    self.ksp.set_from_options()?;
-                    self.define_splits()?;
-                    configured = true;
-                }
-                self.update_pcd(&local)?;
-                if self.jacobian_reuse_contraction > 0.0 {
-                    self.refactor = true;
-                }
-            }
-            let mut delta = Vector::new(self.comm, n)?;
-            delta.set_all(0.0)?;
-            let clock = Instant::now();
-            let stats = self.solve_linear(&rv, &mut delta, &mut report)?;
-            report.solve_seconds += clock.elapsed().as_secs_f64();
-            report.ksp_iterations.push(stats.iterations);
-            // Anderson acceleration of the iterations that share a Jacobian.
-            let plain = if self.jacobian_reuse_contraction > 0.0 && self.anderson_depth > 0 {
-                if !keep {
-                    anderson.reset();
-                }
-                let f = delta.read(|v| v.to_vec())?;
-                let step = anderson.update(self.comm, &f);
-                delta.write(|v| v.copy_from_slice(&step))?;
-                Some(f)
-            } else {
-                None
-            };
-            // Halve the update while it would invert a cell.
-            let mut alpha = 1.0;
-            loop {
-                self.state.vector_mut().axpy(alpha, &delta)?;
-                self.state.update_ghosts()?;
-                self.state.read_local_into(&mut local)?;
-                if self.min_cell_jacobian(&local) > 0.0 || alpha < 1.0 / 64.0 {
-                    break;
-                }
-                self.state.vector_mut().axpy(-alpha, &delta)?;
-                alpha *= 0.5;
-                crate::log::debug(&format!("fsi: Newton update halved to {alpha} (a cell would invert)"));
-            }
-            last_update = alpha * delta.norm2()?;
-            report.newton_iterations += 1;
-            if let Some(f) = plain {
-                anderson.applied(f, delta.read(|v| v.iter().map(|x| alpha * x).collect())?);
-            }
-            fresh_update = !keep;
-            if keep {
-                kept_update = Some((delta, alpha));
-            }
+        let mut snes = self.snes.take().expect("the FSI solver's SNES");
+        let configured = self.configure(&mut snes);
+        let mut x = Vector::new(self.comm, self.layout.n_owned)?;
+        x.copy_from(self.state.vector())?;
+        let clock = Instant::now();
+        let solved = configured.map_err(|e| e.0).and_then(|_| {
+            let mut step = super::fsi_newton::FsiStep::new(self, t_new);
+            let outcome = snes.solve(&mut step, &mut x);
+            outcome.map(|o| (o, std::mem::take(&mut step.report)))
+        });
+        self.snes = Some(snes);
+        let (outcome, mut report) = solved.map_err(Error::runtime)?;
+        self.state.vector_mut().copy_from(&x)?;
+        self.state.update_ghosts()?;
+        if !outcome.converged() {
+            return Err(super::fsi_newton::not_converged(t_new, &outcome));
         }
+        report.solve_seconds =
+            (clock.elapsed().as_secs_f64() - report.residual_seconds - report.jacobian_seconds).max(0.0);
+        report.newton_iterations = outcome.iterations;
+        report.ksp_iterations = outcome.linear_per_iteration;
+        report.residuals = outcome.residuals;
         Ok(report)
+    }
+
+    /// Operators, options and field splits of the linear solver, once: the
+    /// splits need an assembled operator, so the first iterate's Jacobian
+    /// is assembled here (and factored by the first solve).
+    fn configure(&mut self, snes: &mut Snes) -> Result<()> {
+        if self.configured {
+            return Ok(());
+        }
+        let mut local = Vec::new();
+        self.state.read_local_into(&mut local)?;
+        self.assemble_jacobian(&local)?;
+        let ksp = snes.ksp();
+        ksp.set_operators(
+            self.jac.as_ref().expect("Jacobian present"),
+            self.jac.as_ref().expect("Jacobian present"),
+        )?;
+        ksp.set_from_options()?;
+        self.define_splits(ksp)?;
+        self.refactor = true;
+        self.configured = true;
+        Ok(())
+    }
+
+    /// The assembly at `local` of the rows `rows` (residual local vector,
+    /// smallest cell Jacobian on this rank), with the Jacobian if asked.
+    pub(super) fn assemble_rows(&mut self, local: &[f64], rows: Rows, jacobian: bool) -> Result<(Vec<f64>, f64)> {
+        by_dim!(self.mesh.dim, assemble(self, local, rows, jacobian))
     }
 
     /// Rebuild the PCD operators (if used) for the iterate `local`: the
     /// fluid on x = X + θd + (1−θ)dⁿ with c = u − (d − dⁿ)/Δt, as in the
     /// assembly (X + d and c = u when steady).
-    fn update_pcd(&self, local: &[f64]) -> Result<()> {
+    pub(super) fn update_pcd(&self, local: &[f64]) -> Result<()> {
         let Some(pcd) = &self.pcd else {
             return Ok(());
         };
@@ -902,40 +797,6 @@ impl<'m> Fsi<'m> {
             moved: true,
         };
         pcd.borrow_mut().update(self.mesh, &state)
-    }
-
-    /// One Newton linear solve. With LU reuse, the last factorisation
-    /// preconditions GMRES on the current Jacobian; if that does not
-    /// converge the matrix is factored and the solve repeated, and a solve
-    /// slower than `lu_reuse_iterations` has the next one refactor.
-    fn solve_linear(&mut self, rhs: &Vector, delta: &mut Vector, report: &mut StepReport) -> Result<SolveStats> {
-        let dt = self.transient.as_ref().map_or(0.0, |t| t.dt);
-        let reuse = self.lu_reuse_iterations > 0 && !self.refactor && dt == self.factored_dt;
-        self.ksp.set_reuse_preconditioner(reuse)?;
-        let mut stats = self.ksp.try_solve(rhs, delta)?;
-        if reuse && !stats.reason.converged() {
-            crate::log::debug(&format!(
-                "fsi: the kept factorisation did not converge in {} iterations; refactoring",
-                stats.iterations
-            ));
-            self.ksp.set_reuse_preconditioner(false)?;
-            delta.set_all(0.0)?;
-            stats = self.ksp.try_solve(rhs, delta)?;
-            report.factorisations += 1;
-            self.factored_at = self.assembled_at.clone();
-        } else if !reuse {
-            report.factorisations += 1;
-            self.factored_at = self.assembled_at.clone();
-        }
-        if stats.reason.0 < 0 {
-            return Err(Error::runtime(format!(
-                "fsi: the linear solve diverged (reason {}, {} iterations, residual {:.3e}) at Newton iteration {}; try -fsi_pc_type lu",
-                stats.reason.0, stats.iterations, stats.residual_norm, report.newton_iterations
-            )));
-        }
-        self.factored_dt = dt;
-        self.refactor = stats.iterations > self.lu_reuse_iterations;
-        Ok(stats)
     }
 
     /// Largest difference between the assembled Jacobian and central
@@ -1005,7 +866,7 @@ impl<'m> Fsi<'m> {
     /// Smallest corner Jacobian over all cells (all ranks) for the local
     /// state `local`: structure cells at X + d, fluid cells on the step's
     /// configuration.
-    fn min_cell_jacobian(&self, local: &[f64]) -> f64 {
+    pub(super) fn min_cell_jacobian(&self, local: &[f64]) -> f64 {
         let d = self.mesh.dim;
         let disp = &self.layout.fields[DISPLACEMENT];
         let theta = self.transient.as_ref().map_or(1.0, |t| t.theta);
@@ -1348,22 +1209,21 @@ impl<'m> Fsi<'m> {
     }
 
     fn assemble_and_factor(&mut self, iterate: &[f64]) -> Result<()> {
-        self.jac.as_mut().expect("Jacobian present").zero_entries()?;
-        by_dim!(self.mesh.dim, assemble(self, iterate, Rows::Coupled, true))?;
-        let n = self.layout.n_owned;
-        let mut zero = Vector::new(self.comm, n)?;
-        zero.set_all(0.0)?;
-        let mut rhs = Vector::new(self.comm, n)?;
-        rhs.set_all(0.0)?;
-        let jac = self.jac.as_mut().expect("Jacobian present");
-        jac.assemble()?;
-        jac.zero_rows_columns(&self.dirichlet_rows, 1.0, &zero, &mut rhs)?;
-        self.ksp.set_operators(jac, jac)?;
-        self.ksp.set_from_options()?;
-        self.define_splits()?;
-        self.update_pcd(iterate)?;
-        self.ksp.set_up()?;
-        Ok(())
+        self.assemble_jacobian(iterate)?;
+        let mut snes = self.snes.take().expect("the FSI solver's SNES");
+        let result = (|| -> Result<()> {
+            let ksp = snes.ksp();
+            let jac = self.jac.as_ref().expect("Jacobian present");
+            ksp.set_operators(jac, jac)?;
+            ksp.set_from_options()?;
+            self.define_splits(ksp)?;
+            ksp.set_reuse_preconditioner(false)?;
+            ksp.set_up()?;
+            Ok(())
+        })();
+        self.snes = Some(snes);
+        self.configured = true;
+        result
     }
 
     /// Displacement at the node closest to `point` (reference positions).
@@ -1375,7 +1235,7 @@ impl<'m> Fsi<'m> {
     }
 
     pub fn ksp_description(&self) -> Result<String> {
-        Ok(format!("{} + {}", self.ksp.ksp_type()?, self.ksp.pc_type()?))
+        Ok(self.snes.as_ref().expect("the FSI solver's SNES").description()?)
     }
 }
 

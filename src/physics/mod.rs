@@ -3,6 +3,7 @@
 pub mod ale;
 pub mod fluid;
 pub mod fsi;
+mod fsi_newton;
 pub mod growth;
 pub mod kinetics;
 pub mod materials;
@@ -49,6 +50,37 @@ pub(crate) fn zero_rows(v: &mut Vector, rows: &[Int], start: usize) -> Result<()
     v.write(|a| {
         for &r in rows {
             a[r as usize - start] = 0.0;
+        }
+    })?;
+    Ok(())
+}
+
+/// The values of constrained (Dirichlet) dofs for this rank's owned
+/// constrained `rows`, from (global dof, value) entries of its faces.
+pub(crate) fn owned_values_of(rows: &[Int], idx: &[Int], val: &[f64]) -> Vec<f64> {
+    let by_dof: std::collections::HashMap<Int, f64> = idx.iter().copied().zip(val.iter().copied()).collect();
+    rows.iter().map(|r| by_dof.get(r).copied().unwrap_or(0.0)).collect()
+}
+
+/// `x` with the values `g` on the owned constrained `rows`: the unknowns
+/// that those rows eliminate (residuals are evaluated there).
+pub(crate) fn impose_rows(x: &mut Vector, rows: &[Int], g: &[f64], start: usize) -> Result<()> {
+    x.write(|a| {
+        for (&r, &v) in rows.iter().zip(g) {
+            a[r as usize - start] = v;
+        }
+    })?;
+    Ok(())
+}
+
+/// The residual of the constrained rows: f = x − g there. Together with
+/// identity rows and columns in the Jacobian (and residuals evaluated at
+/// the imposed values), the Jacobian is the residual's exact derivative.
+pub(crate) fn constraint_residual(f: &mut Vector, x: &Vector, rows: &[Int], g: &[f64], start: usize) -> Result<()> {
+    let xs: Vec<f64> = x.read(|a| rows.iter().map(|&r| a[r as usize - start]).collect())?;
+    f.write(|a| {
+        for ((&r, &v), xv) in rows.iter().zip(g).zip(xs) {
+            a[r as usize - start] = xv - v;
         }
     })?;
     Ok(())

@@ -194,6 +194,11 @@ macro_rules! by_dim {
 /// A solid's nonlinear step: the residual (zero on Dirichlet rows, or the
 /// distance to their values) and the Jacobian, given f_int − f_ext.
 trait SolidStep {
+    /// Values the residual is evaluated with on the constrained rows (the
+    /// unknowns they eliminate), if it is.
+    fn constrained(&self) -> Option<&[f64]> {
+        None
+    }
     fn residual(&mut self, solid: &mut Solid, x: &Vector, local: &[f64], f: &mut Vector) -> Result<Eval>;
     fn jacobian(&mut self, solid: &mut Solid, local: &[f64]) -> Result<Eval>;
     fn absolute_tolerance(&self) -> f64 {
@@ -256,6 +261,8 @@ const ROUND_OFF: f64 = 1e-12;
 
 /// One step of elastodynamics: M a + θ r(d) + (1 − θ) r(dⁿ) = 0.
 struct DynamicStep {
+    /// The prescribed displacements of the owned constrained rows.
+    constrained: Vec<f64>,
     /// The round-off level of the residual (see `Solid::measure_forces`).
     floor: f64,
     /// The last state (local values) and its f_int − f_ext.
@@ -263,6 +270,10 @@ struct DynamicStep {
 }
 
 impl SolidStep for DynamicStep {
+    fn constrained(&self) -> Option<&[f64]> {
+        Some(&self.constrained)
+    }
+
     fn residual(&mut self, solid: &mut Solid, x: &Vector, local: &[f64], f: &mut Vector) -> Result<Eval> {
         let r_new = match solid.internal_residual(local, 1.0, false)? {
             Ok(r) => r,
@@ -281,7 +292,8 @@ impl SolidStep for DynamicStep {
         dy.mass.mult(&acc, f)?;
         f.axpy(theta, &r_new)?;
         f.axpy(1.0 - theta, &dy.r_old)?;
-        solid.zero_dirichlet(f)?;
+        let start = solid.layout.rank_start;
+        super::constraint_residual(f, x, &solid.dirichlet_rows, &self.constrained, start)?;
         self.last = Some((local.to_vec(), r_new));
         Ok(Eval::Ok)
     }
@@ -316,12 +328,12 @@ struct SolidProblem<'a, 'm> {
 
 impl NonlinearProblem for SolidProblem<'_, '_> {
     fn residual(&mut self, x: &Vector, f: &mut Vector) -> std::result::Result<Eval, String> {
-        let local = self.solid.local_of(x).map_err(|e| e.0)?;
+        let local = self.solid.local_of(x, self.step.constrained()).map_err(|e| e.0)?;
         self.step.residual(self.solid, x, &local, f).map_err(|e| e.0)
     }
 
     fn jacobian(&mut self, x: &Vector, _j: &mut Matrix) -> std::result::Result<Eval, String> {
-        let local = self.solid.local_of(x).map_err(|e| e.0)?;
+        let local = self.solid.local_of(x, self.step.constrained()).map_err(|e| e.0)?;
         self.step.jacobian(self.solid, &local).map_err(|e| e.0)
     }
 
@@ -518,7 +530,9 @@ impl<'m> Solid<'m> {
 
     /// Advance one time step (Newton on the new displacement).
     pub fn step_dynamic(&mut self) -> Result<LoadStep> {
+        let (idx, val) = self.dirichlet_entries(1.0);
         let mut problem = DynamicStep {
+            constrained: super::owned_values_of(&self.dirichlet_rows, &idx, &val),
             floor: self.force_scale * ROUND_OFF,
             last: None,
         };
@@ -580,9 +594,13 @@ impl<'m> Solid<'m> {
         })
     }
 
-    /// The displacement `x` in the ghosted state; its local values.
-    fn local_of(&mut self, x: &Vector) -> Result<Vec<f64>> {
+    /// The displacement `x` (with the values `g` on the constrained rows,
+    /// if given) in the ghosted state; its local values.
+    fn local_of(&mut self, x: &Vector, g: Option<&[f64]>) -> Result<Vec<f64>> {
         self.u.vector_mut().copy_from(x)?;
+        if let Some(g) = g {
+            super::impose_rows(self.u.vector_mut(), &self.dirichlet_rows, g, self.layout.rank_start)?;
+        }
         self.u.update_ghosts()?;
         let mut local = Vec::new();
         self.u.read_local_into(&mut local)?;

@@ -618,6 +618,8 @@ struct LastResidual {
 struct StepProblem<'a, 'm> {
     tr: &'a mut Transport<'m>,
     r_old: &'a [f64],
+    /// The values of the owned Dirichlet rows at the new level.
+    constrained: Vec<f64>,
     t: f64,
     t_new: f64,
     last: Option<LastResidual>,
@@ -625,9 +627,17 @@ struct StepProblem<'a, 'm> {
 }
 
 impl StepProblem<'_, '_> {
-    /// Φ = x in the solver's ghosted vector; its local values.
+    /// Φ = x, with the Dirichlet values, in the solver's ghosted vector;
+    /// its local values.
     fn local_of(&mut self, x: &Vector) -> Result<Vec<f64>> {
         self.tr.phi.vector_mut().copy_from(x)?;
+        let start = self.tr.layout.rank_start;
+        super::impose_rows(
+            self.tr.phi.vector_mut(),
+            &self.tr.dirichlet_rows,
+            &self.constrained,
+            start,
+        )?;
         self.tr.phi.update_ghosts()?;
         let mut local = Vec::new();
         self.tr.phi.read_local_into(&mut local)?;
@@ -654,7 +664,8 @@ impl StepProblem<'_, '_> {
         }
         let full = tr.local_to_global(&fl)?;
         f.copy_from(&full)?;
-        tr.zero_dirichlet(f)?;
+        let start = tr.layout.rank_start;
+        super::constraint_residual(f, x, &tr.dirichlet_rows, &self.constrained, start)?;
         tr.timings.assembly += t0.elapsed().as_secs_f64();
         self.last = Some(LastResidual {
             x: local,
@@ -1063,9 +1074,13 @@ impl<'m> Transport<'m> {
         x.copy_from(self.phi.vector())?;
         let clock = std::time::Instant::now();
         let (assembly_before, jacobian_before) = (self.timings.assembly, self.timings.jacobian_assembly);
+        let start = self.layout.rank_start;
+        let constrained: Vec<f64> =
+            dv.read(|v| self.dirichlet_rows.iter().map(|&r| v[r as usize - start]).collect())?;
         let mut problem = StepProblem {
             tr: self,
             r_old: &r_old,
+            constrained,
             t,
             t_new,
             last: None,

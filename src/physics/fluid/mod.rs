@@ -133,17 +133,21 @@ pub struct Fluid<'m> {
 struct FluidStep<'a, 'm> {
     fluid: &'a mut Fluid<'m>,
     t_new: f64,
+    /// The values of the owned constrained rows at the new level.
+    constrained: Vec<f64>,
 }
 
 impl NonlinearProblem for FluidStep<'_, '_> {
     fn residual(&mut self, x: &Vector, f: &mut Vector) -> std::result::Result<Eval, String> {
-        let local = self.fluid.local_of(x).map_err(|e| e.0)?;
+        let local = self.fluid.local_of(x, &self.constrained).map_err(|e| e.0)?;
         self.fluid.residual_at(&local, self.t_new, f).map_err(|e| e.0)?;
+        let start = self.fluid.layout.rank_start;
+        super::constraint_residual(f, x, &self.fluid.dirichlet_rows, &self.constrained, start).map_err(|e| e.0)?;
         Ok(Eval::Ok)
     }
 
     fn jacobian(&mut self, x: &Vector, _j: &mut Matrix) -> std::result::Result<Eval, String> {
-        let local = self.fluid.local_of(x).map_err(|e| e.0)?;
+        let local = self.fluid.local_of(x, &self.constrained).map_err(|e| e.0)?;
         self.fluid.jacobian_at(&local, self.t_new).map_err(|e| e.0)?;
         Ok(Eval::Ok)
     }
@@ -440,7 +444,12 @@ impl<'m> Fluid<'m> {
         let mut x = Vector::new(self.comm, self.layout.n_owned)?;
         x.copy_from(self.state.vector())?;
         let solved = configured.map_err(|e| e.0).and_then(|_| {
-            let mut problem = FluidStep { fluid: self, t_new };
+            let constrained = super::owned_values_of(&self.dirichlet_rows, &idx, &val);
+            let mut problem = FluidStep {
+                fluid: self,
+                t_new,
+                constrained,
+            };
             snes.solve(&mut problem, &mut x)
         });
         self.snes = Some(snes);
@@ -508,9 +517,11 @@ impl<'m> Fluid<'m> {
         Ok(())
     }
 
-    /// The local values of the iterate `x` (also put into the state).
-    fn local_of(&mut self, x: &Vector) -> Result<Vec<f64>> {
+    /// The local values of the iterate `x` with the constrained values `g`
+    /// (also put into the state).
+    fn local_of(&mut self, x: &Vector, g: &[f64]) -> Result<Vec<f64>> {
         self.state.vector_mut().copy_from(x)?;
+        super::impose_rows(self.state.vector_mut(), &self.dirichlet_rows, g, self.layout.rank_start)?;
         self.state.update_ghosts()?;
         let mut local = Vec::new();
         self.state.read_local_into(&mut local)?;

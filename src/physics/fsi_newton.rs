@@ -1,0 +1,376 @@
+//! The monolithic FSI step as a SNES problem, with the kept-Jacobian
+//! (Newton-chord) strategy.
+//!
+//! SNES runs the Newton iteration and decides convergence. The Jacobian
+//! callback decides whether to assemble a fresh Jacobian or keep the last
+//! one with its factorisation (a kept matrix is not touched, so the
+//! preconditioner keeps its LU and one triangular solve is the update):
+//! it is kept while the iterations since its assembly contract |R| by at
+//! least `fsi.jacobian_reuse_contraction` on average, no single iteration
+//! stalls, and the tolerance stays within reach. The problem's own line
+//! search (`-fsi_snes_linesearch_type shell`, the default) applies the
+//! Anderson acceleration of the kept-Jacobian iterations, halves an update
+//! that would invert a cell, and undoes a kept Jacobian's update that raised
+//! |R| (the next Jacobian is then fresh). Any PETSc line search can replace
+//! it; inverted cells are then domain errors that it backs off from.
+
+use super::fsi::{chord_keeps_pace, Fsi, JacobianInputs, Rows, StepReport};
+use crate::error::{Error, Result};
+use crate::petsc::{Eval, Matrix, NonlinearProblem, Vector};
+use std::time::Instant;
+
+/// Relative round-off of the assembled residual against the size of its
+/// terms (|J x| on the free rows): its absolute tolerance, so that a state
+/// that is already converged (a steady state reached) converges.
+const ROUND_OFF: f64 = 1e-13;
+
+/// One FSI step's (or the steady problem's) nonlinear solve.
+pub(super) struct FsiStep<'a, 'm> {
+    pub fsi: &'a mut Fsi<'m>,
+    dt: f64,
+    /// The values of the owned constrained rows at the new level.
+    constrained: Vec<f64>,
+    /// |R| of the current iterate, the first one, and the one before the
+    /// last update.
+    norm: f64,
+    first: f64,
+    before_update: f64,
+    /// |R| and the iteration where the current Jacobian took over.
+    base: (f64, usize),
+    iteration: usize,
+    /// The current Newton direction comes from a kept Jacobian; the last
+    /// one's factorisation was reused as a preconditioner (GMRES mode).
+    kept: bool,
+    reused: bool,
+    /// The next Jacobian must be fresh (an undone or failed update).
+    force_fresh: bool,
+    /// The last update was made with a freshly assembled Jacobian.
+    fresh_update: bool,
+    anderson: crate::coupling::anderson::Anderson,
+    pub report: StepReport,
+}
+
+impl<'a, 'm> FsiStep<'a, 'm> {
+    pub fn new(fsi: &'a mut Fsi<'m>, t_new: f64) -> FsiStep<'a, 'm> {
+        let dt = fsi.transient.as_ref().map_or(0.0, |t| t.dt);
+        let (idx, val) = fsi.dirichlet_entries(t_new);
+        let constrained = super::owned_values_of(&fsi.dirichlet_rows, &idx, &val);
+        let anderson = crate::coupling::anderson::Anderson::new(fsi.anderson_depth);
+        FsiStep {
+            fsi,
+            dt,
+            constrained,
+            norm: f64::INFINITY,
+            first: 0.0,
+            before_update: f64::INFINITY,
+            base: (f64::INFINITY, 0),
+            iteration: 0,
+            kept: false,
+            reused: false,
+            force_fresh: false,
+            fresh_update: false,
+            anderson,
+            report: StepReport::default(),
+        }
+    }
+
+    /// The iterate `x`, with the constrained values, in the solver's state;
+    /// its local values.
+    fn local_of(&mut self, x: &Vector) -> Result<Vec<f64>> {
+        self.fsi.state.vector_mut().copy_from(x)?;
+        let start = self.fsi.layout.rank_start;
+        super::impose_rows(
+            self.fsi.state.vector_mut(),
+            &self.fsi.dirichlet_rows,
+            &self.constrained,
+            start,
+        )?;
+        self.fsi.state.update_ghosts()?;
+        let mut local = Vec::new();
+        self.fsi.state.read_local_into(&mut local)?;
+        Ok(local)
+    }
+
+    /// The residual at `x` into `f` (zero on Dirichlet rows) and its norm,
+    /// or why `x` is not admissible.
+    fn residual_at(&mut self, x: &Vector, f: &mut Vector) -> Result<std::result::Result<f64, String>> {
+        let local = self.local_of(x)?;
+        let clock = Instant::now();
+        let (r, min_j) = self.fsi.assemble_residual(&local)?;
+        self.report.residual_seconds += clock.elapsed().as_secs_f64();
+        if min_j <= 0.0 {
+            return Ok(Err(format!("an element inverted (Jacobian {min_j:.3e})")));
+        }
+        let rv = self.fsi.residual_vector(&r)?;
+        f.copy_from(&rv)?;
+        let start = self.fsi.layout.rank_start;
+        super::constraint_residual(f, x, &self.fsi.dirichlet_rows, &self.constrained, start)?;
+        let norm = f.norm2()?;
+        if !norm.is_finite() {
+            return Ok(Err("the residual is not finite".into()));
+        }
+        Ok(Ok(norm))
+    }
+
+    /// Whether the Jacobian in the matrix serves this iteration too.
+    fn keep_jacobian(&self) -> bool {
+        let f = &self.fsi;
+        let c = f.jacobian_reuse_contraction;
+        if c <= 0.0 || f.refactor || self.dt != f.factored_dt || self.force_fresh {
+            return false;
+        }
+        let (base_norm, base_iteration) = self.base;
+        let since = self.iteration - base_iteration;
+        let average = if since > 0 {
+            (self.norm / base_norm).powf(1.0 / since as f64)
+        } else {
+            0.0
+        };
+        // Slow: on average over two or more iterations, stalling in one, or
+        // too slow to reach the tolerance before the iteration limit (a
+        // failed step would be cut, which upsets the θ-scheme's forces).
+        let left = f.newton_max.saturating_sub(self.iteration);
+        let slow = (since >= 2 && average > c)
+            || self.norm > 0.5 * self.before_update
+            || (since >= 1 && !chord_keeps_pace(average, self.norm, f.newton_rtol * self.first, left));
+        !slow
+    }
+
+    fn jacobian_at(&mut self, x: &Vector) -> Result<()> {
+        if self.iteration == 0 {
+            self.base = (self.norm, 0);
+        }
+        self.kept = self.keep_jacobian();
+        self.force_fresh = false;
+        if !self.kept {
+            self.base = (self.norm, self.iteration);
+            let local = self.local_of(x)?;
+            let clock = Instant::now();
+            self.fsi.assemble_jacobian(&local)?;
+            self.report.jacobian_seconds += clock.elapsed().as_secs_f64();
+            self.report.jacobians += 1;
+            self.fsi.measure_residual_scale(x)?;
+            self.fsi.assembled_at = Some(JacobianInputs {
+                iterate: local,
+                old: self.fsi.transient.as_ref().map_or(Vec::new(), |t| t.old.clone()),
+                dt: self.dt,
+            });
+            if self.fsi.jacobian_reuse_contraction > 0.0 {
+                self.fsi.refactor = true;
+            }
+        }
+        // A new matrix is factored unless its last factorisation is kept as
+        // the preconditioner (GMRES mode).
+        self.reused = self.fsi.lu_reuse_iterations > 0 && !self.fsi.refactor && self.dt == self.fsi.factored_dt;
+        if !self.kept && !self.reused {
+            self.report.factorisations += 1;
+            self.fsi.factored_at = self.fsi.assembled_at.clone();
+        }
+        self.iteration += 1;
+        Ok(())
+    }
+
+    /// The update −y, Anderson-accelerated over the kept Jacobian's
+    /// iterations; the plain update for the history.
+    fn accelerated(&mut self, y: &Vector) -> Result<(Vector, Option<Vec<f64>>)> {
+        let mut delta = y.duplicate()?;
+        delta.copy_from(y)?;
+        delta.scale(-1.0)?;
+        if self.fsi.jacobian_reuse_contraction <= 0.0 || self.fsi.anderson_depth == 0 {
+            return Ok((delta, None));
+        }
+        if !self.kept {
+            self.anderson.reset();
+        }
+        let plain = delta.read(|v| v.to_vec())?;
+        let step = self.anderson.update(self.fsi.comm, &plain);
+        delta.write(|v| v.copy_from_slice(&step))?;
+        Ok((delta, Some(plain)))
+    }
+
+    /// x + α δ with α halved while a cell would invert (at most to 1/64).
+    fn admissible_step(&mut self, x: &mut Vector, delta: &Vector) -> Result<Option<f64>> {
+        let mut alpha = 1.0;
+        let mut trial = x.duplicate()?;
+        loop {
+            trial.copy_from(x)?;
+            trial.axpy(alpha, delta)?;
+            let local = self.local_of(&trial)?;
+            if self.fsi.min_cell_jacobian(&local) > 0.0 {
+                x.copy_from(&trial)?;
+                return Ok(Some(alpha));
+            }
+            if alpha < 1.0 / 64.0 {
+                return Ok(None);
+            }
+            alpha *= 0.5;
+            crate::log::debug(&format!("fsi: Newton update halved to {alpha} (a cell would invert)"));
+        }
+    }
+
+    fn search(
+        &mut self,
+        x: &mut Vector,
+        f: &mut Vector,
+        y: &Vector,
+        fnorm: f64,
+        linear: (bool, usize),
+    ) -> Result<Option<f64>> {
+        let (converged, iterations) = linear;
+        if !converged {
+            if !self.reused {
+                return Ok(None);
+            }
+            // The kept factorisation did not converge as a preconditioner:
+            // the next iteration factors the Jacobian.
+            crate::log::debug("fsi: the kept factorisation did not converge; refactoring");
+            self.fsi.refactor = true;
+            self.force_fresh = true;
+            return Ok(Some(fnorm));
+        }
+        self.fsi.factored_dt = self.dt;
+        self.fsi.refactor = iterations > self.fsi.lu_reuse_iterations;
+        let (delta, plain) = self.accelerated(y)?;
+        let (x_old, f_old) = (copy(x)?, copy(f)?);
+        let Some(alpha) = self.admissible_step(x, &delta)? else {
+            return Ok(None);
+        };
+        let norm = match self.residual_at(x, f)? {
+            Ok(n) => n,
+            Err(why) => {
+                crate::log::debug(&format!("fsi: {why} after the update"));
+                return Ok(None);
+            }
+        };
+        if self.kept && norm > fnorm && norm > self.fsi.newton_rtol * self.first {
+            // A stale Jacobian's update that raised |R| is undone; the next
+            // Jacobian is fresh.
+            crate::log::debug("fsi: the kept Jacobian's update raised |R|; undone");
+            x.copy_from(&x_old)?;
+            f.copy_from(&f_old)?;
+            self.force_fresh = true;
+            self.local_of(x)?;
+            return Ok(Some(fnorm));
+        }
+        if let Some(p) = plain {
+            let applied = delta.read(|v| v.iter().map(|d| alpha * d).collect())?;
+            self.anderson.applied(p, applied);
+        }
+        self.fresh_update = !self.kept;
+        self.before_update = fnorm;
+        self.norm = norm;
+        Ok(Some(norm))
+    }
+}
+
+fn copy(v: &Vector) -> Result<Vector> {
+    let mut c = v.duplicate()?;
+    c.copy_from(v)?;
+    Ok(c)
+}
+
+impl NonlinearProblem for FsiStep<'_, '_> {
+    fn residual(&mut self, x: &Vector, f: &mut Vector) -> std::result::Result<Eval, String> {
+        match self.residual_at(x, f).map_err(|e| e.0)? {
+            Ok(_) => Ok(Eval::Ok),
+            Err(why) => Ok(Eval::Outside(why)),
+        }
+    }
+
+    fn observe_norm(&mut self, fnorm: f64) {
+        if self.iteration == 0 {
+            self.first = fnorm;
+        }
+        self.norm = fnorm;
+    }
+
+    fn jacobian(&mut self, x: &Vector, _j: &mut Matrix) -> std::result::Result<Eval, String> {
+        self.jacobian_at(x).map(|_| Eval::Ok).map_err(|e| e.0)
+    }
+
+    fn reuse_preconditioner(&self) -> Option<bool> {
+        Some(self.reused)
+    }
+
+    fn absolute_tolerance(&self) -> Option<f64> {
+        Some((ROUND_OFF * self.fsi.residual_scale).max(f64::MIN_POSITIVE))
+    }
+
+    fn line_search(
+        &mut self,
+        x: &mut Vector,
+        f: &mut Vector,
+        y: &Vector,
+        fnorm: f64,
+        linear: (bool, usize),
+    ) -> std::result::Result<Option<f64>, String> {
+        self.search(x, f, y, fnorm, linear).map_err(|e| e.0)
+    }
+
+    fn converged_at_floor(&mut self, _iteration: usize, fnorm: f64) -> bool {
+        // Round-off floor (a tiny |R0|, as at the start of a ramp): once |R|
+        // is down by 1e5, an update with a fresh Jacobian that does not
+        // halve it cannot do better; the step is accepted.
+        let floor = self.fresh_update && fnorm > 0.5 * self.before_update && fnorm <= 1e-5 * self.first;
+        if floor {
+            crate::log::debug(&format!(
+                "fsi: |R| = {fnorm:.3e} ({:.1e} |R0|) stalls at round-off; converged",
+                fnorm / self.first
+            ));
+        }
+        floor
+    }
+}
+
+/// The error of a step whose nonlinear solve did not converge.
+pub(super) fn not_converged(t_new: f64, outcome: &crate::petsc::SnesOutcome) -> Error {
+    Error::runtime(format!(
+        "fsi: the nonlinear solve at t = {t_new:.6e} did not converge ({} {}){}",
+        outcome.reason_name,
+        outcome.history(),
+        crate::petsc::snes::hint_for(outcome.reason)
+    ))
+}
+
+impl Fsi<'_> {
+    /// The residual (local vector) at `local` and its smallest cell Jacobian.
+    pub(super) fn assemble_residual(&mut self, local: &[f64]) -> Result<(Vec<f64>, f64)> {
+        let (r, min_j) = self.assemble_rows(local, Rows::Coupled, false)?;
+        let mut mj = 0.0f64;
+        use mpi::collective::SystemOperation;
+        use mpi::traits::*;
+        self.comm.all_reduce_into(&min_j, &mut mj, SystemOperation::min());
+        Ok((r, mj))
+    }
+
+    /// The residual's global vector, zero on Dirichlet rows.
+    pub(super) fn residual_vector(&self, r: &[f64]) -> Result<Vector> {
+        let mut rv = super::local_to_global(self.comm, &self.layout, r)?;
+        super::zero_rows(&mut rv, &self.dirichlet_rows, self.layout.rank_start)?;
+        Ok(rv)
+    }
+
+    /// |J x| on the free rows of the Jacobian just assembled (before the
+    /// identity rows), kept as the largest so far.
+    pub(super) fn measure_residual_scale(&mut self, x: &Vector) -> Result<()> {
+        let mut jx = Vector::new(self.comm, self.layout.n_owned)?;
+        self.jac.as_ref().expect("Jacobian present").mult(x, &mut jx)?;
+        super::zero_rows(&mut jx, &self.dirichlet_rows, self.layout.rank_start)?;
+        self.residual_scale = self.residual_scale.max(jx.norm2()?);
+        crate::log::debug(&format!("fsi: |J x| so far {:.3e}", self.residual_scale));
+        Ok(())
+    }
+
+    /// A fresh Jacobian at `local` (identity rows and columns for Dirichlet
+    /// dofs), with the PCD operators when the solver uses them.
+    pub(super) fn assemble_jacobian(&mut self, local: &[f64]) -> Result<()> {
+        self.jac.as_mut().expect("Jacobian present").zero_entries()?;
+        self.assemble_rows(local, Rows::Coupled, true)?;
+        let n = self.layout.n_owned;
+        let (zero, mut b) = (Vector::new(self.comm, n)?, Vector::new(self.comm, n)?);
+        let jac = self.jac.as_mut().expect("Jacobian present");
+        jac.assemble()?;
+        jac.zero_rows_columns(&self.dirichlet_rows, 1.0, &zero, &mut b)?;
+        self.update_pcd(local)
+    }
+}
