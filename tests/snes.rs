@@ -145,3 +145,77 @@ fn snes_options_work_under_each_prefix() {
         "the hand-coded Jacobian matches: {ratios:?}"
     );
 }
+
+/// `jacobian_fd_blocks` of a run with `verification.check_jacobian`.
+fn block_errors(name: &str, case_name: &str, sets: &[&str]) -> Vec<(String, f64)> {
+    let out = out_dir(name);
+    let mut all = vec!["verification.check_jacobian=true"];
+    all.extend_from_slice(sets);
+    let o = run(case_name, &out, &all, &[]).output().unwrap();
+    assert_success(&o, name);
+    let s = read_summary(&out);
+    let blocks: Vec<(String, f64)> = s["jacobian_fd_blocks"]
+        .as_object()
+        .expect("per-block errors in the summary")
+        .iter()
+        .map(|(k, v)| (k.clone(), v.as_f64().unwrap()))
+        .collect();
+    eprintln!("{name}: {blocks:?}");
+    blocks
+}
+
+const SMALL_SQUARE: [&str; 2] = [
+    "mesh.x={points=[0.0,1.0],cells=[4]}",
+    "mesh.y={points=[0.0,1.0],cells=[4]}",
+];
+
+#[test]
+fn every_block_of_every_jacobian_matches_finite_differences() {
+    let fsi = block_errors("blocks-fsi", "fsi-tiny.toml", &[]);
+    for b in [
+        "structure/structure",
+        "velocity/fluid mesh",
+        "fluid mesh/structure",
+        "pressure/velocity",
+    ] {
+        assert!(fsi.iter().any(|(k, _)| k == b), "block {b} compared");
+    }
+    let transient = block_errors(
+        "blocks-fsi-transient",
+        "fsi-tiny.toml",
+        &["time.steady=false", "time.dt=0.05", "time.t_end=0.1"],
+    );
+    let mut small = SMALL_SQUARE.to_vec();
+    small.push("time.t_end=0.05");
+    let fluid = block_errors("blocks-fluid", "mms-fluid-ale.toml", &small);
+    let solid = block_errors("blocks-solid", "cantilever-vibration.toml", &["time.t_end=0.1"]);
+    let statics = block_errors(
+        "blocks-solid-static",
+        "turek-hron-csm1.toml",
+        &["mesh.file=\"meshes/turek-hron-flag-40x4.msh\""],
+    );
+    let mut heat = SMALL_SQUARE.to_vec();
+    heat.push("time.t_end=0.1");
+    let transport = block_errors("blocks-transport", "heat-transient-2d.toml", &heat);
+    for (k, e) in [fsi, transient, fluid, solid, statics, transport].iter().flatten() {
+        assert!(*e <= 1e-6, "block {k}: {e:e}");
+    }
+}
+
+#[test]
+fn a_wrong_block_is_found() {
+    // The ALE shape derivative of the fluid momentum, off by 1e-3: small
+    // beside the structure's stiffness, caught in its own block.
+    let blocks = block_errors(
+        "blocks-perturbed",
+        "fsi-tiny.toml",
+        &["verification.perturb_jacobian=\"velocity/fluid mesh\""],
+    );
+    for (k, e) in &blocks {
+        if k == "velocity/fluid mesh" {
+            assert!(*e > 5e-4, "the perturbed block stands out: {e:e}");
+        } else {
+            assert!(*e <= 1e-6, "block {k}: {e:e}");
+        }
+    }
+}

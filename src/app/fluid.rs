@@ -313,6 +313,10 @@ pub(super) fn run(
             info!("velocity L2 error {eu:.4e}, pressure L2 error {ep:.4e}");
         }
     }
+    if lc.case.verification.as_ref().is_some_and(|v| v.check_jacobian) {
+        let errors = fluid.jacobian_blocks(&lc.case)?;
+        super::report_jacobian_blocks(&mut summary, &errors);
+    }
     for key in ["drag", "lift", "c_d", "c_l", "delta_p"] {
         if let Some(v) = summary[key].as_f64() {
             info!("{key} = {v:.8}");

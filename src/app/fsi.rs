@@ -78,9 +78,8 @@ pub(super) fn run(
         summary[k] = v;
     }
     if lc.case.verification.as_ref().is_some_and(|v| v.check_jacobian) {
-        let e = fsi.jacobian_check()?;
-        info!("monolithic Jacobian vs finite differences: largest relative difference {e:.3e}");
-        summary["jacobian_fd_max_rel_error"] = json!(e);
+        let errors = fsi.jacobian_blocks(&lc.case)?;
+        super::report_jacobian_blocks(&mut summary, &errors);
     }
     let fc = &lc.case.fluid;
     if !fc.force_tags.is_empty() {

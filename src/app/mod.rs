@@ -447,6 +447,23 @@ fn run_kinetics_sweep(
     write_summary(out.path(), &combined, rank)
 }
 
+/// The per-block Jacobian check into the summary and the log.
+pub(crate) fn report_jacobian_blocks(
+    summary: &mut serde_json::Value,
+    errors: &[crate::petsc::jacobian_check::BlockError],
+) {
+    for e in errors {
+        info!(
+            "Jacobian vs central differences, block {}/{}: {:.3e} (largest entry {:.3e})",
+            e.rows, e.cols, e.error, e.size
+        );
+    }
+    let worst = crate::petsc::jacobian_check::worst(errors);
+    info!("Jacobian vs central differences: largest block error {worst:.3e}");
+    summary["jacobian_fd_blocks"] = crate::physics::block_errors_json(errors);
+    summary["jacobian_fd_max_rel_error"] = json!(worst);
+}
+
 /// Largest peak resident memory of a rank (MiB), over all ranks.
 pub(crate) fn peak_memory_mib(world: &SimpleCommunicator) -> f64 {
     let mut usage: libc::rusage = unsafe { std::mem::zeroed() };

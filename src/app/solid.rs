@@ -76,6 +76,10 @@ pub(super) fn run(
         "ksp_iterations_total": report.iter().map(|r| r.ksp_iterations).sum::<usize>(),
         "solver": solid.ksp_description()?,
     });
+    if lc.case.verification.as_ref().is_some_and(|v| v.check_jacobian) {
+        let errors = solid.jacobian_blocks(&lc.case)?;
+        super::report_jacobian_blocks(&mut summary, &errors);
+    }
     let names = ["ux", "uy", "uz"];
     for (name, point) in &lc.case.solid.probes {
         let (value, distance) = solid.probe(point)?;
@@ -241,6 +245,10 @@ fn run_dynamic(
         "energy: initial {e0:.6e}, final {:.6e}, largest relative drift {drift:.3e}",
         k1 + w1
     );
+    if lc.case.verification.as_ref().is_some_and(|v| v.check_jacobian) {
+        let errors = solid.jacobian_blocks(&lc.case)?;
+        super::report_jacobian_blocks(&mut summary, &errors);
+    }
     summary["wall_time"] = json!({ "setup": setup_seconds, "total": t_start.elapsed().as_secs_f64() });
     Ok(summary)
 }

@@ -387,6 +387,11 @@ fn summary(
         );
         summary["max_rel_error"] = json!(rel);
     }
+    if verification.as_ref().is_some_and(|v| v.check_jacobian) {
+        let errors = run.solver.jacobian_blocks(&lc.case, t)?;
+        super::report_jacobian_blocks(&mut summary, &errors);
+    }
+    let solver = &run.solver;
     let tm = solver.timings;
     run.timers.0.insert("matrix_setup", tm.matrix_setup);
     run.timers.0.insert("assembly", tm.assembly);

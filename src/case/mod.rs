@@ -618,10 +618,16 @@ pub struct Verification {
     /// largest nodal error goes to summary.json.
     #[serde(default)]
     pub exact_displacement: Vec<String>,
-    /// FSI: compare the monolithic Jacobian with finite differences of the
-    /// residual at the solution (tiny meshes only).
+    /// Compare the Jacobian with central differences of the residual at
+    /// the solution, block by block (tiny meshes only; FSI, fluid, solid,
+    /// transport): `jacobian_fd_blocks` and `jacobian_fd_max_rel_error` in
+    /// summary.json.
     #[serde(default)]
     pub check_jacobian: bool,
+    /// A check of that check: scale the block "rows/cols" (names as in
+    /// `jacobian_fd_blocks`) of the Jacobian by 1 + 1e-3 before comparing.
+    #[serde(default)]
+    pub perturb_jacobian: Option<String>,
     /// Run the case once per kinetics listed (all materials with kinetics),
     /// each in its own subdirectory; the summary gets max_rel_error_<kinetics>.
     #[serde(default)]

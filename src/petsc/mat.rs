@@ -7,6 +7,14 @@ pub struct Matrix {
     pub(crate) raw: sys::Mat,
 }
 
+impl Matrix {
+    /// A second handle to the same PETSc matrix that does not own it (for
+    /// a callback that must see the matrix its caller holds).
+    pub fn alias(&self) -> std::mem::ManuallyDrop<Matrix> {
+        std::mem::ManuallyDrop::new(Matrix { raw: self.raw })
+    }
+}
+
 impl Drop for Matrix {
     fn drop(&mut self) {
         unsafe {

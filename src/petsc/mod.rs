@@ -5,6 +5,7 @@
 //! [`PetscError`] carrying PETSc's message and the Rust call site.
 
 pub mod error;
+pub mod jacobian_check;
 pub mod ksp;
 pub mod mat;
 pub mod options;

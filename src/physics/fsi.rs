@@ -799,68 +799,30 @@ impl<'m> Fsi<'m> {
         pcd.borrow_mut().update(self.mesh, &state)
     }
 
-    /// Largest difference between the assembled Jacobian and central
-    /// finite differences of the assembled residual, column by column, at
-    /// the current state, relative to the largest Jacobian entry (for tiny
-    /// meshes: two residual assemblies per unknown).
-    pub fn jacobian_check(&mut self) -> Result<f64> {
-        let n = self.layout.n_owned;
-        let mut local = Vec::new();
-        self.state.read_local_into(&mut local)?;
-        self.jac.as_mut().expect("Jacobian present").zero_entries()?;
-        by_dim!(self.mesh.dim, assemble(self, &local, Rows::Coupled, true))?;
-        let jac = self.jac.as_mut().expect("Jacobian present");
-        jac.assemble()?;
-        let scale = {
-            let mut worst = 0.0f64;
-            let mut unit = Vector::new(self.comm, n)?;
-            let mut col = Vector::new(self.comm, n)?;
-            for j in 0..self.layout.n_global {
-                unit.set_all(0.0)?;
-                unit.set_values(&[j as Int], &[1.0])?;
-                unit.assemble()?;
-                jac.mult(&unit, &mut col)?;
-                worst = worst.max(col.norm_inf()?);
-            }
-            worst
-        };
-        let mut unit = Vector::new(self.comm, n)?;
-        let mut col = Vector::new(self.comm, n)?;
-        let mut max_err = 0.0f64;
-        for j in 0..self.layout.n_global {
-            let value = self.state.vector().read(|v| {
-                let start = self.layout.rank_start;
-                if (start..start + n).contains(&j) {
-                    v[j - start]
-                } else {
-                    0.0
-                }
-            })?;
-            let mut v = 0.0f64;
-            self.comm.all_reduce_into(&value, &mut v, SystemOperation::sum());
-            let h = 1e-6 * (1.0 + v.abs());
-            let mut residual_at = |x: f64| -> Result<Vector> {
-                self.state.vector_mut().set_values(&[j as Int], &[x])?;
-                self.state.vector_mut().assemble()?;
-                self.state.update_ghosts()?;
-                let mut l = Vec::new();
-                self.state.read_local_into(&mut l)?;
-                let (r, _) = by_dim!(self.mesh.dim, assemble_ref(self, &l, Rows::Coupled))?;
-                super::local_to_global(self.comm, &self.layout, &r)
-            };
-            let mut fd = residual_at(v + h)?;
-            let minus = residual_at(v - h)?;
-            residual_at(v)?;
-            fd.axpy(-1.0, &minus)?;
-            fd.scale(0.5 / h)?;
-            unit.set_all(0.0)?;
-            unit.set_values(&[j as Int], &[1.0])?;
-            unit.assemble()?;
-            self.jac.as_ref().expect("Jacobian present").mult(&unit, &mut col)?;
-            fd.axpy(-1.0, &col)?;
-            max_err = max_err.max(fd.norm_inf()?);
-        }
-        Ok(max_err / scale)
+    /// The monolithic Jacobian at the current state against central
+    /// differences of the residual, per block of structure displacement,
+    /// fluid-mesh displacement, velocity and pressure (tiny meshes only).
+    pub fn jacobian_blocks(
+        &mut self,
+        case: &crate::case::Case,
+    ) -> Result<Vec<crate::petsc::jacobian_check::BlockError>> {
+        let on_structure = self.on_structure.clone();
+        let names = ["structure", "fluid mesh", "velocity", "pressure"];
+        let blocks = super::owned_blocks(self.mesh, &self.layout, &names, |f, n| match f {
+            DISPLACEMENT if on_structure[n] => 0,
+            DISPLACEMENT => 1,
+            VELOCITY => 2,
+            _ => 3,
+        });
+        let perturb = super::jacobian_perturbation(case, &blocks.names)?;
+        let mut x = Vector::new(self.comm, self.layout.n_owned)?;
+        x.copy_from(self.state.vector())?;
+        self.refactor = true;
+        let comm = self.comm;
+        let mut j = self.jac.as_ref().expect("Jacobian present").alias();
+        let mut step = super::fsi_newton::FsiStep::new(self, self.time);
+        crate::petsc::jacobian_check::check_blocks(comm, &mut step, &x, &mut j, &blocks, perturb)
+            .map_err(Error::runtime)
     }
 
     /// Smallest corner Jacobian over all cells (all ranks) for the local

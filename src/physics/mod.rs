@@ -165,3 +165,55 @@ pub(crate) fn axis_aligned_faces(mesh: &LocalMesh, tags: &[u32], file: &str) -> 
     }
     Ok(out)
 }
+
+/// The block pair ("rows/cols") of `verification.perturb_jacobian` as
+/// indices into `names`, with the factor 1e-3.
+pub(crate) fn jacobian_perturbation(case: &crate::case::Case, names: &[String]) -> Result<Option<(usize, usize, f64)>> {
+    let Some(spec) = case.verification.as_ref().and_then(|v| v.perturb_jacobian.as_ref()) else {
+        return Ok(None);
+    };
+    let find = |n: &str| names.iter().position(|b| b == n.trim());
+    match spec.split_once('/').map(|(r, c)| (find(r), find(c))) {
+        Some((Some(r), Some(c))) => Ok(Some((r, c, 1e-3))),
+        _ => Err(crate::error::Error::input(format!(
+            "verification.perturb_jacobian: `{}` is not \"rows/cols\" of the blocks {}",
+            crate::error::clip(spec, 40),
+            names.join(", ")
+        ))),
+    }
+}
+
+/// Block errors as a summary object {"rows/cols": error}.
+pub(crate) fn block_errors_json(errors: &[crate::petsc::jacobian_check::BlockError]) -> serde_json::Value {
+    let map: serde_json::Map<String, serde_json::Value> = errors
+        .iter()
+        .map(|e| (format!("{}/{}", e.rows, e.cols), serde_json::json!(e.error)))
+        .collect();
+    serde_json::Value::Object(map)
+}
+
+/// The block of every owned unknown: its field (`split` refines a field's
+/// node into a second block, e.g. the displacement of the structure and of
+/// the fluid mesh).
+pub(crate) fn owned_blocks(
+    mesh: &LocalMesh,
+    layout: &DofLayout,
+    names: &[&str],
+    block: impl Fn(usize, usize) -> usize,
+) -> crate::petsc::jacobian_check::Blocks {
+    let mut of_owned = vec![0usize; layout.n_owned];
+    let start = layout.rank_start;
+    for (fi, f) in layout.fields.iter().enumerate() {
+        for n in 0..mesh.n_owned_nodes {
+            if f.node_dof[n] >= 0 {
+                for c in 0..f.ncomp {
+                    of_owned[f.node_dof[n] as usize - start + c] = block(fi, n);
+                }
+            }
+        }
+    }
+    crate::petsc::jacobian_check::Blocks {
+        of_owned,
+        names: names.iter().map(|s| s.to_string()).collect(),
+    }
+}

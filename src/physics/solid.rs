@@ -283,9 +283,9 @@ impl SolidStep for DynamicStep {
         let n = solid.layout.n_owned;
         let dy = solid.dynamics.as_ref().expect("start_dynamics first");
         let (dt, theta) = (dy.dt, dy.theta);
-        // acc = (d − dⁿ)/(θΔt²) − vⁿ/(θΔt)
+        // acc = (d − dⁿ)/(θΔt²) − vⁿ/(θΔt), d with its constrained values.
         let mut acc = Vector::new(solid.comm, n)?;
-        acc.copy_from(x)?;
+        acc.copy_from(solid.u.vector())?;
         acc.axpy(-1.0, &dy.d_old)?;
         acc.scale(1.0 / (theta * dt * dt))?;
         acc.axpy(-1.0 / (theta * dt), &dy.v)?;
@@ -647,6 +647,46 @@ impl<'m> Solid<'m> {
             None => 0.0,
         };
         Ok((kinetic, strain))
+    }
+
+    /// The Jacobian at the current state (of the time step just taken, or
+    /// at full load) against central differences of the residual (tiny
+    /// meshes only).
+    pub fn jacobian_blocks(
+        &mut self,
+        case: &crate::case::Case,
+    ) -> Result<Vec<crate::petsc::jacobian_check::BlockError>> {
+        let blocks = super::owned_blocks(self.mesh, &self.layout, &["displacement"], |_, _| 0);
+        let perturb = super::jacobian_perturbation(case, &blocks.names)?;
+        let mut x = Vector::new(self.comm, self.layout.n_owned)?;
+        x.copy_from(self.u.vector())?;
+        let comm = self.comm;
+        let mut j = self.jac.alias();
+        let mut step: Box<dyn SolidStep> = if self.dynamics.is_some() {
+            let (idx, val) = self.dirichlet_entries(1.0);
+            Box::new(DynamicStep {
+                constrained: super::owned_values_of(&self.dirichlet_rows, &idx, &val),
+                floor: 0.0,
+                last: None,
+            })
+        } else {
+            let (idx, val) = self.dirichlet_entries(1.0);
+            let mut target = Vector::new(self.comm, self.layout.n_owned)?;
+            target.set_all(0.0)?;
+            target.set_values(&idx, &val)?;
+            target.assemble()?;
+            Box::new(StaticStep {
+                factor: 1.0,
+                target,
+                floor: 0.0,
+            })
+        };
+        let mut problem = SolidProblem {
+            solid: self,
+            step: &mut *step,
+        };
+        crate::petsc::jacobian_check::check_blocks(comm, &mut problem, &x, &mut j, &blocks, perturb)
+            .map_err(Error::runtime)
     }
 
     /// Solve the quasi-static problem in `steps` load increments.

@@ -1438,6 +1438,39 @@ impl<'m> Transport<'m> {
         Ok(())
     }
 
+    /// The Jacobian of the last step's problem at the current Φ against
+    /// central differences of its residual (tiny meshes only).
+    pub fn jacobian_blocks(
+        &mut self,
+        case: &crate::case::Case,
+        t_new: f64,
+    ) -> Result<Vec<crate::petsc::jacobian_check::BlockError>> {
+        let blocks = super::owned_blocks(self.mesh, &self.layout, &["substrate"], |_, _| 0);
+        let perturb = super::jacobian_perturbation(case, &blocks.names)?;
+        let dv = self.dirichlet_values(t_new)?;
+        let start = self.layout.rank_start;
+        let constrained: Vec<f64> =
+            dv.read(|v| self.dirichlet_rows.iter().map(|&r| v[r as usize - start]).collect())?;
+        let mut x = Vector::new(self.comm, self.layout.n_owned)?;
+        x.copy_from(self.phi.vector())?;
+        // The explicit part of the θ-scheme shifts the residual only.
+        let r_old = vec![0.0; self.layout.n_local()];
+        let t = t_new - self.dt.unwrap_or(0.0);
+        let comm = self.comm;
+        let mut j = self.jac.alias();
+        let mut problem = StepProblem {
+            tr: self,
+            r_old: &r_old,
+            constrained,
+            t,
+            t_new,
+            last: None,
+            first_jacobian: false,
+        };
+        crate::petsc::jacobian_check::check_blocks(comm, &mut problem, &x, &mut j, &blocks, perturb)
+            .map_err(Error::runtime)
+    }
+
     /// What a checkpoint keeps of this solver besides Φ (from
     /// [`Transport::owned_node_values`]): the residual scale of its Newton
     /// test and the counters of its summary.

@@ -471,6 +471,30 @@ impl<'m> Fluid<'m> {
         })
     }
 
+    /// The Jacobian at the current state against central differences of
+    /// the residual, per block of velocity and pressure (tiny meshes only).
+    pub fn jacobian_blocks(
+        &mut self,
+        case: &crate::case::Case,
+    ) -> Result<Vec<crate::petsc::jacobian_check::BlockError>> {
+        let blocks = super::owned_blocks(self.mesh, &self.layout, &["velocity", "pressure"], |f, _| f);
+        let perturb = super::jacobian_perturbation(case, &blocks.names)?;
+        let (idx, val) = self.dirichlet_entries(self.time);
+        let constrained = super::owned_values_of(&self.dirichlet_rows, &idx, &val);
+        let mut x = Vector::new(self.comm, self.layout.n_owned)?;
+        x.copy_from(self.state.vector())?;
+        let comm = self.comm;
+        let mut j = self.jac.alias();
+        let t_new = self.time;
+        let mut step = FluidStep {
+            fluid: self,
+            t_new,
+            constrained,
+        };
+        crate::petsc::jacobian_check::check_blocks(comm, &mut step, &x, &mut j, &blocks, perturb)
+            .map_err(Error::runtime)
+    }
+
     /// The residual at the local values `local` (zero on Dirichlet rows).
     fn residual_at(&mut self, local: &[f64], t_new: f64, f: &mut Vector) -> Result<()> {
         let r = by_dim!(self.mesh.dim, assemble(self, local, t_new, false))?;
