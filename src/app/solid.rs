@@ -38,8 +38,9 @@ pub(super) fn run(
         info!(
             "load {:.3}: {} Newton iterations, |R|: {}",
             st.factor,
-            st.newton_iterations,
-            st.residuals
+            st.solve.newton_iterations,
+            st.solve
+                .residuals
                 .iter()
                 .map(|r| format!("{r:.2e}"))
                 .collect::<Vec<_>>()
@@ -52,8 +53,8 @@ pub(super) fn run(
         series.push(vec![
             (i + 1) as f64,
             st.factor,
-            st.newton_iterations as f64,
-            st.ksp_iterations as f64,
+            st.solve.newton_iterations as f64,
+            st.solve.ksp_total() as f64,
         ]);
     }
     series.flush().context("writing timeseries.csv")?;
@@ -71,9 +72,9 @@ pub(super) fn run(
         "nodes": s.global_nodes,
         "dofs": s.layout.n_global,
         "load_steps": steps,
-        "newton_iterations_max": report.iter().map(|r| r.newton_iterations).max().unwrap_or(0),
-        "newton_residuals": report.iter().map(|r| r.residuals.clone()).collect::<Vec<_>>(),
-        "ksp_iterations_total": report.iter().map(|r| r.ksp_iterations).sum::<usize>(),
+        "newton_iterations_max": report.iter().map(|r| r.solve.newton_iterations).max().unwrap_or(0),
+        "newton_residuals": report.iter().map(|r| r.solve.residuals.clone()).collect::<Vec<_>>(),
+        "ksp_iterations_total": report.iter().map(|r| r.solve.ksp_total()).sum::<usize>(),
         "solver": solid.ksp_description()?,
     });
     if lc.case.verification.as_ref().is_some_and(|v| v.check_jacobian) {
@@ -172,7 +173,7 @@ fn run_dynamic(
     for step in first + 1..=n_steps {
         let r = solid.step_dynamic()?;
         t += time.dt;
-        newton_max = newton_max.max(r.newton_iterations);
+        newton_max = newton_max.max(r.solve.newton_iterations);
         let (k, w) = solid.energy()?;
         if e0 > 0.0 {
             drift = drift.max(((k + w) - e0).abs() / e0);
@@ -180,8 +181,8 @@ fn run_dynamic(
         let mut row = vec![
             step as f64,
             t,
-            r.newton_iterations as f64,
-            r.ksp_iterations as f64,
+            r.solve.newton_iterations as f64,
+            r.solve.ksp_total() as f64,
             k,
             w,
             k + w,

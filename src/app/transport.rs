@@ -7,7 +7,7 @@ use crate::case::LoadedCase;
 use crate::error::{Context, Error, Result};
 use crate::io::{FieldWriter, TimeSeries};
 use crate::physics::kinetics::Kinetics;
-use crate::physics::transport::{self, StepReport, Transport};
+use crate::physics::transport::{self, Transport, TransportStep};
 use crate::{info, log};
 use mpi::topology::SimpleCommunicator;
 use mpi::traits::*;
@@ -41,12 +41,12 @@ struct Totals {
 }
 
 impl Totals {
-    fn add(&mut self, r: &StepReport) {
-        self.ksp += r.ksp_iterations;
-        self.ksp_max = self.ksp_max.max(r.ksp_iterations);
-        self.newton_max = self.newton_max.max(r.newton_iterations);
-        self.newton += r.newton_iterations;
-        self.ksp_per_solve_max = self.ksp_per_solve_max.max(r.ksp_iterations_max_solve);
+    fn add(&mut self, r: &TransportStep) {
+        self.ksp += r.solve.ksp_total();
+        self.ksp_max = self.ksp_max.max(r.solve.ksp_total());
+        self.newton_max = self.newton_max.max(r.solve.newton_iterations);
+        self.newton += r.solve.newton_iterations;
+        self.ksp_per_solve_max = self.ksp_per_solve_max.max(r.solve.ksp_max());
         let b = r.balance;
         self.balance_sum_max = self.balance_sum_max.max(b.sum().abs());
         self.balance_term_max = self.balance_term_max.max(b.largest_term());
@@ -152,7 +152,7 @@ impl Run<'_> {
     }
 
     /// The time-series row of step `step`, ending at `t`.
-    fn record(&mut self, step: usize, t: f64, r: &StepReport) -> Result<()> {
+    fn record(&mut self, step: usize, t: f64, r: &TransportStep) -> Result<()> {
         let (lo, hi, integral) = self.solver.statistics()?;
         if !(lo.is_finite() && hi.is_finite()) {
             return Err(Error::runtime(format!(
@@ -164,9 +164,9 @@ impl Run<'_> {
         let mut row = vec![
             step as f64,
             t,
-            r.newton_iterations as f64,
-            r.ksp_iterations as f64,
-            r.residual,
+            r.solve.newton_iterations as f64,
+            r.solve.ksp_total() as f64,
+            r.solve.relative_residual(),
             lo,
             hi,
             integral,
@@ -309,7 +309,12 @@ fn time_loop(
         run.record(step, *t, &r)?;
         progress.step(
             step,
-            &format!("t={:.4e} newton {} ksp {}", *t, r.newton_iterations, r.ksp_iterations),
+            &format!(
+                "t={:.4e} newton {} ksp {}",
+                *t,
+                r.solve.newton_iterations,
+                r.solve.ksp_total()
+            ),
         );
         if time.steady || step == n_steps || (every > 0 && step % every == 0) {
             run.write_fields(*t)?;

@@ -758,7 +758,7 @@ fn inner_loop(
         let r = tr.step(t)?;
         timers.transport += tt.elapsed().as_secs_f64();
         t += dt;
-        transport_newton_max = transport_newton_max.max(r.newton_iterations);
+        transport_newton_max = transport_newton_max.max(r.solve.newton_iterations);
         steps = k + 1;
         // J, σ, τ of this step at the owned nodes.
         last.flux = tr.interface_flux_density();
@@ -830,7 +830,7 @@ fn inner_loop(
             };
             let b = report
                 .as_ref()
-                .map_or(Default::default(), |r: &crate::physics::transport::StepReport| {
+                .map_or(Default::default(), |r: &crate::physics::transport::TransportStep| {
                     r.balance
                 });
             let ck = Checkpoint {

@@ -18,6 +18,7 @@
 //! (automatic differentiation through the fluid kernel's geometry).
 //! Linear solves under `-fsi_` (MUMPS LU by default for now).
 
+pub use super::StepReport;
 use crate::case::LoadedCase;
 use crate::error::{Error, Result};
 use crate::expr::Expr;
@@ -141,27 +142,6 @@ pub struct InterfaceStress {
     pub area: f64,
     /// Over all ranks: Σ_a t_a A_a, the fluid force on the interface.
     pub force: Vec<f64>,
-}
-
-/// What one Newton solve did.
-#[derive(Debug, Clone, Default)]
-pub struct StepReport {
-    pub newton_iterations: usize,
-    pub ksp_iterations: Vec<usize>,
-    pub residuals: Vec<f64>,
-    /// Times the step was cut after a solver failure.
-    pub cuts: usize,
-    /// LU factorisations done (with `fsi.lu_reuse_iterations`, fewer than
-    /// the Newton iterations).
-    pub factorisations: usize,
-    /// Jacobians assembled (with `fsi.jacobian_reuse_contraction`, fewer
-    /// than the Newton iterations).
-    pub jacobians: usize,
-    /// Wall seconds (this rank) in residual assembly, Jacobian assembly
-    /// and linear solves (factorisation included).
-    pub residual_seconds: f64,
-    pub jacobian_seconds: f64,
-    pub solve_seconds: f64,
 }
 
 /// Which rows the assembly fills.

@@ -14,7 +14,8 @@
 //! |R| (the next Jacobian is then fresh). Any PETSc line search can replace
 //! it; inverted cells are then domain errors that it backs off from.
 
-use super::fsi::{chord_keeps_pace, Fsi, JacobianInputs, Rows, StepReport};
+use super::fsi::{chord_keeps_pace, Fsi, JacobianInputs, Rows};
+use super::StepReport;
 use crate::error::{Error, Result};
 use crate::petsc::{Eval, Matrix, NonlinearProblem, Vector};
 use std::time::Instant;

@@ -55,6 +55,64 @@ pub(crate) fn zero_rows(v: &mut Vector, rows: &[Int], start: usize) -> Result<()
     Ok(())
 }
 
+/// What one nonlinear solve (a time step, a load step, a steady solve) did:
+/// the same for every field.
+#[derive(Debug, Clone, Default)]
+pub struct StepReport {
+    pub newton_iterations: usize,
+    /// Krylov iterations of each Newton iteration's linear solve.
+    pub ksp_iterations: Vec<usize>,
+    /// |F| at each Newton iteration, from the first.
+    pub residuals: Vec<f64>,
+    /// Times the step was cut after a solver failure (FSI).
+    pub cuts: usize,
+    /// LU factorisations done and Jacobians assembled (FSI: fewer than the
+    /// Newton iterations when they are kept).
+    pub factorisations: usize,
+    pub jacobians: usize,
+    /// Wall seconds (this rank) in residual assembly, Jacobian assembly
+    /// and linear solves (factorisation included).
+    pub residual_seconds: f64,
+    pub jacobian_seconds: f64,
+    pub solve_seconds: f64,
+}
+
+impl StepReport {
+    /// The counts and |F| history of a SNES solve.
+    pub fn of_solve(outcome: crate::petsc::SnesOutcome) -> StepReport {
+        StepReport {
+            newton_iterations: outcome.iterations,
+            ksp_iterations: outcome.linear_per_iteration,
+            residuals: outcome.residuals,
+            ..StepReport::default()
+        }
+    }
+
+    pub fn ksp_total(&self) -> usize {
+        self.ksp_iterations.iter().sum()
+    }
+
+    pub fn ksp_max(&self) -> usize {
+        self.ksp_iterations.iter().copied().max().unwrap_or(0)
+    }
+
+    /// The last |F| relative to the first (0 for an exact start).
+    pub fn relative_residual(&self) -> f64 {
+        match (self.residuals.first(), self.residuals.last()) {
+            (Some(&f0), Some(&fl)) if f0 > 0.0 => fl / f0,
+            _ => 0.0,
+        }
+    }
+}
+
+/// Whether `mine` holds on every rank (collective). Every branch that
+/// leads into collective work must be taken on all ranks or on none.
+pub(crate) fn on_every_rank(comm: &SimpleCommunicator, mine: bool) -> bool {
+    let mut all = 0u8;
+    comm.all_reduce_into(&u8::from(mine), &mut all, SystemOperation::min());
+    all != 0
+}
+
 /// The values of constrained (Dirichlet) dofs for this rank's owned
 /// constrained `rows`, from (global dof, value) entries of its faces.
 pub(crate) fn owned_values_of(rows: &[Int], idx: &[Int], val: &[f64]) -> Vec<f64> {

@@ -179,10 +179,7 @@ pub struct Solid<'m> {
 #[derive(Debug, Clone, Default)]
 pub struct LoadStep {
     pub factor: f64,
-    pub newton_iterations: usize,
-    pub ksp_iterations: usize,
-    /// |R| per Newton iteration (to see quadratic convergence).
-    pub residuals: Vec<f64>,
+    pub solve: crate::physics::StepReport,
 }
 
 macro_rules! by_dim {
@@ -540,8 +537,10 @@ impl<'m> Solid<'m> {
         // Converged: new velocity, old level for the next step.
         let mut local = Vec::new();
         self.u.read_local_into(&mut local)?;
-        let r_new = match problem.last.take() {
-            Some((x, r)) if x == local => r,
+        let last = problem.last.take();
+        let reusable = super::on_every_rank(self.comm, matches!(&last, Some((x, _)) if *x == local));
+        let r_new = match last {
+            Some((_, r)) if reusable => r,
             _ => match self.internal_residual(&local, 1.0, false)? {
                 Ok(r) => r,
                 Err(why) => return Err(Error::runtime(format!("solid: {why}; reduce dt"))),
@@ -576,8 +575,9 @@ impl<'m> Solid<'m> {
         );
         self.snes = Some(snes);
         let outcome = solved.map_err(Error::runtime)?;
-        self.u.vector_mut().copy_from(&x)?;
-        self.u.update_ghosts()?;
+        // The solution holds its constrained values exactly (the solve
+        // meets them to its tolerance only).
+        self.local_of(&x, problem.constrained())?;
         if !outcome.converged() {
             return Err(Error::runtime(format!(
                 "solid: the nonlinear solve of {what} did not converge ({} {}){}",
@@ -588,9 +588,7 @@ impl<'m> Solid<'m> {
         }
         Ok(LoadStep {
             factor: 1.0,
-            newton_iterations: outcome.iterations,
-            ksp_iterations: outcome.linear_iterations,
-            residuals: outcome.residuals,
+            solve: crate::physics::StepReport::of_solve(outcome),
         })
     }
 

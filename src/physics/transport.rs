@@ -484,14 +484,10 @@ impl Balance {
     }
 }
 
-/// What one step did.
+/// What one step did: its nonlinear solve and its mass balance.
 #[derive(Debug, Clone, Default)]
-pub struct StepReport {
-    pub newton_iterations: usize,
-    pub ksp_iterations: usize,
-    /// Most Krylov iterations of one linear solve in the step.
-    pub ksp_iterations_max_solve: usize,
-    pub residual: f64,
+pub struct TransportStep {
+    pub solve: crate::physics::StepReport,
     pub balance: Balance,
     /// Inflow over the step per boundary condition (named by its first
     /// tag), in case order: Dirichlet from the residual, Neumann/Robin from
@@ -1027,7 +1023,7 @@ impl<'m> Transport<'m> {
     }
 
     /// Solve the steady problem, or advance one step from `t` to `t + dt`.
-    pub fn step(&mut self, t: f64) -> Result<StepReport> {
+    pub fn step(&mut self, t: f64) -> Result<TransportStep> {
         let (t_new, dt) = match self.dt {
             Some(dt) => (t + dt, Some(dt)),
             None => (t, None),
@@ -1088,6 +1084,7 @@ impl<'m> Transport<'m> {
         };
         let solved = snes.solve(&mut problem, &mut x);
         let last = problem.last.take();
+        let constrained = std::mem::take(&mut problem.constrained);
         self.snes = Some(snes);
         let outcome = solved.map_err(Error::runtime)?;
         let callbacks = (self.timings.assembly - assembly_before) + (self.timings.jacobian_assembly - jacobian_before);
@@ -1100,13 +1097,18 @@ impl<'m> Transport<'m> {
                 hint_for(outcome.reason)
             )));
         }
-        // The state of the last residual evaluation is the solution's.
+        // The solution holds its constrained values exactly (the solve
+        // meets them to its tolerance only); so does the state of the last
+        // residual evaluation, which is then the solution's.
         self.phi.vector_mut().copy_from(&x)?;
+        let start = self.layout.rank_start;
+        super::impose_rows(self.phi.vector_mut(), &self.dirichlet_rows, &constrained, start)?;
         self.phi.update_ghosts()?;
         let mut local = Vec::new();
         self.phi.read_local_into(&mut local)?;
+        let reusable = super::on_every_rank(self.comm, matches!(&last, Some(l) if l.x == local));
         let (f_vec, last_ints) = match last {
-            Some(l) if l.x == local => (l.f, l.ints),
+            Some(l) if reusable => (l.f, l.ints),
             _ => {
                 let (f, _, ints, _) = by_dim!(
                     self.mesh.dim,
@@ -1115,16 +1117,9 @@ impl<'m> Transport<'m> {
                 (self.local_to_global(&f)?, ints)
             }
         };
-        let mut report = StepReport {
-            newton_iterations: outcome.iterations,
-            ksp_iterations: outcome.linear_iterations,
-            ksp_iterations_max_solve: outcome.linear_per_iteration.iter().copied().max().unwrap_or(0),
-            ..StepReport::default()
-        };
-        let (first, last_norm) = (outcome.residuals.first(), outcome.residuals.last());
-        report.residual = match (first, last_norm) {
-            (Some(&f0), Some(&fl)) if f0 > 0.0 => fl / f0,
-            _ => 0.0,
+        let mut report = TransportStep {
+            solve: crate::physics::StepReport::of_solve(outcome),
+            ..TransportStep::default()
         };
         // Balance of the step. Dirichlet inflow = Δt Σ_D F_i.
         let scale = dt.unwrap_or(1.0);
@@ -1536,11 +1531,11 @@ impl<'m> Transport<'m> {
     }
 }
 
-fn info_step(r: &StepReport) {
+fn info_step(r: &TransportStep) {
     crate::log::debug(&format!(
         "transport step: {} Newton, {} KSP its, balance sum {:.3e} (largest term {:.3e})",
-        r.newton_iterations,
-        r.ksp_iterations,
+        r.solve.newton_iterations,
+        r.solve.ksp_total(),
         r.balance.sum(),
         r.balance.largest_term()
     ));

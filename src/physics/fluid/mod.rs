@@ -37,6 +37,7 @@ use crate::fem::sparsity::preallocate;
 use crate::fem::{DofLayout, FaceQ1, Q1};
 use crate::mesh::LocalMesh;
 use crate::petsc::{Eval, GhostedVector, Int, Matrix, NonlinearProblem, Options, Snes, Tolerances, Vector};
+pub use crate::physics::StepReport;
 use kernels::{CellData, Coefficients, MAX_POINTS};
 use mpi::collective::SystemOperation;
 use mpi::topology::SimpleCommunicator;
@@ -67,15 +68,6 @@ struct Bc {
     tags: Vec<u32>,
     kind: BcKind,
     values: Vec<Expr>,
-}
-
-/// What one Newton solve (a time step, or the steady solve) did.
-#[derive(Debug, Clone, Default)]
-pub struct StepReport {
-    pub newton_iterations: usize,
-    pub ksp_iterations: Vec<usize>,
-    /// |R| per Newton iteration (to see quadratic convergence).
-    pub residuals: Vec<f64>,
 }
 
 macro_rules! by_dim {
@@ -464,11 +456,7 @@ impl<'m> Fluid<'m> {
                 crate::petsc::snes::hint_for(outcome.reason)
             )));
         }
-        Ok(StepReport {
-            newton_iterations: outcome.iterations,
-            ksp_iterations: outcome.linear_per_iteration,
-            residuals: outcome.residuals,
-        })
+        Ok(StepReport::of_solve(outcome))
     }
 
     /// The Jacobian at the current state against central differences of
