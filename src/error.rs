@@ -79,21 +79,6 @@ impl From<&str> for Error {
         Error::input(s)
     }
 }
-impl From<crate::petsc::PetscError> for Error {
-    fn from(e: crate::petsc::PetscError) -> Self {
-        Error::runtime(e.to_string())
-    }
-}
-impl From<crate::io::hdf5::H5Error> for Error {
-    fn from(e: crate::io::hdf5::H5Error) -> Self {
-        Error::runtime(e.0)
-    }
-}
-impl From<crate::mesh::gmsh::MshError> for Error {
-    fn from(e: crate::mesh::gmsh::MshError) -> Self {
-        Error::input(e.0)
-    }
-}
 
 /// Attach context to any error: `.context("writing summary.json")?`.
 pub trait Context<T> {

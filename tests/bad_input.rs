@@ -101,6 +101,24 @@ fn negative_diffusivity() {
 }
 
 #[test]
+fn unknown_names_of_kinds_are_listed() {
+    check_fails(
+        "unknown-boundary-type",
+        &GOOD.replacen("type = \"dirichlet\"", "type = \"dirichlett\"", 1),
+        &[
+            "boundary[].type",
+            "`dirichlett`",
+            "\"dirichlet\", \"neumann\", \"robin\" or \"slip\"",
+        ],
+    );
+    check_fails(
+        "unknown-problem-kind",
+        &GOOD.replace("kind = \"diffusion\"", "kind = \"difusion\""),
+        &["case.toml:", "problem.kind", "\"diffusion\""],
+    );
+}
+
+#[test]
 fn bad_expression() {
     check_fails(
         "expr",

@@ -4,12 +4,12 @@
 use super::restart::{self, Resume};
 use super::{Output, Setup};
 use crate::case::LoadedCase;
+use crate::coupling::fsi::{Fsi, FsiSnapshot, JacobianInputs};
 use crate::error::Context;
 use crate::error::Result;
 use crate::info;
 use crate::io::checkpoint::Record;
 use crate::io::{FieldWriter, TimeSeries};
-use crate::physics::fsi::{Fsi, FsiSnapshot, JacobianInputs};
 use mpi::topology::SimpleCommunicator;
 use mpi::traits::*;
 use serde_json::json;
@@ -168,7 +168,7 @@ struct Totals {
 }
 
 impl Totals {
-    fn add(&mut self, r: &crate::physics::fsi::StepReport) {
+    fn add(&mut self, r: &crate::coupling::fsi::StepReport) {
         self.newton_max = self.newton_max.max(r.newton_iterations);
         self.cuts += r.cuts;
         self.factorisations += r.factorisations;
@@ -285,7 +285,7 @@ fn run_transient(
     mut totals: Totals,
     first: usize,
 ) -> Result<(
-    crate::physics::fsi::StepReport,
+    crate::coupling::fsi::StepReport,
     serde_json::Map<String, serde_json::Value>,
 )> {
     let lc = st.lc;
@@ -330,7 +330,7 @@ fn run_transient(
         }
     }
     series.flush().context("writing timeseries.csv")?;
-    let last = crate::physics::fsi::StepReport {
+    let last = crate::coupling::fsi::StepReport {
         newton_iterations: totals.newton_max,
         cuts: totals.cuts,
         residuals: totals.last_residuals.clone(),

@@ -1,7 +1,7 @@
 //! What the commands do: set up a case (mesh, partition, dofs), check it,
 //! or run it and write the results.
 
-use crate::case::{self, LoadedCase};
+use crate::case::{self, KineticsKind, LoadedCase, MeshKind, ProblemKind};
 use crate::error::{Context, Error, Result};
 use crate::fem::{DofLayout, FieldSpec};
 use crate::info;
@@ -43,7 +43,7 @@ fn setup_bytes_per_cell(dim: usize) -> f64 {
 /// before allocating any of it.
 fn check_box_mesh_memory(lc: &LoadedCase, world: &SimpleCommunicator) -> Result<()> {
     let m = &lc.case.mesh;
-    if m.kind != "box" {
+    if m.kind != MeshKind::Box {
         return Ok(()); // a mesh file's size bounds what reading it allocates
     }
     let axes = [&m.x, &m.y, &m.z];
@@ -83,9 +83,9 @@ fn available_memory_bytes() -> f64 {
 pub fn build_mesh(lc: &LoadedCase, world: &SimpleCommunicator) -> Result<Mesh> {
     check_box_mesh_memory(lc, world)?;
     let m = &lc.case.mesh;
-    let mesh = match m.kind.as_str() {
-        "gmsh" => gmsh::read(&lc.mesh_file().expect("validated"))?,
-        _ => {
+    let mesh = match m.kind {
+        MeshKind::Gmsh => gmsh::read(&lc.mesh_file().expect("validated"))?,
+        MeshKind::Box => {
             let axis = |a: &case::AxisSection| Axis {
                 points: a.points.clone(),
                 cells: a.cells.clone(),
@@ -163,11 +163,11 @@ pub fn setup(lc: &LoadedCase, world: &SimpleCommunicator) -> Result<Setup> {
         ncomp,
         regions: vec![],
     };
-    let specs = match lc.case.problem.kind.as_str() {
-        "solid" | "mesh" => vec![field("displacement", mesh.dim)],
-        "fluid" => vec![field("velocity", mesh.dim), field("pressure", 1)],
-        "fsi" => crate::physics::fsi::field_specs(lc, &mesh),
-        _ => vec![field("u", 1)],
+    let specs = match lc.case.problem.kind {
+        ProblemKind::Solid | ProblemKind::Mesh => vec![field("displacement", mesh.dim)],
+        ProblemKind::Fluid => vec![field("velocity", mesh.dim), field("pressure", 1)],
+        ProblemKind::Fsi => crate::coupling::fsi::field_specs(lc, &mesh),
+        ProblemKind::Diffusion | ProblemKind::Transport | ProblemKind::Growth => vec![field("u", 1)],
     };
     let layout = DofLayout::build(&mesh, &part, &local, &specs).map_err(Error::input)?;
     Ok(Setup {
@@ -188,7 +188,7 @@ pub fn setup(lc: &LoadedCase, world: &SimpleCommunicator) -> Result<Setup> {
 pub fn check(path: &Path, overrides: &[String], petsc_options: &[String], world: &SimpleCommunicator) -> Result<()> {
     let lc = case::load(path, overrides)?;
     let s = setup(&lc, world)?;
-    crate::petsc::check_solver_options(&lc.case.solver.options, solver_prefixes(&lc.case.problem.kind), world)
+    crate::petsc::check_solver_options(&lc.case.solver.options, solver_prefixes(lc.case.problem.kind), world)
         .map_err(|e| Error::input(format!("{}: solver options: {e}", lc.file())))?;
     // Sub-solvers (field splits, multigrid levels, block solvers, PCD) read
     // their options only when the solver is set up, which `check` does not.
@@ -261,14 +261,14 @@ pub struct RunRequest<'a> {
 }
 
 /// The option prefixes of the solvers a problem kind runs.
-fn solver_prefixes(kind: &str) -> &'static [&'static str] {
+fn solver_prefixes(kind: ProblemKind) -> &'static [&'static str] {
     match kind {
-        "solid" => &["solid_"],
-        "fluid" => &["fluid_"],
-        "fsi" => &["fsi_"],
-        "mesh" => &["ale_"],
-        "growth" => &["fsi_", "fluid_", "transport_", "ale_"],
-        _ => &["transport_"],
+        ProblemKind::Solid => &["solid_"],
+        ProblemKind::Fluid => &["fluid_"],
+        ProblemKind::Fsi => &["fsi_"],
+        ProblemKind::Mesh => &["ale_"],
+        ProblemKind::Growth => &["fsi_", "fluid_", "transport_", "ale_"],
+        ProblemKind::Diffusion | ProblemKind::Transport => &["transport_"],
     }
 }
 
@@ -280,7 +280,7 @@ pub fn run(path: &Path, req: &RunRequest, world: &SimpleCommunicator) -> Result<
         Some(o) => o.to_path_buf(),
         None => PathBuf::from("results").join(path.file_stem().unwrap_or_default()),
     };
-    let is_growth = lc.case.problem.kind == "growth";
+    let is_growth = lc.case.problem.kind == ProblemKind::Growth;
     if req.restart.is_some() && !(is_growth || transient_kind(&lc)) {
         return Err(Error::input(format!(
             "{}: --restart continues time-stepping runs ([time] steady = false, or growth); drop it",
@@ -293,7 +293,7 @@ pub fn run(path: &Path, req: &RunRequest, world: &SimpleCommunicator) -> Result<
         (false, false) => Mode::Fresh,
     };
     let mut out = Output::new(out_dir, mode, world)?;
-    crate::petsc::check_solver_options(&lc.case.solver.options, solver_prefixes(&lc.case.problem.kind), world)
+    crate::petsc::check_solver_options(&lc.case.solver.options, solver_prefixes(lc.case.problem.kind), world)
         .map_err(|e| Error::input(format!("{}: solver options: {e}", lc.file())))?;
     if is_growth {
         run_growth(&lc, &mut out, req.restart, world)?;
@@ -362,15 +362,15 @@ fn run_growth(lc: &LoadedCase, out: &mut Output, restart: Option<&Path>, world: 
 /// therefore stop on a signal and continue from its checkpoint).
 fn transient_kind(lc: &LoadedCase) -> bool {
     let sweep = lc.case.verification.as_ref().is_some_and(|v| !v.sweep.is_empty());
-    !lc.case.time.steady && lc.case.problem.kind != "mesh" && !sweep
+    !lc.case.time.steady && lc.case.problem.kind != ProblemKind::Mesh && !sweep
 }
 
 /// The checkpoint kind of a time-stepping problem.
 fn checkpoint_kind(lc: &LoadedCase) -> &'static str {
-    match lc.case.problem.kind.as_str() {
-        "solid" => "solid",
-        "fluid" => "fluid",
-        "fsi" => "fsi",
+    match lc.case.problem.kind {
+        ProblemKind::Solid => "solid",
+        ProblemKind::Fluid => "fluid",
+        ProblemKind::Fsi => "fsi",
         _ => "transport",
     }
 }
@@ -400,11 +400,11 @@ fn run_fixed_mesh(lc: &LoadedCase, out: &mut Output, restart: Option<&Path>, wor
         .as_ref()
         .map(|v| v.sweep.clone())
         .unwrap_or_default();
-    let summary = match lc.case.problem.kind.as_str() {
-        "solid" => solid::run(lc, &s, out, setup_seconds, world, resume)?,
-        "fsi" => fsi::run(lc, &s, out, setup_seconds, world, resume)?,
-        "mesh" => mesh_motion::run(lc, &s, out, setup_seconds, world)?,
-        "fluid" => fluid::run(lc, &s, out, setup_seconds, world, resume)?,
+    let summary = match lc.case.problem.kind {
+        ProblemKind::Solid => solid::run(lc, &s, out, setup_seconds, world, resume)?,
+        ProblemKind::Fsi => fsi::run(lc, &s, out, setup_seconds, world, resume)?,
+        ProblemKind::Mesh => mesh_motion::run(lc, &s, out, setup_seconds, world)?,
+        ProblemKind::Fluid => fluid::run(lc, &s, out, setup_seconds, world, resume)?,
         _ if sweep.is_empty() => transport::run(lc, &s, out, setup_seconds, world, resume)?,
         _ => return run_kinetics_sweep(lc, &s, out, &sweep, setup_seconds, world),
     };
@@ -416,7 +416,7 @@ fn run_kinetics_sweep(
     lc: &LoadedCase,
     s: &Setup,
     out: &mut Output,
-    sweep: &[String],
+    sweep: &[KineticsKind],
     setup_seconds: f64,
     world: &SimpleCommunicator,
 ) -> Result<()> {
@@ -428,18 +428,18 @@ fn run_kinetics_sweep(
     for kin in sweep {
         let mut lk = lc.clone();
         for m in lk.case.materials.values_mut() {
-            if m.kinetics != "none" {
-                m.kinetics = kin.clone();
+            if m.kinetics != KineticsKind::None {
+                m.kinetics = *kin;
             }
         }
-        let mut sub = out.child(kin);
+        let mut sub = out.child(kin.name());
         info!("kinetics sweep: {kin}");
         let summary = transport::run(&lk, s, &mut sub, setup_seconds, world, None)?;
         write_summary(sub.path(), &summary, rank)?;
         combined[format!("max_rel_error_{kin}")] = summary["max_rel_error"].clone();
         balance = balance.max(summary["mass_balance_max_rel"].as_f64().unwrap_or(0.0));
         newton = newton.max(summary["newton_iterations_max"].as_u64().unwrap_or(0));
-        combined["runs"][kin] = summary;
+        combined["runs"][kin.name()] = summary;
     }
     combined["mass_balance_max_rel"] = json!(balance);
     combined["newton_iterations_max"] = json!(newton);

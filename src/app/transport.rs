@@ -3,7 +3,7 @@
 
 use super::restart::{self, Resume};
 use super::{Output, Setup, Timers};
-use crate::case::LoadedCase;
+use crate::case::{KineticsCheck, LoadedCase, ProblemKind};
 use crate::error::{Context, Error, Result};
 use crate::io::{FieldWriter, TimeSeries};
 use crate::physics::kinetics::Kinetics;
@@ -117,7 +117,7 @@ fn columns(lc: &LoadedCase, solver: &Transport, regions: &[String]) -> Vec<Strin
 }
 
 fn batch_kinetics(lc: &LoadedCase) -> bool {
-    lc.case.verification.as_ref().and_then(|v| v.kinetics.as_deref()) == Some("batch")
+    lc.case.verification.as_ref().and_then(|v| v.kinetics) == Some(KineticsCheck::Batch)
 }
 
 /// A transport run: its solver, output and totals.
@@ -262,7 +262,7 @@ pub(super) fn run(
         writer: None,
         totals: Totals::default(),
         timers,
-        field_name: if lc.case.problem.kind == "diffusion" {
+        field_name: if lc.case.problem.kind == ProblemKind::Diffusion {
             "u"
         } else {
             "phi"
@@ -339,7 +339,7 @@ fn summary(
 ) -> Result<serde_json::Value> {
     let lc = run.lc;
     let verification = lc.case.verification.clone();
-    let kinetics_mode = verification.as_ref().and_then(|v| v.kinetics.clone());
+    let kinetics_mode = verification.as_ref().and_then(|v| v.kinetics);
     let solver = &run.solver;
     let (phi_min, phi_max, phi_integral) = solver.statistics()?;
     let masses: BTreeMap<String, f64> = solver.region_masses()?.into_iter().collect();
@@ -378,7 +378,7 @@ fn summary(
     }
     let phi_ref = verification.as_ref().map_or(0.0, |v| v.initial);
     let mut kinetics_error = tot.kinetics_error;
-    if kinetics_mode.as_deref() == Some("column") {
+    if kinetics_mode == Some(KineticsCheck::Column) {
         let u = verification.as_ref().map_or(1.0, |v| v.velocity);
         let kinetics = case_kinetics(lc);
         kinetics_error = solver.max_nodal_deviation(|x| kinetics.batch_exact(phi_ref, x[0] / u))?;
@@ -388,7 +388,7 @@ fn summary(
         let rel = kinetics_error / phi_ref;
         info!(
             "largest deviation from the exact {} solution: {rel:.3e} of the initial value",
-            kinetics_mode.as_deref().unwrap_or("")
+            kinetics_mode.map_or("", KineticsCheck::name)
         );
         summary["max_rel_error"] = json!(rel);
     }

@@ -8,8 +8,10 @@
 
 mod fingerprint;
 mod finite;
+pub mod kinds;
 pub use fingerprint::{case_fingerprint, first_difference};
 pub use finite::check_expressions_on_mesh;
+pub use kinds::*;
 
 use crate::error::clip;
 use crate::expr::Expr;
@@ -62,7 +64,7 @@ pub struct GrowthSection {
     /// "none": diffusion–reaction only (no flow, σ = τ = 0); "fsi": the
     /// monolithic FSI step before each transport step.
     #[serde(default = "flow_fsi")]
-    pub flow: String,
+    pub flow: GrowthFlow,
     /// Hold the biofilm fixed in the flow (a rigid body; still grows).
     #[serde(default)]
     pub rigid: bool,
@@ -95,7 +97,7 @@ pub struct GrowthSection {
     /// "periods" the inner loop also stops once those periods agree to
     /// `steady_tolerance`.
     #[serde(default = "last")]
-    pub average: String,
+    pub average: GrowthAverage,
     /// Sweeps of neighbour averaging of the growth speed along Γ_g (0:
     /// none; convex corners, where nodal stresses are singular, need some).
     #[serde(default)]
@@ -116,7 +118,7 @@ pub struct GrowthSection {
     /// Repartition after each growth step: "auto" (when the owned-cell
     /// imbalance exceeds 10 %), "always" or "never".
     #[serde(default = "auto")]
-    pub repartition: String,
+    pub repartition: Repartition,
     /// Checkpoints kept (the newest); older ones are deleted.
     #[serde(default = "default_keep")]
     pub keep_checkpoints: usize,
@@ -126,14 +128,14 @@ fn default_keep() -> usize {
     2
 }
 
-fn flow_fsi() -> String {
-    "fsi".into()
+fn flow_fsi() -> GrowthFlow {
+    GrowthFlow::Fsi
 }
-fn last() -> String {
-    "last".into()
+fn last() -> GrowthAverage {
+    GrowthAverage::Last
 }
-fn auto() -> String {
-    "auto".into()
+fn auto() -> Repartition {
+    Repartition::Auto
 }
 fn default_min_jacobian_ratio() -> f64 {
     0.05
@@ -159,7 +161,7 @@ pub struct FsiSection {
     /// The linear solver preset under `-fsi_`: "lu" (MUMPS) or "fieldsplit"
     /// (FGMRES + block Gauss–Seidel with AMG); options override either.
     #[serde(default = "lu")]
-    pub solver: String,
+    pub solver: FsiSolver,
     /// Transient runs with "lu": keep the factorisation (as GMRES's
     /// preconditioner for the current Jacobian) while solves take at most
     /// this many iterations; 0 factors at every Newton iteration.
@@ -194,8 +196,8 @@ fn default_jacobian_reuse() -> f64 {
 fn default_anderson_depth() -> usize {
     5
 }
-fn lu() -> String {
-    "lu".into()
+fn lu() -> FsiSolver {
+    FsiSolver::Lu
 }
 
 impl Default for FsiSection {
@@ -225,11 +227,11 @@ pub struct AleSection {
     /// The FSI fluid mesh: "linear" pseudo-elasticity or a "neo-hooke"
     /// pseudo-solid (nonlinear; resists collapsing cells).
     #[serde(default = "linear")]
-    pub model: String,
+    pub model: AleModel,
 }
 
-fn linear() -> String {
-    "linear".into()
+fn linear() -> AleModel {
+    AleModel::Linear
 }
 
 fn default_ale_poisson() -> f64 {
@@ -255,7 +257,7 @@ pub struct FluidSection {
     /// "stress": 2μ ε(u):ε(w), traction-free outflow, the form FSI needs;
     /// "laplacian": μ ∇u:∇w, the do-nothing outflow of the DFG benchmarks.
     #[serde(default = "stress_form")]
-    pub viscous_form: String,
+    pub viscous_form: ViscousForm,
     /// Body force per volume (N/m³), one expression per component.
     #[serde(default)]
     pub body_force: Vec<String>,
@@ -279,8 +281,8 @@ pub struct FluidSection {
     pub pressure_difference: Vec<String>,
 }
 
-fn stress_form() -> String {
-    "stress".into()
+fn stress_form() -> ViscousForm {
+    ViscousForm::Stress
 }
 
 impl Default for FluidSection {
@@ -348,7 +350,7 @@ pub struct MeshMotion {
 pub struct Problem {
     /// What is solved: "diffusion" (scalar diffusion–reaction, field `u`)
     /// or "transport" (substrate transport, field `phi`).
-    pub kind: String,
+    pub kind: ProblemKind,
     #[serde(default)]
     pub description: String,
 }
@@ -357,7 +359,7 @@ pub struct Problem {
 #[serde(deny_unknown_fields)]
 pub struct MeshSection {
     /// "box" (built-in block-structured) or "gmsh" (MSH 4.1 file).
-    pub kind: String,
+    pub kind: MeshKind,
     /// Gmsh file, relative to the case file.
     pub file: Option<PathBuf>,
     pub x: Option<AxisSection>,
@@ -408,7 +410,7 @@ pub struct Material {
     pub diffusivity: f64,
     /// Solid: "svk" (St. Venant–Kirchhoff) or "neo-hooke".
     #[serde(default)]
-    pub law: Option<String>,
+    pub law: Option<SolidLaw>,
     /// Solid: Young's modulus (Pa), Poisson's ratio, density (kg/m³).
     #[serde(default)]
     pub young: f64,
@@ -424,7 +426,7 @@ pub struct Material {
     pub reaction_rate: f64,
     /// Substrate kinetics: "none", "zero", "first" or "monod".
     #[serde(default = "no_kinetics")]
-    pub kinetics: String,
+    pub kinetics: KineticsKind,
     /// Rate constant k of the kinetics (concentration per second).
     #[serde(default)]
     pub rate: f64,
@@ -438,17 +440,17 @@ pub struct Material {
     /// "convective" (fluid: ∂Φ/∂t|χ + (u − u_G)·∇Φ) or "conservative"
     /// (biofilm: dΦ/dt + Φ ∇·u_S, the mesh moving with the material).
     #[serde(default = "convective")]
-    pub form: String,
+    pub form: TransportForm,
     /// Volume source (expression in x, y, z, t).
     #[serde(default = "zero_expr")]
     pub source: String,
 }
 
-fn no_kinetics() -> String {
-    "none".into()
+fn no_kinetics() -> KineticsKind {
+    KineticsKind::None
 }
-fn convective() -> String {
-    "convective".into()
+fn convective() -> TransportForm {
+    TransportForm::Convective
 }
 
 fn zero_expr() -> String {
@@ -462,7 +464,7 @@ pub struct Boundary {
     /// "dirichlet": u = value; "neumann": D∇u·n = value (inflow positive);
     /// "robin": D∇u·n = coefficient·(value − u).
     #[serde(rename = "type")]
-    pub kind: String,
+    pub kind: BoundaryKind,
     /// Scalar problems: the value (expression).
     #[serde(default = "zero_expr")]
     pub value: String,
@@ -473,9 +475,9 @@ pub struct Boundary {
     #[serde(default)]
     pub coefficient: f64,
     /// Growth cases: which field the condition is for, "flow" or
-    /// "concentration" (other kinds: empty).
+    /// "concentration" (other kinds: absent).
     #[serde(default)]
-    pub field: String,
+    pub field: Option<BoundaryField>,
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -602,7 +604,7 @@ pub struct Verification {
     /// Φ(0) = `initial`, at every step) or "column" (steady u dΦ/dx = −R(Φ),
     /// Φ(0) = `initial`, at every node).
     #[serde(default)]
-    pub kinetics: Option<String>,
+    pub kinetics: Option<KineticsCheck>,
     #[serde(default)]
     pub initial: f64,
     /// Column velocity u (m/s).
@@ -631,7 +633,7 @@ pub struct Verification {
     /// Run the case once per kinetics listed (all materials with kinetics),
     /// each in its own subdirectory; the summary gets max_rel_error_<kinetics>.
     #[serde(default)]
-    pub sweep: Vec<String>,
+    pub sweep: Vec<KineticsKind>,
 }
 
 /// A case with its location and parsed expressions.
@@ -743,18 +745,9 @@ fn validate(lc: &LoadedCase) -> Result<(), CaseError> {
     let c = &lc.case;
     let file = lc.file();
     let bad = |key: &str, msg: &str| Err(format!("{file}: {key}: {msg}"));
-    if !["diffusion", "transport", "solid", "fluid", "mesh", "fsi", "growth"].contains(&c.problem.kind.as_str()) {
-        return bad(
-            "problem.kind",
-            &format!(
-                "`{}` is not a problem kind; use \"diffusion\", \"transport\", \"solid\", \"fluid\", \"mesh\", \"fsi\" or \"growth\"",
-                c.problem.kind
-            ),
-        );
-    }
     validate_growth(lc)?;
-    match c.mesh.kind.as_str() {
-        "box" => {
+    match c.mesh.kind {
+        MeshKind::Box => {
             if c.mesh.x.is_none() || c.mesh.y.is_none() {
                 return bad("mesh", "a box mesh needs [mesh.x] and [mesh.y] (and [mesh.z] in 3D)");
             }
@@ -801,7 +794,7 @@ fn validate(lc: &LoadedCase) -> Result<(), CaseError> {
                 }
             }
         }
-        "gmsh" => {
+        MeshKind::Gmsh => {
             let Some(f) = lc.mesh_file() else {
                 return bad(
                     "mesh.file",
@@ -818,21 +811,6 @@ fn validate(lc: &LoadedCase) -> Result<(), CaseError> {
                 );
             }
         }
-        k => {
-            return bad(
-                "mesh.kind",
-                &format!("`{k}` is not a mesh kind; use \"box\" or \"gmsh\""),
-            )
-        }
-    }
-    if !["lu", "fieldsplit"].contains(&c.fsi.solver.as_str()) {
-        return bad(
-            "fsi.solver",
-            &format!(
-                "`{}`: use \"lu\" (MUMPS) or \"fieldsplit\" (FGMRES + AMG blocks)",
-                c.fsi.solver
-            ),
-        );
     }
     if !(0.0..1.0).contains(&c.fsi.jacobian_reuse_contraction) {
         return bad(
@@ -849,18 +827,12 @@ fn validate(lc: &LoadedCase) -> Result<(), CaseError> {
     if !(c.ale.poisson > -1.0 && c.ale.poisson < 0.5) {
         return bad("ale.poisson", "the pseudo-elastic Poisson ratio must lie in (-1, 0.5)");
     }
-    if !["linear", "neo-hooke"].contains(&c.ale.model.as_str()) {
-        return bad(
-            "ale.model",
-            &format!("`{}`: use \"linear\" or \"neo-hooke\"", c.ale.model),
-        );
-    }
     if !(c.ale.stiffening >= 0.0 && c.ale.stiffening.is_finite()) {
         return bad("ale.stiffening", "must be >= 0 (0: no stiffening)");
     }
-    if c.problem.kind == "mesh" {
+    if c.problem.kind == ProblemKind::Mesh {
         for (i, b) in c.boundary.iter().enumerate() {
-            if b.kind != "dirichlet" {
+            if b.kind != BoundaryKind::Dirichlet {
                 return bad(
                     &format!("boundary[{i}].type"),
                     "mesh motion takes dirichlet (prescribed displacement) boundaries only",
@@ -871,17 +843,18 @@ fn validate(lc: &LoadedCase) -> Result<(), CaseError> {
     for (name, m) in &c.materials {
         let key = format!("materials.{name}");
         // FSI: a region with a law is structure, one without is fluid.
-        let growth_flow = c.growth.as_ref().is_some_and(|g| g.flow == "fsi");
-        let kind = match c.problem.kind.as_str() {
-            "fsi" if m.law.is_some() => "solid",
-            "fsi" => "fluid",
-            // A growth case's regions carry mechanics (with flow) and transport.
-            "growth" if growth_flow && m.law.is_some() => "growth-solid",
-            "growth" if growth_flow => "growth-fluid",
-            k => k,
+        let growth_flow = c.growth.as_ref().is_some_and(|g| g.flow == GrowthFlow::Fsi);
+        // What the region carries: mechanics, transport or (growth with
+        // flow) both.
+        let (solid, fluid, transport) = match c.problem.kind {
+            ProblemKind::Fsi => (m.law.is_some(), m.law.is_none(), false),
+            ProblemKind::Growth if growth_flow => (m.law.is_some(), m.law.is_none(), true),
+            ProblemKind::Solid => (true, false, false),
+            ProblemKind::Fluid => (false, true, false),
+            _ => (false, false, true),
         };
-        if kind == "solid" || kind == "growth-solid" {
-            if !["svk", "neo-hooke"].contains(&m.law.as_deref().unwrap_or("")) {
+        if solid {
+            if m.law.is_none() {
                 return bad(&format!("{key}.law"), "a solid needs law = \"svk\" or \"neo-hooke\"");
             }
             if !(m.young > 0.0 && m.young.is_finite()) {
@@ -893,11 +866,8 @@ fn validate(lc: &LoadedCase) -> Result<(), CaseError> {
             if m.density < 0.0 {
                 return bad(&format!("{key}.density"), "density must be >= 0 (kg/m^3)");
             }
-            if kind == "solid" {
-                continue;
-            }
         }
-        if kind == "fluid" || kind == "growth-fluid" {
+        if fluid {
             if !(m.density > 0.0 && m.density.is_finite()) {
                 return bad(&format!("{key}.density"), "a fluid needs density > 0 (kg/m^3)");
             }
@@ -907,9 +877,9 @@ fn validate(lc: &LoadedCase) -> Result<(), CaseError> {
                     "a fluid needs a dynamic viscosity > 0 (Pa s)",
                 );
             }
-            if kind == "fluid" {
-                continue;
-            }
+        }
+        if !transport {
+            continue;
         }
         if !(m.diffusivity > 0.0 && m.diffusivity.is_finite()) {
             return bad(
@@ -920,9 +890,9 @@ fn validate(lc: &LoadedCase) -> Result<(), CaseError> {
         if m.reaction_rate < 0.0 || !m.reaction_rate.is_finite() {
             return bad(&format!("{key}.reaction_rate"), "must be >= 0 (1/s)");
         }
-        match m.kinetics.as_str() {
-            "none" => {}
-            "zero" | "first" | "monod" => {
+        match m.kinetics {
+            KineticsKind::None => {}
+            KineticsKind::Zero | KineticsKind::First | KineticsKind::Monod => {
                 if m.reaction_rate != 0.0 {
                     return bad(
                         &format!("{key}.reaction_rate"),
@@ -932,13 +902,13 @@ fn validate(lc: &LoadedCase) -> Result<(), CaseError> {
                 if !(m.rate >= 0.0 && m.rate.is_finite()) {
                     return bad(&format!("{key}.rate"), "the rate constant k must be >= 0");
                 }
-                if m.kinetics != "zero" && !(m.half_saturation > 0.0) {
+                if m.kinetics != KineticsKind::Zero && !(m.half_saturation > 0.0) {
                     return bad(
                         &format!("{key}.half_saturation"),
                         &format!("{} kinetics need half_saturation K > 0", m.kinetics),
                     );
                 }
-                if m.kinetics == "zero" && m.zero_order_cutoff.is_none() && !(m.half_saturation > 0.0) {
+                if m.kinetics == KineticsKind::Zero && m.zero_order_cutoff.is_none() && !(m.half_saturation > 0.0) {
                     return bad(
                         &format!("{key}.zero_order_cutoff"),
                         "zero-order kinetics need zero_order_cutoff > 0 (or a half_saturation)",
@@ -950,75 +920,59 @@ fn validate(lc: &LoadedCase) -> Result<(), CaseError> {
                     }
                 }
             }
-            k => {
-                return bad(
-                    &format!("{key}.kinetics"),
-                    &format!("`{k}` is not a kinetics; use none, zero, first or monod"),
-                )
-            }
-        }
-        if !["convective", "conservative"].contains(&m.form.as_str()) {
-            return bad(
-                &format!("{key}.form"),
-                &format!("`{}` is not a form; use convective or conservative", m.form),
-            );
         }
         lc.expr(&format!("{key}.source"), &m.source)?;
     }
     for (i, b) in c.boundary.iter().enumerate() {
         let key = format!("boundary[{i}]");
-        if c.problem.kind == "growth" {
-            let (allowed, hint): (&[&str], &str) = match b.field.as_str() {
-                "flow" => (
-                    &["dirichlet", "neumann", "slip"],
-                    "dirichlet (velocity), neumann (do-nothing) or slip",
-                ),
-                "concentration" => (&["dirichlet", "neumann", "robin"], "dirichlet, neumann or robin"),
-                f => {
-                    return bad(
-                        &format!("{key}.field"),
-                        &format!("`{f}`: a growth case needs field = \"flow\" or \"concentration\" on every boundary"),
-                    )
-                }
-            };
-            if !allowed.contains(&b.kind.as_str()) {
+        use BoundaryKind::{Dirichlet, Neumann, Robin, Slip};
+        let (allowed, what, hint): (&[BoundaryKind], &str, &str) = match (c.problem.kind, b.field) {
+            (ProblemKind::Growth, Some(BoundaryField::Flow)) => (
+                &[Dirichlet, Neumann, Slip],
+                "flow",
+                "dirichlet (velocity), neumann (do-nothing) or slip",
+            ),
+            (ProblemKind::Growth, Some(BoundaryField::Concentration)) => (
+                &[Dirichlet, Neumann, Robin],
+                "concentration",
+                "dirichlet, neumann or robin",
+            ),
+            (ProblemKind::Growth, None) => {
                 return bad(
-                    &format!("{key}.type"),
-                    &format!("`{}` is not a {} condition; use {hint}", b.kind, b.field),
-                );
+                    &format!("{key}.field"),
+                    "a growth case needs field = \"flow\" or \"concentration\" on every boundary",
+                )
             }
-        } else if !b.field.is_empty() {
-            return bad(
-                &format!("{key}.field"),
-                "only growth cases name the field of a boundary; remove the key",
-            );
-        } else if c.problem.kind == "fsi" {
-            if !["dirichlet", "neumann", "slip"].contains(&b.kind.as_str()) {
+            (_, Some(_)) => {
                 return bad(
-                    &format!("{key}.type"),
-                    &format!(
-                        "`{}` is not an FSI fluid condition; use dirichlet (velocity), neumann (no values = do-nothing) or slip",
-                        b.kind
-                    ),
-                );
+                    &format!("{key}.field"),
+                    "only growth cases name the field of a boundary; remove the key",
+                )
             }
-        } else if c.problem.kind == "fluid" {
-            if !["dirichlet", "neumann", "slip"].contains(&b.kind.as_str()) {
-                return bad(
-                    &format!("{key}.type"),
-                    &format!(
-                        "`{}` is not a fluid condition; use dirichlet (velocity), neumann (traction; no values = do-nothing) or slip",
-                        b.kind
-                    ),
-                );
-            }
-        } else if !["dirichlet", "neumann", "robin"].contains(&b.kind.as_str()) {
+            (ProblemKind::Fsi, None) => (
+                &[Dirichlet, Neumann, Slip],
+                "FSI fluid",
+                "dirichlet (velocity), neumann (no values = do-nothing) or slip",
+            ),
+            (ProblemKind::Fluid, None) => (
+                &[Dirichlet, Neumann, Slip],
+                "fluid",
+                "dirichlet (velocity), neumann (traction; no values = do-nothing) or slip",
+            ),
+            (ProblemKind::Solid, None) => (
+                &[Dirichlet, Neumann],
+                "solid",
+                "dirichlet (displacement) or neumann (traction)",
+            ),
+            _ => (&[Dirichlet, Neumann, Robin], "scalar", "dirichlet, neumann or robin"),
+        };
+        if !allowed.contains(&b.kind) {
             return bad(
                 &format!("{key}.type"),
-                &format!("`{}` is not a condition; use dirichlet, neumann or robin", b.kind),
+                &format!("`{}` is not a {what} condition; use {hint}", b.kind),
             );
         }
-        if b.kind == "robin" && !(b.coefficient > 0.0) {
+        if b.kind == Robin && !(b.coefficient > 0.0) {
             return bad(
                 &format!("{key}.coefficient"),
                 "a robin condition needs a coefficient > 0",
@@ -1031,21 +985,9 @@ fn validate(lc: &LoadedCase) -> Result<(), CaseError> {
         for (j, v) in b.values.iter().enumerate() {
             lc.expr(&format!("{key}.values[{j}]"), v)?;
         }
-        if c.problem.kind == "solid" && b.kind == "robin" {
-            return bad(
-                &format!("{key}.type"),
-                "a solid takes dirichlet (displacement) or neumann (traction)",
-            );
-        }
     }
     lc.expr("initial.value", &c.initial.value)?;
     let f = &c.fluid;
-    if !["stress", "laplacian"].contains(&f.viscous_form.as_str()) {
-        return bad(
-            "fluid.viscous_form",
-            &format!("`{}` is not a form; use stress or laplacian", f.viscous_form),
-        );
-    }
     for (i, v) in f.body_force.iter().enumerate() {
         lc.expr(&format!("fluid.body_force[{i}]"), v)?;
     }
@@ -1130,30 +1072,20 @@ fn validate(lc: &LoadedCase) -> Result<(), CaseError> {
         if let Some(e) = &v.exact_pressure {
             lc.expr("verification.exact_pressure", e)?;
         }
-        match v.kinetics.as_deref() {
-            None => {}
-            Some("batch") | Some("column") if !(v.initial > 0.0) => {
-                return bad(
-                    "verification.initial",
-                    "the kinetics comparison needs the initial/inlet value > 0",
-                );
-            }
-            Some("batch") | Some("column") => {}
-            Some(k) => {
-                return bad(
-                    "verification.kinetics",
-                    &format!("`{k}` is not a comparison; use batch or column"),
-                )
-            }
+        if v.kinetics.is_some() && !(v.initial > 0.0) {
+            return bad(
+                "verification.initial",
+                "the kinetics comparison needs the initial/inlet value > 0",
+            );
         }
-        if v.kinetics.as_deref() == Some("column") && !(v.velocity > 0.0) {
+        if v.kinetics == Some(KineticsCheck::Column) && !(v.velocity > 0.0) {
             return bad(
                 "verification.velocity",
                 "the column comparison needs the velocity u > 0 (m/s)",
             );
         }
         for k in &v.sweep {
-            if !["zero", "first", "monod"].contains(&k.as_str()) {
+            if *k == KineticsKind::None {
                 return bad(
                     "verification.sweep",
                     &format!("`{k}` is not a kinetics; use zero, first or monod"),
@@ -1176,7 +1108,7 @@ fn validate_growth(lc: &LoadedCase) -> Result<(), CaseError> {
     let file = lc.file();
     let bad = |key: &str, msg: &str| Err(format!("{file}: {key}: {msg}"));
     let Some(g) = &c.growth else {
-        if c.problem.kind == "growth" {
+        if c.problem.kind == ProblemKind::Growth {
             return bad(
                 "growth",
                 "a growth case needs a [growth] section (steps, dt_bio, inner_steps_first, inner_steps)",
@@ -1184,16 +1116,10 @@ fn validate_growth(lc: &LoadedCase) -> Result<(), CaseError> {
         }
         return Ok(());
     };
-    if c.problem.kind != "growth" {
+    if c.problem.kind != ProblemKind::Growth {
         return bad(
             "growth",
             "only problem.kind = \"growth\" reads [growth]; remove it or change the kind",
-        );
-    }
-    if !["none", "fsi"].contains(&g.flow.as_str()) {
-        return bad(
-            "growth.flow",
-            &format!("`{}`: use \"none\" (no flow) or \"fsi\"", g.flow),
         );
     }
     if g.steps == 0 {
@@ -1221,18 +1147,6 @@ fn validate_growth(lc: &LoadedCase) -> Result<(), CaseError> {
     if !(g.steady_tolerance >= 0.0) {
         return bad("growth.steady_tolerance", "must be >= 0 (0: fixed inner loop length)");
     }
-    if !["last", "mean", "periods"].contains(&g.average.as_str()) {
-        return bad(
-            "growth.average",
-            &format!("`{}`: use \"last\", \"mean\" or \"periods\"", g.average),
-        );
-    }
-    if !["auto", "always", "never"].contains(&g.repartition.as_str()) {
-        return bad(
-            "growth.repartition",
-            &format!("`{}`: use \"auto\", \"always\" or \"never\"", g.repartition),
-        );
-    }
     if g.keep_checkpoints == 0 {
         return bad("growth.keep_checkpoints", "keep at least the newest checkpoint (1)");
     }
@@ -1245,15 +1159,15 @@ fn validate_growth(lc: &LoadedCase) -> Result<(), CaseError> {
             "a growth case runs transient inner loops: set steady = false and dt",
         );
     }
-    if !c.materials.values().any(|m| m.form == "conservative") {
+    if !c.materials.values().any(|m| m.form == TransportForm::Conservative) {
         return bad(
             "materials",
             "a growth case needs a biofilm region: a material with form = \"conservative\"",
         );
     }
-    if g.flow == "fsi" {
+    if g.flow == GrowthFlow::Fsi {
         for (name, m) in &c.materials {
-            if (m.form == "conservative") != m.law.is_some() {
+            if (m.form == TransportForm::Conservative) != m.law.is_some() {
                 return bad(
                     &format!("materials.{name}"),
                     "with flow the biofilm regions (form = \"conservative\") are the structure: give them a law, and only them",
@@ -1313,7 +1227,7 @@ pub fn validate_against_mesh(
             ));
         }
     }
-    for r in regions.iter().filter(|_| c.problem.kind != "mesh") {
+    for r in regions.iter().filter(|_| c.problem.kind != ProblemKind::Mesh) {
         if !lc.case.materials.contains_key(r) {
             return Err(format!(
                 "{file}: materials: the mesh has region `{r}` but the case has no [materials.{r}]; add it"
@@ -1349,13 +1263,16 @@ pub fn validate_against_mesh(
         }
     }
     for (i, b) in lc.case.boundary.iter().enumerate() {
-        let vector_problem = ["fluid", "solid", "mesh", "fsi"].contains(&c.problem.kind.as_str()) || b.field == "flow";
+        let vector_problem = matches!(
+            c.problem.kind,
+            ProblemKind::Fluid | ProblemKind::Solid | ProblemKind::Mesh | ProblemKind::Fsi
+        ) || b.field == Some(BoundaryField::Flow);
         if vector_problem && !b.values.is_empty() && b.values.len() != dim {
             return Err(format!(
                 "{file}: boundary[{i}].values: the mesh is {dim}D; give {dim} components (or none)"
             ));
         }
-        if b.kind == "slip" && !b.values.is_empty() {
+        if b.kind == BoundaryKind::Slip && !b.values.is_empty() {
             return Err(format!(
                 "{file}: boundary[{i}].values: a slip boundary takes no values; remove them"
             ));

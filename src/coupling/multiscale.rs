@@ -10,7 +10,8 @@
 //! (by node of the mesh as built), which is also what the checkpoint holds
 //! and what lets the mesh be repartitioned between growth steps.
 
-use crate::case::{GrowthSection, LoadedCase};
+use crate::case::{GrowthAverage, GrowthFlow, GrowthSection, LoadedCase, Repartition, TransportForm};
+use crate::coupling::fsi::{self, Fsi};
 use crate::error::{Context, Error, Result};
 use crate::fem::{DofLayout, FieldSpec};
 use crate::info;
@@ -21,7 +22,6 @@ use crate::log::Progress;
 use crate::mesh::partition::{imbalance, partition_cells_weighted};
 use crate::mesh::{LocalMesh, Mesh};
 use crate::physics::ale::MeshMotion;
-use crate::physics::fsi::{self, Fsi};
 use crate::physics::growth::{self, GrowthLaw, GrowthTags, InterfaceData};
 use crate::physics::transport::Transport;
 use mpi::collective::SystemOperation;
@@ -257,7 +257,7 @@ struct Inner {
 
 /// Unknowns a cell's region carries per node: the weights of a repartition.
 fn cell_weights(lc: &LoadedCase, mesh: &Mesh) -> Vec<i32> {
-    let flow = lc.case.growth.as_ref().is_some_and(|g| g.flow == "fsi");
+    let flow = lc.case.growth.as_ref().is_some_and(|g| g.flow == GrowthFlow::Fsi);
     let d = mesh.dim as i32;
     let per_region: Vec<i32> = mesh
         .regions
@@ -298,7 +298,7 @@ pub fn run(
     let is_biofilm: Vec<bool> = mesh
         .regions
         .iter()
-        .map(|r| lc.case.materials[r].form == "conservative")
+        .map(|r| lc.case.materials[r].form == TransportForm::Conservative)
         .collect();
     let interface = lc.case.mesh.interface.clone();
     let tags = GrowthTags {
@@ -515,12 +515,12 @@ pub fn run(
         st.t_bio += g.dt_bio;
         st.t_fast = inner.t_end;
         st.step += 1;
-        st.has_flow = g.flow == "fsi";
+        st.has_flow = g.flow == GrowthFlow::Fsi;
         st.velocity = inner.velocity;
         st.pressure = inner.pressure;
         st.phi = Some(inner.phi);
         let load = imbalance(&st.part, &weights, size);
-        if size > 1 && (g.repartition == "always" || (g.repartition == "auto" && load > 1.1)) {
+        if size > 1 && (g.repartition == Repartition::Always || (g.repartition == Repartition::Auto && load > 1.1)) {
             let new_part = partition_cells_weighted(&st.mesh, Some(&weights), world).map_err(Error::input)?;
             let moved_cells = new_part.iter().zip(&st.part).filter(|(a, b)| a != b).count();
             info!(
@@ -632,7 +632,7 @@ fn inner_loop(
     let t0 = Instant::now();
     let dim = st.mesh.dim;
     let n_nodes = st.mesh.n_nodes();
-    let flow = g.flow == "fsi";
+    let flow = g.flow == GrowthFlow::Fsi;
     let scalar = [FieldSpec {
         name: "concentration".into(),
         ncomp: 1,
@@ -721,7 +721,7 @@ fn inner_loop(
         }
         None => Vec::new(),
     };
-    let by_periods = g.average == "periods";
+    let by_periods = g.average == GrowthAverage::Periods;
     let interface_ids = interface_ids(world, local, &on_interface);
     let (mut times, mut signal, mut history) = match extra {
         Some(rec) if by_periods => restore_periods(rec, local, &on_interface, &interface_ids).map_err(Error::input)?,
@@ -882,13 +882,13 @@ fn inner_loop(
             )));
         }
     }
-    let data_owned = match (g.average.as_str(), periodic) {
-        ("mean", _) => {
+    let data_owned = match (g.average, periodic) {
+        (GrowthAverage::Mean, _) => {
             let mut m = InterfaceData::zeros(no);
             m.add_scaled(1.0 / steps as f64, &sum);
             m
         }
-        ("periods", Some(p)) => {
+        (GrowthAverage::Periods, Some(p)) => {
             let (a, b) = p.window;
             let mut m = InterfaceData::zeros(no);
             for h in &history[a..b] {
@@ -904,7 +904,7 @@ fn inner_loop(
             );
             m
         }
-        ("periods", None) => {
+        (GrowthAverage::Periods, None) => {
             info!("inner loop: no periodic state detected; the last step's J, σ, τ drive growth");
             last
         }

@@ -1,30 +1,30 @@
 //! Gathering cell data for element kernels and scattering the results.
 
 use super::dofmap::FieldDofs;
+use super::Index;
 use crate::mesh::LocalMesh;
-use crate::petsc::Int;
 
 /// Global dof indices of `field` on the nodes of cell `c` (component-
 /// interleaved; -1 where a node does not carry the field, which PETSc skips).
 #[inline]
-pub fn cell_dofs_into(mesh: &LocalMesh, field: &FieldDofs, c: usize, dofs: &mut [Int]) {
+pub fn cell_dofs_into(mesh: &LocalMesh, field: &FieldDofs, c: usize, dofs: &mut [Index]) {
     let nc = field.ncomp;
     for (a, &n) in mesh.cell(c).iter().enumerate() {
         let base = field.node_dof[n];
         for k in 0..nc {
-            dofs[a * nc + k] = if base < 0 { -1 } else { base + k as Int };
+            dofs[a * nc + k] = if base < 0 { -1 } else { base + k as Index };
         }
     }
 }
 
 /// Local-vector positions of `field` on the nodes of cell `c`.
 #[inline]
-pub fn cell_local_into(mesh: &LocalMesh, field: &FieldDofs, c: usize, pos: &mut [Int]) {
+pub fn cell_local_into(mesh: &LocalMesh, field: &FieldDofs, c: usize, pos: &mut [Index]) {
     let nc = field.ncomp;
     for (a, &n) in mesh.cell(c).iter().enumerate() {
         let base = field.node_local[n];
         for k in 0..nc {
-            pos[a * nc + k] = if base < 0 { -1 } else { base + k as Int };
+            pos[a * nc + k] = if base < 0 { -1 } else { base + k as Index };
         }
     }
 }

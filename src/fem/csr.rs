@@ -7,15 +7,15 @@
 //! contribute and are sent to their owners.
 
 use super::dofmap::FieldDofs;
+use super::Index;
 use crate::mesh::LocalMesh;
-use crate::petsc::Int;
 
 pub struct ScalarPattern {
     /// Global row per local node (-1: node without the field).
-    pub row_dof: Vec<Int>,
+    pub row_dof: Vec<Index>,
     pub row_start: Vec<usize>,
     /// Global columns, sorted within each row.
-    pub cols: Vec<Int>,
+    pub cols: Vec<Index>,
     /// Per owned cell, N × N positions relative to each row's start.
     cell_pos: Vec<u8>,
     npc: usize,
@@ -27,7 +27,7 @@ impl ScalarPattern {
         assert_eq!(field.ncomp, 1, "ScalarPattern is for one-component fields");
         let npc = mesh.nodes_per_cell();
         let nn = mesh.n_nodes();
-        let mut neighbours: Vec<Vec<Int>> = vec![Vec::new(); nn];
+        let mut neighbours: Vec<Vec<Index>> = vec![Vec::new(); nn];
         let mut add_cell = |nodes: &[usize], region: u32, owned_rows_only: bool| {
             if !field.lives_on(region) {
                 return;

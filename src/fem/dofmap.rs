@@ -6,9 +6,9 @@
 //! `[field 0 owned dofs, field 1 owned dofs, ...]`, components interleaved
 //! per node. Ghost entries follow the owned ones in the local vector.
 
+use super::Index;
 use crate::mesh::partition::NodeNumbering;
 use crate::mesh::{LocalMesh, Mesh};
-use crate::petsc::Int;
 
 #[derive(Debug, Clone)]
 pub struct FieldSpec {
@@ -25,9 +25,9 @@ pub struct FieldDofs {
     /// Region ids the field lives on (mask over `LocalMesh::regions`).
     pub region_mask: u64,
     /// Global dof of component 0 per local node, or -1.
-    pub node_dof: Vec<Int>,
+    pub node_dof: Vec<Index>,
     /// Position of component 0 in the ghosted local vector per local node, or -1.
-    pub node_local: Vec<Int>,
+    pub node_local: Vec<Index>,
     /// Owned dofs of this field: global range on this rank.
     pub owned_start: usize,
     pub owned_len: usize,
@@ -40,9 +40,9 @@ impl FieldDofs {
         self.region_mask & (1u64 << region) != 0
     }
     /// Global indices of this field's owned dofs (for index sets).
-    pub fn owned_indices(&self) -> Vec<Int> {
+    pub fn owned_indices(&self) -> Vec<Index> {
         (self.owned_start..self.owned_start + self.owned_len)
-            .map(|i| i as Int)
+            .map(|i| i as Index)
             .collect()
     }
 }
@@ -55,7 +55,7 @@ pub struct DofLayout {
     pub n_owned: usize,
     pub n_global: usize,
     /// Global dofs of the ghost entries, in local-vector order.
-    pub ghosts: Vec<Int>,
+    pub ghosts: Vec<Index>,
 }
 
 impl DofLayout {
@@ -129,34 +129,34 @@ impl DofLayout {
         let rank_start = rank_starts[rank];
         let n_owned = rank_starts[rank + 1] - rank_start;
 
-        let mut ghosts: Vec<Int> = Vec::new();
+        let mut ghosts: Vec<Index> = Vec::new();
         let mut fields = Vec::new();
-        let mut ghost_pos: Vec<Vec<Int>> = vec![vec![-1; local.n_nodes()]; nf];
+        let mut ghost_pos: Vec<Vec<Index>> = vec![vec![-1; local.n_nodes()]; nf];
         // Ghost entries: for each field, ghost nodes in local order.
         for f in 0..nf {
             for l in local.n_owned_nodes..local.n_nodes() {
                 let n = local.node_original[l];
                 if members[f][n] {
-                    ghost_pos[f][l] = (n_owned + ghosts.len()) as Int;
+                    ghost_pos[f][l] = (n_owned + ghosts.len()) as Index;
                     let o = numbering.owner[n];
                     let base = field_start[o][f] + index_in_owner[f][n] * specs[f].ncomp;
                     for c in 0..specs[f].ncomp {
-                        ghosts.push((base + c) as Int);
+                        ghosts.push((base + c) as Index);
                     }
                 }
             }
         }
         for (f, s) in specs.iter().enumerate() {
-            let mut node_dof = vec![-1 as Int; local.n_nodes()];
-            let mut node_local = vec![-1 as Int; local.n_nodes()];
+            let mut node_dof = vec![-1 as Index; local.n_nodes()];
+            let mut node_local = vec![-1 as Index; local.n_nodes()];
             for l in 0..local.n_nodes() {
                 let n = local.node_original[l];
                 if members[f][n] {
                     let o = numbering.owner[n];
                     let base = field_start[o][f] + index_in_owner[f][n] * s.ncomp;
-                    node_dof[l] = base as Int;
+                    node_dof[l] = base as Index;
                     node_local[l] = if o == rank {
-                        (base - rank_start) as Int
+                        (base - rank_start) as Index
                     } else {
                         ghost_pos[f][l]
                     };
@@ -204,28 +204,28 @@ impl DofLayout {
     ) -> DofLayout {
         let old = &self.fields[f];
         let rank = mesh.rank;
-        let renumber = |l: usize| -> Int {
+        let renumber = |l: usize| -> Index {
             let d = old.node_dof[l];
             if d < 0 {
                 return -1;
             }
             let o = mesh.node_owner[l];
-            (d as usize - field_starts[o] + block_starts[o]) as Int
+            (d as usize - field_starts[o] + block_starts[o]) as Index
         };
-        let node_dof: Vec<Int> = (0..mesh.n_nodes()).map(renumber).collect();
+        let node_dof: Vec<Index> = (0..mesh.n_nodes()).map(renumber).collect();
         let rank_start = block_starts[rank];
-        let mut node_local = vec![-1 as Int; mesh.n_nodes()];
+        let mut node_local = vec![-1 as Index; mesh.n_nodes()];
         let mut ghosts = Vec::new();
         for l in 0..mesh.n_nodes() {
             if node_dof[l] < 0 {
                 continue;
             }
             if l < mesh.n_owned_nodes {
-                node_local[l] = node_dof[l] - rank_start as Int;
+                node_local[l] = node_dof[l] - rank_start as Index;
             } else {
-                node_local[l] = (old.owned_len + ghosts.len()) as Int;
+                node_local[l] = (old.owned_len + ghosts.len()) as Index;
                 for c in 0..old.ncomp {
-                    ghosts.push(node_dof[l] + c as Int);
+                    ghosts.push(node_dof[l] + c as Index);
                 }
             }
         }
@@ -285,7 +285,7 @@ mod tests {
                 regions: vec!["fluid".into()],
             },
         ];
-        let mut dof_of: HashMap<(usize, usize), Int> = HashMap::new(); // (original node, field) -> dof
+        let mut dof_of: HashMap<(usize, usize), Index> = HashMap::new(); // (original node, field) -> dof
         let mut owned_all = BTreeSet::new();
         let mut total = 0;
         for rank in 0..2 {
@@ -325,7 +325,7 @@ mod tests {
             }
             // Preallocation equals a brute-force count over the whole mesh.
             let pre = preallocate(&local, &layout, |_, _, _| true);
-            let mut cols: HashMap<Int, BTreeSet<Int>> = HashMap::new();
+            let mut cols: HashMap<Index, BTreeSet<Index>> = HashMap::new();
             for c in 0..mesh.n_cells() {
                 let region = mesh.cell_region[c];
                 let fields: Vec<usize> = (0..2).filter(|&f| layout.fields[f].lives_on(region)).collect();
@@ -338,7 +338,7 @@ mod tests {
                                 };
                                 for i in 0..specs[f].ncomp {
                                     for j in 0..specs[g].ncomp {
-                                        cols.entry(ra + i as Int).or_default().insert(cb + j as Int);
+                                        cols.entry(ra + i as Index).or_default().insert(cb + j as Index);
                                     }
                                 }
                             }
@@ -346,11 +346,14 @@ mod tests {
                     }
                 }
             }
-            let (lo, hi) = (layout.rank_start as Int, (layout.rank_start + layout.n_owned) as Int);
+            let (lo, hi) = (
+                layout.rank_start as Index,
+                (layout.rank_start + layout.n_owned) as Index,
+            );
             for row in lo..hi {
                 let Some(set) = cols.get(&row) else { continue };
-                let d = set.iter().filter(|&&c| c >= lo && c < hi).count() as Int;
-                let o = set.len() as Int - d;
+                let d = set.iter().filter(|&&c| c >= lo && c < hi).count() as Index;
+                let o = set.len() as Index - d;
                 let r = (row - lo) as usize;
                 assert_eq!((pre.diag[r], pre.offdiag[r]), (d, o), "row {row}");
             }

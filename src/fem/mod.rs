@@ -10,4 +10,8 @@ pub mod quadrature;
 pub mod sparsity;
 
 pub use dofmap::{DofLayout, FieldDofs, FieldSpec};
+
+/// A global dof index. The PETSc layer uses it as its `PetscInt` (and
+/// fails to compile against a PETSc whose `PetscInt` differs).
+pub type Index = i32;
 pub use element::{FaceQ1, Q1};

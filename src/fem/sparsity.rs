@@ -1,13 +1,13 @@
 //! Exact preallocation counts from the mesh connectivity.
 
 use super::dofmap::DofLayout;
+use super::Index;
 use crate::mesh::LocalMesh;
-use crate::petsc::Int;
 
 /// Per owned row: nonzeros in the owned column block and outside it.
 pub struct Preallocation {
-    pub diag: Vec<Int>,
-    pub offdiag: Vec<Int>,
+    pub diag: Vec<Index>,
+    pub offdiag: Vec<Index>,
 }
 
 /// Count the nonzeros of a system where field `f` couples to field `g`
@@ -46,8 +46,8 @@ pub fn preallocate(mesh: &LocalMesh, layout: &DofLayout, couples: impl Fn(usize,
             }
         }
     }
-    let mut diag = vec![0 as Int; layout.n_owned];
-    let mut offdiag = vec![0 as Int; layout.n_owned];
+    let mut diag = vec![0 as Index; layout.n_owned];
+    let mut offdiag = vec![0 as Index; layout.n_owned];
     let nf = layout.fields.len();
     let mut mark = vec![usize::MAX; mesh.n_nodes() * nf.max(1)];
     let _ = npc;
@@ -56,7 +56,7 @@ pub fn preallocate(mesh: &LocalMesh, layout: &DofLayout, couples: impl Fn(usize,
             if fd.node_dof[n] < 0 {
                 continue;
             }
-            let (mut d, mut o) = (0 as Int, 0 as Int);
+            let (mut d, mut o) = (0 as Index, 0 as Index);
             let stamp = n * nf + f;
             for &ci in &adj[start[n]..start[n + 1]] {
                 let (nodes, region) = all_cells(ci);
@@ -71,9 +71,9 @@ pub fn preallocate(mesh: &LocalMesh, layout: &DofLayout, couples: impl Fn(usize,
                         }
                         mark[key] = stamp;
                         if mesh.node_owner[m] == mesh.rank {
-                            d += gd.ncomp as Int;
+                            d += gd.ncomp as Index;
                         } else {
-                            o += gd.ncomp as Int;
+                            o += gd.ncomp as Index;
                         }
                     }
                 }

@@ -460,3 +460,9 @@ impl H5File {
         self.read_raw(name, Kind::I64)
     }
 }
+
+impl From<H5Error> for crate::error::Error {
+    fn from(e: H5Error) -> Self {
+        crate::error::Error::runtime(e.0)
+    }
+}

@@ -465,6 +465,12 @@ fn orient(mut m: Mesh) -> Mesh {
     m
 }
 
+impl From<MshError> for crate::error::Error {
+    fn from(e: MshError) -> Self {
+        crate::error::Error::input(e.0)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -72,3 +72,9 @@ pub fn chk(code: sys::PetscErrorCode) -> Result<(), PetscError> {
         location,
     })
 }
+
+impl From<PetscError> for crate::error::Error {
+    fn from(e: PetscError) -> Self {
+        crate::error::Error::runtime(e.to_string())
+    }
+}

@@ -7,11 +7,11 @@ use std::ffi::CString;
 pub struct Ksp {
     pub(crate) raw: sys::KSP,
     prefix: String,
-    /// Contexts of Rust preconditioners inside this solver (dropped after
-    /// KSPDestroy, which runs first in `drop`). Boxed: PETSc holds their
-    /// addresses, which must not move when the Vec grows.
-    #[allow(clippy::vec_box)]
-    pub(crate) shells: Vec<Box<super::shell::ShellHandle>>,
+    /// Contexts that PETSc objects inside this solver point at (Rust
+    /// preconditioners), dropped after KSPDestroy, which runs first in
+    /// `drop`. Boxed: PETSc holds their addresses, which must not move
+    /// when the Vec grows; type-erased: the solver only keeps them alive.
+    pub(crate) contexts: Vec<Box<dyn std::any::Any>>,
 }
 
 impl Drop for Ksp {
@@ -62,7 +62,7 @@ impl Ksp {
         let ksp = Ksp {
             raw,
             prefix: prefix.to_owned(),
-            shells: Vec::new(),
+            contexts: Vec::new(),
         };
         let p = CString::new(prefix).map_err(|_| PetscError::other("NUL in prefix"))?;
         chk(unsafe { sys::KSPSetOptionsPrefix(ksp.raw, p.as_ptr()) })?;
@@ -77,7 +77,7 @@ impl Ksp {
         Ok(Ksp {
             raw,
             prefix: prefix.to_owned(),
-            shells: Vec::new(),
+            contexts: Vec::new(),
         })
     }
 
@@ -201,6 +201,12 @@ impl Ksp {
 
     /// Name of the configured preconditioner type (after set_from_options).
     #[track_caller]
+    /// Whether the preconditioner is PCFIELDSPLIT (as set, by the options
+    /// or the case's preset).
+    pub fn uses_fieldsplit(&self) -> Result<bool, PetscError> {
+        Ok(self.pc_type()? == "fieldsplit")
+    }
+
     pub fn pc_type(&self) -> Result<String, PetscError> {
         let mut pc: sys::PC = std::ptr::null_mut();
         let mut t: sys::PCType = std::ptr::null();

@@ -27,6 +27,8 @@ use std::ffi::{CStr, CString};
 use std::os::raw::c_char;
 
 pub type Int = sys::PetscInt;
+// The element code's index is PETSc's: this fails to compile otherwise.
+const _: fn(crate::fem::Index) -> Int = |i| i;
 
 /// PETSc initialised on top of rsmpi's MPI. Dropping it finalises PETSc,
 /// then MPI (field order).

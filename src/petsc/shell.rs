@@ -104,7 +104,8 @@ impl Ksp {
             .ok_or_else(|| PetscError::other(format!("-{}: the Schur split's PC is not a shell", self.prefix())))?;
         let handle: Box<ShellHandle> = Box::new(pre);
         let ctx = &*handle as *const ShellHandle as *mut c_void;
-        self.shells.push(handle);
+        // The unsizing keeps the allocation (and so `ctx`) in place.
+        self.contexts.push(handle);
         unsafe {
             chk(sys::PCShellSetContext(pc, ctx))?;
             chk(sys::PCShellSetApply(pc, Some(shell_apply)))

@@ -33,8 +33,8 @@ impl Law {
     /// The law of a case's material (`law`, Young's modulus, Poisson ratio).
     pub fn of_material(m: &crate::case::Material) -> Law {
         let (lambda, mu) = lame(m.young, m.poisson);
-        match m.law.as_deref() {
-            Some("neo-hooke") => Law::NeoHooke { lambda, mu },
+        match m.law {
+            Some(crate::case::SolidLaw::NeoHooke) => Law::NeoHooke { lambda, mu },
             _ => Law::StVenantKirchhoff { lambda, mu },
         }
     }

@@ -2,8 +2,6 @@
 
 pub mod ale;
 pub mod fluid;
-pub mod fsi;
-mod fsi_newton;
 pub mod growth;
 pub mod kinetics;
 pub mod materials;

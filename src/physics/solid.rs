@@ -388,7 +388,7 @@ impl<'m> Solid<'m> {
                 .collect();
             bcs.push(Bc {
                 tags,
-                dirichlet: b.kind == "dirichlet",
+                dirichlet: b.kind == crate::case::BoundaryKind::Dirichlet,
                 values,
             });
         }

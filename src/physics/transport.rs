@@ -20,7 +20,7 @@
 //! the assembly loops in this file, the solver options (prefix
 //! `-transport_`, defaults in [`default_options`]).
 
-use crate::case::LoadedCase;
+use crate::case::{BoundaryField, BoundaryKind, KineticsKind, LoadedCase, TransportForm};
 use crate::error::{Error, Result};
 use crate::expr::Expr;
 use crate::fem::assembly::cell_local_into;
@@ -520,16 +520,16 @@ pub struct Errors {
 
 /// The kinetics a material asks for.
 pub fn kinetics_of(m: &crate::case::Material) -> Kinetics {
-    match m.kinetics.as_str() {
-        "zero" => Kinetics::Zero {
+    match m.kinetics {
+        KineticsKind::Zero => Kinetics::Zero {
             k: m.rate,
             cutoff: m.zero_order_cutoff.unwrap_or(1e-6 * m.half_saturation),
         },
-        "first" => Kinetics::First {
+        KineticsKind::First => Kinetics::First {
             k: m.rate,
             half_saturation: m.half_saturation,
         },
-        "monod" => Kinetics::Monod {
+        KineticsKind::Monod => Kinetics::Monod {
             k: m.rate,
             half_saturation: m.half_saturation,
         },
@@ -749,10 +749,9 @@ impl<'m> Transport<'m> {
         for name in &mesh.regions {
             let m = &c.materials[name];
             let kinetics = kinetics_of(m);
-            let form = if m.form == "conservative" {
-                Form::Conservative
-            } else {
-                Form::Convective
+            let form = match m.form {
+                TransportForm::Conservative => Form::Conservative,
+                TransportForm::Convective => Form::Convective,
             };
             regions.push(RegionModel {
                 diffusivity: m.diffusivity,
@@ -763,11 +762,16 @@ impl<'m> Transport<'m> {
         }
         let mut bcs = Vec::new();
         // Growth cases also list the flow's conditions.
-        for (i, b) in c.boundary.iter().enumerate().filter(|(_, b)| b.field != "flow") {
-            let kind = match b.kind.as_str() {
-                "dirichlet" => BcKind::Dirichlet,
-                "neumann" => BcKind::Neumann,
-                _ => BcKind::Robin(b.coefficient),
+        for (i, b) in c
+            .boundary
+            .iter()
+            .enumerate()
+            .filter(|(_, b)| b.field != Some(BoundaryField::Flow))
+        {
+            let kind = match b.kind {
+                BoundaryKind::Dirichlet => BcKind::Dirichlet,
+                BoundaryKind::Neumann => BcKind::Neumann,
+                BoundaryKind::Robin | BoundaryKind::Slip => BcKind::Robin(b.coefficient),
             };
             let tags = b
                 .tags

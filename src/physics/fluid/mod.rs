@@ -29,7 +29,7 @@
 pub mod kernels;
 pub mod pcd;
 
-use crate::case::LoadedCase;
+use crate::case::{BoundaryKind, LoadedCase};
 use crate::error::{Error, Result};
 use crate::expr::Expr;
 use crate::fem::dual::{Dual, Scalar};
@@ -180,10 +180,10 @@ impl<'m> Fluid<'m> {
         };
         let mut bcs = Vec::new();
         for (i, b) in c.boundary.iter().enumerate() {
-            let kind = match b.kind.as_str() {
-                "dirichlet" => BcKind::Dirichlet,
-                "slip" => BcKind::Slip,
-                _ => BcKind::Neumann,
+            let kind = match b.kind {
+                BoundaryKind::Dirichlet => BcKind::Dirichlet,
+                BoundaryKind::Slip => BcKind::Slip,
+                BoundaryKind::Neumann | BoundaryKind::Robin => BcKind::Neumann,
             };
             let values = if b.values.is_empty() {
                 vec![Expr::constant(0.0); dim]
@@ -241,7 +241,7 @@ impl<'m> Fluid<'m> {
             layout,
             density,
             viscosity,
-            laplacian: c.fluid.viscous_form == "laplacian",
+            laplacian: c.fluid.viscous_form == crate::case::ViscousForm::Laplacian,
             bcs,
             slip_faces,
             body_force,
@@ -561,7 +561,7 @@ impl<'m> Fluid<'m> {
         let ksp = snes.ksp();
         ksp.set_operators(&self.jac, &self.jac)?;
         ksp.set_from_options()?;
-        if ksp.pc_type()? == "fieldsplit" {
+        if ksp.uses_fieldsplit()? {
             let d = self.mesh.dim;
             let vel = self.velocity_field().owned_indices();
             let pres = self.pressure_field().owned_indices();

@@ -14,10 +14,10 @@
 //! |R| (the next Jacobian is then fresh). Any PETSc line search can replace
 //! it; inverted cells are then domain errors that it backs off from.
 
-use super::fsi::{chord_keeps_pace, Fsi, JacobianInputs, Rows};
-use super::StepReport;
+use super::{chord_keeps_pace, Fsi, JacobianInputs, Rows};
 use crate::error::{Error, Result};
 use crate::petsc::{Eval, Matrix, NonlinearProblem, Vector};
+use crate::physics::StepReport;
 use std::time::Instant;
 
 /// Relative round-off of the assembled residual against the size of its
@@ -55,7 +55,7 @@ impl<'a, 'm> FsiStep<'a, 'm> {
     pub fn new(fsi: &'a mut Fsi<'m>, t_new: f64) -> FsiStep<'a, 'm> {
         let dt = fsi.transient.as_ref().map_or(0.0, |t| t.dt);
         let (idx, val) = fsi.dirichlet_entries(t_new);
-        let constrained = super::owned_values_of(&fsi.dirichlet_rows, &idx, &val);
+        let constrained = crate::physics::owned_values_of(&fsi.dirichlet_rows, &idx, &val);
         let anderson = crate::coupling::anderson::Anderson::new(fsi.anderson_depth);
         FsiStep {
             fsi,
@@ -80,7 +80,7 @@ impl<'a, 'm> FsiStep<'a, 'm> {
     fn local_of(&mut self, x: &Vector) -> Result<Vec<f64>> {
         self.fsi.state.vector_mut().copy_from(x)?;
         let start = self.fsi.layout.rank_start;
-        super::impose_rows(
+        crate::physics::impose_rows(
             self.fsi.state.vector_mut(),
             &self.fsi.dirichlet_rows,
             &self.constrained,
@@ -105,7 +105,7 @@ impl<'a, 'm> FsiStep<'a, 'm> {
         let rv = self.fsi.residual_vector(&r)?;
         f.copy_from(&rv)?;
         let start = self.fsi.layout.rank_start;
-        super::constraint_residual(f, x, &self.fsi.dirichlet_rows, &self.constrained, start)?;
+        crate::physics::constraint_residual(f, x, &self.fsi.dirichlet_rows, &self.constrained, start)?;
         let norm = f.norm2()?;
         if !norm.is_finite() {
             return Ok(Err("the residual is not finite".into()));
@@ -346,8 +346,8 @@ impl Fsi<'_> {
 
     /// The residual's global vector, zero on Dirichlet rows.
     pub(super) fn residual_vector(&self, r: &[f64]) -> Result<Vector> {
-        let mut rv = super::local_to_global(self.comm, &self.layout, r)?;
-        super::zero_rows(&mut rv, &self.dirichlet_rows, self.layout.rank_start)?;
+        let mut rv = crate::physics::local_to_global(self.comm, &self.layout, r)?;
+        crate::physics::zero_rows(&mut rv, &self.dirichlet_rows, self.layout.rank_start)?;
         Ok(rv)
     }
 
@@ -356,7 +356,7 @@ impl Fsi<'_> {
     pub(super) fn measure_residual_scale(&mut self, x: &Vector) -> Result<()> {
         let mut jx = Vector::new(self.comm, self.layout.n_owned)?;
         self.jac.as_ref().expect("Jacobian present").mult(x, &mut jx)?;
-        super::zero_rows(&mut jx, &self.dirichlet_rows, self.layout.rank_start)?;
+        crate::physics::zero_rows(&mut jx, &self.dirichlet_rows, self.layout.rank_start)?;
         self.residual_scale = self.residual_scale.max(jx.norm2()?);
         crate::log::debug(&format!("fsi: |J x| so far {:.3e}", self.residual_scale));
         Ok(())

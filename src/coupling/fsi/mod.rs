@@ -18,8 +18,9 @@
 //! (automatic differentiation through the fluid kernel's geometry).
 //! Linear solves under `-fsi_` (MUMPS LU by default for now).
 
-pub use super::StepReport;
-use crate::case::LoadedCase;
+mod newton;
+
+use crate::case::{AleModel, BoundaryField, BoundaryKind, FsiSolver, LoadedCase, ViscousForm};
 use crate::error::{Error, Result};
 use crate::expr::Expr;
 use crate::fem::dual::{Dual, Scalar};
@@ -30,6 +31,7 @@ use crate::petsc::{GhostedVector, Int, Ksp, Matrix, Options, Snes, Tolerances, V
 use crate::physics::fluid::kernels::{self as fluid_kernels, CellData, Coefficients, MAX_POINTS};
 use crate::physics::fluid::pcd::{split_layout, Pcd, PcdSetup, PcdState};
 use crate::physics::materials::{lame, Law};
+pub use crate::physics::StepReport;
 use crate::physics::{ale, solid};
 use mpi::collective::SystemOperation;
 use mpi::topology::SimpleCommunicator;
@@ -53,7 +55,7 @@ pub const CHORD_OPTIONS: &str = "-fsi_ksp_type preonly";
 /// The contraction that keeps the Jacobian: transient runs with "lu" and
 /// factorisation reuse only (0: off).
 fn chord_contraction(c: &crate::case::Case) -> f64 {
-    if c.fsi.solver == "lu" && !c.time.steady && c.fsi.lu_reuse_iterations > 0 {
+    if c.fsi.solver == FsiSolver::Lu && !c.time.steady && c.fsi.lu_reuse_iterations > 0 {
         c.fsi.jacobian_reuse_contraction
     } else {
         0.0
@@ -288,9 +290,9 @@ impl<'m> Fsi<'m> {
             c.boundary
                 .iter()
                 .enumerate()
-                .filter(|(_, b)| b.field != "concentration")
+                .filter(|(_, b)| b.field != Some(BoundaryField::Concentration))
         };
-        for (i, b) in flow_bcs().filter(|(_, b)| b.kind == "dirichlet") {
+        for (i, b) in flow_bcs().filter(|(_, b)| b.kind == BoundaryKind::Dirichlet) {
             let values = if b.values.is_empty() {
                 vec![Expr::constant(0.0); dim]
             } else {
@@ -307,14 +309,14 @@ impl<'m> Fsi<'m> {
             velocity_bcs.push(VelocityBc { tags, values });
         }
         let outflow_tags: Vec<u32> = flow_bcs()
-            .filter(|(_, b)| b.kind == "neumann")
+            .filter(|(_, b)| b.kind == BoundaryKind::Neumann)
             .flat_map(|(_, b)| b.tags.iter().filter_map(|t| mesh.boundary_id(t)))
             .collect();
         let slip_tags: Vec<u32> = flow_bcs()
-            .filter(|(_, b)| b.kind == "slip")
+            .filter(|(_, b)| b.kind == BoundaryKind::Slip)
             .flat_map(|(_, b)| b.tags.iter().filter_map(|t| mesh.boundary_id(t)))
             .collect();
-        let slip_faces = super::axis_aligned_faces(mesh, &slip_tags, &file)?;
+        let slip_faces = crate::physics::axis_aligned_faces(mesh, &slip_tags, &file)?;
         let mut fixed_tags = Vec::new();
         for t in &c.fsi.fixed {
             fixed_tags.push(mesh.boundary_id(t).ok_or_else(|| {
@@ -325,7 +327,7 @@ impl<'m> Fsi<'m> {
             })?);
         }
         Options::insert_defaults(&c.solver.options)?;
-        if c.fsi.solver == "fieldsplit" && dim == 3 {
+        if c.fsi.solver == FsiSolver::Fieldsplit && dim == 3 {
             Options::insert_defaults(FIELDSPLIT_OPTIONS_3D)?;
         }
         if chord_contraction(c) > 0.0 {
@@ -333,7 +335,7 @@ impl<'m> Fsi<'m> {
             // solve is the exact Newton-chord update.
             Options::insert_defaults(CHORD_OPTIONS)?;
         }
-        Options::insert_defaults(if c.fsi.solver == "fieldsplit" {
+        Options::insert_defaults(if c.fsi.solver == FsiSolver::Fieldsplit {
             FIELDSPLIT_OPTIONS
         } else {
             DEFAULT_OPTIONS
@@ -365,9 +367,9 @@ impl<'m> Fsi<'m> {
             density,
             viscosity,
             laws,
-            laplacian: c.fluid.viscous_form == "laplacian",
+            laplacian: c.fluid.viscous_form == ViscousForm::Laplacian,
             ale_lame,
-            ale_neo_hooke: c.ale.model == "neo-hooke",
+            ale_neo_hooke: c.ale.model == AleModel::NeoHooke,
             on_structure: Vec::new(),
             velocity_bcs,
             slip_faces,
@@ -384,7 +386,7 @@ impl<'m> Fsi<'m> {
             dirichlet_rows: Vec::new(),
             newton_rtol: c.solver.newton_rtol,
             newton_max: c.solver.newton_max_iterations,
-            lu_reuse_iterations: if c.fsi.solver == "lu" && !c.time.steady {
+            lu_reuse_iterations: if c.fsi.solver == FsiSolver::Lu && !c.time.steady {
                 c.fsi.lu_reuse_iterations
             } else {
                 0
@@ -409,7 +411,7 @@ impl<'m> Fsi<'m> {
             });
         }
         let (idx, _) = f.dirichlet_entries(0.0);
-        f.dirichlet_rows = super::owned_rows_among(comm, &f.layout, &idx)?;
+        f.dirichlet_rows = crate::physics::owned_rows_among(comm, &f.layout, &idx)?;
         Ok(f)
     }
 
@@ -587,7 +589,7 @@ impl<'m> Fsi<'m> {
     /// fluid split, if it is a field split itself, "velocity" and
     /// "pressure" (see `FIELDSPLIT_OPTIONS`).
     fn define_splits(&mut self, ksp: &mut Ksp) -> Result<()> {
-        if self.splits_defined || ksp.pc_type()? != "fieldsplit" {
+        if self.splits_defined || !ksp.uses_fieldsplit()? {
             return Ok(());
         }
         let d = self.mesh.dim;
@@ -697,7 +699,7 @@ impl<'m> Fsi<'m> {
         x.copy_from(self.state.vector())?;
         let clock = Instant::now();
         let solved = configured.map_err(|e| e.0).and_then(|_| {
-            let mut step = super::fsi_newton::FsiStep::new(self, t_new);
+            let mut step = newton::FsiStep::new(self, t_new);
             let outcome = snes.solve(&mut step, &mut x);
             outcome.map(|o| (o, std::mem::take(&mut step.report)))
         });
@@ -706,7 +708,7 @@ impl<'m> Fsi<'m> {
         self.state.vector_mut().copy_from(&x)?;
         self.state.update_ghosts()?;
         if !outcome.converged() {
-            return Err(super::fsi_newton::not_converged(t_new, &outcome));
+            return Err(newton::not_converged(t_new, &outcome));
         }
         report.solve_seconds =
             (clock.elapsed().as_secs_f64() - report.residual_seconds - report.jacobian_seconds).max(0.0);
@@ -788,19 +790,19 @@ impl<'m> Fsi<'m> {
     ) -> Result<Vec<crate::petsc::jacobian_check::BlockError>> {
         let on_structure = self.on_structure.clone();
         let names = ["structure", "fluid mesh", "velocity", "pressure"];
-        let blocks = super::owned_blocks(self.mesh, &self.layout, &names, |f, n| match f {
+        let blocks = crate::physics::owned_blocks(self.mesh, &self.layout, &names, |f, n| match f {
             DISPLACEMENT if on_structure[n] => 0,
             DISPLACEMENT => 1,
             VELOCITY => 2,
             _ => 3,
         });
-        let perturb = super::jacobian_perturbation(case, &blocks.names)?;
+        let perturb = crate::physics::jacobian_perturbation(case, &blocks.names)?;
         let mut x = Vector::new(self.comm, self.layout.n_owned)?;
         x.copy_from(self.state.vector())?;
         self.refactor = true;
         let comm = self.comm;
         let mut j = self.jac.as_ref().expect("Jacobian present").alias();
-        let mut step = super::fsi_newton::FsiStep::new(self, self.time);
+        let mut step = newton::FsiStep::new(self, self.time);
         crate::petsc::jacobian_check::check_blocks(comm, &mut step, &x, &mut j, &blocks, perturb)
             .map_err(Error::runtime)
     }
@@ -853,7 +855,7 @@ impl<'m> Fsi<'m> {
         let mut local = Vec::new();
         self.state.read_local_into(&mut local)?;
         let (r, _) = by_dim!(d, assemble_ref(self, &local, Rows::FluidForces))?;
-        let rv = super::local_to_global(self.comm, &self.layout, &r)?;
+        let rv = crate::physics::local_to_global(self.comm, &self.layout, &r)?;
         let start = self.layout.rank_start;
         let mine: Vec<f64> = rv.read(|v| {
             let mut s = vec![0.0; d];
@@ -900,7 +902,7 @@ impl<'m> Fsi<'m> {
         acc.add_values(&idx, &val)?;
         acc.assemble()?;
         let (r, _) = by_dim!(d, assemble_ref(self, &local, Rows::FluidForces))?;
-        let rv = super::local_to_global(self.comm, &self.layout, &r)?;
+        let rv = crate::physics::local_to_global(self.comm, &self.layout, &r)?;
         let start = self.layout.rank_start;
         let mut out = InterfaceStress {
             traction: vec![0.0; no * d],
@@ -1173,7 +1175,9 @@ impl<'m> Fsi<'m> {
         let (disp, _, _) = self.owned_values()?;
         let d = self.mesh.dim;
         let coords = &self.mesh.coords[..self.mesh.n_owned_nodes * d];
-        Ok(super::nearest_node_value(self.comm, d, coords, &disp, d, point))
+        Ok(crate::physics::nearest_node_value(
+            self.comm, d, coords, &disp, d, point,
+        ))
     }
 
     pub fn ksp_description(&self) -> Result<String> {
