@@ -19,6 +19,8 @@ def mpi_env():
         OMPI_ALLOW_RUN_AS_ROOT="1",
         OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1",
         OMPI_MCA_btl_vader_single_copy_mechanism="none",
+        # Waiting ranks yield their core (runs side by side share the cores).
+        OMPI_MCA_mpi_yield_when_idle="1",
     )
     return env
 
