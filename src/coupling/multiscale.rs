@@ -300,26 +300,7 @@ pub fn run(
         .iter()
         .map(|r| lc.case.materials[r].form == TransportForm::Conservative)
         .collect();
-    let interface = lc.case.mesh.interface.clone();
-    let tags = GrowthTags {
-        interface: tag_id(&mesh, lc, "mesh.interface", &interface)?,
-        grow: tag_id(
-            &mesh,
-            lc,
-            "growth.grow_tag",
-            g.grow_tag.as_deref().unwrap_or(&interface),
-        )?,
-        fixed: g
-            .fixed
-            .iter()
-            .map(|t| tag_id(&mesh, lc, "growth.fixed", t))
-            .collect::<Result<_>>()?,
-        slip: g
-            .slip
-            .iter()
-            .map(|t| tag_id(&mesh, lc, "growth.slip", t))
-            .collect::<Result<_>>()?,
-    };
+    let tags = growth_tags(lc, g, &mesh)?;
     let weights = cell_weights(lc, &mesh);
     let n_nodes = mesh.n_nodes();
     let fingerprint = Fingerprint {
@@ -350,53 +331,7 @@ pub fn run(
     let csv_path = out.path().join("interface.csv");
     let mut csv_rows: Vec<String> = Vec::new();
     if let Some(path) = restart {
-        let rec = Record::read(path).map_err(Error::input)?;
-        rec.check_origin(path, "growth", &fingerprint).map_err(Error::input)?;
-        let ck = Checkpoint::from_record(&rec, n_nodes, dim, st.mesh.n_cells())
-            .map_err(|e| Error::input(format!("{}: {e}; restart with the case that wrote it", path.display())))?;
-        if ck.growth_step >= g.steps {
-            return Err(Error::input(format!(
-                "{}: the checkpoint is after growth step {} and the case has growth.steps = {}; raise growth.steps to continue",
-                path.display(),
-                ck.growth_step,
-                g.steps
-            )));
-        }
-        st.mesh.coords = ck.coords;
-        st.step = ck.growth_step;
-        st.t_bio = ck.t_bio;
-        st.t_fast = ck.t_fast;
-        st.has_flow = ck.has_flow;
-        st.velocity = ck.velocity;
-        st.pressure = ck.pressure;
-        st.phi = Some(ck.phi);
-        st.resume = ck.inner;
-        st.totals = Totals::restore(&rec).map_err(|e| Error::input(format!("{}: {e}", path.display())))?;
-        st.resume_extra = Some(rec);
-        // The same partition when the rank count is the same.
-        if ck.partition.iter().all(|&p| p < size) && (0..size).all(|r| ck.partition.contains(&r)) {
-            st.part = ck.partition;
-        }
-        // Keep the interface rows of the steps before the checkpoint.
-        if let Ok(text) = std::fs::read_to_string(&csv_path) {
-            csv_rows = text
-                .lines()
-                .skip(1)
-                .filter(|l| {
-                    l.split(',')
-                        .next()
-                        .and_then(|s| s.parse::<usize>().ok())
-                        .is_some_and(|s| s < st.step)
-                })
-                .map(str::to_string)
-                .collect();
-        }
-        info!(
-            "restart from {} after growth step {} (t_bio = {:.4e} s)",
-            path.display(),
-            st.step,
-            st.t_bio
-        );
+        csv_rows = restore(&mut st, path, g, size, &csv_path)?;
     }
     let out_dir = &out.open(lc)?;
     let order = growth::interface_node_order(&st.mesh, tags.interface);
@@ -414,59 +349,13 @@ pub fn run(
 
         // Growth displacement on rank 0, broadcast as mesh-motion constraints.
         let tg = Instant::now();
-        let mut constraints: (Vec<u64>, Vec<f64>) = (Vec::new(), Vec::new());
-        let mut speeds = BTreeMap::new();
-        if rank == 0 {
-            speeds = growth::speeds(&st.mesh, tags.grow, &law, &inner.data, g.smoothing);
-            let d_growth = growth::growth_displacement(&st.mesh, &speeds, g.dt_bio, &tags, &is_biofilm);
-            let c = growth::mesh_motion_constraints(&st.mesh, &tags, &is_biofilm, &d_growth);
-            constraints = (c.keys().map(|&k| k as u64).collect(), c.values().copied().collect());
-        }
-        let mut count = constraints.0.len() as u64;
-        world.process_at_rank(0).broadcast_into(&mut count);
-        constraints.0.resize(count as usize, 0);
-        constraints.1.resize(count as usize, 0.0);
-        world.process_at_rank(0).broadcast_into(&mut constraints.0[..]);
-        world.process_at_rank(0).broadcast_into(&mut constraints.1[..]);
-        let constraint_map: BTreeMap<usize, f64> = constraints
-            .0
-            .iter()
-            .map(|&k| k as usize)
-            .zip(constraints.1.iter().copied())
-            .collect();
-        if rank == 0 && crate::log::enabled() {
-            let largest = speeds.iter().max_by(|a, b| a.1.abs().total_cmp(&b.1.abs()));
-            if let Some((&n, &v)) = largest {
-                crate::log::debug(&format!(
-                    "growth step {}: largest |speed| {v:.3e} m/s at {:?} (J {:.3e}, σ {:.3e}, τ {:.3e})",
-                    step + 1,
-                    st.mesh.node(n),
-                    inner.data.flux[n],
-                    inner.data.normal_stress[n],
-                    inner.data.shear_stress[n]
-                ));
-            }
-        }
+        let (speeds, constraint_map) = growth_constraints(&st, g, &tags, &law, &inner, &is_biofilm, world);
         let moved = move_mesh(lc, g, &st.mesh, &st.part, &constraint_map, step, out_dir, world)?;
         timers.growth += tg.elapsed().as_secs_f64();
 
         // Interface rows of this step: the shape the inner loop ran on.
         if rank == 0 {
-            for &n in &order {
-                let x = st.mesh.node(n);
-                let mut row = format!("{step},{:.12e},{n}", st.t_bio);
-                for xi in x {
-                    write!(row, ",{xi:.15e}").ok();
-                }
-                let (j, s, t) = (
-                    inner.data.flux[n],
-                    inner.data.normal_stress[n],
-                    inner.data.shear_stress[n],
-                );
-                let v = speeds.get(&n).copied().unwrap_or(0.0);
-                write!(row, ",{j:.12e},{s:.12e},{t:.12e},{v:.12e}").ok();
-                csv_rows.push(row);
-            }
+            csv_rows.extend(interface_rows(&st, &order, Some((&inner.data, &speeds))));
         }
         let (max_speed, min_speed) = speeds
             .values()
@@ -486,29 +375,8 @@ pub fn run(
             moved.sub_steps,
             moved.jacobian_ratio
         );
-        let mut max_speed_all = if rank == 0 { max_speed } else { 0.0 };
-        let mut min_speed_all = if rank == 0 { min_speed } else { 0.0 };
-        world.process_at_rank(0).broadcast_into(&mut max_speed_all);
-        world.process_at_rank(0).broadcast_into(&mut min_speed_all);
-        st.totals.records.push(json!({
-            "step": step + 1,
-            "inner_steps": inner.steps,
-            "inner_last_change": inner.last_change,
-            "balance_rel": inner.balance_rel,
-            "balance": {
-                "mass_change": inner.balance.mass_change,
-                "inflow": inner.balance.inflow,
-                "reaction": inner.balance.reaction,
-                "sum": inner.balance.sum(),
-            },
-            "fsi_newton_max": inner.fsi_newton_max,
-            "transport_newton_max": inner.transport_newton_max,
-            "speed_max": max_speed_all,
-            "speed_min": min_speed_all,
-            "sub_steps": moved.sub_steps,
-            "jacobian_ratio": moved.jacobian_ratio,
-            "aspect_ratio": moved.aspect,
-        }));
+        let record = step_record(step, &inner, &moved, (min_speed, max_speed), world);
+        st.totals.records.push(record);
 
         // The moved mesh is the new reference configuration.
         st.mesh.coords = moved.coords;
@@ -519,53 +387,14 @@ pub fn run(
         st.velocity = inner.velocity;
         st.pressure = inner.pressure;
         st.phi = Some(inner.phi);
-        let load = imbalance(&st.part, &weights, size);
-        if size > 1 && (g.repartition == Repartition::Always || (g.repartition == Repartition::Auto && load > 1.1)) {
-            let new_part = partition_cells_weighted(&st.mesh, Some(&weights), world).map_err(Error::input)?;
-            let moved_cells = new_part.iter().zip(&st.part).filter(|(a, b)| a != b).count();
-            info!(
-                "repartition: load imbalance {load:.3} → {:.3}, {moved_cells} cells change rank",
-                imbalance(&new_part, &weights, size)
-            );
-            st.part = new_part;
-            st.totals.repartitions += 1;
-        }
+        repartition_if_unbalanced(&mut st, g, &weights, world)?;
 
         let tio = Instant::now();
         if rank == 0 && st.step == g.steps {
             // The final shape (no inner loop ran on it).
-            for &n in &order {
-                let mut row = format!("{},{:.12e},{n}", st.step, st.t_bio);
-                for xi in st.mesh.node(n) {
-                    write!(row, ",{xi:.15e}").ok();
-                }
-                row.push_str(",,,,");
-                csv_rows.push(row);
-            }
+            csv_rows.extend(interface_rows(&st, &order, None));
         }
-        let ck = Checkpoint {
-            growth_step: st.step,
-            t_bio: st.t_bio,
-            t_fast: st.t_fast,
-            dim,
-            coords: st.mesh.coords.clone(),
-            has_flow: st.has_flow,
-            velocity: st.velocity.clone(),
-            pressure: st.pressure.clone(),
-            phi: st.phi.clone().expect("set above"),
-            partition: st.part.clone(),
-            inner: None,
-        };
-        let ck_path = checkpoint::path_for(out_dir, st.step);
-        let mut extra = Record::default();
-        st.totals.save(&mut extra);
-        ck.into_record(fingerprint.clone(), extra)
-            .write(&ck_path, world)
-            .map_err(|e| Error::runtime(format!("writing {}: {}", ck_path.display(), e.0)))?;
-        if rank == 0 && st.step > g.keep_checkpoints {
-            // Only once the new one is complete.
-            let _ = std::fs::remove_file(checkpoint::path_for(out_dir, st.step - g.keep_checkpoints));
-        }
+        let ck_path = save_growth_step(&st, g, out_dir, world)?;
         if rank == 0 {
             let text = format!("{header}\n{}\n", csv_rows.join("\n"));
             write_atomic(&csv_path, &text).context("writing interface.csv")?;
@@ -580,13 +409,259 @@ pub fn run(
             )));
         }
     }
+    Ok(growth_summary(lc, g, &law, &st, &order, &timers, t_start, size))
+}
+
+/// The boundary ids the growth step needs, from the case's tag names.
+fn growth_tags(lc: &LoadedCase, g: &GrowthSection, mesh: &Mesh) -> Result<GrowthTags> {
+    let interface = &lc.case.mesh.interface;
+    let ids =
+        |key: &str, names: &[String]| -> Result<Vec<u32>> { names.iter().map(|t| tag_id(mesh, lc, key, t)).collect() };
+    Ok(GrowthTags {
+        interface: tag_id(mesh, lc, "mesh.interface", interface)?,
+        grow: tag_id(mesh, lc, "growth.grow_tag", g.grow_tag.as_deref().unwrap_or(interface))?,
+        fixed: ids("growth.fixed", &g.fixed)?,
+        slip: ids("growth.slip", &g.slip)?,
+    })
+}
+
+/// Continue `st` from the checkpoint `path` (refused unless it is this
+/// case's, on this mesh, before the last growth step); the interface rows
+/// of `csv_path` before the checkpoint's step.
+fn restore(st: &mut State, path: &Path, g: &GrowthSection, size: usize, csv_path: &Path) -> Result<Vec<String>> {
+    let (n_nodes, dim) = (st.mesh.n_nodes(), st.mesh.dim);
+    let rec = Record::read(path).map_err(Error::input)?;
+    rec.check_origin(path, "growth", &st.fingerprint)
+        .map_err(Error::input)?;
+    let ck = Checkpoint::from_record(&rec, n_nodes, dim, st.mesh.n_cells())
+        .map_err(|e| Error::input(format!("{}: {e}; restart with the case that wrote it", path.display())))?;
+    if ck.growth_step >= g.steps {
+        return Err(Error::input(format!(
+            "{}: the checkpoint is after growth step {} and the case has growth.steps = {}; raise growth.steps to continue",
+            path.display(),
+            ck.growth_step,
+            g.steps
+        )));
+    }
+    st.mesh.coords = ck.coords;
+    st.step = ck.growth_step;
+    st.t_bio = ck.t_bio;
+    st.t_fast = ck.t_fast;
+    st.has_flow = ck.has_flow;
+    st.velocity = ck.velocity;
+    st.pressure = ck.pressure;
+    st.phi = Some(ck.phi);
+    st.resume = ck.inner;
+    st.totals = Totals::restore(&rec).map_err(|e| Error::input(format!("{}: {e}", path.display())))?;
+    st.resume_extra = Some(rec);
+    // The same partition when the rank count is the same.
+    if ck.partition.iter().all(|&p| p < size) && (0..size).all(|r| ck.partition.contains(&r)) {
+        st.part = ck.partition;
+    }
+    info!(
+        "restart from {} after growth step {} (t_bio = {:.4e} s)",
+        path.display(),
+        st.step,
+        st.t_bio
+    );
+    // Keep the interface rows of the steps before the checkpoint.
+    let step_of = |l: &str| l.split(',').next().and_then(|s| s.parse::<usize>().ok());
+    Ok(std::fs::read_to_string(csv_path)
+        .map(|text| {
+            text.lines()
+                .skip(1)
+                .filter(|l| step_of(l).is_some_and(|s| s < st.step))
+                .map(str::to_string)
+                .collect()
+        })
+        .unwrap_or_default())
+}
+
+/// The growth speeds on Γ_g (rank 0) and the mesh-motion constraints of
+/// the growth displacement (every rank: broadcast from rank 0).
+fn growth_constraints(
+    st: &State,
+    g: &GrowthSection,
+    tags: &GrowthTags,
+    law: &GrowthLaw,
+    inner: &Inner,
+    is_biofilm: &[bool],
+    world: &SimpleCommunicator,
+) -> (BTreeMap<usize, f64>, BTreeMap<usize, f64>) {
+    let mut dofs: Vec<u64> = Vec::new();
+    let mut values: Vec<f64> = Vec::new();
+    let mut speeds = BTreeMap::new();
+    if world.rank() == 0 {
+        speeds = growth::speeds(&st.mesh, tags.grow, law, &inner.data, g.smoothing);
+        let d_growth = growth::growth_displacement(&st.mesh, &speeds, g.dt_bio, tags, is_biofilm);
+        let c = growth::mesh_motion_constraints(&st.mesh, tags, is_biofilm, &d_growth);
+        dofs = c.keys().map(|&k| k as u64).collect();
+        values = c.values().copied().collect();
+        log_largest_speed(st, inner, &speeds);
+    }
+    let mut count = dofs.len() as u64;
+    world.process_at_rank(0).broadcast_into(&mut count);
+    dofs.resize(count as usize, 0);
+    values.resize(count as usize, 0.0);
+    world.process_at_rank(0).broadcast_into(&mut dofs[..]);
+    world.process_at_rank(0).broadcast_into(&mut values[..]);
+    let constraints = dofs.iter().map(|&k| k as usize).zip(values.iter().copied()).collect();
+    (speeds, constraints)
+}
+
+fn log_largest_speed(st: &State, inner: &Inner, speeds: &BTreeMap<usize, f64>) {
+    if !crate::log::enabled() {
+        return;
+    }
+    if let Some((&n, &v)) = speeds.iter().max_by(|a, b| a.1.abs().total_cmp(&b.1.abs())) {
+        crate::log::debug(&format!(
+            "growth step {}: largest |speed| {v:.3e} m/s at {:?} (J {:.3e}, σ {:.3e}, τ {:.3e})",
+            st.step + 1,
+            st.mesh.node(n),
+            inner.data.flux[n],
+            inner.data.normal_stress[n],
+            inner.data.shear_stress[n]
+        ));
+    }
+}
+
+/// Rows of interface.csv for the interface nodes `order` of `st` (with the
+/// inner loop's J, σ, τ and the growth speed, or empty columns for the
+/// final shape).
+fn interface_rows(st: &State, order: &[usize], data: Option<(&InterfaceData, &BTreeMap<usize, f64>)>) -> Vec<String> {
+    order
+        .iter()
+        .map(|&n| {
+            let mut row = format!("{},{:.12e},{n}", st.step, st.t_bio);
+            for xi in st.mesh.node(n) {
+                write!(row, ",{xi:.15e}").ok();
+            }
+            match data {
+                Some((d, speeds)) => {
+                    let v = speeds.get(&n).copied().unwrap_or(0.0);
+                    let (j, s, t) = (d.flux[n], d.normal_stress[n], d.shear_stress[n]);
+                    write!(row, ",{j:.12e},{s:.12e},{t:.12e},{v:.12e}").ok();
+                }
+                None => row.push_str(",,,,"),
+            }
+            row
+        })
+        .collect()
+}
+
+/// The summary record of one growth step (speeds from rank 0).
+fn step_record(
+    step: usize,
+    inner: &Inner,
+    moved: &Moved,
+    speed: (f64, f64),
+    world: &SimpleCommunicator,
+) -> serde_json::Value {
+    let (mut min_speed, mut max_speed) = if world.rank() == 0 { speed } else { (0.0, 0.0) };
+    world.process_at_rank(0).broadcast_into(&mut max_speed);
+    world.process_at_rank(0).broadcast_into(&mut min_speed);
+    json!({
+        "step": step + 1,
+        "inner_steps": inner.steps,
+        "inner_last_change": inner.last_change,
+        "balance_rel": inner.balance_rel,
+        "balance": {
+            "mass_change": inner.balance.mass_change,
+            "inflow": inner.balance.inflow,
+            "reaction": inner.balance.reaction,
+            "sum": inner.balance.sum(),
+        },
+        "fsi_newton_max": inner.fsi_newton_max,
+        "transport_newton_max": inner.transport_newton_max,
+        "speed_max": max_speed,
+        "speed_min": min_speed,
+        "sub_steps": moved.sub_steps,
+        "jacobian_ratio": moved.jacobian_ratio,
+        "aspect_ratio": moved.aspect,
+    })
+}
+
+/// A new partition of the moved mesh when `growth.repartition` asks for it.
+fn repartition_if_unbalanced(
+    st: &mut State,
+    g: &GrowthSection,
+    weights: &[i32],
+    world: &SimpleCommunicator,
+) -> Result<()> {
+    let size = world.size() as usize;
+    let load = imbalance(&st.part, weights, size);
+    let wanted = match g.repartition {
+        Repartition::Always => true,
+        Repartition::Auto => load > 1.1,
+        Repartition::Never => false,
+    };
+    if size > 1 && wanted {
+        let new_part = partition_cells_weighted(&st.mesh, Some(weights), world).map_err(Error::input)?;
+        let moved_cells = new_part.iter().zip(&st.part).filter(|(a, b)| a != b).count();
+        info!(
+            "repartition: load imbalance {load:.3} → {:.3}, {moved_cells} cells change rank",
+            imbalance(&new_part, weights, size)
+        );
+        st.part = new_part;
+        st.totals.repartitions += 1;
+    }
+    Ok(())
+}
+
+/// Write the checkpoint after a growth step (and delete the oldest one
+/// beyond `growth.keep_checkpoints`, once the new one is complete).
+fn save_growth_step(
+    st: &State,
+    g: &GrowthSection,
+    out_dir: &Path,
+    world: &SimpleCommunicator,
+) -> Result<std::path::PathBuf> {
+    let ck = Checkpoint {
+        growth_step: st.step,
+        t_bio: st.t_bio,
+        t_fast: st.t_fast,
+        dim: st.mesh.dim,
+        coords: st.mesh.coords.clone(),
+        has_flow: st.has_flow,
+        velocity: st.velocity.clone(),
+        pressure: st.pressure.clone(),
+        phi: st.phi.clone().expect("set after every inner loop"),
+        partition: st.part.clone(),
+        inner: None,
+    };
+    let ck_path = checkpoint::path_for(out_dir, st.step);
+    let mut extra = Record::default();
+    st.totals.save(&mut extra);
+    ck.into_record(st.fingerprint.clone(), extra)
+        .write(&ck_path, world)
+        .map_err(|e| Error::runtime(format!("writing {}: {}", ck_path.display(), e.0)))?;
+    if world.rank() == 0 && st.step > g.keep_checkpoints {
+        let _ = std::fs::remove_file(checkpoint::path_for(out_dir, st.step - g.keep_checkpoints));
+    }
+    Ok(ck_path)
+}
+
+/// summary.json of a growth run.
+#[allow(clippy::too_many_arguments)]
+fn growth_summary(
+    lc: &LoadedCase,
+    g: &GrowthSection,
+    law: &GrowthLaw,
+    st: &State,
+    order: &[usize],
+    timers: &Timers,
+    t_start: Instant,
+    size: usize,
+) -> serde_json::Value {
+    let dim = st.mesh.dim;
+    let n_nodes = st.mesh.n_nodes();
     let final_mesh = &st.mesh;
     let ys: Vec<f64> = order.iter().map(|&n| final_mesh.node(n)[1]).collect();
     let xs: Vec<f64> = order.iter().map(|&n| final_mesh.node(n)[0]).collect();
     let span = |v: &[f64]| {
         v.iter().cloned().fold(f64::NEG_INFINITY, f64::max) - v.iter().cloned().fold(f64::INFINITY, f64::min)
     };
-    Ok(json!({
+    json!({
         "case": lc.file(),
         "problem": "growth",
         "dim": dim,
@@ -616,22 +691,21 @@ pub fn run(
             "io": timers.io,
             "total": t_start.elapsed().as_secs_f64(),
         },
-    }))
+    })
 }
 
-/// One inner loop on the reference configuration of `st`.
-fn inner_loop(
+/// The solvers of one inner loop on the reference configuration of `st`:
+/// the FSI (with flow) and the transport, at the state the loop starts
+/// from (the last loop's flow and concentration, or a checkpoint's state
+/// inside this loop).
+fn inner_solvers<'m>(
     lc: &LoadedCase,
     g: &GrowthSection,
     st: &State,
-    local: &LocalMesh,
-    out_dir: &Path,
-    world: &SimpleCommunicator,
-    timers: &mut Timers,
-) -> Result<Inner> {
-    let t0 = Instant::now();
-    let dim = st.mesh.dim;
-    let n_nodes = st.mesh.n_nodes();
+    local: &'m LocalMesh,
+    world: &'m SimpleCommunicator,
+) -> Result<(Option<Fsi<'m>>, Transport<'m>)> {
+    let (dim, n_nodes) = (st.mesh.dim, st.mesh.n_nodes());
     let flow = g.flow == GrowthFlow::Fsi;
     let scalar = [FieldSpec {
         name: "concentration".into(),
@@ -687,243 +761,302 @@ fn inner_loop(
         let (x, u) = f.local_kinematics()?;
         tr.set_flow(&x, &u);
     }
-    timers.setup += t0.elapsed().as_secs_f64();
+    Ok((fsi, tr))
+}
 
-    let n_steps = if st.step == 0 {
-        g.inner_steps_first
-    } else {
-        g.inner_steps
+/// The owned nodes on the interface Γ (sorted).
+fn owned_interface_nodes(lc: &LoadedCase, local: &LocalMesh) -> Vec<usize> {
+    let Some(tag) = local.boundary_id(&lc.case.mesh.interface) else {
+        return Vec::new();
     };
-    let dt = lc.case.time.dt;
     let no = local.n_owned_nodes;
-    let mut sum = match &st.resume {
-        Some(r) => InterfaceData {
-            flux: dense::scatter_nodes(local, &r.sums[0], 1, false),
-            normal_stress: dense::scatter_nodes(local, &r.sums[1], 1, false),
-            shear_stress: dense::scatter_nodes(local, &r.sums[2], 1, false),
-        },
-        None => InterfaceData::zeros(no),
-    };
-    let mut last = InterfaceData::zeros(no);
-    // For averages over periods: the monitored signal (the fluid force on
-    // the interface across the flow, or the substrate uptake without flow)
-    // and J, σ, τ at the owned interface nodes, per step.
-    let on_interface: Vec<usize> = match local.boundary_id(&lc.case.mesh.interface) {
-        Some(tag) => {
-            let mut v: Vec<usize> = (0..local.n_faces())
-                .filter(|&f| local.face_tag[f] == tag)
-                .flat_map(|f| local.face(f).to_vec())
-                .filter(|&n| n < no)
-                .collect();
-            v.sort_unstable();
-            v.dedup();
-            v
-        }
-        None => Vec::new(),
-    };
-    let by_periods = g.average == GrowthAverage::Periods;
-    let interface_ids = interface_ids(world, local, &on_interface);
-    let (mut times, mut signal, mut history) = match extra {
-        Some(rec) if by_periods => restore_periods(rec, local, &on_interface, &interface_ids).map_err(Error::input)?,
-        _ => (Vec::new(), Vec::new(), Vec::new()),
-    };
-    let mut periodic = None;
-    let (mut fsi_newton_max, mut transport_newton_max) = st
-        .resume
-        .as_ref()
-        .map_or((0, 0), |r| (r.fsi_newton_max, r.transport_newton_max));
-    let mut report = None;
-    let first_step = st.resume.as_ref().map_or(0, |r| r.steps_done);
-    let mut steps = first_step;
-    let mut last_change = st.resume.as_ref().map_or(f64::INFINITY, |r| r.last_change);
-    let progress = Progress::new(n_steps);
-    let mut t = st.t_fast;
-    let mut prev_u = match fsi.as_ref() {
-        Some(f) => f.owned_values()?.1,
-        None => Vec::new(),
-    };
-    let mut prev_phi = tr.owned_node_values()?;
-    for k in first_step..n_steps {
-        if let Some(f) = fsi.as_mut() {
+    let mut v: Vec<usize> = (0..local.n_faces())
+        .filter(|&f| local.face_tag[f] == tag)
+        .flat_map(|f| local.face(f).to_vec())
+        .filter(|&n| n < no)
+        .collect();
+    v.sort_unstable();
+    v.dedup();
+    v
+}
+
+/// What an inner loop carries from step to step (all of it goes into a
+/// checkpoint inside the loop).
+struct InnerProgress {
+    t: f64,
+    steps: usize,
+    /// J, σ, τ of the last step and their sum over the steps (owned nodes).
+    last: InterfaceData,
+    sum: InterfaceData,
+    /// For averages over periods: the monitored signal (the fluid force on
+    /// the interface across the flow, or the substrate uptake without flow)
+    /// and J, σ, τ at the owned interface nodes, per step.
+    periods: Periods,
+    periodic: Option<crate::coupling::periodic::Periodic>,
+    fsi_newton_max: usize,
+    transport_newton_max: usize,
+    report: Option<crate::physics::transport::TransportStep>,
+    /// Relative change per step of velocity and concentration.
+    last_change: f64,
+    prev_u: Vec<f64>,
+    prev_phi: Vec<f64>,
+}
+
+/// Everything one inner loop works with.
+struct InnerLoop<'a, 'm> {
+    lc: &'a LoadedCase,
+    g: &'a GrowthSection,
+    st: &'a State,
+    local: &'m LocalMesh,
+    world: &'m SimpleCommunicator,
+    fsi: Option<Fsi<'m>>,
+    tr: Transport<'m>,
+    on_interface: Vec<usize>,
+    interface_ids: Vec<usize>,
+    by_periods: bool,
+}
+
+impl InnerLoop<'_, '_> {
+    /// The progress at the start: zero, or the checkpoint's inside this loop.
+    fn start(&self) -> Result<InnerProgress> {
+        let (local, st) = (self.local, self.st);
+        let no = local.n_owned_nodes;
+        let extra = st.resume_extra.as_ref().filter(|_| st.resume.is_some());
+        let sum = match &st.resume {
+            Some(r) => InterfaceData {
+                flux: dense::scatter_nodes(local, &r.sums[0], 1, false),
+                normal_stress: dense::scatter_nodes(local, &r.sums[1], 1, false),
+                shear_stress: dense::scatter_nodes(local, &r.sums[2], 1, false),
+            },
+            None => InterfaceData::zeros(no),
+        };
+        let periods = match extra {
+            Some(rec) if self.by_periods => {
+                restore_periods(rec, local, &self.on_interface, &self.interface_ids).map_err(Error::input)?
+            }
+            _ => (Vec::new(), Vec::new(), Vec::new()),
+        };
+        let resumed = st.resume.as_ref();
+        Ok(InnerProgress {
+            t: st.t_fast,
+            steps: resumed.map_or(0, |r| r.steps_done),
+            last: InterfaceData::zeros(no),
+            sum,
+            periods,
+            periodic: None,
+            fsi_newton_max: resumed.map_or(0, |r| r.fsi_newton_max),
+            transport_newton_max: resumed.map_or(0, |r| r.transport_newton_max),
+            report: None,
+            last_change: resumed.map_or(f64::INFINITY, |r| r.last_change),
+            prev_u: self.owned_velocity()?,
+            prev_phi: self.tr.owned_node_values()?,
+        })
+    }
+
+    fn owned_velocity(&self) -> Result<Vec<f64>> {
+        Ok(match self.fsi.as_ref() {
+            Some(f) => f.owned_values()?.1,
+            None => Vec::new(),
+        })
+    }
+
+    /// One fast step: FSI (with flow), transport, then J, σ, τ on Γ.
+    fn fast_step(&mut self, p: &mut InnerProgress, timers: &mut Timers) -> Result<()> {
+        let case = &self.lc.case;
+        if let Some(f) = self.fsi.as_mut() {
             let tf = Instant::now();
             // Restarts from a checkpoint between steps must reproduce the run.
             f.renew_jacobian();
-            let r = f.step_recovering(lc.case.time.cut_factor, lc.case.time.smallest_dt())?;
-            fsi_newton_max = fsi_newton_max.max(r.newton_iterations);
+            let r = f.step_recovering(case.time.cut_factor, case.time.smallest_dt())?;
+            p.fsi_newton_max = p.fsi_newton_max.max(r.newton_iterations);
             let (x, u) = f.local_kinematics()?;
-            tr.set_flow(&x, &u);
+            self.tr.set_flow(&x, &u);
             timers.fsi += tf.elapsed().as_secs_f64();
         }
         let tt = Instant::now();
-        let r = tr.step(t)?;
+        let r = self.tr.step(p.t)?;
         timers.transport += tt.elapsed().as_secs_f64();
-        t += dt;
-        transport_newton_max = transport_newton_max.max(r.solve.newton_iterations);
-        steps = k + 1;
-        // J, σ, τ of this step at the owned nodes.
-        last.flux = tr.interface_flux_density();
+        p.t += case.time.dt;
+        p.transport_newton_max = p.transport_newton_max.max(r.solve.newton_iterations);
+        p.steps += 1;
+        p.last.flux = self.tr.interface_flux_density();
         let mut monitored = r.interface_inflow.unwrap_or(0.0);
-        if let Some(f) = fsi.as_ref() {
+        if let Some(f) = self.fsi.as_ref() {
             let tf = Instant::now();
-            let s = f.interface_stress(&lc.case.mesh.interface)?;
-            last.normal_stress = s.normal_stress;
-            last.shear_stress = s.shear_stress;
+            let s = f.interface_stress(&case.mesh.interface)?;
+            p.last.normal_stress = s.normal_stress;
+            p.last.shear_stress = s.shear_stress;
             monitored = s.force[1];
             timers.fsi += tf.elapsed().as_secs_f64();
         }
-        sum.add_scaled(1.0, &last);
-        if by_periods {
-            times.push(t);
+        p.sum.add_scaled(1.0, &p.last);
+        if self.by_periods {
+            let (times, signal, history) = &mut p.periods;
+            times.push(p.t);
             signal.push(monitored);
+            let last = &p.last;
             history.push(
-                on_interface
+                self.on_interface
                     .iter()
                     .map(|&n| [last.flux[n], last.normal_stress[n], last.shear_stress[n]])
-                    .collect::<Vec<_>>(),
+                    .collect(),
             );
-            periodic = crate::coupling::periodic::analyse(&times, &signal, lc.case.fsi.periods);
+            p.periodic = crate::coupling::periodic::analyse(times, signal, case.fsi.periods);
         }
-        report = Some(r);
-        // Relative change per step of the velocity and the concentration.
-        let phi = tr.owned_node_values()?;
-        let u = match fsi.as_ref() {
-            Some(f) => f.owned_values()?.1,
-            None => Vec::new(),
-        };
+        p.report = Some(r);
+        self.measure_change(p)
+    }
+
+    /// The relative change per step of the velocity and the concentration
+    /// (largest nodal change over the largest value, all ranks).
+    fn measure_change(&self, p: &mut InnerProgress) -> Result<()> {
+        let phi = self.tr.owned_node_values()?;
+        let u = self.owned_velocity()?;
         let rel = |a: &[f64], b: &[f64]| -> (f64, f64) {
             let diff = a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max);
             (diff, a.iter().map(|x| x.abs()).fold(0.0, f64::max))
         };
-        let (dp, np) = rel(&phi, &prev_phi);
-        let (du, nu) = if prev_u.len() == u.len() {
-            rel(&u, &prev_u)
+        let (dp, np) = rel(&phi, &p.prev_phi);
+        let (du, nu) = if p.prev_u.len() == u.len() {
+            rel(&u, &p.prev_u)
         } else {
             (f64::INFINITY, 1.0)
         };
         let mine = [dp, np, if u.is_empty() { 0.0 } else { du }, nu];
         let mut all = [0.0f64; 4];
-        world.all_reduce_into(&mine[..], &mut all[..], SystemOperation::max());
-        last_change = (all[0] / all[1].max(f64::MIN_POSITIVE)).max(all[2] / all[3].max(f64::MIN_POSITIVE));
-        (prev_u, prev_phi) = (u, phi);
-        progress.step(k + 1, &format!("inner step, change {last_change:.2e}"));
-        if g.steady_tolerance > 0.0 && last_change <= g.steady_tolerance {
-            break;
+        self.world
+            .all_reduce_into(&mine[..], &mut all[..], SystemOperation::max());
+        p.last_change = (all[0] / all[1].max(f64::MIN_POSITIVE)).max(all[2] / all[3].max(f64::MIN_POSITIVE));
+        (p.prev_u, p.prev_phi) = (u, phi);
+        Ok(())
+    }
+
+    /// Whether the loop may stop early: a steady state, or a periodic one
+    /// whose periods agree.
+    fn settled(&self, p: &InnerProgress) -> bool {
+        let tol = self.g.steady_tolerance;
+        tol > 0.0 && (p.last_change <= tol || p.periodic.is_some_and(|q| q.is_settled(tol)))
+    }
+
+    /// Write the state after inner step `p.steps` to a checkpoint; the
+    /// error that ends the run with the command that continues it.
+    fn save_and_stop(&self, p: &InnerProgress, out_dir: &Path, timers: &mut Timers) -> Result<Error> {
+        let tio = Instant::now();
+        let (st, local, world) = (self.st, self.local, self.world);
+        let (dim, n_nodes, no) = (st.mesh.dim, st.mesh.n_nodes(), local.n_owned_nodes);
+        let path = checkpoint::inner_path_for(out_dir, st.step, p.steps);
+        let (d, u, pr, vs) = match self.fsi.as_ref() {
+            Some(f) => {
+                let (d, u, pr) = f.owned_values()?;
+                (d, u, pr, f.owned_structure_velocity())
+            }
+            None => (
+                vec![0.0; no * dim],
+                vec![0.0; no * dim],
+                vec![0.0; no],
+                vec![0.0; no * dim],
+            ),
+        };
+        let b = p.report.as_ref().map(|r| r.balance).unwrap_or_default();
+        let gather = |v: &[f64], nc: usize| dense::gather_nodes(world, local, v, nc, n_nodes);
+        let ck = Checkpoint {
+            growth_step: st.step,
+            t_bio: st.t_bio,
+            t_fast: p.t,
+            dim,
+            coords: st.mesh.coords.clone(),
+            has_flow: self.fsi.is_some(),
+            velocity: gather(&u, dim),
+            pressure: gather(&pr, 1),
+            phi: gather(&self.tr.owned_node_values()?, 1),
+            partition: st.part.clone(),
+            inner: Some(InnerState {
+                steps_done: p.steps,
+                displacement: gather(&d, dim),
+                structure_velocity: gather(&vs, dim),
+                sums: [
+                    gather(&p.sum.flux, 1),
+                    gather(&p.sum.normal_stress, 1),
+                    gather(&p.sum.shear_stress, 1),
+                ],
+                fsi_newton_max: p.fsi_newton_max,
+                transport_newton_max: p.transport_newton_max,
+                last_change: p.last_change.min(f64::MAX),
+                balance: [b.mass_change, b.inflow, b.reaction, b.source],
+            }),
+        };
+        let mut extra = Record::default();
+        st.totals.save(&mut extra);
+        extra.put("inner/transport_hidden", 1, self.tr.hidden_state().to_vec());
+        if let Some(f) = self.fsi.as_ref() {
+            put_previous_level(&mut extra, world, local, &f.layout, f.previous_level(), n_nodes);
         }
-        // A periodic steady state: stop once its periods agree.
-        if g.steady_tolerance > 0.0 && periodic.is_some_and(|p| p.is_settled(g.steady_tolerance)) {
-            break;
+        if self.by_periods {
+            save_periods(
+                &mut extra,
+                world,
+                local,
+                &self.on_interface,
+                &self.interface_ids,
+                &p.periods,
+            );
         }
-        if k + 1 < n_steps && crate::signals::stop_requested(world) {
-            let tio = Instant::now();
-            let path = checkpoint::inner_path_for(out_dir, st.step, k + 1);
-            let (d, u, p, vs) = match fsi.as_ref() {
-                Some(f) => {
-                    let (d, u, p) = f.owned_values()?;
-                    (d, u, p, f.owned_structure_velocity())
+        ck.into_record(st.fingerprint.clone(), extra)
+            .write(&path, world)
+            .map_err(|e| Error::runtime(format!("writing {}: {}", path.display(), e.0)))?;
+        timers.io += tio.elapsed().as_secs_f64();
+        Ok(Error::interrupted(format!(
+            "stop requested; state after inner step {} of growth step {} saved in {}: continue with --restart {}",
+            p.steps,
+            st.step + 1,
+            path.display(),
+            path.display()
+        )))
+    }
+
+    /// The J, σ, τ that drive growth (`growth.average`), owned nodes.
+    fn driving_data(&self, p: InnerProgress) -> InterfaceData {
+        let no = self.local.n_owned_nodes;
+        match (self.g.average, p.periodic) {
+            (GrowthAverage::Mean, _) => {
+                let mut m = InterfaceData::zeros(no);
+                m.add_scaled(1.0 / p.steps as f64, &p.sum);
+                m
+            }
+            (GrowthAverage::Periods, Some(q)) => {
+                let (a, b) = q.window;
+                let mut m = InterfaceData::zeros(no);
+                for h in &p.periods.2[a..b] {
+                    for (&n, v) in self.on_interface.iter().zip(h) {
+                        m.flux[n] += v[0] / (b - a) as f64;
+                        m.normal_stress[n] += v[1] / (b - a) as f64;
+                        m.shear_stress[n] += v[2] / (b - a) as f64;
+                    }
                 }
-                None => (
-                    vec![0.0; no * dim],
-                    vec![0.0; no * dim],
-                    vec![0.0; no],
-                    vec![0.0; no * dim],
-                ),
-            };
-            let b = report
-                .as_ref()
-                .map_or(Default::default(), |r: &crate::physics::transport::TransportStep| {
-                    r.balance
-                });
-            let ck = Checkpoint {
-                growth_step: st.step,
-                t_bio: st.t_bio,
-                t_fast: t,
-                dim,
-                coords: st.mesh.coords.clone(),
-                has_flow: flow,
-                velocity: dense::gather_nodes(world, local, &u, dim, n_nodes),
-                pressure: dense::gather_nodes(world, local, &p, 1, n_nodes),
-                phi: dense::gather_nodes(world, local, &tr.owned_node_values()?, 1, n_nodes),
-                partition: st.part.clone(),
-                inner: Some(InnerState {
-                    steps_done: k + 1,
-                    displacement: dense::gather_nodes(world, local, &d, dim, n_nodes),
-                    structure_velocity: dense::gather_nodes(world, local, &vs, dim, n_nodes),
-                    sums: [
-                        dense::gather_nodes(world, local, &sum.flux, 1, n_nodes),
-                        dense::gather_nodes(world, local, &sum.normal_stress, 1, n_nodes),
-                        dense::gather_nodes(world, local, &sum.shear_stress, 1, n_nodes),
-                    ],
-                    fsi_newton_max,
-                    transport_newton_max,
-                    last_change: last_change.min(f64::MAX),
-                    balance: [b.mass_change, b.inflow, b.reaction, b.source],
-                }),
-            };
-            let mut extra = Record::default();
-            st.totals.save(&mut extra);
-            extra.put("inner/transport_hidden", 1, tr.hidden_state().to_vec());
-            if let Some(f) = fsi.as_ref() {
-                put_previous_level(&mut extra, world, local, &f.layout, f.previous_level(), n_nodes);
+                info!(
+                    "inner loop: averaged over {} periods ({:.4e} Hz, variation {:.2e}) of the monitored interface signal",
+                    q.periods, q.frequency, q.variation
+                );
+                m
             }
-            if by_periods {
-                let periods = (times, signal, history);
-                save_periods(&mut extra, world, local, &on_interface, &interface_ids, &periods);
+            (GrowthAverage::Periods, None) => {
+                info!("inner loop: no periodic state detected; the last step's J, σ, τ drive growth");
+                p.last
             }
-            ck.into_record(st.fingerprint.clone(), extra)
-                .write(&path, world)
-                .map_err(|e| Error::runtime(format!("writing {}: {}", path.display(), e.0)))?;
-            timers.io += tio.elapsed().as_secs_f64();
-            return Err(Error::interrupted(format!(
-                "stop requested; state after inner step {} of growth step {} saved in {}: continue with --restart {}",
-                k + 1,
-                st.step + 1,
-                path.display(),
-                path.display()
-            )));
+            (GrowthAverage::Last, _) => p.last,
         }
     }
-    let data_owned = match (g.average, periodic) {
-        (GrowthAverage::Mean, _) => {
-            let mut m = InterfaceData::zeros(no);
-            m.add_scaled(1.0 / steps as f64, &sum);
-            m
-        }
-        (GrowthAverage::Periods, Some(p)) => {
-            let (a, b) = p.window;
-            let mut m = InterfaceData::zeros(no);
-            for h in &history[a..b] {
-                for (&n, v) in on_interface.iter().zip(h) {
-                    m.flux[n] += v[0] / (b - a) as f64;
-                    m.normal_stress[n] += v[1] / (b - a) as f64;
-                    m.shear_stress[n] += v[2] / (b - a) as f64;
-                }
-            }
-            info!(
-                "inner loop: averaged over {} periods ({:.4e} Hz, variation {:.2e}) of the monitored interface signal",
-                p.periods, p.frequency, p.variation
-            );
-            m
-        }
-        (GrowthAverage::Periods, None) => {
-            info!("inner loop: no periodic state detected; the last step's J, σ, τ drive growth");
-            last
-        }
-        _ => last,
-    };
-    let report = report.expect("at least one inner step");
-    let balance = report.balance;
-    let balance_rel = balance.sum().abs() / balance.largest_term().max(f64::MIN_POSITIVE);
-    let (velocity, pressure, displacement) = match fsi.as_ref() {
-        Some(f) => {
-            let (d, u, p) = f.owned_values()?;
-            (u, p, d)
-        }
-        None => (vec![0.0; no * dim], vec![0.0; no], vec![0.0; no * dim]),
-    };
-    let phi = tr.owned_node_values()?;
-    let tio = Instant::now();
-    if lc.case.output.fields {
-        let dir = out_dir.join(format!("growth-{:04}", st.step));
+
+    /// The fields at the end of the loop, in `growth-<step>/` of `out_dir`.
+    fn write_fields(
+        &self,
+        out_dir: &Path,
+        t: f64,
+        displacement: &[f64],
+        fields: &[(&str, usize, &[f64])],
+    ) -> Result<()> {
+        let (local, world, dim) = (self.local, self.world, self.st.mesh.dim);
+        let dir = out_dir.join(format!("growth-{:04}", self.st.step));
         let mut ok = 1u8;
         if world.rank() == 0 && std::fs::create_dir_all(&dir).is_err() {
             ok = 0;
@@ -933,32 +1066,106 @@ fn inner_loop(
             return Err(Error::runtime(format!("cannot create {}", dir.display())));
         }
         let mut w = FieldWriter::create(&dir, local, world)?;
-        let moved: Vec<f64> = (0..no * dim).map(|k| local.coords[k] + displacement[k]).collect();
+        let moved: Vec<f64> = (0..local.n_owned_nodes * dim)
+            .map(|k| local.coords[k] + displacement[k])
+            .collect();
         w.write_geometry(&moved)?;
-        let j = tr.interface_flux_density();
-        w.write_step(
-            t,
-            &[
-                ("concentration", 1, &phi),
-                ("velocity", dim, &velocity),
-                ("pressure", 1, &pressure),
-                ("displacement", dim, &displacement),
-                ("interface_flux", 1, &j),
-            ],
-        )?;
+        w.write_step(t, fields)?;
+        Ok(())
+    }
+}
+
+/// One inner loop on the reference configuration of `st`: fast steps until
+/// the loop's length, a steady or a settled periodic state; what growth
+/// needs from it.
+fn inner_loop(
+    lc: &LoadedCase,
+    g: &GrowthSection,
+    st: &State,
+    local: &LocalMesh,
+    out_dir: &Path,
+    world: &SimpleCommunicator,
+    timers: &mut Timers,
+) -> Result<Inner> {
+    let t0 = Instant::now();
+    let (fsi, tr) = inner_solvers(lc, g, st, local, world)?;
+    timers.setup += t0.elapsed().as_secs_f64();
+    let on_interface = owned_interface_nodes(lc, local);
+    let mut lp = InnerLoop {
+        lc,
+        g,
+        st,
+        local,
+        world,
+        fsi,
+        tr,
+        interface_ids: interface_ids(world, local, &on_interface),
+        on_interface,
+        by_periods: g.average == GrowthAverage::Periods,
+    };
+    let n_steps = if st.step == 0 {
+        g.inner_steps_first
+    } else {
+        g.inner_steps
+    };
+    let mut p = lp.start()?;
+    let progress = Progress::new(n_steps);
+    for k in p.steps..n_steps {
+        lp.fast_step(&mut p, timers)?;
+        progress.step(k + 1, &format!("inner step, change {:.2e}", p.last_change));
+        if lp.settled(&p) {
+            break;
+        }
+        if k + 1 < n_steps && crate::signals::stop_requested(world) {
+            return Err(lp.save_and_stop(&p, out_dir, timers)?);
+        }
+    }
+    finish_inner_loop(&lp, p, out_dir, timers)
+}
+
+/// The end of an inner loop: its balance, the driving J, σ, τ and the
+/// fields, gathered on every rank (the growth step runs on the whole mesh).
+fn finish_inner_loop(lp: &InnerLoop, p: InnerProgress, out_dir: &Path, timers: &mut Timers) -> Result<Inner> {
+    let (local, world) = (lp.local, lp.world);
+    let (dim, n_nodes, no) = (lp.st.mesh.dim, lp.st.mesh.n_nodes(), local.n_owned_nodes);
+    let balance = p.report.as_ref().expect("at least one inner step").balance;
+    let balance_rel = balance.sum().abs() / balance.largest_term().max(f64::MIN_POSITIVE);
+    let (velocity, pressure, displacement) = match lp.fsi.as_ref() {
+        Some(f) => {
+            let (d, u, pr) = f.owned_values()?;
+            (u, pr, d)
+        }
+        None => (vec![0.0; no * dim], vec![0.0; no], vec![0.0; no * dim]),
+    };
+    let phi = lp.tr.owned_node_values()?;
+    let tio = Instant::now();
+    if lp.lc.case.output.fields {
+        let j = lp.tr.interface_flux_density();
+        let fields: [(&str, usize, &[f64]); 5] = [
+            ("concentration", 1, &phi),
+            ("velocity", dim, &velocity),
+            ("pressure", 1, &pressure),
+            ("displacement", dim, &displacement),
+            ("interface_flux", 1, &j),
+        ];
+        lp.write_fields(out_dir, p.t, &displacement, &fields)?;
     }
     timers.io += tio.elapsed().as_secs_f64();
+    let (steps, t_end, last_change) = (p.steps, p.t, p.last_change);
+    let (fsi_newton_max, transport_newton_max) = (p.fsi_newton_max, p.transport_newton_max);
+    let data = lp.driving_data(p);
+    let gather = |v: &[f64], nc: usize| dense::gather_nodes(world, local, v, nc, n_nodes);
     Ok(Inner {
         steps,
-        t_end: t,
+        t_end,
         data: InterfaceData {
-            flux: dense::gather_nodes(world, local, &data_owned.flux, 1, n_nodes),
-            normal_stress: dense::gather_nodes(world, local, &data_owned.normal_stress, 1, n_nodes),
-            shear_stress: dense::gather_nodes(world, local, &data_owned.shear_stress, 1, n_nodes),
+            flux: gather(&data.flux, 1),
+            normal_stress: gather(&data.normal_stress, 1),
+            shear_stress: gather(&data.shear_stress, 1),
         },
-        velocity: dense::gather_nodes(world, local, &velocity, dim, n_nodes),
-        pressure: dense::gather_nodes(world, local, &pressure, 1, n_nodes),
-        phi: dense::gather_nodes(world, local, &phi, 1, n_nodes),
+        velocity: gather(&velocity, dim),
+        pressure: gather(&pressure, 1),
+        phi: gather(&phi, 1),
         balance_rel,
         balance,
         fsi_newton_max,
