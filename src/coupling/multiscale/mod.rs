@@ -1,0 +1,585 @@
+//! Algorithm 1: the multi-scale loop of a growth run.
+//!
+//! Each growth step runs an inner (fast) loop of FSI and transport steps
+//! on the current reference configuration, takes J, σ, τ on the interface
+//! from it, computes the growth displacement on rank 0, moves the whole
+//! mesh by a pseudo-elastic solve with that displacement on Γ_g, and makes
+//! the moved mesh the new reference configuration (no residual stress).
+//! The next inner loop starts from the last velocity, pressure and
+//! concentration. Between the steps the state lives in whole-mesh arrays
+//! (by node of the mesh as built), which is also what the checkpoint holds
+//! and what lets the mesh be repartitioned between growth steps.
+
+use crate::case::{GrowthAverage, GrowthFlow, GrowthSection, LoadedCase, Repartition, TransportForm};
+use crate::coupling::fsi::{self, Fsi};
+use crate::error::{Context, Error, Result};
+use crate::fem::{DofLayout, FieldSpec};
+use crate::info;
+use crate::io::checkpoint::{self, Checkpoint, Fingerprint, InnerState, Record};
+use crate::io::dense;
+use crate::io::{write_atomic, FieldWriter};
+use crate::log::Progress;
+use crate::mesh::partition::{imbalance, partition_cells_weighted};
+use crate::mesh::{LocalMesh, Mesh};
+use crate::physics::ale::MeshMotion;
+use crate::physics::growth::{self, GrowthLaw, GrowthTags, InterfaceData};
+use crate::physics::transport::Transport;
+use mpi::collective::SystemOperation;
+use mpi::topology::SimpleCommunicator;
+use mpi::traits::*;
+use serde_json::json;
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+use std::path::Path;
+use std::time::Instant;
+
+mod inner;
+mod mesh_update;
+
+use inner::inner_loop;
+use mesh_update::{move_mesh, Moved};
+
+#[derive(Debug, Default, Clone, Copy)]
+struct Timers {
+    setup: f64,
+    fsi: f64,
+    transport: f64,
+    growth: f64,
+    io: f64,
+}
+
+/// The state between growth steps (whole-mesh arrays, the same on all ranks).
+struct State {
+    mesh: Mesh,
+    part: Vec<usize>,
+    step: usize,
+    t_bio: f64,
+    /// Hydrodynamic time, continued from one inner loop to the next (so
+    /// that a start-up ramp of the boundary data acts only once).
+    t_fast: f64,
+    has_flow: bool,
+    velocity: Vec<f64>,
+    pressure: Vec<f64>,
+    phi: Option<Vec<f64>>,
+    /// Restarted inside an inner loop: where it stopped.
+    resume: Option<InnerState>,
+    /// The case and initial mesh, for the checkpoints.
+    fingerprint: Fingerprint,
+    /// What the summary reports of the growth steps so far.
+    totals: Totals,
+    /// The checkpoint restarted from inside an inner loop (its solver state).
+    resume_extra: Option<Record>,
+}
+
+/// The summary's record of the growth steps done, kept in checkpoints so
+/// that a continued run reports the whole run.
+#[derive(Debug, Clone)]
+struct Totals {
+    records: Vec<serde_json::Value>,
+    balance_end_max: f64,
+    sub_steps: usize,
+    repartitions: usize,
+    jacobian_ratio_min: f64,
+    aspect_max: f64,
+}
+
+impl Totals {
+    fn new() -> Totals {
+        Totals {
+            records: Vec::new(),
+            balance_end_max: 0.0,
+            sub_steps: 0,
+            repartitions: 0,
+            jacobian_ratio_min: f64::INFINITY,
+            aspect_max: 1.0,
+        }
+    }
+
+    fn save(&self, r: &mut Record) {
+        r.put_text(
+            "totals/records",
+            serde_json::Value::Array(self.records.clone()).to_string(),
+        );
+        r.put(
+            "totals/scalars",
+            5,
+            vec![
+                self.balance_end_max,
+                self.sub_steps as f64,
+                self.repartitions as f64,
+                self.jacobian_ratio_min,
+                self.aspect_max,
+            ],
+        );
+    }
+
+    fn restore(r: &Record) -> std::result::Result<Totals, String> {
+        let records: serde_json::Value =
+            serde_json::from_str(r.text("totals/records")?).map_err(|_| "totals/records is damaged".to_string())?;
+        let v = r.reals("totals/scalars", 5)?;
+        Ok(Totals {
+            records: records.as_array().cloned().ok_or("totals/records is damaged")?,
+            balance_end_max: v[0],
+            sub_steps: v[1] as usize,
+            repartitions: v[2] as usize,
+            jacobian_ratio_min: v[3],
+            aspect_max: v[4],
+        })
+    }
+}
+
+/// What an inner loop leaves behind.
+struct Inner {
+    steps: usize,
+    t_end: f64,
+    data: InterfaceData,
+    velocity: Vec<f64>,
+    pressure: Vec<f64>,
+    phi: Vec<f64>,
+    /// The last step's mass balance: |sum| / largest term, and the terms.
+    balance_rel: f64,
+    balance: crate::physics::transport::Balance,
+    fsi_newton_max: usize,
+    transport_newton_max: usize,
+    /// Relative change per step of velocity and concentration at the end.
+    last_change: f64,
+}
+
+/// Unknowns a cell's region carries per node: the weights of a repartition.
+fn cell_weights(lc: &LoadedCase, mesh: &Mesh) -> Vec<i32> {
+    let flow = lc.case.growth.as_ref().is_some_and(|g| g.flow == GrowthFlow::Fsi);
+    let d = mesh.dim as i32;
+    let per_region: Vec<i32> = mesh
+        .regions
+        .iter()
+        .map(|r| match (flow, lc.case.materials[r].law.is_some()) {
+            (false, _) => 1,
+            (true, true) => d + 1,
+            (true, false) => 2 * d + 2,
+        })
+        .collect();
+    mesh.cell_region.iter().map(|&r| per_region[r as usize]).collect()
+}
+
+fn tag_id(mesh: &Mesh, lc: &LoadedCase, key: &str, tag: &str) -> Result<u32> {
+    mesh.boundary_id(tag).ok_or_else(|| {
+        Error::input(format!(
+            "{}: {key}: the mesh has no boundary `{tag}` (it has: {}); fix the tag",
+            lc.file(),
+            mesh.boundaries.join(", ")
+        ))
+    })
+}
+
+/// Run the growth case `lc` on the whole mesh `mesh`, from the start or
+/// from the checkpoint `restart`; returns the summary.
+pub fn run(
+    lc: &LoadedCase,
+    mesh: Mesh,
+    out: &mut crate::io::run_dir::Output,
+    restart: Option<&Path>,
+    world: &SimpleCommunicator,
+) -> Result<serde_json::Value> {
+    let t_start = Instant::now();
+    let g = lc.case.growth.as_ref().expect("validated: growth cases have [growth]");
+    let (rank, size) = (world.rank() as usize, world.size() as usize);
+    let dim = mesh.dim;
+    let law = GrowthLaw::of_case(g);
+    let is_biofilm: Vec<bool> = mesh
+        .regions
+        .iter()
+        .map(|r| lc.case.materials[r].form == TransportForm::Conservative)
+        .collect();
+    let tags = growth_tags(lc, g, &mesh)?;
+    let weights = cell_weights(lc, &mesh);
+    let n_nodes = mesh.n_nodes();
+    let fingerprint = Fingerprint {
+        case: crate::case::case_fingerprint(&lc.case),
+        mesh: mesh.fingerprint(),
+    };
+    let t0 = Instant::now();
+    let part = crate::mesh::partition::partition_cells(&mesh, world).map_err(Error::input)?;
+    let mut timers = Timers {
+        setup: t0.elapsed().as_secs_f64(),
+        ..Timers::default()
+    };
+    let mut st = State {
+        mesh,
+        part,
+        step: 0,
+        t_bio: 0.0,
+        t_fast: 0.0,
+        has_flow: false,
+        velocity: vec![0.0; n_nodes * dim],
+        pressure: vec![0.0; n_nodes],
+        phi: None,
+        resume: None,
+        fingerprint: fingerprint.clone(),
+        totals: Totals::new(),
+        resume_extra: None,
+    };
+    let csv_path = out.path().join("interface.csv");
+    let mut csv_rows: Vec<String> = Vec::new();
+    if let Some(path) = restart {
+        csv_rows = restore(&mut st, path, g, size, &csv_path)?;
+    }
+    let out_dir = &out.open(lc)?;
+    let order = growth::interface_node_order(&st.mesh, tags.interface);
+    let coord_names = ["x", "y", "z"];
+    let header = format!(
+        "step,t_bio,node,{},flux,normal_stress,shear_stress,speed",
+        coord_names[..dim].join(",")
+    );
+    while st.step < g.steps {
+        let step = st.step;
+        let local = LocalMesh::distribute(&st.mesh, &st.part, rank, size);
+        let inner = inner_loop(lc, g, &st, &local, out_dir, world, &mut timers)?;
+        st.resume = None;
+        st.totals.balance_end_max = st.totals.balance_end_max.max(inner.balance_rel);
+
+        // Growth displacement on rank 0, broadcast as mesh-motion constraints.
+        let tg = Instant::now();
+        let (speeds, constraint_map) = growth_constraints(&st, g, &tags, &law, &inner, &is_biofilm, world);
+        let moved = move_mesh(lc, g, &st.mesh, &st.part, &constraint_map, step, out_dir, world)?;
+        timers.growth += tg.elapsed().as_secs_f64();
+
+        // Interface rows of this step: the shape the inner loop ran on.
+        if rank == 0 {
+            csv_rows.extend(interface_rows(&st, &order, Some((&inner.data, &speeds))));
+        }
+        let (max_speed, min_speed) = speeds
+            .values()
+            .fold((f64::NEG_INFINITY, f64::INFINITY), |(a, b), &v| (a.max(v), b.min(v)));
+        st.totals.jacobian_ratio_min = st.totals.jacobian_ratio_min.min(moved.jacobian_ratio);
+        st.totals.aspect_max = st.totals.aspect_max.max(moved.aspect);
+        st.totals.sub_steps += moved.sub_steps;
+        info!(
+            "growth step {}/{}: inner loop {} steps (change {:.2e}), balance {:.2e}, growth speed {:.3e}..{:.3e} m/s, {} sub-step(s), Jacobian ratio {:.3}",
+            step + 1,
+            g.steps,
+            inner.steps,
+            inner.last_change,
+            inner.balance_rel,
+            if min_speed.is_finite() { min_speed } else { 0.0 },
+            if max_speed.is_finite() { max_speed } else { 0.0 },
+            moved.sub_steps,
+            moved.jacobian_ratio
+        );
+        let record = step_record(step, &inner, &moved, (min_speed, max_speed), world);
+        st.totals.records.push(record);
+
+        // The moved mesh is the new reference configuration.
+        st.mesh.coords = moved.coords;
+        st.t_bio += g.dt_bio;
+        st.t_fast = inner.t_end;
+        st.step += 1;
+        st.has_flow = g.flow == GrowthFlow::Fsi;
+        st.velocity = inner.velocity;
+        st.pressure = inner.pressure;
+        st.phi = Some(inner.phi);
+        repartition_if_unbalanced(&mut st, g, &weights, world)?;
+
+        let tio = Instant::now();
+        if rank == 0 && st.step == g.steps {
+            // The final shape (no inner loop ran on it).
+            csv_rows.extend(interface_rows(&st, &order, None));
+        }
+        let ck_path = save_growth_step(&st, g, out_dir, world)?;
+        if rank == 0 {
+            let text = format!("{header}\n{}\n", csv_rows.join("\n"));
+            write_atomic(&csv_path, &text).context("writing interface.csv")?;
+        }
+        timers.io += tio.elapsed().as_secs_f64();
+        if st.step < g.steps && crate::signals::stop_requested(world) {
+            return Err(Error::interrupted(format!(
+                "stop requested; growth step {} is complete and saved in {}: continue with --restart {}",
+                st.step,
+                ck_path.display(),
+                ck_path.display()
+            )));
+        }
+    }
+    Ok(growth_summary(lc, g, &law, &st, &order, &timers, t_start, size))
+}
+
+/// The boundary ids the growth step needs, from the case's tag names.
+fn growth_tags(lc: &LoadedCase, g: &GrowthSection, mesh: &Mesh) -> Result<GrowthTags> {
+    let interface = &lc.case.mesh.interface;
+    let ids =
+        |key: &str, names: &[String]| -> Result<Vec<u32>> { names.iter().map(|t| tag_id(mesh, lc, key, t)).collect() };
+    Ok(GrowthTags {
+        interface: tag_id(mesh, lc, "mesh.interface", interface)?,
+        grow: tag_id(mesh, lc, "growth.grow_tag", g.grow_tag.as_deref().unwrap_or(interface))?,
+        fixed: ids("growth.fixed", &g.fixed)?,
+        slip: ids("growth.slip", &g.slip)?,
+    })
+}
+
+/// Continue `st` from the checkpoint `path` (refused unless it is this
+/// case's, on this mesh, before the last growth step); the interface rows
+/// of `csv_path` before the checkpoint's step.
+fn restore(st: &mut State, path: &Path, g: &GrowthSection, size: usize, csv_path: &Path) -> Result<Vec<String>> {
+    let (n_nodes, dim) = (st.mesh.n_nodes(), st.mesh.dim);
+    let rec = Record::read(path).map_err(Error::input)?;
+    rec.check_origin(path, "growth", &st.fingerprint)
+        .map_err(Error::input)?;
+    let ck = Checkpoint::from_record(&rec, n_nodes, dim, st.mesh.n_cells())
+        .map_err(|e| Error::input(format!("{}: {e}; restart with the case that wrote it", path.display())))?;
+    if ck.growth_step >= g.steps {
+        return Err(Error::input(format!(
+            "{}: the checkpoint is after growth step {} and the case has growth.steps = {}; raise growth.steps to continue",
+            path.display(),
+            ck.growth_step,
+            g.steps
+        )));
+    }
+    st.mesh.coords = ck.coords;
+    st.step = ck.growth_step;
+    st.t_bio = ck.t_bio;
+    st.t_fast = ck.t_fast;
+    st.has_flow = ck.has_flow;
+    st.velocity = ck.velocity;
+    st.pressure = ck.pressure;
+    st.phi = Some(ck.phi);
+    st.resume = ck.inner;
+    st.totals = Totals::restore(&rec).map_err(|e| Error::input(format!("{}: {e}", path.display())))?;
+    st.resume_extra = Some(rec);
+    // The same partition when the rank count is the same.
+    if ck.partition.iter().all(|&p| p < size) && (0..size).all(|r| ck.partition.contains(&r)) {
+        st.part = ck.partition;
+    }
+    info!(
+        "restart from {} after growth step {} (t_bio = {:.4e} s)",
+        path.display(),
+        st.step,
+        st.t_bio
+    );
+    // Keep the interface rows of the steps before the checkpoint.
+    let step_of = |l: &str| l.split(',').next().and_then(|s| s.parse::<usize>().ok());
+    Ok(std::fs::read_to_string(csv_path)
+        .map(|text| {
+            text.lines()
+                .skip(1)
+                .filter(|l| step_of(l).is_some_and(|s| s < st.step))
+                .map(str::to_string)
+                .collect()
+        })
+        .unwrap_or_default())
+}
+
+/// The growth speeds on Γ_g (rank 0) and the mesh-motion constraints of
+/// the growth displacement (every rank: broadcast from rank 0).
+fn growth_constraints(
+    st: &State,
+    g: &GrowthSection,
+    tags: &GrowthTags,
+    law: &GrowthLaw,
+    inner: &Inner,
+    is_biofilm: &[bool],
+    world: &SimpleCommunicator,
+) -> (BTreeMap<usize, f64>, BTreeMap<usize, f64>) {
+    let mut dofs: Vec<u64> = Vec::new();
+    let mut values: Vec<f64> = Vec::new();
+    let mut speeds = BTreeMap::new();
+    if world.rank() == 0 {
+        speeds = growth::speeds(&st.mesh, tags.grow, law, &inner.data, g.smoothing);
+        let d_growth = growth::growth_displacement(&st.mesh, &speeds, g.dt_bio, tags, is_biofilm);
+        let c = growth::mesh_motion_constraints(&st.mesh, tags, is_biofilm, &d_growth);
+        dofs = c.keys().map(|&k| k as u64).collect();
+        values = c.values().copied().collect();
+        log_largest_speed(st, inner, &speeds);
+    }
+    let mut count = dofs.len() as u64;
+    world.process_at_rank(0).broadcast_into(&mut count);
+    dofs.resize(count as usize, 0);
+    values.resize(count as usize, 0.0);
+    world.process_at_rank(0).broadcast_into(&mut dofs[..]);
+    world.process_at_rank(0).broadcast_into(&mut values[..]);
+    let constraints = dofs.iter().map(|&k| k as usize).zip(values.iter().copied()).collect();
+    (speeds, constraints)
+}
+
+fn log_largest_speed(st: &State, inner: &Inner, speeds: &BTreeMap<usize, f64>) {
+    if !crate::log::enabled() {
+        return;
+    }
+    if let Some((&n, &v)) = speeds.iter().max_by(|a, b| a.1.abs().total_cmp(&b.1.abs())) {
+        crate::log::debug(&format!(
+            "growth step {}: largest |speed| {v:.3e} m/s at {:?} (J {:.3e}, σ {:.3e}, τ {:.3e})",
+            st.step + 1,
+            st.mesh.node(n),
+            inner.data.flux[n],
+            inner.data.normal_stress[n],
+            inner.data.shear_stress[n]
+        ));
+    }
+}
+
+/// Rows of interface.csv for the interface nodes `order` of `st` (with the
+/// inner loop's J, σ, τ and the growth speed, or empty columns for the
+/// final shape).
+fn interface_rows(st: &State, order: &[usize], data: Option<(&InterfaceData, &BTreeMap<usize, f64>)>) -> Vec<String> {
+    order
+        .iter()
+        .map(|&n| {
+            let mut row = format!("{},{:.12e},{n}", st.step, st.t_bio);
+            for xi in st.mesh.node(n) {
+                write!(row, ",{xi:.15e}").ok();
+            }
+            match data {
+                Some((d, speeds)) => {
+                    let v = speeds.get(&n).copied().unwrap_or(0.0);
+                    let (j, s, t) = (d.flux[n], d.normal_stress[n], d.shear_stress[n]);
+                    write!(row, ",{j:.12e},{s:.12e},{t:.12e},{v:.12e}").ok();
+                }
+                None => row.push_str(",,,,"),
+            }
+            row
+        })
+        .collect()
+}
+
+/// The summary record of one growth step (speeds from rank 0).
+fn step_record(
+    step: usize,
+    inner: &Inner,
+    moved: &Moved,
+    speed: (f64, f64),
+    world: &SimpleCommunicator,
+) -> serde_json::Value {
+    let (mut min_speed, mut max_speed) = if world.rank() == 0 { speed } else { (0.0, 0.0) };
+    world.process_at_rank(0).broadcast_into(&mut max_speed);
+    world.process_at_rank(0).broadcast_into(&mut min_speed);
+    json!({
+        "step": step + 1,
+        "inner_steps": inner.steps,
+        "inner_last_change": inner.last_change,
+        "balance_rel": inner.balance_rel,
+        "balance": {
+            "mass_change": inner.balance.mass_change,
+            "inflow": inner.balance.inflow,
+            "reaction": inner.balance.reaction,
+            "sum": inner.balance.sum(),
+        },
+        "fsi_newton_max": inner.fsi_newton_max,
+        "transport_newton_max": inner.transport_newton_max,
+        "speed_max": max_speed,
+        "speed_min": min_speed,
+        "sub_steps": moved.sub_steps,
+        "jacobian_ratio": moved.jacobian_ratio,
+        "aspect_ratio": moved.aspect,
+    })
+}
+
+/// A new partition of the moved mesh when `growth.repartition` asks for it.
+fn repartition_if_unbalanced(
+    st: &mut State,
+    g: &GrowthSection,
+    weights: &[i32],
+    world: &SimpleCommunicator,
+) -> Result<()> {
+    let size = world.size() as usize;
+    let load = imbalance(&st.part, weights, size);
+    let wanted = match g.repartition {
+        Repartition::Always => true,
+        Repartition::Auto => load > 1.1,
+        Repartition::Never => false,
+    };
+    if size > 1 && wanted {
+        let new_part = partition_cells_weighted(&st.mesh, Some(weights), world).map_err(Error::input)?;
+        let moved_cells = new_part.iter().zip(&st.part).filter(|(a, b)| a != b).count();
+        info!(
+            "repartition: load imbalance {load:.3} → {:.3}, {moved_cells} cells change rank",
+            imbalance(&new_part, weights, size)
+        );
+        st.part = new_part;
+        st.totals.repartitions += 1;
+    }
+    Ok(())
+}
+
+/// Write the checkpoint after a growth step (and delete the oldest one
+/// beyond `growth.keep_checkpoints`, once the new one is complete).
+fn save_growth_step(
+    st: &State,
+    g: &GrowthSection,
+    out_dir: &Path,
+    world: &SimpleCommunicator,
+) -> Result<std::path::PathBuf> {
+    let ck = Checkpoint {
+        growth_step: st.step,
+        t_bio: st.t_bio,
+        t_fast: st.t_fast,
+        dim: st.mesh.dim,
+        coords: st.mesh.coords.clone(),
+        has_flow: st.has_flow,
+        velocity: st.velocity.clone(),
+        pressure: st.pressure.clone(),
+        phi: st.phi.clone().expect("set after every inner loop"),
+        partition: st.part.clone(),
+        inner: None,
+    };
+    let ck_path = checkpoint::path_for(out_dir, st.step);
+    let mut extra = Record::default();
+    st.totals.save(&mut extra);
+    ck.into_record(st.fingerprint.clone(), extra)
+        .write(&ck_path, world)
+        .map_err(|e| Error::runtime(format!("writing {}: {}", ck_path.display(), e.0)))?;
+    if world.rank() == 0 && st.step > g.keep_checkpoints {
+        let _ = std::fs::remove_file(checkpoint::path_for(out_dir, st.step - g.keep_checkpoints));
+    }
+    Ok(ck_path)
+}
+
+/// summary.json of a growth run.
+#[allow(clippy::too_many_arguments)]
+fn growth_summary(
+    lc: &LoadedCase,
+    g: &GrowthSection,
+    law: &GrowthLaw,
+    st: &State,
+    order: &[usize],
+    timers: &Timers,
+    t_start: Instant,
+    size: usize,
+) -> serde_json::Value {
+    let dim = st.mesh.dim;
+    let n_nodes = st.mesh.n_nodes();
+    let final_mesh = &st.mesh;
+    let ys: Vec<f64> = order.iter().map(|&n| final_mesh.node(n)[1]).collect();
+    let xs: Vec<f64> = order.iter().map(|&n| final_mesh.node(n)[0]).collect();
+    let span = |v: &[f64]| {
+        v.iter().cloned().fold(f64::NEG_INFINITY, f64::max) - v.iter().cloned().fold(f64::INFINITY, f64::min)
+    };
+    json!({
+        "case": lc.file(),
+        "problem": "growth",
+        "dim": dim,
+        "ranks": size,
+        "cells": st.mesh.n_cells(),
+        "nodes": n_nodes,
+        "growth_steps": st.step,
+        "t_bio": st.t_bio,
+        "flow": g.flow,
+        "rigid": g.rigid,
+        "growth_law": { "k1": law.k1, "k2_tension": law.k2_tension, "k2_compression": law.k2_compression, "k3": law.k3 },
+        "interface_nodes": order.len(),
+        "interface_height_max": ys.iter().cloned().fold(f64::NEG_INFINITY, f64::max),
+        "interface_height_span": span(&ys),
+        "interface_width": span(&xs),
+        "balance_rel_end_of_inner_loops_max": st.totals.balance_end_max,
+        "jacobian_ratio_min": st.totals.jacobian_ratio_min,
+        "aspect_ratio_max": st.totals.aspect_max,
+        "sub_steps": st.totals.sub_steps,
+        "repartitions": st.totals.repartitions,
+        "steps": st.totals.records,
+        "wall_time": {
+            "setup": timers.setup,
+            "fsi": timers.fsi,
+            "transport": timers.transport,
+            "growth": timers.growth,
+            "io": timers.io,
+            "total": t_start.elapsed().as_secs_f64(),
+        },
+    })
+}
