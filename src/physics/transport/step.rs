@@ -118,6 +118,23 @@ impl NonlinearProblem for StepProblem<'_, '_> {
     }
 }
 
+/// The old level's part of a θ-step: the explicit residual (local
+/// vector), its balance integrals and the natural inflow per condition.
+pub(super) struct OldLevel {
+    residual: Vec<f64>,
+    ints: [f64; 4],
+    natural: Vec<f64>,
+}
+
+/// A converged step: the solve, Φ's local values, the residual with the
+/// Dirichlet rows (for the balance) and the new level's integrals.
+pub(super) struct Solved {
+    outcome: crate::petsc::SnesOutcome,
+    local: Vec<f64>,
+    residual: Vector,
+    ints: [f64; 4],
+}
+
 impl<'m> Transport<'m> {
     /// Solve the steady problem, or advance one step from `t` to `t + dt`.
     pub fn step(&mut self, t: f64) -> Result<TransportStep> {
@@ -125,8 +142,19 @@ impl<'m> Transport<'m> {
             Some(dt) => (t + dt, Some(dt)),
             None => (t, None),
         };
-        // Old level: positions and velocities of the last step (with
-        // external kinematics, `set_flow` has done this).
+        self.begin_step(t_new, dt)?;
+        let old = self.explicit_part(t, dt)?;
+        let solved = self.solve_step(t, t_new, &old.residual)?;
+        let report = self.step_report(t, t_new, dt, &old, solved)?;
+        self.phi.read_local_into(&mut self.phi_old)?;
+        info_step(&report);
+        Ok(report)
+    }
+
+    /// The configuration of the step: old and new positions and velocities
+    /// (with external kinematics `set_flow` has set them), the interface
+    /// areas on a moving mesh, and the θ-weighted evaluation positions.
+    fn begin_step(&mut self, t_new: f64, dt: Option<f64>) -> Result<()> {
         if !self.external {
             if dt.is_some() {
                 self.x_old = self.x_new.clone();
@@ -144,21 +172,35 @@ impl<'m> Transport<'m> {
             .zip(&self.x_old)
             .map(|(n, o)| th * n + (1.0 - th) * o)
             .collect();
+        Ok(())
+    }
+
+    /// The explicit part of the θ-scheme (old configuration, Φⁿ): its
+    /// residual, balance integrals and natural inflow.
+    fn explicit_part(&mut self, t: f64, dt: Option<f64>) -> Result<OldLevel> {
         let t0 = std::time::Instant::now();
-        // Explicit part of the θ-scheme (old configuration, Φⁿ).
-        let (r_old, old_ints) = if dt.is_some() && self.theta < 1.0 {
+        let explicit = dt.is_some() && self.theta < 1.0;
+        let (residual, ints) = if explicit {
             by_dim!(self.mesh.dim, assemble_explicit(self, t, None))?
         } else {
             (vec![0.0; self.layout.n_local()], [0.0; 4])
         };
-        let natural_old = if dt.is_some() && self.theta < 1.0 {
+        let natural = if explicit {
             self.natural_inflow(&self.x_eval, &self.phi_old, t)?
         } else {
             vec![0.0; self.bcs.len()]
         };
         self.timings.assembly += t0.elapsed().as_secs_f64();
+        Ok(OldLevel {
+            residual,
+            ints,
+            natural,
+        })
+    }
 
-        // Newton (SNES) from Φⁿ with the new Dirichlet values.
+    /// Newton (SNES) from Φⁿ with the new Dirichlet values; the solution
+    /// (with its constrained values exactly) in Φ.
+    fn solve_step(&mut self, t: f64, t_new: f64, r_old: &[f64]) -> Result<Solved> {
         let dv = self.dirichlet_values(t_new)?;
         self.impose(&dv)?;
         self.phi.update_ghosts()?;
@@ -172,7 +214,7 @@ impl<'m> Transport<'m> {
             dv.read(|v| self.dirichlet_rows.iter().map(|&r| v[r as usize - start]).collect())?;
         let mut problem = StepProblem {
             tr: self,
-            r_old: &r_old,
+            r_old,
             constrained,
             t,
             t_new,
@@ -198,48 +240,66 @@ impl<'m> Transport<'m> {
         // meets them to its tolerance only); so does the state of the last
         // residual evaluation, which is then the solution's.
         self.phi.vector_mut().copy_from(&x)?;
-        let start = self.layout.rank_start;
         crate::physics::impose_rows(self.phi.vector_mut(), &self.dirichlet_rows, &constrained, start)?;
         self.phi.update_ghosts()?;
         let mut local = Vec::new();
         self.phi.read_local_into(&mut local)?;
         let reusable = crate::physics::on_every_rank(self.comm, matches!(&last, Some(l) if l.x == local));
-        let (f_vec, last_ints) = match last {
+        let (residual, ints) = match last {
             Some(l) if reusable => (l.f, l.ints),
             _ => {
                 let (f, _, ints, _) = by_dim!(
                     self.mesh.dim,
-                    assemble_implicit::<true>(self, &local, &r_old, t, t_new, false, None)
+                    assemble_implicit::<true>(self, &local, r_old, t, t_new, false, None)
                 );
                 (self.local_to_global(&f)?, ints)
             }
         };
+        Ok(Solved {
+            outcome,
+            local,
+            residual,
+            ints,
+        })
+    }
+
+    /// The step's report: its solve and its mass balance, with the
+    /// boundary and interface fluxes recovered from the residual.
+    fn step_report(
+        &mut self,
+        t: f64,
+        t_new: f64,
+        dt: Option<f64>,
+        old: &OldLevel,
+        solved: Solved,
+    ) -> Result<TransportStep> {
+        let Solved {
+            outcome,
+            local,
+            residual,
+            ints: new_ints,
+        } = solved;
         let mut report = TransportStep {
             solve: crate::physics::StepReport::of_solve(outcome),
             ..TransportStep::default()
         };
-        // Balance of the step. Dirichlet inflow = Δt Σ_D F_i.
+        // Dirichlet inflow = Δt Σ_D F_i.
         let scale = dt.unwrap_or(1.0);
         let theta = if dt.is_some() { self.theta } else { 1.0 };
-        let (inflow_d, per_bc_d) = self.dirichlet_inflow(&f_vec)?;
-
+        let (inflow_d, per_bc_d) = self.dirichlet_inflow(&residual)?;
         let natural_new = self.natural_inflow(&self.x_eval, &local, t_new)?;
         // Natural inflow per condition over the step.
         let natural: Vec<f64> = natural_new
             .iter()
-            .zip(&natural_old)
+            .zip(&old.natural)
             .map(|(n, o)| scale * (theta * n + (1.0 - theta) * o))
             .collect();
         // The kernels return θ-weighted integrals.
-        let mut ints = [0.0; 4];
-        for i in 0..4 {
-            ints[i] = last_ints[i] + old_ints[i];
-        }
+        let ints: Vec<f64> = (0..4).map(|i| new_ints[i] + old.ints[i]).collect();
         let mut reduced = [0.0; 4];
         self.comm
             .all_reduce_into(&ints[..], &mut reduced[..], SystemOperation::sum());
-        ints = reduced;
-        let [reaction, source, convection, dilatation] = ints;
+        let [reaction, source, convection, dilatation] = reduced;
         let mass_change = if dt.is_some() {
             self.mass_change(&local)? + scale * dilatation
         } else {
@@ -268,8 +328,6 @@ impl<'m> Transport<'m> {
             self.interface_flux = flux;
             report.interface_inflow = Some(scale * self.interface_total()?);
         }
-        self.phi.read_local_into(&mut self.phi_old)?;
-        info_step(&report);
         Ok(report)
     }
 
