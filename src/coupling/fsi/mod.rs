@@ -286,8 +286,6 @@ impl<'m> Fsi<'m> {
         comm: &'m SimpleCommunicator,
     ) -> Result<Self> {
         let c = &case.case;
-        let dim = mesh.dim;
-        let file = case.file();
         let (mut is_fluid, mut density, mut viscosity, mut laws) = (vec![], vec![], vec![], vec![]);
         for name in &mesh.regions {
             let m = &c.materials[name];
@@ -297,80 +295,9 @@ impl<'m> Fsi<'m> {
             viscosity.push(m.viscosity);
             laws.push((!fluid).then(|| Law::of_material(m)));
         }
-        let mut velocity_bcs = Vec::new();
-        // Neumann boundaries (do-nothing outflow) need no term.
-        // Growth cases also list the concentration's conditions.
-        let flow_bcs = || {
-            c.boundary
-                .iter()
-                .enumerate()
-                .filter(|(_, b)| b.field != Some(BoundaryField::Concentration))
-        };
-        for (i, b) in flow_bcs().filter(|(_, b)| b.kind == BoundaryKind::Dirichlet) {
-            let values = if b.values.is_empty() {
-                vec![Expr::constant(0.0); dim]
-            } else {
-                b.values
-                    .iter()
-                    .enumerate()
-                    .map(|(j, v)| {
-                        case.expr(&format!("boundary[{i}].values[{j}]"), v)
-                            .map_err(Error::input)
-                    })
-                    .collect::<Result<_>>()?
-            };
-            let tags = b.tags.iter().filter_map(|t| mesh.boundary_id(t)).collect();
-            velocity_bcs.push(VelocityBc { tags, values });
-        }
-        let outflow_tags: Vec<u32> = flow_bcs()
-            .filter(|(_, b)| b.kind == BoundaryKind::Neumann)
-            .flat_map(|(_, b)| b.tags.iter().filter_map(|t| mesh.boundary_id(t)))
-            .collect();
-        let slip_tags: Vec<u32> = flow_bcs()
-            .filter(|(_, b)| b.kind == BoundaryKind::Slip)
-            .flat_map(|(_, b)| b.tags.iter().filter_map(|t| mesh.boundary_id(t)))
-            .collect();
-        let slip_faces = crate::physics::axis_aligned_faces(mesh, &slip_tags, &file)?;
-        let mut fixed_tags = Vec::new();
-        for t in &c.fsi.fixed {
-            fixed_tags.push(mesh.boundary_id(t).ok_or_else(|| {
-                Error::input(format!(
-                    "{file}: fsi.fixed: the mesh has no boundary `{t}` (it has: {}); fix the tag",
-                    mesh.boundaries.join(", ")
-                ))
-            })?);
-        }
-        Options::insert_defaults(&c.solver.options)?;
-        if c.fsi.solver == FsiSolver::Fieldsplit && dim == 3 {
-            Options::insert_defaults(FIELDSPLIT_OPTIONS_3D)?;
-        }
-        if chord_contraction(c) > 0.0 {
-            // The kept Jacobian is always the factored one: one triangular
-            // solve is the exact Newton-chord update.
-            Options::insert_defaults(CHORD_OPTIONS)?;
-        }
-        Options::insert_defaults(if c.fsi.solver == FsiSolver::Fieldsplit {
-            FIELDSPLIT_OPTIONS
-        } else {
-            DEFAULT_OPTIONS
-        })?;
+        let bcs = flow_conditions(case, mesh)?;
+        let (jac, snes) = monolithic_solver(c, mesh, comm, &layout)?;
         let n = layout.n_owned;
-        let pre = preallocate(mesh, &layout, |_, _, _| true);
-        let jac = Matrix::aij(comm, n, n, &pre.diag, &pre.offdiag)?;
-        // The problem's own line search (Anderson acceleration, halving on
-        // inverted cells; see `fsi_newton`) unless the options name another.
-        Options::insert_defaults("-fsi_snes_linesearch_type shell")?;
-        let tolerances = Tolerances {
-            rtol: c.solver.newton_rtol,
-            atol: f64::MIN_POSITIVE,
-            max_it: c.solver.newton_max_iterations,
-        };
-        let mut snes = Snes::new(comm, "fsi_", n, tolerances)?;
-        snes.set_jacobian(&jac)?;
-        // A kept factorisation that fails as a preconditioner is refactored
-        // by the next iteration, not the end of the solve.
-        snes.set_max_linear_solve_failures(c.solver.newton_max_iterations)?;
-        snes.set_from_options()?;
         let state = GhostedVector::new(comm, n, &layout.ghosts)?;
         let ale_lame = ale_coefficients(mesh, comm, &is_fluid, c.ale.poisson, c.ale.stiffening);
         let mut f = Fsi {
@@ -385,9 +312,9 @@ impl<'m> Fsi<'m> {
             ale_lame,
             ale_neo_hooke: c.ale.model == AleModel::NeoHooke,
             on_structure: Vec::new(),
-            velocity_bcs,
-            slip_faces,
-            fixed_tags,
+            velocity_bcs: bcs.velocity,
+            slip_faces: bcs.slip_faces,
+            fixed_tags: bcs.fixed_tags,
             rigid: c.growth.as_ref().is_some_and(|g| g.rigid),
             jac: Some(jac),
             snes: Some(snes),
@@ -395,7 +322,7 @@ impl<'m> Fsi<'m> {
             residual_scale: 0.0,
             splits_defined: false,
             pcd: None,
-            outflow_tags,
+            outflow_tags: bcs.outflow_tags,
             state,
             dirichlet_rows: Vec::new(),
             newton_rtol: c.solver.newton_rtol,
@@ -610,6 +537,114 @@ impl<'m> Fsi<'m> {
     pub fn ksp_description(&self) -> Result<String> {
         Ok(self.snes.as_ref().expect("the FSI solver's SNES").description()?)
     }
+}
+
+/// The flow's boundary conditions of an FSI case: prescribed velocities,
+/// do-nothing outflow, slip faces and the fixed (zero-displacement)
+/// boundaries.
+struct FlowConditions {
+    velocity: Vec<VelocityBc>,
+    outflow_tags: Vec<u32>,
+    slip_faces: Vec<(usize, usize)>,
+    fixed_tags: Vec<u32>,
+}
+
+fn flow_conditions(case: &LoadedCase, mesh: &LocalMesh) -> Result<FlowConditions> {
+    let c = &case.case;
+    let dim = mesh.dim;
+    let file = case.file();
+    let mut velocity_bcs = Vec::new();
+    // Neumann boundaries (do-nothing outflow) need no term.
+    // Growth cases also list the concentration's conditions.
+    let flow_bcs = || {
+        c.boundary
+            .iter()
+            .enumerate()
+            .filter(|(_, b)| b.field != Some(BoundaryField::Concentration))
+    };
+    for (i, b) in flow_bcs().filter(|(_, b)| b.kind == BoundaryKind::Dirichlet) {
+        let values = if b.values.is_empty() {
+            vec![Expr::constant(0.0); dim]
+        } else {
+            b.values
+                .iter()
+                .enumerate()
+                .map(|(j, v)| {
+                    case.expr(&format!("boundary[{i}].values[{j}]"), v)
+                        .map_err(Error::input)
+                })
+                .collect::<Result<_>>()?
+        };
+        let tags = b.tags.iter().filter_map(|t| mesh.boundary_id(t)).collect();
+        velocity_bcs.push(VelocityBc { tags, values });
+    }
+    let outflow_tags: Vec<u32> = flow_bcs()
+        .filter(|(_, b)| b.kind == BoundaryKind::Neumann)
+        .flat_map(|(_, b)| b.tags.iter().filter_map(|t| mesh.boundary_id(t)))
+        .collect();
+    let slip_tags: Vec<u32> = flow_bcs()
+        .filter(|(_, b)| b.kind == BoundaryKind::Slip)
+        .flat_map(|(_, b)| b.tags.iter().filter_map(|t| mesh.boundary_id(t)))
+        .collect();
+    let slip_faces = crate::physics::axis_aligned_faces(mesh, &slip_tags, &file)?;
+    let mut fixed_tags = Vec::new();
+    for t in &c.fsi.fixed {
+        fixed_tags.push(mesh.boundary_id(t).ok_or_else(|| {
+            Error::input(format!(
+                "{file}: fsi.fixed: the mesh has no boundary `{t}` (it has: {}); fix the tag",
+                mesh.boundaries.join(", ")
+            ))
+        })?);
+    }
+    Ok(FlowConditions {
+        velocity: velocity_bcs,
+        outflow_tags,
+        slip_faces,
+        fixed_tags,
+    })
+}
+
+/// The Jacobian matrix and the SNES of the monolithic system under
+/// `-fsi_`, with the defaults of the case's solver preset.
+fn monolithic_solver(
+    c: &crate::case::Case,
+    mesh: &LocalMesh,
+    comm: &SimpleCommunicator,
+    layout: &DofLayout,
+) -> Result<(Matrix, Snes)> {
+    let dim = mesh.dim;
+    Options::insert_defaults(&c.solver.options)?;
+    if c.fsi.solver == FsiSolver::Fieldsplit && dim == 3 {
+        Options::insert_defaults(FIELDSPLIT_OPTIONS_3D)?;
+    }
+    if chord_contraction(c) > 0.0 {
+        // The kept Jacobian is always the factored one: one triangular
+        // solve is the exact Newton-chord update.
+        Options::insert_defaults(CHORD_OPTIONS)?;
+    }
+    Options::insert_defaults(if c.fsi.solver == FsiSolver::Fieldsplit {
+        FIELDSPLIT_OPTIONS
+    } else {
+        DEFAULT_OPTIONS
+    })?;
+    let n = layout.n_owned;
+    let pre = preallocate(mesh, layout, |_, _, _| true);
+    let jac = Matrix::aij(comm, n, n, &pre.diag, &pre.offdiag)?;
+    // The problem's own line search (Anderson acceleration, halving on
+    // inverted cells; see `fsi_newton`) unless the options name another.
+    Options::insert_defaults("-fsi_snes_linesearch_type shell")?;
+    let tolerances = Tolerances {
+        rtol: c.solver.newton_rtol,
+        atol: f64::MIN_POSITIVE,
+        max_it: c.solver.newton_max_iterations,
+    };
+    let mut snes = Snes::new(comm, "fsi_", n, tolerances)?;
+    snes.set_jacobian(&jac)?;
+    // A kept factorisation that fails as a preconditioner is refactored
+    // by the next iteration, not the end of the solve.
+    snes.set_max_linear_solve_failures(c.solver.newton_max_iterations)?;
+    snes.set_from_options()?;
+    Ok((jac, snes))
 }
 
 /// The monolithic system's fields: displacement everywhere, velocity and
