@@ -583,3 +583,27 @@ fn growth_summary(
         },
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn totals_survive_a_checkpoint_bit_for_bit() {
+        // Values whose shortest decimal form a fast float parser reads 1 ulp off.
+        let values: [f64; 4] = [
+            3.6107706639824165e-13,
+            0.022360021997755858,
+            -2.1377475030119066e-11,
+            1.9605469961438451e-13,
+        ];
+        let mut t = Totals::new();
+        t.records = values.iter().map(|v| json!({ "x": v })).collect();
+        let mut r = Record::default();
+        t.save(&mut r);
+        let back = Totals::restore(&r).unwrap();
+        for (v, rec) in values.iter().zip(&back.records) {
+            assert_eq!(rec["x"].as_f64().unwrap().to_bits(), v.to_bits(), "{v:e}");
+        }
+    }
+}
