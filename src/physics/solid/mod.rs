@@ -1,5 +1,5 @@
 //! The biofilm as a hyperelastic solid (paper eq. 1), total Lagrangian,
-//! quasi-static here:
+//! quasi-static (load steps) or dynamic (one-step-θ); the static problem:
 //!
 //! ```text
 //!   −∇₀·(F S) = ρ b   in Ω₀,   d = d̄ on Γ_D,   P N = t̄ on Γ_N
@@ -9,6 +9,10 @@
 //! with the consistent tangent over load increments; the linear solves run
 //! under the options prefix `-solid_` (GMRES + GAMG with the rigid-body
 //! near-null space by default; `-solid_pc_type lu` for a direct solve).
+//!
+//! Files: [`kernels`] (element residual, tangent, energy and mass), `step`
+//! (the problems SNES solves: a load step, a dynamic step), this file
+//! (set-up, assembly, probes and energies).
 
 use crate::case::LoadedCase;
 use crate::error::{Error, Result};
