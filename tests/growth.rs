@@ -358,7 +358,7 @@ fn rigid_and_deformable_fingers_end_differently_and_grow_more_in_width() {
 fn mass_is_conserved_at_the_end_of_every_inner_loop_in_3d() {
     let out = out_dir("growth-mass-conservation");
     let s = run_case(&case("mass-conservation-growth.toml"), 2, &out, &["growth.steps=3"]);
-    let steps = s["steps"].as_array().unwrap();
+    let steps = s["growth_records"].as_array().unwrap();
     assert_eq!(steps.len(), 3);
     for r in steps {
         let b = &r["balance"];

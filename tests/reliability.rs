@@ -239,9 +239,11 @@ fn a_directory_with_another_run_is_refused_and_overwrite_removes_only_results() 
         .output()
         .unwrap();
     assert_success(&o, "fsi-tiny --overwrite");
+    // The time series there now is the FSI run's (one row, no field Φ).
+    let series = std::fs::read_to_string(dir.join("timeseries.csv")).unwrap();
     assert!(
-        !dir.join("timeseries.csv").exists(),
-        "the heat run's time series is gone"
+        series.contains("factorisations") && !series.contains("phi_min"),
+        "the heat run's time series is gone: {series}"
     );
     assert!(dir.join("notes.txt").exists(), "files that are not results stay");
     let resolved = std::fs::read_to_string(dir.join("case.resolved.toml")).unwrap();

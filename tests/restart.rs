@@ -283,7 +283,10 @@ fn a_growth_run_continues_bit_for_bit_and_reports_the_whole_run() {
         assert_same_fields(&full.join(&dir), &part.join(&dir), &names);
     }
     let (a, b) = (summary_without_timing(&full), summary_without_timing(&part));
-    assert_eq!(a["steps"], b["steps"], "every growth step in the summary");
+    assert_eq!(
+        a["growth_records"], b["growth_records"],
+        "every growth step in the summary"
+    );
     assert_eq!(a, b, "summary");
     // The rigid finger on the same mesh is another case: refused.
     let ck = full.join("checkpoint-g0002.h5");

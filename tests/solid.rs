@@ -23,7 +23,7 @@ fn csm1_tip_displacement_matches_turek_hron() {
     // One load step, quadratic convergence: ≤ 8 Newton iterations.
     let newton = num(&s, "newton_iterations_max");
     assert!(newton <= 8.0, "{newton} Newton iterations");
-    let r: Vec<f64> = s["newton_residuals"][0]
+    let r: Vec<f64> = s["newton_residuals"]
         .as_array()
         .unwrap()
         .iter()

@@ -2,46 +2,53 @@
 //! extension of prescribed boundary displacements, and the quality of the
 //! moved mesh.
 
-use super::{Output, Setup};
-use crate::case::LoadedCase;
+use super::restart::Resume;
+use super::runner::{Advance, Inputs, Problem};
+use super::summary::Results;
 use crate::error::{Error, Result};
 use crate::expr::Expr;
 use crate::info;
-use crate::io::FieldWriter;
+use crate::io::checkpoint::Record;
+use crate::io::{FieldWriter, TimeSeries};
 use crate::physics::ale::MeshMotion;
+use crate::physics::StepReport;
 use mpi::collective::SystemOperation;
 use mpi::topology::SimpleCommunicator;
 use mpi::traits::*;
-use serde_json::json;
-use std::time::Instant;
 
-pub(super) fn run(
-    lc: &LoadedCase,
-    s: &Setup,
-    out: &mut Output,
-    setup_seconds: f64,
-    world: &SimpleCommunicator,
-) -> Result<serde_json::Value> {
-    let t_start = Instant::now();
-    let (mesh, dim) = (&s.mesh, s.mesh.dim);
-    let exprs = |key: &str, list: &[String]| -> Result<Vec<Expr>> {
-        list.iter()
-            .enumerate()
-            .map(|(j, v)| lc.expr(&format!("{key}[{j}]"), v).map_err(Error::input))
-            .collect()
-    };
-    // Prescribed displacements on the Dirichlet faces, at the reference positions.
-    let field = &s.layout.fields[0];
-    let (mut dofs, mut values) = (Vec::new(), Vec::new());
-    for (i, b) in lc.case.boundary.iter().enumerate() {
-        let vals = if b.values.is_empty() {
-            vec![Expr::constant(0.0); dim]
-        } else {
-            exprs(&format!("boundary[{i}].values"), &b.values)?
-        };
-        let tags: Vec<u32> = b.tags.iter().filter_map(|t| mesh.boundary_id(t)).collect();
-        for f in 0..mesh.n_faces() {
-            if tags.contains(&mesh.face_tag[f]) {
+/// A mesh-motion run: one pseudo-elastic solve.
+pub(super) struct MeshRun<'a> {
+    cx: Inputs<'a>,
+    motion: MeshMotion<'a>,
+    /// Owned displacements after the solve.
+    d: Vec<f64>,
+}
+
+impl<'a> MeshRun<'a> {
+    pub(super) fn new(cx: Inputs<'a>) -> Result<Self> {
+        let ale = &cx.lc.case.ale;
+        let motion = MeshMotion::new(&cx.s.mesh, cx.s.layout.clone(), cx.world, ale.poisson, ale.stiffening)?;
+        Ok(MeshRun {
+            cx,
+            motion,
+            d: Vec::new(),
+        })
+    }
+
+    /// Prescribed displacements on the Dirichlet faces, at the reference
+    /// positions: (dofs, values).
+    fn prescribed(&self) -> Result<(Vec<crate::petsc::Int>, Vec<f64>)> {
+        let (lc, mesh, dim) = (self.cx.lc, &self.cx.s.mesh, self.cx.s.mesh.dim);
+        let field = &self.cx.s.layout.fields[0];
+        let (mut dofs, mut values) = (Vec::new(), Vec::new());
+        for (i, b) in lc.case.boundary.iter().enumerate() {
+            let vals = if b.values.is_empty() {
+                vec![Expr::constant(0.0); dim]
+            } else {
+                exprs(lc, &format!("boundary[{i}].values"), &b.values)?
+            };
+            let tags: Vec<u32> = b.tags.iter().filter_map(|t| mesh.boundary_id(t)).collect();
+            for f in (0..mesh.n_faces()).filter(|&f| tags.contains(&mesh.face_tag[f])) {
                 for &n in mesh.face(f) {
                     for (c, v) in vals.iter().enumerate() {
                         dofs.push(field.node_dof[n] + c as crate::petsc::Int);
@@ -50,69 +57,134 @@ pub(super) fn run(
                 }
             }
         }
+        Ok((dofs, values))
     }
-    let ale = &lc.case.ale;
-    let t0 = Instant::now();
-    let mut motion = MeshMotion::new(mesh, s.layout.clone(), world, ale.poisson, ale.stiffening)?;
-    let out_dir = &out.open(lc)?;
-    let d = motion.solve(&dofs, &values)?;
-    let solve_seconds = t0.elapsed().as_secs_f64();
-    // Moved owned coordinates; quality over this rank's cells needs the
-    // ghost nodes too, so rebuild local positions from the owned ones.
-    let no = mesh.n_owned_nodes;
-    let moved: Vec<f64> = (0..no * dim).map(|k| mesh.coords[k] + d[k]).collect();
-    let ghosted = ghost_positions(mesh, world, &s.layout, &d)?;
-    let (mut worst_ratio, mut worst_j) = (f64::INFINITY, f64::INFINITY);
-    for c in 0..mesh.n_cells() {
-        let reference: Vec<&[f64]> = mesh.cell(c).iter().map(|&n| mesh.node(n)).collect();
-        let now: Vec<&[f64]> = mesh.cell(c).iter().map(|&n| &ghosted[n * dim..(n + 1) * dim]).collect();
-        let j = crate::mesh::corner_jacobian_min(dim, &now);
-        worst_j = worst_j.min(j);
-        worst_ratio = worst_ratio.min(j / crate::mesh::corner_jacobian_min(dim, &reference));
-    }
-    let (mut ratio, mut jmin) = (0.0f64, 0.0f64);
-    world.all_reduce_into(&worst_ratio, &mut ratio, SystemOperation::min());
-    world.all_reduce_into(&worst_j, &mut jmin, SystemOperation::min());
-    info!(
-        "mesh motion: {} iterations ({}), worst corner Jacobian {jmin:.3e}, worst ratio to the reference {ratio:.3e}",
-        motion.last_iterations,
-        motion.ksp_description()?
-    );
-    if lc.case.output.fields {
-        let mut w = FieldWriter::create(out_dir, mesh, world)?;
-        w.write_geometry(&moved)?;
-        w.write_step(0.0, &[("displacement", dim, &d)])?;
-    }
-    let mut summary = json!({
-        "case": lc.file(),
-        "problem": "mesh",
-        "dim": dim,
-        "ranks": world.size(),
-        "cells": s.global_cells,
-        "dofs": s.layout.n_global,
-        "stiffening": ale.stiffening,
-        "ksp_iterations": motion.last_iterations,
-        "min_corner_jacobian": jmin,
-        "min_jacobian_ratio": ratio,
-        "solver": motion.ksp_description()?,
-    });
-    if let Some(v) = &lc.case.verification {
-        if !v.exact_displacement.is_empty() {
-            let exact = exprs("verification.exact_displacement", &v.exact_displacement)?;
-            let mut mine = 0.0f64;
-            for l in 0..no {
-                for (i, e) in exact.iter().enumerate() {
-                    mine = mine.max((d[l * dim + i] - e.eval(mesh.node(l), 0.0)).abs());
-                }
-            }
-            let mut err = 0.0f64;
-            world.all_reduce_into(&mine, &mut err, SystemOperation::max());
-            summary["displacement_max_nodal_error"] = json!(err);
+
+    /// The worst corner Jacobian of the moved mesh and its worst ratio to
+    /// the reference (collective).
+    fn quality(&self) -> Result<(f64, f64)> {
+        let (mesh, dim) = (&self.cx.s.mesh, self.cx.s.mesh.dim);
+        let ghosted = ghost_positions(mesh, self.cx.world, &self.cx.s.layout, &self.d)?;
+        let (mut worst_ratio, mut worst_j) = (f64::INFINITY, f64::INFINITY);
+        for c in 0..mesh.n_cells() {
+            let reference: Vec<&[f64]> = mesh.cell(c).iter().map(|&n| mesh.node(n)).collect();
+            let now: Vec<&[f64]> = mesh.cell(c).iter().map(|&n| &ghosted[n * dim..(n + 1) * dim]).collect();
+            let j = crate::mesh::corner_jacobian_min(dim, &now);
+            worst_j = worst_j.min(j);
+            worst_ratio = worst_ratio.min(j / crate::mesh::corner_jacobian_min(dim, &reference));
         }
+        let (mut ratio, mut jmin) = (0.0f64, 0.0f64);
+        self.cx
+            .world
+            .all_reduce_into(&worst_ratio, &mut ratio, SystemOperation::min());
+        self.cx
+            .world
+            .all_reduce_into(&worst_j, &mut jmin, SystemOperation::min());
+        Ok((jmin, ratio))
     }
-    summary["wall_time"] =
-        json!({ "setup": setup_seconds, "solve": solve_seconds, "total": t_start.elapsed().as_secs_f64() });
-    Ok(summary)
+
+    /// Largest nodal error against `verification.exact_displacement`.
+    fn error_into(&self, results: &mut Results) -> Result<()> {
+        let (lc, mesh, dim) = (self.cx.lc, &self.cx.s.mesh, self.cx.s.mesh.dim);
+        let Some(v) = lc
+            .case
+            .verification
+            .as_ref()
+            .filter(|v| !v.exact_displacement.is_empty())
+        else {
+            return Ok(());
+        };
+        let exact = exprs(lc, "verification.exact_displacement", &v.exact_displacement)?;
+        let mut mine = 0.0f64;
+        for l in 0..mesh.n_owned_nodes {
+            for (i, e) in exact.iter().enumerate() {
+                mine = mine.max((self.d[l * dim + i] - e.eval(mesh.node(l), 0.0)).abs());
+            }
+        }
+        let mut err = 0.0f64;
+        self.cx.world.all_reduce_into(&mine, &mut err, SystemOperation::max());
+        results.set("displacement_max_nodal_error", err);
+        Ok(())
+    }
+}
+
+fn exprs(lc: &crate::case::LoadedCase, key: &str, list: &[String]) -> Result<Vec<Expr>> {
+    list.iter()
+        .enumerate()
+        .map(|(j, v)| lc.expr(&format!("{key}[{j}]"), v).map_err(Error::input))
+        .collect()
+}
+
+impl Problem for MeshRun<'_> {
+    fn kind(&self) -> &'static str {
+        "mesh"
+    }
+
+    fn transient(&self) -> bool {
+        false
+    }
+
+    fn n_steps(&self) -> usize {
+        1
+    }
+
+    fn time(&self) -> f64 {
+        0.0
+    }
+
+    fn columns(&self) -> Vec<String> {
+        Vec::new()
+    }
+
+    fn step(&mut self, _step: usize) -> Result<Advance> {
+        let (dofs, values) = self.prescribed()?;
+        self.d = self.motion.solve(&dofs, &values)?;
+        let report = StepReport {
+            ksp_iterations: vec![self.motion.last_iterations],
+            ..StepReport::default()
+        };
+        let progress = format!("{} iterations", self.motion.last_iterations);
+        Ok(Advance {
+            report,
+            row: Vec::new(),
+            progress,
+        })
+    }
+
+    fn write_fields(&mut self, w: &mut FieldWriter) -> Result<()> {
+        let (mesh, dim) = (&self.cx.s.mesh, self.cx.s.mesh.dim);
+        let moved: Vec<f64> = (0..mesh.n_owned_nodes * dim)
+            .map(|k| mesh.coords[k] + self.d[k])
+            .collect();
+        w.write_geometry(&moved)?;
+        w.write_step(0.0, &[("displacement", dim, &self.d)])?;
+        Ok(())
+    }
+
+    fn save(&self, _r: &mut Record) -> Result<()> {
+        Ok(()) // one solve: nothing to continue
+    }
+
+    fn restore(&mut self, _res: &Resume, _t: f64) -> Result<()> {
+        Ok(())
+    }
+
+    fn summarise(&mut self, _series: &TimeSeries, results: &mut Results) -> Result<()> {
+        let (jmin, ratio) = self.quality()?;
+        info!(
+            "mesh motion: {} iterations ({}), worst corner Jacobian {jmin:.3e}, worst ratio to the reference {ratio:.3e}",
+            self.motion.last_iterations,
+            self.motion.ksp_description()?
+        );
+        results.set("stiffening", self.cx.lc.case.ale.stiffening);
+        results.set("min_corner_jacobian", jmin);
+        results.set("min_jacobian_ratio", ratio);
+        self.error_into(results)
+    }
+
+    fn solver(&self) -> Result<String> {
+        self.motion.ksp_description()
+    }
 }
 
 /// Moved positions of every local node (owned and ghost) from the owned

@@ -2,19 +2,16 @@
 //! or run it and write the results.
 
 use crate::case::{self, KineticsKind, LoadedCase, MeshKind, ProblemKind};
-use crate::error::{Context, Error, Result};
+use crate::error::{Error, Result};
 use crate::fem::{DofLayout, FieldSpec};
 use crate::info;
 use crate::io::run_dir::Mode;
-use crate::io::write_atomic;
 use crate::mesh::generator::{self, Axis, BlockSpec, BoxRegion};
 use crate::mesh::partition::partition_cells;
 use crate::mesh::{gmsh, LocalMesh, Mesh};
 use mpi::collective::SystemOperation;
 use mpi::topology::SimpleCommunicator;
 use mpi::traits::*;
-use serde_json::json;
-use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -22,7 +19,9 @@ mod fluid;
 mod fsi;
 mod mesh_motion;
 mod restart;
+mod runner;
 mod solid;
+pub mod summary;
 mod transport;
 
 pub use crate::io::run_dir::Output;
@@ -240,16 +239,6 @@ pub fn check(path: &Path, overrides: &[String], petsc_options: &[String], world:
     Ok(())
 }
 
-/// Seconds per phase of a run.
-#[derive(Default)]
-pub(crate) struct Timers(pub(crate) BTreeMap<&'static str, f64>);
-
-impl Timers {
-    pub(crate) fn add(&mut self, phase: &'static str, since: Instant) {
-        *self.0.entry(phase).or_insert(0.0) += since.elapsed().as_secs_f64();
-    }
-}
-
 /// What `biofilm run` was asked to do beyond the case itself.
 pub struct RunRequest<'a> {
     pub output: Option<&'a Path>,
@@ -344,7 +333,9 @@ fn unused_user_options(lc: &LoadedCase, command_line: &[String]) -> Vec<String> 
 }
 
 fn run_growth(lc: &LoadedCase, out: &mut Output, restart: Option<&Path>, world: &SimpleCommunicator) -> Result<()> {
+    let t_start = Instant::now();
     let mesh = build_mesh(lc, world)?;
+    let setup_seconds = t_start.elapsed().as_secs_f64();
     info!(
         "{}: growth, {}D, {} cells, {} nodes on {} rank(s)",
         lc.file(),
@@ -353,9 +344,33 @@ fn run_growth(lc: &LoadedCase, out: &mut Output, restart: Option<&Path>, world: 
         mesh.n_nodes(),
         world.size()
     );
-    let mut summary = crate::coupling::multiscale::run(lc, mesh, out, restart, world)?;
-    summary["peak_memory_mib_per_rank"] = json!(peak_memory_mib(world));
-    write_summary(&out.open(lc)?, &summary, world.rank() as usize)
+    let report = crate::coupling::multiscale::run(lc, mesh, out, restart, world)?;
+    let tm = report.timers;
+    let parts = [("fsi", tm.fsi), ("transport", tm.transport), ("growth", tm.growth)];
+    let wall_time = summary::WallTime {
+        setup: setup_seconds,
+        solver_setup: tm.setup,
+        solve: tm.fsi + tm.transport + tm.growth,
+        output: tm.io,
+        results: 0.0,
+        total: t_start.elapsed().as_secs_f64(),
+        parts: parts.iter().map(|(k, v)| (k.to_string(), *v)).collect(),
+    };
+    let summary = summary::Summary {
+        case: lc.file(),
+        problem: ProblemKind::Growth,
+        dim: report.dim,
+        ranks: world.size(),
+        cells: report.cells,
+        nodes: report.nodes,
+        dofs: None,
+        solver: None,
+        work: None,
+        results: summary::Results::from(report.results),
+        wall_time,
+        peak_memory_mib_per_rank: peak_memory_mib(world),
+    };
+    summary.write(&out.open(lc)?, world.rank() as usize)
 }
 
 /// Whether a problem kind other than growth steps in time here (and can
@@ -365,26 +380,12 @@ fn transient_kind(lc: &LoadedCase) -> bool {
     !lc.case.time.steady && lc.case.problem.kind != ProblemKind::Mesh && !sweep
 }
 
-/// The checkpoint kind of a time-stepping problem.
-fn checkpoint_kind(lc: &LoadedCase) -> &'static str {
-    match lc.case.problem.kind {
-        ProblemKind::Solid => "solid",
-        ProblemKind::Fluid => "fluid",
-        ProblemKind::Fsi => "fsi",
-        _ => "transport",
-    }
-}
-
-/// Every problem kind but growth: one distributed set-up, then its runner.
+/// Every problem kind but growth: one distributed set-up, then the runner
+/// with the problem's hooks.
 fn run_fixed_mesh(lc: &LoadedCase, out: &mut Output, restart: Option<&Path>, world: &SimpleCommunicator) -> Result<()> {
     let t0 = Instant::now();
     let s = setup(lc, world)?;
     let setup_seconds = t0.elapsed().as_secs_f64();
-    let resume = match restart {
-        Some(path) => Some(restart::read(path, checkpoint_kind(lc), &s.fingerprint)?),
-        None => None,
-    };
-    let resume = resume.as_ref();
     info!(
         "{}: {}D, {} cells, {} nodes, {} dofs on {} rank(s)",
         lc.file(),
@@ -400,30 +401,33 @@ fn run_fixed_mesh(lc: &LoadedCase, out: &mut Output, restart: Option<&Path>, wor
         .as_ref()
         .map(|v| v.sweep.clone())
         .unwrap_or_default();
+    let cx = runner::Inputs { lc, s: &s, world };
+    let steady = lc.case.time.steady;
     let summary = match lc.case.problem.kind {
-        ProblemKind::Solid => solid::run(lc, &s, out, setup_seconds, world, resume)?,
-        ProblemKind::Fsi => fsi::run(lc, &s, out, setup_seconds, world, resume)?,
-        ProblemKind::Mesh => mesh_motion::run(lc, &s, out, setup_seconds, world)?,
-        ProblemKind::Fluid => fluid::run(lc, &s, out, setup_seconds, world, resume)?,
-        _ if sweep.is_empty() => transport::run(lc, &s, out, setup_seconds, world, resume)?,
-        _ => return run_kinetics_sweep(lc, &s, out, &sweep, setup_seconds, world),
+        ProblemKind::Solid if steady => runner::run(&cx, out, setup_seconds, restart, solid::LoadSteps::new)?,
+        ProblemKind::Solid => runner::run(&cx, out, setup_seconds, restart, solid::Dynamics::new)?,
+        ProblemKind::Fsi => runner::run(&cx, out, setup_seconds, restart, fsi::FsiRun::new)?,
+        ProblemKind::Mesh => runner::run(&cx, out, setup_seconds, restart, mesh_motion::MeshRun::new)?,
+        ProblemKind::Fluid => runner::run(&cx, out, setup_seconds, restart, fluid::FluidRun::new)?,
+        _ if sweep.is_empty() => runner::run(&cx, out, setup_seconds, restart, transport::TransportRun::new)?,
+        _ => run_kinetics_sweep(&cx, out, &sweep, setup_seconds)?,
     };
-    write_summary_with_memory(out.path(), summary, world)
+    summary.write(out.path(), world.rank() as usize)
 }
 
-/// One run per kinetics, each in its own directory; one summary over all.
+/// One run per kinetics, each in its own directory with its own summary;
+/// the summary of the whole has every run's under `runs`.
 fn run_kinetics_sweep(
-    lc: &LoadedCase,
-    s: &Setup,
+    cx: &runner::Inputs,
     out: &mut Output,
     sweep: &[KineticsKind],
     setup_seconds: f64,
-    world: &SimpleCommunicator,
-) -> Result<()> {
+) -> Result<summary::Summary> {
     let t_start = Instant::now();
-    let rank = world.rank() as usize;
-    let mut combined = json!({ "case": lc.file(), "problem": lc.case.problem.kind, "ranks": world.size(), "runs": {} });
-    let (mut balance, mut newton) = (0.0f64, 0u64);
+    let (lc, rank) = (cx.lc, cx.world.rank() as usize);
+    let (mut balance, mut work, mut solver) = (0.0f64, summary::Work::default(), String::new());
+    let mut results = summary::Results::default();
+    let mut runs = serde_json::Map::new();
     out.open(lc)?;
     for kin in sweep {
         let mut lk = lc.clone();
@@ -434,24 +438,35 @@ fn run_kinetics_sweep(
         }
         let mut sub = out.child(kin.name());
         info!("kinetics sweep: {kin}");
-        let summary = transport::run(&lk, s, &mut sub, setup_seconds, world, None)?;
-        write_summary(sub.path(), &summary, rank)?;
-        combined[format!("max_rel_error_{kin}")] = summary["max_rel_error"].clone();
-        balance = balance.max(summary["mass_balance_max_rel"].as_f64().unwrap_or(0.0));
-        newton = newton.max(summary["newton_iterations_max"].as_u64().unwrap_or(0));
-        combined["runs"][kin.name()] = summary;
+        let sub_cx = runner::Inputs { lc: &lk, ..*cx };
+        let one = runner::run(&sub_cx, &mut sub, setup_seconds, None, transport::TransportRun::new)?;
+        one.write(sub.path(), rank)?;
+        results.set(format!("max_rel_error_{kin}"), one.results.get("max_rel_error"));
+        balance = balance.max(one.results.f64("mass_balance_max_rel").unwrap_or(0.0));
+        if let Some(w) = &one.work {
+            work.merge(w);
+        }
+        solver = one.solver.clone().unwrap_or_default();
+        runs.insert(kin.name().to_string(), serde_json::to_value(&one).unwrap_or_default());
     }
-    combined["mass_balance_max_rel"] = json!(balance);
-    combined["newton_iterations_max"] = json!(newton);
-    combined["wall_time"] = json!({ "total": t_start.elapsed().as_secs_f64() + setup_seconds });
-    write_summary(out.path(), &combined, rank)
+    results.set("mass_balance_max_rel", balance);
+    results.set("runs", runs);
+    let wall = summary::WallTime {
+        setup: setup_seconds,
+        total: t_start.elapsed().as_secs_f64() + setup_seconds,
+        ..summary::WallTime::default()
+    };
+    Ok(runner::header(cx, solver, work, results, wall))
+}
+
+/// |F| of a Newton history, for the log.
+fn residual_list(residuals: &[f64]) -> String {
+    let list: Vec<String> = residuals.iter().map(|v| format!("{v:.2e}")).collect();
+    list.join(" ")
 }
 
 /// The per-block Jacobian check into the summary and the log.
-pub(crate) fn report_jacobian_blocks(
-    summary: &mut serde_json::Value,
-    errors: &[crate::petsc::jacobian_check::BlockError],
-) {
+fn report_jacobian_blocks(results: &mut summary::Results, errors: &[crate::petsc::jacobian_check::BlockError]) {
     for e in errors {
         info!(
             "Jacobian vs central differences, block {}/{}: {:.3e} (largest entry {:.3e})",
@@ -460,8 +475,8 @@ pub(crate) fn report_jacobian_blocks(
     }
     let worst = crate::petsc::jacobian_check::worst(errors);
     info!("Jacobian vs central differences: largest block error {worst:.3e}");
-    summary["jacobian_fd_blocks"] = crate::physics::block_errors_json(errors);
-    summary["jacobian_fd_max_rel_error"] = json!(worst);
+    results.set("jacobian_fd_blocks", crate::physics::block_errors_json(errors));
+    results.set("jacobian_fd_max_rel_error", worst);
 }
 
 /// Largest peak resident memory of a rank (MiB), over all ranks.
@@ -476,18 +491,4 @@ pub(crate) fn peak_memory_mib(world: &SimpleCommunicator) -> f64 {
     let mut most = 0.0f64;
     world.all_reduce_into(&mine, &mut most, SystemOperation::max());
     most
-}
-
-/// The summary with the peak memory per rank added (collective).
-fn write_summary_with_memory(dir: &Path, mut summary: serde_json::Value, world: &SimpleCommunicator) -> Result<()> {
-    summary["peak_memory_mib_per_rank"] = json!(peak_memory_mib(world));
-    write_summary(dir, &summary, world.rank() as usize)
-}
-
-fn write_summary(dir: &Path, summary: &serde_json::Value, rank: usize) -> Result<()> {
-    if rank == 0 {
-        let text = serde_json::to_string_pretty(summary).map_err(|e| Error::runtime(e.to_string()))?;
-        write_atomic(&dir.join("summary.json"), &(text + "\n")).context("writing summary.json")?;
-    }
-    Ok(())
 }

@@ -2,254 +2,257 @@
 //! elastodynamics with the energy per step.
 
 use super::restart::{self, Resume};
-use super::{Output, Setup};
-use crate::case::LoadedCase;
-use crate::error::{Context, Error, Result};
+use super::runner::{Advance, Inputs, Problem};
+use super::summary::Results;
+use crate::error::{Error, Result};
+use crate::expr::Expr;
+use crate::info;
+use crate::io::checkpoint::Record;
 use crate::io::{FieldWriter, TimeSeries};
 use crate::physics::solid::Solid;
-use crate::{info, log};
-use mpi::topology::SimpleCommunicator;
-use mpi::traits::*;
-use serde_json::json;
-use std::path::Path;
-use std::time::Instant;
 
-/// A quasi-static solid solve: load increments, Newton, probes.
-pub(super) fn run(
-    lc: &LoadedCase,
-    s: &Setup,
-    out: &mut Output,
-    setup_seconds: f64,
-    world: &SimpleCommunicator,
-    resume: Option<&Resume>,
-) -> Result<serde_json::Value> {
-    let t_start = Instant::now();
-    let rank = world.rank() as usize;
-    let mut solid = Solid::new(lc, &s.mesh, s.layout.clone(), world)?;
-    if !lc.case.time.steady {
-        return run_dynamic(lc, s, out, setup_seconds, world, solid, resume);
+const COMPONENTS: [&str; 3] = ["ux", "uy", "uz"];
+
+/// The displacement at each probe of the case, into the results.
+fn probes_into(cx: &Inputs, solid: &Solid, results: &mut Results) -> Result<()> {
+    for (name, point) in &cx.lc.case.solid.probes {
+        let (value, distance) = solid.probe(point)?;
+        for (c, v) in COMPONENTS.iter().zip(&value) {
+            results.set(format!("{c}_{name}"), v);
+        }
+        results.set(format!("probe_distance_{name}"), distance);
+        info!("probe {name}: displacement {value:?} (node {distance:.2e} m away)");
     }
-    let out_dir = &out.open(lc)?;
-    let steps = lc.case.solid.load_steps.unwrap_or(1).max(1);
-    let t0 = Instant::now();
-    let report = solid.solve_static(steps)?;
-    let solve_seconds = t0.elapsed().as_secs_f64();
-    for st in &report {
+    Ok(())
+}
+
+fn jacobian_check_into(cx: &Inputs, solid: &mut Solid, results: &mut Results) -> Result<()> {
+    if cx.lc.case.verification.as_ref().is_some_and(|v| v.check_jacobian) {
+        let errors = solid.jacobian_blocks(&cx.lc.case)?;
+        super::report_jacobian_blocks(results, &errors);
+    }
+    Ok(())
+}
+
+fn write_displacement(solid: &Solid, w: &mut FieldWriter, t: f64, dim: usize) -> Result<()> {
+    let d = solid.owned_node_values()?;
+    w.write_step(t, &[("displacement", dim, &d)])?;
+    Ok(())
+}
+
+/// A quasi-static solid: the load applied in `solid.load_steps` increments,
+/// each solved by Newton; "time" is the load factor.
+pub(super) struct LoadSteps<'a> {
+    cx: Inputs<'a>,
+    solid: Solid<'a>,
+    steps: usize,
+    factor: f64,
+}
+
+impl<'a> LoadSteps<'a> {
+    pub(super) fn new(cx: Inputs<'a>) -> Result<Self> {
+        Ok(LoadSteps {
+            solid: Solid::new(cx.lc, &cx.s.mesh, cx.s.layout.clone(), cx.world)?,
+            steps: cx.lc.case.solid.load_steps.unwrap_or(1).max(1),
+            factor: 0.0,
+            cx,
+        })
+    }
+}
+
+impl Problem for LoadSteps<'_> {
+    fn kind(&self) -> &'static str {
+        "solid"
+    }
+
+    fn transient(&self) -> bool {
+        false
+    }
+
+    fn n_steps(&self) -> usize {
+        self.steps
+    }
+
+    fn time(&self) -> f64 {
+        self.factor
+    }
+
+    fn columns(&self) -> Vec<String> {
+        Vec::new()
+    }
+
+    fn step(&mut self, step: usize) -> Result<Advance> {
+        self.factor = step as f64 / self.steps as f64;
+        let st = self.solid.load_step(self.factor)?;
         info!(
             "load {:.3}: {} Newton iterations, |R|: {}",
             st.factor,
             st.solve.newton_iterations,
-            st.solve
-                .residuals
-                .iter()
-                .map(|r| format!("{r:.2e}"))
-                .collect::<Vec<_>>()
-                .join(" ")
+            super::residual_list(&st.solve.residuals)
         );
+        let progress = format!("load {:.3}", st.factor);
+        Ok(Advance {
+            report: st.solve,
+            row: Vec::new(),
+            progress,
+        })
     }
-    let columns = ["load_step", "factor", "newton_iterations", "ksp_iterations"];
-    let mut series = TimeSeries::new(out_dir.join("timeseries.csv"), &columns, rank);
-    for (i, st) in report.iter().enumerate() {
-        series.push(vec![
-            (i + 1) as f64,
-            st.factor,
-            st.solve.newton_iterations as f64,
-            st.solve.ksp_total() as f64,
-        ]);
+
+    fn write_fields(&mut self, w: &mut FieldWriter) -> Result<()> {
+        write_displacement(&self.solid, w, self.factor, self.cx.s.mesh.dim)
     }
-    series.flush().context("writing timeseries.csv")?;
-    if lc.case.output.fields {
-        let mut w = FieldWriter::create(out_dir, &s.mesh, world)?;
-        let d = solid.owned_node_values()?;
-        w.write_step(1.0, &[("displacement", s.mesh.dim, &d)])?;
+
+    fn save(&self, _r: &mut Record) -> Result<()> {
+        Ok(()) // load steps do not stop on a signal
     }
-    let mut summary = json!({
-        "case": lc.file(),
-        "problem": "solid",
-        "dim": s.mesh.dim,
-        "ranks": world.size(),
-        "cells": s.global_cells,
-        "nodes": s.global_nodes,
-        "dofs": s.layout.n_global,
-        "load_steps": steps,
-        "newton_iterations_max": report.iter().map(|r| r.solve.newton_iterations).max().unwrap_or(0),
-        "newton_residuals": report.iter().map(|r| r.solve.residuals.clone()).collect::<Vec<_>>(),
-        "ksp_iterations_total": report.iter().map(|r| r.solve.ksp_total()).sum::<usize>(),
-        "solver": solid.ksp_description()?,
-    });
-    if lc.case.verification.as_ref().is_some_and(|v| v.check_jacobian) {
-        let errors = solid.jacobian_blocks(&lc.case)?;
-        super::report_jacobian_blocks(&mut summary, &errors);
+
+    fn restore(&mut self, _res: &Resume, _t: f64) -> Result<()> {
+        Ok(())
     }
-    let names = ["ux", "uy", "uz"];
-    for (name, point) in &lc.case.solid.probes {
-        let (value, distance) = solid.probe(point)?;
-        for (i, v) in value.iter().enumerate() {
-            summary[format!("{}_{name}", names[i])] = json!(v);
-        }
-        summary[format!("probe_distance_{name}")] = json!(distance);
-        info!("probe {name}: displacement {value:?} (node {distance:.2e} m away)");
+
+    fn summarise(&mut self, _series: &TimeSeries, results: &mut Results) -> Result<()> {
+        results.set("load_steps", self.steps);
+        jacobian_check_into(&self.cx, &mut self.solid, results)?;
+        probes_into(&self.cx, &self.solid, results)
     }
-    summary["wall_time"] =
-        json!({ "setup": setup_seconds, "solve": solve_seconds, "total": t_start.elapsed().as_secs_f64() });
-    Ok(summary)
+
+    fn solver(&self) -> Result<String> {
+        self.solid.ksp_description()
+    }
 }
 
-/// Elastodynamics: one-step-θ from the initial velocity; energy per step.
-fn run_dynamic(
-    lc: &LoadedCase,
-    s: &Setup,
-    out: &mut Output,
-    setup_seconds: f64,
-    world: &SimpleCommunicator,
-    mut solid: Solid,
-    resume: Option<&Resume>,
-) -> Result<serde_json::Value> {
-    let t_start = Instant::now();
-    let rank = world.rank() as usize;
-    let dim = s.mesh.dim;
-    let time = &lc.case.time;
-    let v0: Vec<crate::expr::Expr> = if lc.case.solid.initial_velocity.is_empty() {
-        vec![crate::expr::Expr::constant(0.0); dim]
-    } else if lc.case.solid.initial_velocity.len() == dim {
-        lc.case
-            .solid
-            .initial_velocity
-            .iter()
-            .enumerate()
-            .map(|(i, v)| lc.expr(&format!("solid.initial_velocity[{i}]"), v))
-            .collect::<std::result::Result<_, _>>()?
-    } else {
+/// Elastodynamics: one-step-θ from the initial velocity; the energy and
+/// its largest drift per step.
+pub(super) struct Dynamics<'a> {
+    cx: Inputs<'a>,
+    solid: Solid<'a>,
+    t: f64,
+    energy_initial: f64,
+    drift: f64,
+}
+
+impl<'a> Dynamics<'a> {
+    pub(super) fn new(cx: Inputs<'a>) -> Result<Self> {
+        let mut solid = Solid::new(cx.lc, &cx.s.mesh, cx.s.layout.clone(), cx.world)?;
+        let time = &cx.lc.case.time;
+        solid.start_dynamics(time.dt, time.theta, &initial_velocity(&cx)?)?;
+        let (k0, w0) = solid.energy()?;
+        Ok(Dynamics {
+            cx,
+            solid,
+            t: 0.0,
+            energy_initial: k0 + w0,
+            drift: 0.0,
+        })
+    }
+}
+
+/// `solid.initial_velocity` (zero when not given).
+fn initial_velocity(cx: &Inputs) -> Result<Vec<Expr>> {
+    let (lc, dim) = (cx.lc, cx.s.mesh.dim);
+    let given = &lc.case.solid.initial_velocity;
+    if given.is_empty() {
+        return Ok(vec![Expr::constant(0.0); dim]);
+    }
+    if given.len() != dim {
         return Err(Error::input(format!(
             "{}: solid.initial_velocity: give {dim} components",
             lc.file()
         )));
-    };
-    solid.start_dynamics(time.dt, time.theta, &v0)?;
-    let n_steps = (time.t_end / time.dt).round().max(1.0) as usize;
-    let probes: Vec<(String, Vec<f64>)> = lc
-        .case
-        .solid
-        .probes
+    }
+    Ok(given
         .iter()
-        .map(|(k, v)| (k.clone(), v.clone()))
-        .collect();
-    let names = ["ux", "uy", "uz"];
-    let mut columns: Vec<String> = [
-        "step",
-        "time",
-        "newton_iterations",
-        "ksp_iterations",
-        "kinetic",
-        "strain",
-        "energy",
-    ]
-    .iter()
-    .map(|c| c.to_string())
-    .collect();
-    for (p, _) in &probes {
-        for n in names.iter().take(dim) {
-            columns.push(format!("{n}_{p}"));
+        .enumerate()
+        .map(|(i, v)| lc.expr(&format!("solid.initial_velocity[{i}]"), v))
+        .collect::<std::result::Result<_, _>>()?)
+}
+
+impl Problem for Dynamics<'_> {
+    fn kind(&self) -> &'static str {
+        "solid"
+    }
+
+    fn transient(&self) -> bool {
+        true
+    }
+
+    fn n_steps(&self) -> usize {
+        self.cx.time_steps()
+    }
+
+    fn time(&self) -> f64 {
+        self.t
+    }
+
+    fn columns(&self) -> Vec<String> {
+        let mut columns: Vec<String> = ["kinetic", "strain", "energy"].iter().map(|c| c.to_string()).collect();
+        for p in self.cx.lc.case.solid.probes.keys() {
+            columns.extend(COMPONENTS[..self.cx.s.mesh.dim].iter().map(|c| format!("{c}_{p}")));
         }
+        columns
     }
-    let refs: Vec<&str> = columns.iter().map(String::as_str).collect();
-    let mut series = TimeSeries::new(Path::new("timeseries.csv").to_path_buf(), &refs, rank);
-    let (k0, w0) = solid.energy()?;
-    let mut e0 = k0 + w0;
-    let (mut drift, mut newton_max, mut t) = (0.0f64, 0usize, 0.0);
-    let mut first = 0;
-    if let Some(res) = resume {
-        let (step, time_reached) = restart::resume_loop(res, &mut series, n_steps)?;
-        let get = |name: &str| restart::get_layout(res, name, s).map(|v| v[..s.layout.n_owned].to_vec());
-        solid.resume_dynamics(&[get("displacement")?, get("velocity")?, get("residual")?])?;
-        let v = |name| restart::total(&res.record, name).map_err(|e| res.damaged(e));
-        (e0, drift, newton_max) = (v("energy_initial")?, v("drift")?, v("newton_max")? as usize);
-        (first, t) = (step, time_reached);
-        info!("restart from {} after step {step} (t = {t:.6e})", res.path.display());
-    }
-    let out_dir = &out.open(lc)?;
-    series.set_path(out_dir.join("timeseries.csv"));
-    let progress = log::Progress::new(n_steps);
-    for step in first + 1..=n_steps {
-        let r = solid.step_dynamic()?;
-        t += time.dt;
-        newton_max = newton_max.max(r.solve.newton_iterations);
-        let (k, w) = solid.energy()?;
+
+    fn step(&mut self, _step: usize) -> Result<Advance> {
+        let r = self.solid.step_dynamic()?;
+        self.t += self.cx.lc.case.time.dt;
+        let (k, w) = self.solid.energy()?;
+        let e0 = self.energy_initial;
         if e0 > 0.0 {
-            drift = drift.max(((k + w) - e0).abs() / e0);
+            self.drift = self.drift.max(((k + w) - e0).abs() / e0);
         }
-        let mut row = vec![
-            step as f64,
-            t,
-            r.solve.newton_iterations as f64,
-            r.solve.ksp_total() as f64,
-            k,
-            w,
-            k + w,
-        ];
-        for (_, point) in &probes {
-            row.extend(solid.probe(point)?.0);
+        let mut row = vec![k, w, k + w];
+        for point in self.cx.lc.case.solid.probes.values() {
+            row.extend(self.solid.probe(point)?.0);
         }
-        series.push(row);
-        progress.step(step, &format!("t={t:.4e} energy {:.6e}", k + w));
-        if step % 100 == 0 {
-            series.flush().context("writing timeseries.csv")?;
-        }
-        if restart::stop_requested(world, step, n_steps) {
-            series.flush().context("writing timeseries.csv")?;
-            let mut rec = restart::loop_record("solid", &s.fingerprint, world, step, t, &series);
-            let [u, v, r] = solid.dynamic_state()?;
-            restart::put_layout(&mut rec, "displacement", s, world, &u);
-            restart::put_layout(&mut rec, "velocity", s, world, &v);
-            restart::put_layout(&mut rec, "residual", s, world, &r);
-            restart::put_totals(
-                &mut rec,
-                &[
-                    ("energy_initial", e0),
-                    ("drift", drift),
-                    ("newton_max", newton_max as f64),
-                ],
-            );
-            return Err(restart::write_and_stop(&rec, out_dir, step, world));
-        }
+        let progress = format!("t={:.4e} energy {:.6e}", self.t, k + w);
+        Ok(Advance {
+            report: r.solve,
+            row,
+            progress,
+        })
     }
-    series.flush().context("writing timeseries.csv")?;
-    let (k1, w1) = solid.energy()?;
-    if lc.case.output.fields {
-        let mut w = FieldWriter::create(out_dir, &s.mesh, world)?;
-        let d = solid.owned_node_values()?;
-        w.write_step(t, &[("displacement", dim, &d)])?;
+
+    fn write_fields(&mut self, w: &mut FieldWriter) -> Result<()> {
+        write_displacement(&self.solid, w, self.t, self.cx.s.mesh.dim)
     }
-    let mut summary = json!({
-        "case": lc.file(),
-        "problem": "solid",
-        "dim": dim,
-        "ranks": world.size(),
-        "cells": s.global_cells,
-        "dofs": s.layout.n_global,
-        "steps": n_steps,
-        "theta": time.theta,
-        "final_time": t,
-        "newton_iterations_max": newton_max,
-        "energy_initial": e0,
-        "energy_final": k1 + w1,
-        "energy_max_rel_drift": drift,
-        "solver": solid.ksp_description()?,
-    });
-    for (name, point) in &probes {
-        let (value, _) = solid.probe(point)?;
-        for (i, v) in value.iter().enumerate() {
-            summary[format!("{}_{name}", names[i])] = json!(v);
-        }
+
+    fn save(&self, r: &mut Record) -> Result<()> {
+        let [u, v, res] = self.solid.dynamic_state()?;
+        let (s, world) = (self.cx.s, self.cx.world);
+        restart::put_layout(r, "displacement", s, world, &u);
+        restart::put_layout(r, "velocity", s, world, &v);
+        restart::put_layout(r, "residual", s, world, &res);
+        restart::put_totals(r, &[("energy_initial", self.energy_initial), ("drift", self.drift)]);
+        Ok(())
     }
-    info!(
-        "energy: initial {e0:.6e}, final {:.6e}, largest relative drift {drift:.3e}",
-        k1 + w1
-    );
-    if lc.case.verification.as_ref().is_some_and(|v| v.check_jacobian) {
-        let errors = solid.jacobian_blocks(&lc.case)?;
-        super::report_jacobian_blocks(&mut summary, &errors);
+
+    fn restore(&mut self, res: &Resume, t: f64) -> Result<()> {
+        let s = self.cx.s;
+        let get = |name: &str| restart::get_layout(res, name, s).map(|v| v[..s.layout.n_owned].to_vec());
+        self.solid
+            .resume_dynamics(&[get("displacement")?, get("velocity")?, get("residual")?])?;
+        let v = |name| restart::total(&res.record, name).map_err(|e| res.damaged(e));
+        (self.energy_initial, self.drift, self.t) = (v("energy_initial")?, v("drift")?, t);
+        Ok(())
     }
-    summary["wall_time"] = json!({ "setup": setup_seconds, "total": t_start.elapsed().as_secs_f64() });
-    Ok(summary)
+
+    fn summarise(&mut self, _series: &TimeSeries, results: &mut Results) -> Result<()> {
+        let (k1, w1) = self.solid.energy()?;
+        results.set("theta", self.cx.lc.case.time.theta);
+        results.set("energy_initial", self.energy_initial);
+        results.set("energy_final", k1 + w1);
+        results.set("energy_max_rel_drift", self.drift);
+        info!(
+            "energy: initial {:.6e}, final {:.6e}, largest relative drift {:.3e}",
+            self.energy_initial,
+            k1 + w1,
+            self.drift
+        );
+        probes_into(&self.cx, &self.solid, results)?;
+        jacobian_check_into(&self.cx, &mut self.solid, results)
+    }
+
+    fn solver(&self) -> Result<String> {
+        self.solid.ksp_description()
+    }
 }

@@ -58,65 +58,67 @@ pub struct DofLayout {
     pub ghosts: Vec<Index>,
 }
 
-impl DofLayout {
-    /// Number the dofs of `specs` on the whole mesh (every rank computes the
-    /// same numbering) and keep what `local` needs.
-    pub fn build(mesh: &Mesh, part: &[usize], local: &LocalMesh, specs: &[FieldSpec]) -> Result<DofLayout, String> {
-        let size = local.size;
-        let rank = local.rank;
+/// The region mask of each field and which nodes it lives on.
+fn memberships(mesh: &Mesh, specs: &[FieldSpec]) -> Result<Vec<(u64, Vec<bool>)>, String> {
+    let mut out = Vec::new();
+    for s in specs {
+        let mut mask = if s.regions.is_empty() { u64::MAX } else { 0 };
+        for r in &s.regions {
+            let id = mesh.region_id(r).ok_or_else(|| {
+                format!(
+                    "field `{}` lives on region `{r}`, which the mesh does not have (regions: {})",
+                    s.name,
+                    mesh.regions.join(", ")
+                )
+            })?;
+            mask |= 1u64 << id;
+        }
+        let mut is = vec![false; mesh.n_nodes()];
+        for c in (0..mesh.n_cells()).filter(|&c| mask & (1u64 << mesh.cell_region[c]) != 0) {
+            for &n in mesh.cell(c) {
+                is[n] = true;
+            }
+        }
+        out.push((mask, is));
+    }
+    Ok(out)
+}
+
+/// The global dof numbering of every field: ranks in order, within a rank
+/// the fields in order, within a field its nodes by global node id.
+struct Numbered {
+    /// Owning rank of each node.
+    owner: Vec<usize>,
+    /// Per (rank, field): the field's nodes that rank owns.
+    counts: Vec<Vec<usize>>,
+    /// Per field and node: its index among the field's nodes of its owner.
+    index_in_owner: Vec<Vec<usize>>,
+    /// Per (rank, field): the first global dof.
+    field_start: Vec<Vec<usize>>,
+    /// First global dof of each rank, and the total at the end.
+    rank_starts: Vec<usize>,
+}
+
+impl Numbered {
+    fn new(mesh: &Mesh, part: &[usize], size: usize, specs: &[FieldSpec], members: &[(u64, Vec<bool>)]) -> Self {
         let numbering = NodeNumbering::new(mesh, part, size);
-        let nn = mesh.n_nodes();
-        // Original node index by global id.
+        let (nn, nf) = (mesh.n_nodes(), specs.len());
         let mut by_global = vec![0usize; nn];
         for n in 0..nn {
             by_global[numbering.global[n]] = n;
         }
-        let mut masks = Vec::new();
-        let mut members: Vec<Vec<bool>> = Vec::new();
-        for s in specs {
-            let mut mask = 0u64;
-            if s.regions.is_empty() {
-                mask = u64::MAX;
-            }
-            for r in &s.regions {
-                let id = mesh.region_id(r).ok_or_else(|| {
-                    format!(
-                        "field `{}` lives on region `{r}`, which the mesh does not have (regions: {})",
-                        s.name,
-                        mesh.regions.join(", ")
-                    )
-                })?;
-                mask |= 1u64 << id;
-            }
-            let mut is = vec![false; nn];
-            for c in 0..mesh.n_cells() {
-                if mask & (1u64 << mesh.cell_region[c]) != 0 {
-                    for &n in mesh.cell(c) {
-                        is[n] = true;
-                    }
-                }
-            }
-            masks.push(mask);
-            members.push(is);
-        }
-        // Per (rank, field): number of field nodes owned; index of each node within.
-        let nf = specs.len();
         let mut counts = vec![vec![0usize; nf]; size];
         let mut index_in_owner = vec![vec![usize::MAX; nn]; nf];
-        for g in 0..nn {
-            let n = by_global[g];
+        for &n in &by_global {
             let o = numbering.owner[n];
-            for f in 0..nf {
-                if members[f][n] {
-                    index_in_owner[f][n] = counts[o][f];
-                    counts[o][f] += 1;
-                }
+            for f in (0..nf).filter(|&f| members[f].1[n]) {
+                index_in_owner[f][n] = counts[o][f];
+                counts[o][f] += 1;
             }
         }
-        // field_start[r][f]: first global dof of field f on rank r.
         let mut field_start = vec![vec![0usize; nf]; size];
-        let mut acc = 0usize;
         let mut rank_starts = vec![0usize; size + 1];
+        let mut acc = 0usize;
         for r in 0..size {
             rank_starts[r] = acc;
             for f in 0..nf {
@@ -125,60 +127,73 @@ impl DofLayout {
             }
         }
         rank_starts[size] = acc;
-        let n_global = acc;
-        let rank_start = rank_starts[rank];
-        let n_owned = rank_starts[rank + 1] - rank_start;
+        Numbered {
+            owner: numbering.owner,
+            counts,
+            index_in_owner,
+            field_start,
+            rank_starts,
+        }
+    }
 
+    /// Global dof of component 0 of field `f` at node `n`.
+    fn base(&self, f: usize, n: usize, ncomp: usize) -> usize {
+        self.field_start[self.owner[n]][f] + self.index_in_owner[f][n] * ncomp
+    }
+}
+
+impl DofLayout {
+    /// Number the dofs of `specs` on the whole mesh (every rank computes the
+    /// same numbering) and keep what `local` needs.
+    pub fn build(mesh: &Mesh, part: &[usize], local: &LocalMesh, specs: &[FieldSpec]) -> Result<DofLayout, String> {
+        let members = memberships(mesh, specs)?;
+        let num = Numbered::new(mesh, part, local.size, specs, &members);
+        let rank = local.rank;
+        let rank_start = num.rank_starts[rank];
+        let n_owned = num.rank_starts[rank + 1] - rank_start;
+        // Ghost entries: for each field, its ghost nodes in local order.
         let mut ghosts: Vec<Index> = Vec::new();
-        let mut fields = Vec::new();
-        let mut ghost_pos: Vec<Vec<Index>> = vec![vec![-1; local.n_nodes()]; nf];
-        // Ghost entries: for each field, ghost nodes in local order.
-        for f in 0..nf {
+        let mut ghost_pos: Vec<Vec<Index>> = vec![vec![-1; local.n_nodes()]; specs.len()];
+        for (f, s) in specs.iter().enumerate() {
             for l in local.n_owned_nodes..local.n_nodes() {
                 let n = local.node_original[l];
-                if members[f][n] {
+                if members[f].1[n] {
                     ghost_pos[f][l] = (n_owned + ghosts.len()) as Index;
-                    let o = numbering.owner[n];
-                    let base = field_start[o][f] + index_in_owner[f][n] * specs[f].ncomp;
-                    for c in 0..specs[f].ncomp {
-                        ghosts.push((base + c) as Index);
-                    }
+                    let base = num.base(f, n, s.ncomp);
+                    ghosts.extend((0..s.ncomp).map(|c| (base + c) as Index));
                 }
             }
         }
+        let mut fields = Vec::new();
         for (f, s) in specs.iter().enumerate() {
             let mut node_dof = vec![-1 as Index; local.n_nodes()];
             let mut node_local = vec![-1 as Index; local.n_nodes()];
-            for l in 0..local.n_nodes() {
+            for l in (0..local.n_nodes()).filter(|&l| members[f].1[local.node_original[l]]) {
                 let n = local.node_original[l];
-                if members[f][n] {
-                    let o = numbering.owner[n];
-                    let base = field_start[o][f] + index_in_owner[f][n] * s.ncomp;
-                    node_dof[l] = base as Index;
-                    node_local[l] = if o == rank {
-                        (base - rank_start) as Index
-                    } else {
-                        ghost_pos[f][l]
-                    };
-                }
+                let base = num.base(f, n, s.ncomp);
+                node_dof[l] = base as Index;
+                node_local[l] = if num.owner[n] == rank {
+                    (base - rank_start) as Index
+                } else {
+                    ghost_pos[f][l]
+                };
             }
-            let n_global_f: usize = (0..size).map(|r| counts[r][f] * s.ncomp).sum();
             fields.push(FieldDofs {
                 name: s.name.clone(),
                 ncomp: s.ncomp,
-                region_mask: masks[f],
+                region_mask: members[f].0,
                 node_dof,
                 node_local,
-                owned_start: field_start[rank][f],
-                owned_len: counts[rank][f] * s.ncomp,
-                n_global: n_global_f,
+                owned_start: num.field_start[rank][f],
+                owned_len: num.counts[rank][f] * s.ncomp,
+                n_global: (0..local.size).map(|r| num.counts[r][f] * s.ncomp).sum(),
             });
         }
         Ok(DofLayout {
             fields,
             rank_start,
             n_owned,
-            n_global,
+            n_global: num.rank_starts[local.size],
             ghosts,
         })
     }

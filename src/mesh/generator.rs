@@ -76,29 +76,54 @@ pub struct BlockSpec {
 
 pub const SIDE_NAMES: [&str; 6] = ["left", "right", "bottom", "top", "front", "back"];
 
-/// Build the mesh. Box sides are tagged left/right (x), bottom/top (y),
-/// front/back (z).
-pub fn build(spec: &BlockSpec) -> Mesh {
-    let dim = spec.axes.len();
-    let xs: Vec<Vec<f64>> = spec.axes.iter().map(|a| a.coordinates(spec.refine)).collect();
-    let nn: Vec<usize> = xs.iter().map(|x| x.len()).collect();
-    let nc: Vec<usize> = nn.iter().map(|n| n - 1).collect();
-    let node_id = |ijk: [usize; 3]| -> usize {
-        let mut id = ijk[dim - 1];
-        for d in (0..dim - 1).rev() {
-            id = id * nn[d] + ijk[d];
+/// The structured grid of a block spec: node coordinates per axis.
+struct Grid {
+    dim: usize,
+    xs: Vec<Vec<f64>>,
+    /// Nodes per axis.
+    nn: Vec<usize>,
+}
+
+impl Grid {
+    fn cells_per_axis(&self, d: usize) -> usize {
+        self.nn[d] - 1
+    }
+
+    fn n_cells(&self) -> usize {
+        (0..self.dim).map(|d| self.cells_per_axis(d)).product()
+    }
+
+    fn n_nodes(&self) -> usize {
+        self.nn.iter().product()
+    }
+
+    fn node_id(&self, ijk: [usize; 3]) -> usize {
+        let mut id = ijk[self.dim - 1];
+        for d in (0..self.dim - 1).rev() {
+            id = id * self.nn[d] + ijk[d];
         }
         id
-    };
-    let n_struct_cells: usize = nc.iter().product();
-    let mut regions = vec![spec.default_region.clone()];
-    for r in &spec.regions {
-        if !regions.contains(&r.name) {
-            regions.push(r.name.clone());
-        }
     }
-    // Corner offsets in reference order.
-    let corners: &[[usize; 3]] = if dim == 2 {
+
+    /// Every grid point's index triple, x fastest.
+    fn points(&self, counts: &[usize]) -> impl Iterator<Item = [usize; 3]> {
+        let (nx, ny) = (counts[0], counts[1]);
+        let nz = if self.dim == 3 { counts[2] } else { 1 };
+        (0..nz).flat_map(move |k| (0..ny).flat_map(move |j| (0..nx).map(move |i| [i, j, k])))
+    }
+
+    fn coordinates(&self) -> Vec<f64> {
+        let mut coords = Vec::with_capacity(self.n_nodes() * self.dim);
+        for ijk in self.points(&self.nn) {
+            coords.extend((0..self.dim).map(|d| self.xs[d][ijk[d]]));
+        }
+        coords
+    }
+}
+
+/// Corner offsets of a cell in reference order.
+fn corner_offsets(dim: usize) -> &'static [[usize; 3]] {
+    if dim == 2 {
         &[[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]]
     } else {
         &[
@@ -111,164 +136,193 @@ pub fn build(spec: &BlockSpec) -> Mesh {
             [1, 1, 1],
             [0, 1, 1],
         ]
-    };
-    let mut cells = Vec::with_capacity(n_struct_cells * nodes_per_cell(dim));
-    let mut cell_region = Vec::with_capacity(n_struct_cells);
-    let mut cell_hole: Vec<Option<usize>> = Vec::new();
-    let nz = if dim == 3 { nc[2] } else { 1 };
-    for k in 0..nz {
-        for j in 0..nc[1] {
-            for i in 0..nc[0] {
-                let ijk = [i, j, k];
-                let mut centre = [0.0; 3];
-                for d in 0..dim {
-                    centre[d] = 0.5 * (xs[d][ijk[d]] + xs[d][ijk[d] + 1]);
-                }
-                let centre = &centre[..dim];
-                let mut region = 0u32;
-                for r in &spec.regions {
-                    if r.contains(centre) {
-                        region = regions.iter().position(|n| *n == r.name).unwrap() as u32;
-                    }
-                }
-                let hole = spec.holes.iter().position(|h| h.contains(centre));
-                for c in corners {
-                    cells.push(node_id([i + c[0], j + c[1], k + c[2]]));
-                }
-                cell_region.push(region);
-                cell_hole.push(hole);
-            }
-        }
     }
-    // Coordinates of the full structured node set.
-    let n_struct_nodes: usize = nn.iter().product();
-    let mut coords = Vec::with_capacity(n_struct_nodes * dim);
-    let nzn = if dim == 3 { nn[2] } else { 1 };
-    for k in 0..nzn {
-        for j in 0..nn[1] {
-            for i in 0..nn[0] {
-                let ijk = [i, j, k];
-                for d in 0..dim {
-                    coords.push(xs[d][ijk[d]]);
-                }
-            }
-        }
-    }
+}
 
-    // Faces: count how often each cell face occurs among kept cells.
-    let npc = nodes_per_cell(dim);
-    let local_faces = cell_faces(dim);
+/// Every structured cell: its nodes, its region (later boxes win) and the
+/// hole it falls into, if any.
+struct GridCells {
+    cells: Vec<usize>,
+    region: Vec<u32>,
+    hole: Vec<Option<usize>>,
+}
+
+fn grid_cells(spec: &BlockSpec, grid: &Grid, regions: &[String]) -> GridCells {
+    let dim = grid.dim;
+    let n = grid.n_cells();
+    let mut out = GridCells {
+        cells: Vec::with_capacity(n * nodes_per_cell(dim)),
+        region: Vec::with_capacity(n),
+        hole: Vec::with_capacity(n),
+    };
+    let counts: Vec<usize> = (0..dim).map(|d| grid.cells_per_axis(d)).collect();
+    for ijk in grid.points(&counts) {
+        let mut centre = [0.0; 3];
+        for d in 0..dim {
+            centre[d] = 0.5 * (grid.xs[d][ijk[d]] + grid.xs[d][ijk[d] + 1]);
+        }
+        let centre = &centre[..dim];
+        let mut region = 0u32;
+        for r in spec.regions.iter().filter(|r| r.contains(centre)) {
+            region = regions.iter().position(|n| *n == r.name).unwrap() as u32;
+        }
+        for c in corner_offsets(dim) {
+            out.cells
+                .push(grid.node_id([ijk[0] + c[0], ijk[1] + c[1], ijk[2] + c[2]]));
+        }
+        out.region.push(region);
+        out.hole.push(spec.holes.iter().position(|h| h.contains(centre)));
+    }
+    out
+}
+
+/// The boundary names (box sides, then holes, then the interface) with
+/// the tag of each hole and of the interface (`u32::MAX`: none, as only
+/// meshes with inclusions have one).
+fn boundary_names(spec: &BlockSpec, dim: usize) -> (Vec<String>, Vec<u32>, u32) {
     let mut boundaries: Vec<String> = SIDE_NAMES[..2 * dim].iter().map(|s| s.to_string()).collect();
-    let hole_tag: Vec<u32> = spec
-        .holes
-        .iter()
-        .map(|h| {
-            if let Some(p) = boundaries.iter().position(|b| *b == h.name) {
-                p as u32
-            } else {
+    let mut hole_tag = Vec::new();
+    for h in &spec.holes {
+        let tag = match boundaries.iter().position(|b| *b == h.name) {
+            Some(p) => p,
+            None => {
                 boundaries.push(h.name.clone());
-                (boundaries.len() - 1) as u32
+                boundaries.len() - 1
             }
-        })
-        .collect();
-    // Only meshes with inclusions have an interface.
+        };
+        hole_tag.push(tag as u32);
+    }
     let interface_tag = if spec.regions.is_empty() {
         u32::MAX
     } else {
         boundaries.push(spec.interface_name.clone());
         (boundaries.len() - 1) as u32
     };
-    let mut face_owner: HashMap<[usize; 4], (usize, usize)> = HashMap::new();
-    let mut faces = Vec::new();
-    let mut face_tag = Vec::new();
-    let mut face_cell = Vec::new();
-    let mut push_face = |nodes: &[usize], tag: u32, cell: usize, faces: &mut Vec<usize>| {
-        faces.extend_from_slice(nodes);
-        face_tag.push(tag);
-        face_cell.push(cell);
-    };
-    // Interface and hole faces: between a kept cell and a neighbour.
-    for c in 0..n_struct_cells {
-        let cn = &cells[c * npc..(c + 1) * npc];
-        for (lf, f) in local_faces.iter().enumerate() {
-            let nodes: Vec<usize> = f.iter().map(|&l| cn[l]).collect();
-            let key = face_key(&nodes);
-            if let Some((other, _)) = face_owner.remove(&key) {
-                let (kept_c, kept_o) = (cell_hole[c].is_none(), cell_hole[other].is_none());
-                if kept_c && kept_o && cell_region[c] != cell_region[other] {
-                    // Normal out of the non-default (inclusion) region.
-                    let inner = if cell_region[c] != 0 { c } else { other };
-                    let inner_nodes: Vec<usize> = if inner == c {
-                        nodes.clone()
-                    } else {
-                        let on = &cells[other * npc..(other + 1) * npc];
-                        let olf = local_faces
-                            .iter()
-                            .position(|g| face_key(&g.iter().map(|&l| on[l]).collect::<Vec<_>>()) == key)
-                            .unwrap();
-                        local_faces[olf].iter().map(|&l| on[l]).collect()
-                    };
-                    push_face(&inner_nodes, interface_tag, inner, &mut faces);
-                } else if kept_c != kept_o {
-                    let (kept, hole) = if kept_c { (c, other) } else { (other, c) };
-                    let kn = &cells[kept * npc..(kept + 1) * npc];
-                    let klf = local_faces
-                        .iter()
-                        .position(|g| face_key(&g.iter().map(|&l| kn[l]).collect::<Vec<_>>()) == key)
-                        .unwrap();
-                    let knodes: Vec<usize> = local_faces[klf].iter().map(|&l| kn[l]).collect();
-                    push_face(&knodes, hole_tag[cell_hole[hole].unwrap()], kept, &mut faces);
-                }
-            } else {
-                face_owner.insert(key, (c, lf));
-            }
-        }
-    }
-    // Remaining unmatched faces lie on the box sides.
-    let mut outer: Vec<([usize; 4], (usize, usize))> = face_owner.into_iter().collect();
-    outer.sort_unstable_by_key(|(_, (c, lf))| (*c, *lf));
-    for (_, (c, lf)) in outer {
-        if cell_hole[c].is_some() {
-            continue;
-        }
-        let cn = &cells[c * npc..(c + 1) * npc];
-        let nodes: Vec<usize> = local_faces[lf].iter().map(|&l| cn[l]).collect();
-        let side = box_side(dim, &nodes, &coords, &xs);
-        push_face(&nodes, side as u32, c, &mut faces);
-    }
+    (boundaries, hole_tag, interface_tag)
+}
 
-    // Drop hole cells and the nodes only they used.
-    let mut used = vec![false; n_struct_nodes];
-    let mut new_cells = Vec::with_capacity(cells.len());
-    let mut new_region = Vec::with_capacity(cell_region.len());
-    let mut cell_map = vec![usize::MAX; n_struct_cells];
-    for c in 0..n_struct_cells {
-        if cell_hole[c].is_none() {
-            cell_map[c] = new_region.len();
-            new_region.push(cell_region[c]);
-            for &n in &cells[c * npc..(c + 1) * npc] {
-                used[n] = true;
-                new_cells.push(n);
+/// Boundary faces: nodes, tag and the kept cell each belongs to.
+#[derive(Default)]
+struct Faces {
+    nodes: Vec<usize>,
+    tag: Vec<u32>,
+    cell: Vec<usize>,
+}
+
+impl Faces {
+    fn push(&mut self, nodes: &[usize], tag: u32, cell: usize) {
+        self.nodes.extend_from_slice(nodes);
+        self.tag.push(tag);
+        self.cell.push(cell);
+    }
+}
+
+/// The nodes of the face of `cell` whose key is `key`, in that cell's
+/// orientation.
+fn face_of(g: &GridCells, dim: usize, cell: usize, key: &[usize; 4]) -> Vec<usize> {
+    let npc = nodes_per_cell(dim);
+    let cn = &g.cells[cell * npc..(cell + 1) * npc];
+    let local = cell_faces(dim);
+    let f = local
+        .iter()
+        .find(|f| face_key(&f.iter().map(|&l| cn[l]).collect::<Vec<_>>()) == *key)
+        .unwrap();
+    f.iter().map(|&l| cn[l]).collect()
+}
+
+/// Interface faces (oriented out of the inclusion), faces exposed by holes
+/// and the box sides, found by matching each cell face with its neighbour.
+fn boundary_faces(spec: &BlockSpec, grid: &Grid, g: &GridCells, coords: &[f64]) -> (Faces, Vec<String>) {
+    let dim = grid.dim;
+    let npc = nodes_per_cell(dim);
+    let (boundaries, hole_tag, interface_tag) = boundary_names(spec, dim);
+    let mut unmatched: HashMap<[usize; 4], (usize, usize)> = HashMap::new();
+    let mut faces = Faces::default();
+    for c in 0..grid.n_cells() {
+        let cn = &g.cells[c * npc..(c + 1) * npc];
+        for (lf, f) in cell_faces(dim).iter().enumerate() {
+            let key = face_key(&f.iter().map(|&l| cn[l]).collect::<Vec<_>>());
+            let Some((other, _)) = unmatched.remove(&key) else {
+                unmatched.insert(key, (c, lf));
+                continue;
+            };
+            let (kept_c, kept_o) = (g.hole[c].is_none(), g.hole[other].is_none());
+            if kept_c && kept_o && g.region[c] != g.region[other] {
+                let inner = if g.region[c] != 0 { c } else { other };
+                faces.push(&face_of(g, dim, inner, &key), interface_tag, inner);
+            } else if kept_c != kept_o {
+                let (kept, hole) = if kept_c { (c, other) } else { (other, c) };
+                let tag = hole_tag[g.hole[hole].unwrap()];
+                faces.push(&face_of(g, dim, kept, &key), tag, kept);
             }
         }
     }
-    let mut node_map = vec![usize::MAX; n_struct_nodes];
-    let mut new_coords = Vec::with_capacity(coords.len());
-    let mut next = 0;
-    for n in 0..n_struct_nodes {
-        if used[n] {
-            node_map[n] = next;
-            next += 1;
-            new_coords.extend_from_slice(&coords[n * dim..(n + 1) * dim]);
+    // Faces left unmatched lie on the box sides.
+    let mut outer: Vec<(usize, usize)> = unmatched.into_values().filter(|&(c, _)| g.hole[c].is_none()).collect();
+    outer.sort_unstable();
+    for (c, lf) in outer {
+        let cn = &g.cells[c * npc..(c + 1) * npc];
+        let nodes: Vec<usize> = cell_faces(dim)[lf].iter().map(|&l| cn[l]).collect();
+        let side = box_side(dim, &nodes, coords, &grid.xs);
+        faces.push(&nodes, side as u32, c);
+    }
+    (faces, boundaries)
+}
+
+/// Build the mesh. Box sides are tagged left/right (x), bottom/top (y),
+/// front/back (z).
+pub fn build(spec: &BlockSpec) -> Mesh {
+    let dim = spec.axes.len();
+    let xs: Vec<Vec<f64>> = spec.axes.iter().map(|a| a.coordinates(spec.refine)).collect();
+    let grid = Grid {
+        dim,
+        nn: xs.iter().map(Vec::len).collect(),
+        xs,
+    };
+    let mut regions = vec![spec.default_region.clone()];
+    for r in &spec.regions {
+        if !regions.contains(&r.name) {
+            regions.push(r.name.clone());
         }
     }
-    for n in new_cells.iter_mut() {
+    let g = grid_cells(spec, &grid, &regions);
+    let coords = grid.coordinates();
+    let (faces, boundaries) = boundary_faces(spec, &grid, &g, &coords);
+    without_holes(&grid, g, coords, faces, regions, boundaries)
+}
+
+/// The mesh without the hole cells and the nodes only they used.
+fn without_holes(
+    grid: &Grid,
+    g: GridCells,
+    coords: Vec<f64>,
+    mut faces: Faces,
+    regions: Vec<String>,
+    boundaries: Vec<String>,
+) -> Mesh {
+    let (dim, npc) = (grid.dim, nodes_per_cell(grid.dim));
+    let mut used = vec![false; grid.n_nodes()];
+    let mut new_cells = Vec::with_capacity(g.cells.len());
+    let mut new_region = Vec::with_capacity(g.region.len());
+    let mut cell_map = vec![usize::MAX; grid.n_cells()];
+    for c in (0..grid.n_cells()).filter(|&c| g.hole[c].is_none()) {
+        cell_map[c] = new_region.len();
+        new_region.push(g.region[c]);
+        for &n in &g.cells[c * npc..(c + 1) * npc] {
+            used[n] = true;
+            new_cells.push(n);
+        }
+    }
+    let mut node_map = vec![usize::MAX; grid.n_nodes()];
+    let mut new_coords = Vec::with_capacity(coords.len());
+    for n in (0..grid.n_nodes()).filter(|&n| used[n]) {
+        node_map[n] = new_coords.len() / dim;
+        new_coords.extend_from_slice(&coords[n * dim..(n + 1) * dim]);
+    }
+    for n in new_cells.iter_mut().chain(faces.nodes.iter_mut()) {
         *n = node_map[*n];
     }
-    for n in faces.iter_mut() {
-        *n = node_map[*n];
-    }
-    for c in face_cell.iter_mut() {
+    for c in faces.cell.iter_mut() {
         *c = cell_map[*c];
     }
     Mesh {
@@ -277,9 +331,9 @@ pub fn build(spec: &BlockSpec) -> Mesh {
         cells: new_cells,
         cell_region: new_region,
         regions,
-        faces,
-        face_tag,
-        face_cell,
+        faces: faces.nodes,
+        face_tag: faces.tag,
+        face_cell: faces.cell,
         boundaries,
         cell_label: Vec::new(),
     }

@@ -50,12 +50,13 @@ pub(super) fn cell_volume<const D: usize, const N: usize>(x: &[f64]) -> f64 {
         .sum()
 }
 
-pub(super) fn assemble_ref<const D: usize, const N: usize, const M: usize>(
+/// The residual only (no Jacobian) of the rows `rows`.
+pub(super) fn assemble_residual<const D: usize, const N: usize, const M: usize>(
     s: &Fsi,
     local: &[f64],
     rows: Rows,
 ) -> Result<(Vec<f64>, f64)> {
-    assemble_impl::<D, N, M>(s, local, rows, None)
+    Assembly::<D, N, M>::new(s, local, rows).run(None)
 }
 
 pub(super) fn assemble<const D: usize, const N: usize, const M: usize>(
@@ -65,98 +66,266 @@ pub(super) fn assemble<const D: usize, const N: usize, const M: usize>(
     jacobian: bool,
 ) -> Result<(Vec<f64>, f64)> {
     if !jacobian {
-        return assemble_impl::<D, N, M>(s, local, rows, None);
+        return assemble_residual::<D, N, M>(s, local, rows);
     }
     let mut jac = s.jac.take();
-    let out = assemble_impl::<D, N, M>(s, local, rows, jac.as_mut());
+    let out = Assembly::<D, N, M>::new(s, local, rows).run(jac.as_mut());
     s.jac = jac;
     out
 }
 
-/// Residual (local vector) and smallest element Jacobian; with `jac`, the
-/// exact tangent. `M` = N (2D + 1): velocity and pressure, then displacement.
-pub(super) fn assemble_impl<const D: usize, const N: usize, const M: usize>(
-    s: &Fsi,
-    local: &[f64],
-    rows: Rows,
-    mut jac: Option<&mut Matrix>,
-) -> Result<(Vec<f64>, f64)> {
-    let e = Q1::<D, N>::new(2);
-    // The Neo-Hooke mesh energy is integrated at the corners: its log J
-    // barrier then guards every corner Jacobian (the inversion check's
-    // measure), not only the Gauss points'.
-    let e_mesh = Q1::<D, N>::at_vertices();
-    let mesh = s.mesh;
-    let nv = D + 1;
-    let nu = N * nv;
-    let f = &s.layout.fields;
-    let (disp, vel, pres) = (&f[DISPLACEMENT], &f[VELOCITY], &f[PRESSURE]);
-    let mut r = vec![0.0; s.layout.n_local()];
-    let mut x = vec![0.0; N * D];
-    let mut de = vec![0.0; N * D];
-    let mut re = vec![0.0; N * D];
-    let mut ke = vec![0.0; N * D * N * D];
-    let mut ddofs = vec![0 as Int; N * D];
-    let zero_force = [[0.0; D]; MAX_POINTS];
-    let mut min_j = f64::INFINITY;
-    // Per-cell scratch, allocated once.
-    let (mut d_old, mut v_old, mut r_old) = (vec![0.0; N * D], vec![0.0; N * D], vec![0.0; N * D]);
-    let (mut old, mut up, mut rf) = (vec![0.0; nu], vec![0.0; nu], vec![0.0; nu]);
-    let (mut cols, mut row_pos, mut row_dof) = (vec![0 as Int; M], vec![0usize; nu], vec![0 as Int; nu]);
-    let (mut moved, mut ug) = (vec![0.0; N * D], vec![0.0; N * D]);
-    let mut kf = vec![0.0; nu * M];
-    let mut rd = vec![Dual::<M>::from_f64(0.0); nu];
-    for c in 0..mesh.n_cells() {
-        let reg = mesh.cell_region[c] as usize;
-        let nodes = mesh.cell(c);
-        mesh.cell_coords_into(c, &mut x);
-        for (a, &n) in nodes.iter().enumerate() {
-            for i in 0..D {
-                de[a * D + i] = local[disp.node_local[n] as usize + i];
-                ddofs[a * D + i] = disp.node_dof[n] + i as Int;
-            }
+/// Per-cell work arrays of the assembly, allocated once per assembly.
+struct Scratch<const M: usize> {
+    /// Reference coordinates X, displacement d and dⁿ, structure velocity vⁿ.
+    x: Vec<f64>,
+    de: Vec<f64>,
+    d_old: Vec<f64>,
+    v_old: Vec<f64>,
+    /// Displacement rows: element vector, matrix, old-level vector, mass.
+    re: Vec<f64>,
+    ke: Vec<f64>,
+    r_old: Vec<f64>,
+    mass: Vec<f64>,
+    ddofs: Vec<Int>,
+    /// Fluid rows: old (u, p), unknowns (u, p, d), residual, Jacobian row block.
+    old: Vec<f64>,
+    z: Vec<f64>,
+    rf: Vec<f64>,
+    kf: Vec<f64>,
+    cols: Vec<Int>,
+    row_pos: Vec<usize>,
+    row_dof: Vec<Int>,
+    /// Moved coordinates and grid velocity, f64 and dual.
+    moved: Vec<f64>,
+    ug: Vec<f64>,
+    zd: Vec<Dual<M>>,
+    moved_d: Vec<Dual<M>>,
+    ug_d: Vec<Dual<M>>,
+    rd: Vec<Dual<M>>,
+}
+
+impl<const M: usize> Scratch<M> {
+    fn new(n: usize, d: usize) -> Self {
+        let (nd, nu) = (n * d, n * (d + 1));
+        let zero = Dual::<M>::from_f64(0.0);
+        Scratch {
+            x: vec![0.0; nd],
+            de: vec![0.0; nd],
+            d_old: vec![0.0; nd],
+            v_old: vec![0.0; nd],
+            re: vec![0.0; nd],
+            ke: vec![0.0; nd * nd],
+            r_old: vec![0.0; nd],
+            mass: vec![0.0; nd * nd],
+            ddofs: vec![0; nd],
+            old: vec![0.0; nu],
+            z: vec![0.0; M],
+            rf: vec![0.0; nu],
+            kf: vec![0.0; nu * M],
+            cols: vec![0; M],
+            row_pos: vec![0; nu],
+            row_dof: vec![0; nu],
+            moved: vec![0.0; nd],
+            ug: vec![0.0; nd],
+            zd: vec![zero; M],
+            moved_d: vec![zero; nd],
+            ug_d: vec![zero; nd],
+            rd: vec![zero; nu],
         }
-        if !s.is_fluid[reg] {
-            if rows == Rows::FluidForces {
+    }
+}
+
+/// The fluid cell's residual at the unknowns `z` = (u, p, d), in any
+/// number type: the cell moves to x = X + θd + (1−θ)dⁿ with the grid
+/// velocity (d − dⁿ)/Δt (transient) or to X + d (steady). With dual
+/// numbers seeded in `z` this is the fluid–fluid block and the fluid–mesh
+/// shape derivative in one evaluation.
+#[allow(clippy::too_many_arguments)]
+fn fluid_cell<T: Scalar, const D: usize, const N: usize>(
+    e: &Q1<D, N>,
+    k: &Coefficients,
+    (x, d_old, old): (&[f64], &[f64], &[f64]),
+    z: &[T],
+    moved: &mut [T],
+    ug: &mut [T],
+    r: &mut [T],
+) {
+    let nu = N * (D + 1);
+    let (theta, inv_dt) = (k.theta, k.dt.map_or(0.0, |dt| 1.0 / dt));
+    for i in 0..N * D {
+        moved[i] = z[nu + i] * theta + (x[i] + (1.0 - theta) * d_old[i]);
+        ug[i] = (z[nu + i] - d_old[i]) * inv_dt;
+    }
+    let zero_force = [[0.0; D]; MAX_POINTS];
+    let data = CellData {
+        x: moved,
+        grid_velocity: ug,
+        old,
+        force_new: &zero_force,
+        force_old: &zero_force,
+    };
+    fluid_kernels::cell_residual(e, &data, k, &z[..nu], r);
+}
+
+/// One assembly of the monolithic residual (and Jacobian): the blocks by
+/// field pair, cell by cell. `M` = N (2D + 1): velocity and pressure, then
+/// displacement.
+struct Assembly<'a, 'm, const D: usize, const N: usize, const M: usize> {
+    s: &'a Fsi<'m>,
+    local: &'a [f64],
+    rows: Rows,
+    e: Q1<D, N>,
+    /// The Neo-Hooke mesh energy is integrated at the corners: its log J
+    /// barrier then guards every corner Jacobian (the inversion check's
+    /// measure), not only the Gauss points'.
+    e_mesh: Q1<D, N>,
+    r: Vec<f64>,
+    min_j: f64,
+    w: Scratch<M>,
+}
+
+impl<'a, 'm, const D: usize, const N: usize, const M: usize> Assembly<'a, 'm, D, N, M> {
+    fn new(s: &'a Fsi<'m>, local: &'a [f64], rows: Rows) -> Self {
+        Assembly {
+            s,
+            local,
+            rows,
+            e: Q1::<D, N>::new(2),
+            e_mesh: Q1::<D, N>::at_vertices(),
+            r: vec![0.0; s.layout.n_local()],
+            min_j: f64::INFINITY,
+            w: Scratch::new(N, D),
+        }
+    }
+
+    /// Residual (local vector) and smallest element Jacobian; with `jac`,
+    /// the exact tangent.
+    fn run(mut self, mut jac: Option<&mut Matrix>) -> Result<(Vec<f64>, f64)> {
+        for c in 0..self.s.mesh.n_cells() {
+            self.gather(c);
+            let reg = self.s.mesh.cell_region[c] as usize;
+            if !self.s.is_fluid[reg] {
+                if self.rows != Rows::FluidForces {
+                    self.structure_structure(c, jac.as_deref_mut())?;
+                }
                 continue;
             }
-            let law = s.laws[reg].as_ref().expect("structure regions have a law");
-            let rho_b = [0.0; D];
-            let mj = solid::kernels::cell(&e, &x, &de, law, &rho_b, &mut re, jac.is_some().then_some(&mut ke[..]));
-            min_j = min_j.min(mj);
-            if let Some(tr) = &s.transient {
-                // M (d − dⁿ)/(θΔt²) − M vⁿ/(θΔt) + θ f(d) + (1 − θ) f(dⁿ)
-                let (theta, dt) = (tr.theta, tr.dt);
-                for (a, &n) in nodes.iter().enumerate() {
-                    for i in 0..D {
-                        d_old[a * D + i] = tr.old[disp.node_local[n] as usize + i];
-                        v_old[a * D + i] = tr.velocity[disp.node_local[n] as usize + i];
-                    }
-                }
-                solid::kernels::cell(&e, &x, &d_old, law, &rho_b, &mut r_old, None);
-                let mass = solid::consistent_mass::<D, N>(&e, &x, s.density[reg]);
-                for k in 0..N * D {
-                    let mut inertia = 0.0;
-                    for l in 0..N * D {
-                        inertia +=
-                            mass[k * N * D + l] * ((de[l] - d_old[l]) / (theta * dt * dt) - v_old[l] / (theta * dt));
-                    }
-                    re[k] = inertia + theta * re[k] + (1.0 - theta) * r_old[k];
-                }
-                for (kk, m) in ke.iter_mut().zip(&mass) {
-                    *kk = theta * *kk + m / (theta * dt * dt);
-                }
+            self.fluid_fluid_and_shape(c, jac.as_deref_mut())?;
+            if self.rows != Rows::FluidForces {
+                self.mesh_mesh(c, jac.as_deref_mut())?;
             }
-            for k in 0..N * D {
-                r[disp.node_local[nodes[k / D]] as usize + k % D] += re[k];
-            }
-            if let Some(j) = jac.as_deref_mut() {
-                j.add_values(&ddofs, &ddofs, &ke)?;
-            }
-            continue;
         }
-        // Fluid cell on the moved mesh: x^{n+θ} = X + θd + (1−θ)dⁿ with the
-        // grid velocity (d − dⁿ)/Δt (transient), or X + d (steady).
+        if self.rows == Rows::Coupled {
+            self.interface_kinematics(jac)?;
+        }
+        Ok((self.r, self.min_j))
+    }
+
+    /// X, d, dⁿ and the displacement dofs of cell `c`.
+    fn gather(&mut self, c: usize) {
+        let (s, w) = (self.s, &mut self.w);
+        let disp = &s.layout.fields[DISPLACEMENT];
+        s.mesh.cell_coords_into(c, &mut w.x);
+        w.d_old.fill(0.0);
+        for (a, &n) in s.mesh.cell(c).iter().enumerate() {
+            for i in 0..D {
+                let k = disp.node_local[n] as usize + i;
+                w.de[a * D + i] = self.local[k];
+                w.ddofs[a * D + i] = disp.node_dof[n] + i as Int;
+                if let Some(tr) = &s.transient {
+                    w.d_old[a * D + i] = tr.old[k];
+                    w.v_old[a * D + i] = tr.velocity[k];
+                }
+            }
+        }
+    }
+
+    /// Add the element vector `re` to the displacement rows of cell `c`.
+    fn scatter_displacement(&mut self, c: usize) {
+        let disp = &self.s.layout.fields[DISPLACEMENT];
+        let nodes = self.s.mesh.cell(c);
+        for k in 0..N * D {
+            self.r[disp.node_local[nodes[k / D]] as usize + k % D] += self.w.re[k];
+        }
+    }
+
+    /// Structure–structure block: the hyperelastic rows, with
+    /// M (d − dⁿ)/(θΔt²) − M vⁿ/(θΔt) + θ f(d) + (1 − θ) f(dⁿ) in time.
+    fn structure_structure(&mut self, c: usize, jac: Option<&mut Matrix>) -> Result<()> {
+        let s = self.s;
+        let reg = s.mesh.cell_region[c] as usize;
+        let law = s.laws[reg].as_ref().expect("structure regions have a law");
+        let (e, w) = (&self.e, &mut self.w);
+        let tangent = jac.is_some().then_some(&mut w.ke[..]);
+        let mj = solid::kernels::cell(e, &w.x, &w.de, law, &[0.0; D], &mut w.re, tangent);
+        self.min_j = self.min_j.min(mj);
+        if let Some(tr) = &s.transient {
+            let (theta, dt) = (tr.theta, tr.dt);
+            solid::kernels::cell(e, &w.x, &w.d_old, law, &[0.0; D], &mut w.r_old, None);
+            solid::consistent_mass_into::<D, N>(e, &w.x, s.density[reg], &mut w.mass);
+            let nd = N * D;
+            for k in 0..nd {
+                let mut inertia = 0.0;
+                for l in 0..nd {
+                    let accel = (w.de[l] - w.d_old[l]) / (theta * dt * dt) - w.v_old[l] / (theta * dt);
+                    inertia += w.mass[k * nd + l] * accel;
+                }
+                w.re[k] = inertia + theta * w.re[k] + (1.0 - theta) * w.r_old[k];
+            }
+            for (kk, m) in w.ke.iter_mut().zip(&w.mass) {
+                *kk = theta * *kk + m / (theta * dt * dt);
+            }
+        }
+        self.scatter_displacement(c);
+        if let Some(j) = jac {
+            j.add_values(&self.w.ddofs, &self.w.ddofs, &self.w.ke)?;
+        }
+        Ok(())
+    }
+
+    /// The fluid unknowns of cell `c`, their columns, and the rows the
+    /// fluid equations go to. Γ: the momentum rows join the structure's
+    /// displacement rows (the traction balance, weakly).
+    fn fluid_dofs(&mut self, c: usize) {
+        let (s, w, local) = (self.s, &mut self.w, self.local);
+        let f = &s.layout.fields;
+        let (disp, vel, pres) = (&f[DISPLACEMENT], &f[VELOCITY], &f[PRESSURE]);
+        let (nv, nu) = (D + 1, N * (D + 1));
+        for (a, &n) in s.mesh.cell(c).iter().enumerate() {
+            let redirect = self.rows == Rows::Coupled && s.on_structure[n];
+            for i in 0..D {
+                w.z[a * nv + i] = local[vel.node_local[n] as usize + i];
+                w.cols[a * nv + i] = vel.node_dof[n] + i as Int;
+                let (pos, dof) = if redirect {
+                    (disp.node_local[n] as usize + i, disp.node_dof[n] + i as Int)
+                } else {
+                    (vel.node_local[n] as usize + i, vel.node_dof[n] + i as Int)
+                };
+                w.row_pos[a * nv + i] = pos;
+                w.row_dof[a * nv + i] = dof;
+                w.cols[nu + a * D + i] = disp.node_dof[n] + i as Int;
+                w.z[nu + a * D + i] = w.de[a * D + i];
+            }
+            w.z[a * nv + D] = local[pres.node_local[n] as usize];
+            w.cols[a * nv + D] = pres.node_dof[n];
+            w.row_pos[a * nv + D] = pres.node_local[n] as usize;
+            w.row_dof[a * nv + D] = pres.node_dof[n];
+            w.old[a * nv..(a + 1) * nv].fill(0.0);
+            if let Some(tr) = &s.transient {
+                for i in 0..D {
+                    w.old[a * nv + i] = tr.old[vel.node_local[n] as usize + i];
+                }
+                w.old[a * nv + D] = tr.old[pres.node_local[n] as usize];
+            }
+        }
+    }
+
+    /// Fluid–fluid block and the fluid–mesh ALE shape derivative: the
+    /// stabilised Navier–Stokes rows of cell `c` on the moved cell,
+    /// differentiated (with dual numbers) in u, p and d at once.
+    fn fluid_fluid_and_shape(&mut self, c: usize, jac: Option<&mut Matrix>) -> Result<()> {
+        let s = self.s;
+        let reg = s.mesh.cell_region[c] as usize;
         let (dt, theta) = s.transient.as_ref().map_or((None, 1.0), |t| (Some(t.dt), t.theta));
         let k = Coefficients {
             density: s.density[reg],
@@ -165,144 +334,113 @@ pub(super) fn assemble_impl<const D: usize, const N: usize, const M: usize>(
             theta,
             laplacian: s.laplacian,
         };
-        d_old.fill(0.0);
-        old.fill(0.0);
-        if let Some(tr) = &s.transient {
-            for (a, &n) in nodes.iter().enumerate() {
-                for i in 0..D {
-                    d_old[a * D + i] = tr.old[disp.node_local[n] as usize + i];
-                    old[a * nv + i] = tr.old[vel.node_local[n] as usize + i];
+        self.fluid_dofs(c);
+        let (e, w) = (&self.e, &mut self.w);
+        let nu = N * (D + 1);
+        let known = (&w.x[..], &w.d_old[..], &w.old[..]);
+        match jac {
+            Some(j) => {
+                for (i, zi) in w.zd.iter_mut().enumerate() {
+                    *zi = Dual::variable(w.z[i], i);
                 }
-                old[a * nv + D] = tr.old[pres.node_local[n] as usize];
-            }
-        }
-        let inv_dt = dt.map_or(0.0, |dt| 1.0 / dt);
-        for (a, &n) in nodes.iter().enumerate() {
-            let redirect = rows == Rows::Coupled && s.on_structure[n];
-            for i in 0..D {
-                up[a * nv + i] = local[vel.node_local[n] as usize + i];
-                cols[a * nv + i] = vel.node_dof[n] + i as Int;
-                // Γ: the momentum rows join the structure's displacement rows.
-                let (pos, dof) = if redirect {
-                    (disp.node_local[n] as usize + i, disp.node_dof[n] + i as Int)
-                } else {
-                    (vel.node_local[n] as usize + i, vel.node_dof[n] + i as Int)
-                };
-                row_pos[a * nv + i] = pos;
-                row_dof[a * nv + i] = dof;
-            }
-            up[a * nv + D] = local[pres.node_local[n] as usize];
-            cols[a * nv + D] = pres.node_dof[n];
-            row_pos[a * nv + D] = pres.node_local[n] as usize;
-            row_dof[a * nv + D] = pres.node_dof[n];
-            for i in 0..D {
-                cols[nu + a * D + i] = disp.node_dof[n] + i as Int;
-            }
-        }
-        for k in 0..N * D {
-            moved[k] = x[k] + theta * de[k] + (1.0 - theta) * d_old[k];
-        }
-        {
-            let corners: [&[f64]; N] = std::array::from_fn(|a| &moved[a * D..(a + 1) * D]);
-            min_j = min_j.min(crate::mesh::corner_jacobian_min(D, &corners));
-        }
-        if let Some(j) = jac.as_deref_mut() {
-            let z: Vec<Dual<M>> = (0..M)
-                .map(|k| Dual::variable(if k < nu { up[k] } else { de[k - nu] }, k))
-                .collect();
-            let xd: Vec<Dual<M>> = (0..N * D)
-                .map(|k| z[nu + k] * theta + (x[k] + (1.0 - theta) * d_old[k]))
-                .collect();
-            let ug: Vec<Dual<M>> = (0..N * D).map(|k| (z[nu + k] - d_old[k]) * inv_dt).collect();
-            let data = CellData {
-                x: &xd,
-                grid_velocity: &ug,
-                old: &old,
-                force_new: &zero_force,
-                force_old: &zero_force,
-            };
-            fluid_kernels::cell_residual(&e, &data, &k, &z[..nu], &mut rd);
-            for i in 0..nu {
-                rf[i] = rd[i].v;
-                kf[i * M..(i + 1) * M].copy_from_slice(&rd[i].d);
-            }
-            j.add_values(&row_dof, &cols, &kf)?;
-            // The fluid momentum rows of Γ went to the displacement rows; the
-            // Γ velocity rows get their own equation (identity when steady,
-            // the kinematic row in time), so their diagonal must exist.
-            for (a, &n) in nodes.iter().enumerate() {
-                if rows == Rows::Coupled && s.on_structure[n] {
-                    for i in 0..D {
-                        j.add_values(&[cols[a * nv + i]], &[cols[a * nv + i]], &[0.0])?;
-                    }
+                fluid_cell(e, &k, known, &w.zd, &mut w.moved_d, &mut w.ug_d, &mut w.rd);
+                for i in 0..nu {
+                    w.rf[i] = w.rd[i].v;
+                    w.kf[i * M..(i + 1) * M].copy_from_slice(&w.rd[i].d);
                 }
+                for i in 0..N * D {
+                    w.moved[i] = w.moved_d[i].v;
+                }
+                j.add_values(&w.row_dof, &w.cols, &w.kf)?;
+                self.interface_velocity_diagonal(c, j)?;
             }
-        } else {
-            for k in 0..N * D {
-                ug[k] = (de[k] - d_old[k]) * inv_dt;
-            }
-            let data = CellData {
-                x: &moved,
-                grid_velocity: &ug,
-                old: &old,
-                force_new: &zero_force,
-                force_old: &zero_force,
-            };
-            fluid_kernels::cell_residual(&e, &data, &k, &up, &mut rf);
+            None => fluid_cell(e, &k, known, &w.z, &mut w.moved, &mut w.ug, &mut w.rf),
         }
+        let corners: [&[f64]; N] = std::array::from_fn(|a| &self.w.moved[a * D..(a + 1) * D]);
+        self.min_j = self.min_j.min(crate::mesh::corner_jacobian_min(D, &corners));
         for i in 0..nu {
-            r[row_pos[i]] += rf[i];
+            self.r[self.w.row_pos[i]] += self.w.rf[i];
         }
-        if rows == Rows::FluidForces {
-            continue;
+        Ok(())
+    }
+
+    /// The fluid momentum rows of Γ went to the displacement rows; the Γ
+    /// velocity rows get their own equation (identity when steady, the
+    /// kinematic row in time), so their diagonal must exist.
+    fn interface_velocity_diagonal(&self, c: usize, j: &mut Matrix) -> Result<()> {
+        if self.rows != Rows::Coupled {
+            return Ok(());
         }
-        // Mesh equations on the displacement rows of fluid-only nodes:
-        // linear pseudo-elasticity K d, or a Neo-Hooke pseudo-solid (its
-        // energy grows without bound as a cell collapses).
+        let nv = D + 1;
+        for (a, &n) in self.s.mesh.cell(c).iter().enumerate() {
+            if self.s.on_structure[n] {
+                for i in 0..D {
+                    let col = self.w.cols[a * nv + i];
+                    j.add_values(&[col], &[col], &[0.0])?;
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// Mesh–mesh block on the displacement rows of fluid-only nodes: linear
+    /// pseudo-elasticity K d, or a Neo-Hooke pseudo-solid (its energy grows
+    /// without bound as a cell collapses).
+    fn mesh_mesh(&mut self, c: usize, mut jac: Option<&mut Matrix>) -> Result<()> {
+        let s = self.s;
         let (lambda, mu) = s.ale_lame[c];
         let nd = N * D;
+        let w = &mut self.w;
         if s.ale_neo_hooke {
             let law = Law::NeoHooke { lambda, mu };
-            let tangent = jac.is_some().then_some(&mut ke[..]);
-            solid::kernels::cell(&e_mesh, &x, &de, &law, &[0.0; D], &mut re, tangent);
+            let tangent = jac.is_some().then_some(&mut w.ke[..]);
+            solid::kernels::cell(&self.e_mesh, &w.x, &w.de, &law, &[0.0; D], &mut w.re, tangent);
         } else {
-            ale::kernels::stiffness(&e, &x, lambda, mu, &mut ke);
+            ale::kernels::stiffness(&self.e, &w.x, lambda, mu, &mut w.ke);
             for row in 0..nd {
-                re[row] = ke[row * nd..(row + 1) * nd]
+                w.re[row] = w.ke[row * nd..(row + 1) * nd]
                     .iter()
-                    .zip(&de)
+                    .zip(&w.de)
                     .map(|(k, d)| k * d)
                     .sum::<f64>();
             }
         }
-        for (a, &n) in nodes.iter().enumerate() {
+        let disp = &s.layout.fields[DISPLACEMENT];
+        for (a, &n) in s.mesh.cell(c).iter().enumerate() {
             if s.on_structure[n] {
                 continue;
             }
             for i in 0..D {
                 let row = a * D + i;
-                let kr = &ke[row * nd..(row + 1) * nd];
-                r[disp.node_local[n] as usize + i] += re[row];
+                self.r[disp.node_local[n] as usize + i] += w.re[row];
                 if let Some(j) = jac.as_deref_mut() {
-                    j.add_values(&[ddofs[row]], &ddofs, kr)?;
+                    j.add_values(&[w.ddofs[row]], &w.ddofs, &w.ke[row * nd..(row + 1) * nd])?;
                 }
             }
         }
+        Ok(())
     }
-    // Transient: on Γ, u − v_S(d) = 0 with v_S = (d − dⁿ)/(θΔt) − (1 − θ)/θ vⁿ.
-    if let (Some(tr), Rows::Coupled) = (&s.transient, rows) {
+
+    /// Interface rows in time: on Γ, u − v_S(d) = 0 with
+    /// v_S = (d − dⁿ)/(θΔt) − (1 − θ)/θ vⁿ (the kinematic condition).
+    fn interface_kinematics(&mut self, mut jac: Option<&mut Matrix>) -> Result<()> {
+        let (s, local) = (self.s, self.local);
+        let Some(tr) = &s.transient else {
+            return Ok(()); // steady: u = 0 on Γ, a Dirichlet row
+        };
+        let (vel, disp) = (&s.layout.fields[VELOCITY], &s.layout.fields[DISPLACEMENT]);
         let c = 1.0 / (tr.theta * tr.dt);
-        for n in (0..mesh.n_owned_nodes).filter(|&n| s.on_structure[n] && vel.node_dof[n] >= 0) {
+        for n in (0..s.mesh.n_owned_nodes).filter(|&n| s.on_structure[n] && vel.node_dof[n] >= 0) {
             for i in 0..D {
                 let (ku, kd) = (vel.node_local[n] as usize + i, disp.node_local[n] as usize + i);
                 let v_s = (local[kd] - tr.old[kd]) * c - (1.0 - tr.theta) / tr.theta * tr.velocity[kd];
-                r[ku] += local[ku] - v_s;
+                self.r[ku] += local[ku] - v_s;
                 if let Some(j) = jac.as_deref_mut() {
                     let (du, dd) = (vel.node_dof[n] + i as Int, disp.node_dof[n] + i as Int);
                     j.add_values(&[du], &[du, dd], &[1.0, -c])?;
                 }
             }
         }
+        Ok(())
     }
-    Ok((r, min_j))
 }

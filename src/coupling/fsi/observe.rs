@@ -23,7 +23,7 @@ impl<'m> Fsi<'m> {
         }
         let mut local = Vec::new();
         self.state.read_local_into(&mut local)?;
-        let (r, _) = by_dim!(d, assemble_ref(self, &local, Rows::FluidForces))?;
+        let (r, _) = by_dim!(d, assemble_residual(self, &local, Rows::FluidForces))?;
         let rv = crate::physics::local_to_global(self.comm, &self.layout, &r)?;
         let start = self.layout.rank_start;
         let mine: Vec<f64> = rv.read(|v| {
@@ -70,7 +70,7 @@ impl<'m> Fsi<'m> {
         };
         acc.add_values(&idx, &val)?;
         acc.assemble()?;
-        let (r, _) = by_dim!(d, assemble_ref(self, &local, Rows::FluidForces))?;
+        let (r, _) = by_dim!(d, assemble_residual(self, &local, Rows::FluidForces))?;
         let rv = crate::physics::local_to_global(self.comm, &self.layout, &r)?;
         let start = self.layout.rank_start;
         let mut out = InterfaceStress {

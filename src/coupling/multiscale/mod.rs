@@ -39,13 +39,29 @@ mod mesh_update;
 use inner::inner_loop;
 use mesh_update::{move_mesh, Moved};
 
+/// Wall seconds of rank 0 in each phase of a growth run.
 #[derive(Debug, Default, Clone, Copy)]
-struct Timers {
-    setup: f64,
-    fsi: f64,
-    transport: f64,
-    growth: f64,
-    io: f64,
+pub struct Timers {
+    /// Partitions and the solvers of every inner loop built.
+    pub setup: f64,
+    /// FSI (or fluid) steps of the inner loops, interface stresses included.
+    pub fsi: f64,
+    /// Transport steps of the inner loops.
+    pub transport: f64,
+    /// Growth law and mesh-motion solves.
+    pub growth: f64,
+    /// Fields, interface.csv and checkpoints written.
+    pub io: f64,
+}
+
+/// What a growth run reports: the final mesh's size, the results by name
+/// and the phase timers.
+pub struct GrowthReport {
+    pub dim: usize,
+    pub cells: usize,
+    pub nodes: usize,
+    pub results: serde_json::Map<String, serde_json::Value>,
+    pub timers: Timers,
 }
 
 /// The state between growth steps (whole-mesh arrays, the same on all ranks).
@@ -171,85 +187,149 @@ fn tag_id(mesh: &Mesh, lc: &LoadedCase, key: &str, tag: &str) -> Result<u32> {
     })
 }
 
+/// What every growth step of a run uses: the case, the law, the tags and
+/// the output.
+struct Growth<'a> {
+    lc: &'a LoadedCase,
+    g: &'a GrowthSection,
+    law: GrowthLaw,
+    tags: GrowthTags,
+    is_biofilm: Vec<bool>,
+    weights: Vec<i32>,
+    /// Γ's nodes in interface order, and the header of interface.csv.
+    order: Vec<usize>,
+    header: String,
+    out_dir: &'a Path,
+    world: &'a SimpleCommunicator,
+}
+
 /// Run the growth case `lc` on the whole mesh `mesh`, from the start or
-/// from the checkpoint `restart`; returns the summary.
+/// from the checkpoint `restart`.
 pub fn run(
     lc: &LoadedCase,
     mesh: Mesh,
     out: &mut crate::io::run_dir::Output,
     restart: Option<&Path>,
     world: &SimpleCommunicator,
-) -> Result<serde_json::Value> {
-    let t_start = Instant::now();
+) -> Result<GrowthReport> {
     let g = lc.case.growth.as_ref().expect("validated: growth cases have [growth]");
-    let (rank, size) = (world.rank() as usize, world.size() as usize);
-    let dim = mesh.dim;
-    let law = GrowthLaw::of_case(g);
+    let size = world.size() as usize;
+    let tags = growth_tags(lc, g, &mesh)?;
     let is_biofilm: Vec<bool> = mesh
         .regions
         .iter()
         .map(|r| lc.case.materials[r].form == TransportForm::Conservative)
         .collect();
-    let tags = growth_tags(lc, g, &mesh)?;
     let weights = cell_weights(lc, &mesh);
-    let n_nodes = mesh.n_nodes();
-    let fingerprint = Fingerprint {
-        case: crate::case::case_fingerprint(&lc.case),
-        mesh: mesh.fingerprint(),
-    };
     let t0 = Instant::now();
-    let part = crate::mesh::partition::partition_cells(&mesh, world).map_err(Error::input)?;
-    let mut timers = Timers {
-        setup: t0.elapsed().as_secs_f64(),
-        ..Timers::default()
-    };
-    let mut st = State {
-        mesh,
-        part,
-        step: 0,
-        t_bio: 0.0,
-        t_fast: 0.0,
-        has_flow: false,
-        velocity: vec![0.0; n_nodes * dim],
-        pressure: vec![0.0; n_nodes],
-        phi: None,
-        resume: None,
-        fingerprint: fingerprint.clone(),
-        totals: Totals::new(),
-        resume_extra: None,
-    };
+    let mut timers = Timers::default();
+    let mut st = State::initial(lc, mesh, world)?;
+    timers.setup = t0.elapsed().as_secs_f64();
     let csv_path = out.path().join("interface.csv");
     let mut csv_rows: Vec<String> = Vec::new();
     if let Some(path) = restart {
         csv_rows = restore(&mut st, path, g, size, &csv_path)?;
     }
     let out_dir = &out.open(lc)?;
-    let order = growth::interface_node_order(&st.mesh, tags.interface);
     let coord_names = ["x", "y", "z"];
     let header = format!(
         "step,t_bio,node,{},flux,normal_stress,shear_stress,speed",
-        coord_names[..dim].join(",")
+        coord_names[..st.mesh.dim].join(",")
     );
+    let run = Growth {
+        lc,
+        g,
+        law: GrowthLaw::of_case(g),
+        order: growth::interface_node_order(&st.mesh, tags.interface),
+        tags,
+        is_biofilm,
+        weights,
+        header,
+        out_dir,
+        world,
+    };
     while st.step < g.steps {
+        run.step(&mut st, &mut csv_rows, &mut timers)?;
+        let tio = Instant::now();
+        let ck_path = run.save(&st, &mut csv_rows, &csv_path)?;
+        timers.io += tio.elapsed().as_secs_f64();
+        if st.step < g.steps && crate::signals::stop_requested(world) {
+            return Err(Error::interrupted(format!(
+                "stop requested; growth step {} is complete and saved in {}: continue with --restart {}",
+                st.step,
+                ck_path.display(),
+                ck_path.display()
+            )));
+        }
+    }
+    Ok(growth_report(g, &run.law, &st, &run.order, timers))
+}
+
+impl State {
+    /// The state before the first growth step: the mesh partitioned, no
+    /// flow, no substrate field yet.
+    fn initial(lc: &LoadedCase, mesh: Mesh, world: &SimpleCommunicator) -> Result<State> {
+        let (dim, n_nodes) = (mesh.dim, mesh.n_nodes());
+        let fingerprint = Fingerprint {
+            case: crate::case::case_fingerprint(&lc.case),
+            mesh: mesh.fingerprint(),
+        };
+        let part = crate::mesh::partition::partition_cells(&mesh, world).map_err(Error::input)?;
+        Ok(State {
+            mesh,
+            part,
+            step: 0,
+            t_bio: 0.0,
+            t_fast: 0.0,
+            has_flow: false,
+            velocity: vec![0.0; n_nodes * dim],
+            pressure: vec![0.0; n_nodes],
+            phi: None,
+            resume: None,
+            fingerprint,
+            totals: Totals::new(),
+            resume_extra: None,
+        })
+    }
+}
+
+impl Growth<'_> {
+    /// One growth step: the inner loop of fast steps on the current mesh,
+    /// the growth displacement on rank 0, the mesh motion, and the moved
+    /// mesh as the new reference configuration.
+    fn step(&self, st: &mut State, csv_rows: &mut Vec<String>, timers: &mut Timers) -> Result<()> {
+        let (g, world) = (self.g, self.world);
+        let (rank, size) = (world.rank() as usize, world.size() as usize);
         let step = st.step;
         let local = LocalMesh::distribute(&st.mesh, &st.part, rank, size);
-        let inner = inner_loop(lc, g, &st, &local, out_dir, world, &mut timers)?;
+        let inner = inner_loop(self.lc, g, st, &local, self.out_dir, world, timers)?;
         st.resume = None;
         st.totals.balance_end_max = st.totals.balance_end_max.max(inner.balance_rel);
 
         // Growth displacement on rank 0, broadcast as mesh-motion constraints.
         let tg = Instant::now();
-        let (speeds, constraint_map) = growth_constraints(&st, g, &tags, &law, &inner, &is_biofilm, world);
-        let moved = move_mesh(lc, g, &st.mesh, &st.part, &constraint_map, step, out_dir, world)?;
+        let (speeds, constraint_map) =
+            growth_constraints(st, g, &self.tags, &self.law, &inner, &self.is_biofilm, world);
+        let moved = move_mesh(
+            self.lc,
+            g,
+            &st.mesh,
+            &st.part,
+            &constraint_map,
+            step,
+            self.out_dir,
+            world,
+        )?;
         timers.growth += tg.elapsed().as_secs_f64();
 
         // Interface rows of this step: the shape the inner loop ran on.
         if rank == 0 {
-            csv_rows.extend(interface_rows(&st, &order, Some((&inner.data, &speeds))));
+            csv_rows.extend(interface_rows(st, &self.order, Some((&inner.data, &speeds))));
         }
         let (max_speed, min_speed) = speeds
             .values()
             .fold((f64::NEG_INFINITY, f64::INFINITY), |(a, b), &v| (a.max(v), b.min(v)));
+        let finite = |v: f64| if v.is_finite() { v } else { 0.0 };
         st.totals.jacobian_ratio_min = st.totals.jacobian_ratio_min.min(moved.jacobian_ratio);
         st.totals.aspect_max = st.totals.aspect_max.max(moved.aspect);
         st.totals.sub_steps += moved.sub_steps;
@@ -260,8 +340,8 @@ pub fn run(
             inner.steps,
             inner.last_change,
             inner.balance_rel,
-            if min_speed.is_finite() { min_speed } else { 0.0 },
-            if max_speed.is_finite() { max_speed } else { 0.0 },
+            finite(min_speed),
+            finite(max_speed),
             moved.sub_steps,
             moved.jacobian_ratio
         );
@@ -277,29 +357,24 @@ pub fn run(
         st.velocity = inner.velocity;
         st.pressure = inner.pressure;
         st.phi = Some(inner.phi);
-        repartition_if_unbalanced(&mut st, g, &weights, world)?;
-
-        let tio = Instant::now();
-        if rank == 0 && st.step == g.steps {
-            // The final shape (no inner loop ran on it).
-            csv_rows.extend(interface_rows(&st, &order, None));
-        }
-        let ck_path = save_growth_step(&st, g, out_dir, world)?;
-        if rank == 0 {
-            let text = format!("{header}\n{}\n", csv_rows.join("\n"));
-            write_atomic(&csv_path, &text).context("writing interface.csv")?;
-        }
-        timers.io += tio.elapsed().as_secs_f64();
-        if st.step < g.steps && crate::signals::stop_requested(world) {
-            return Err(Error::interrupted(format!(
-                "stop requested; growth step {} is complete and saved in {}: continue with --restart {}",
-                st.step,
-                ck_path.display(),
-                ck_path.display()
-            )));
-        }
+        repartition_if_unbalanced(st, g, &self.weights, world)
     }
-    Ok(growth_summary(lc, g, &law, &st, &order, &timers, t_start, size))
+
+    /// The checkpoint after a growth step and interface.csv so far; the
+    /// checkpoint's path.
+    fn save(&self, st: &State, csv_rows: &mut Vec<String>, csv_path: &Path) -> Result<std::path::PathBuf> {
+        let rank = self.world.rank();
+        if rank == 0 && st.step == self.g.steps {
+            // The final shape (no inner loop ran on it).
+            csv_rows.extend(interface_rows(st, &self.order, None));
+        }
+        let ck_path = save_growth_step(st, self.g, self.out_dir, self.world)?;
+        if rank == 0 {
+            let text = format!("{}\n{}\n", self.header, csv_rows.join("\n"));
+            write_atomic(csv_path, &text).context("writing interface.csv")?;
+        }
+        Ok(ck_path)
+    }
 }
 
 /// The boundary ids the growth step needs, from the case's tag names.
@@ -531,33 +606,15 @@ fn save_growth_step(
     Ok(ck_path)
 }
 
-/// summary.json of a growth run.
-#[allow(clippy::too_many_arguments)]
-fn growth_summary(
-    lc: &LoadedCase,
-    g: &GrowthSection,
-    law: &GrowthLaw,
-    st: &State,
-    order: &[usize],
-    timers: &Timers,
-    t_start: Instant,
-    size: usize,
-) -> serde_json::Value {
-    let dim = st.mesh.dim;
-    let n_nodes = st.mesh.n_nodes();
-    let final_mesh = &st.mesh;
-    let ys: Vec<f64> = order.iter().map(|&n| final_mesh.node(n)[1]).collect();
-    let xs: Vec<f64> = order.iter().map(|&n| final_mesh.node(n)[0]).collect();
+/// The report of a finished growth run.
+fn growth_report(g: &GrowthSection, law: &GrowthLaw, st: &State, order: &[usize], timers: Timers) -> GrowthReport {
+    let m = &st.mesh;
+    let ys: Vec<f64> = order.iter().map(|&n| m.node(n)[1]).collect();
+    let xs: Vec<f64> = order.iter().map(|&n| m.node(n)[0]).collect();
     let span = |v: &[f64]| {
         v.iter().cloned().fold(f64::NEG_INFINITY, f64::max) - v.iter().cloned().fold(f64::INFINITY, f64::min)
     };
-    json!({
-        "case": lc.file(),
-        "problem": "growth",
-        "dim": dim,
-        "ranks": size,
-        "cells": st.mesh.n_cells(),
-        "nodes": n_nodes,
+    let results = json!({
         "growth_steps": st.step,
         "t_bio": st.t_bio,
         "flow": g.flow,
@@ -572,16 +629,15 @@ fn growth_summary(
         "aspect_ratio_max": st.totals.aspect_max,
         "sub_steps": st.totals.sub_steps,
         "repartitions": st.totals.repartitions,
-        "steps": st.totals.records,
-        "wall_time": {
-            "setup": timers.setup,
-            "fsi": timers.fsi,
-            "transport": timers.transport,
-            "growth": timers.growth,
-            "io": timers.io,
-            "total": t_start.elapsed().as_secs_f64(),
-        },
-    })
+        "growth_records": st.totals.records,
+    });
+    GrowthReport {
+        dim: m.dim,
+        cells: m.n_cells(),
+        nodes: m.n_nodes(),
+        results: results.as_object().cloned().unwrap_or_default(),
+        timers,
+    }
 }
 
 #[cfg(test)]

@@ -56,6 +56,112 @@ pub struct CellData<'a, T, const D: usize> {
     pub force_old: &'a [[f64; D]],
 }
 
+/// The unknowns and known data interpolated at one quadrature point.
+struct Point<T, const D: usize> {
+    u: [T; D],
+    gu: [[T; D]; D],
+    p: T,
+    gp: [T; D],
+    uo: [f64; D],
+    guo: [[T; D]; D],
+    ug: [T; D],
+}
+
+#[inline(always)]
+fn interpolate<T: Scalar, const D: usize, const N: usize>(
+    shape: &[f64; N],
+    g: &[[T; D]; N],
+    cell: &CellData<T, D>,
+    up: &[T],
+) -> Point<T, D> {
+    let nv = D + 1;
+    let zero = T::from_f64(0.0);
+    let mut pt = Point {
+        u: [zero; D],
+        gu: [[zero; D]; D],
+        p: zero,
+        gp: [zero; D],
+        uo: [0.0; D],
+        guo: [[zero; D]; D],
+        ug: [zero; D],
+    };
+    for a in 0..N {
+        let na = shape[a];
+        for i in 0..D {
+            let ua = up[a * nv + i];
+            let uoa = cell.old[a * nv + i];
+            pt.u[i] += ua * na;
+            pt.uo[i] += uoa * na;
+            pt.ug[i] += cell.grid_velocity[a * D + i] * na;
+            for j in 0..D {
+                pt.gu[i][j] += ua * g[a][j];
+                pt.guo[i][j] += g[a][j] * uoa;
+            }
+        }
+        let pa = up[a * nv + D];
+        pt.p += pa * na;
+        for j in 0..D {
+            pt.gp[j] += pa * g[a][j];
+        }
+    }
+    pt
+}
+
+/// The cell's size and the constant parts of τ_M.
+#[derive(Clone, Copy)]
+struct CellScale<T> {
+    h: T,
+    h2: T,
+    tau_const: T,
+    tau_conv: T,
+}
+
+/// τ_M and τ_C for |c|² = `cc`.
+#[inline(always)]
+fn stabilisation<T: Scalar>(cc: T, s: CellScale<T>, rho: f64, mu: f64) -> (T, T) {
+    let tau_m = T::from_f64(1.0) / (cc * s.tau_conv + s.tau_const).sqrt();
+    let re_h = cc.value().sqrt() * rho * s.h.value() / (2.0 * mu);
+    let tau_c = if re_h < 3.0 {
+        cc * s.h2 * (rho * rho / (12.0 * mu))
+    } else {
+        cc.sqrt() * s.h * (rho / 2.0)
+    };
+    (tau_m, tau_c)
+}
+
+/// Viscous flux μ(∇u + ∇uᵀ) (or μ∇u), θ-weighted.
+#[inline(always)]
+fn viscous_flux<T: Scalar, const D: usize>(pt: &Point<T, D>, mu: f64, theta: f64, laplacian: bool) -> [[T; D]; D] {
+    let mut flux = [[T::from_f64(0.0); D]; D];
+    for i in 0..D {
+        for j in 0..D {
+            let mut f = pt.gu[i][j] * (theta * mu) + pt.guo[i][j] * ((1.0 - theta) * mu);
+            if !laplacian {
+                f += pt.gu[j][i] * (theta * mu) + pt.guo[j][i] * ((1.0 - theta) * mu);
+            }
+            flux[i][j] = f;
+        }
+    }
+    flux
+}
+
+/// The cell's volume, its quadrature weights and shape gradients.
+#[inline(always)]
+fn geometry<T: Scalar, const D: usize, const N: usize>(
+    e: &Q1<D, N>,
+    x: &[T],
+    grads: &mut [[[T; D]; N]; MAX_POINTS],
+    weights: &mut [T; MAX_POINTS],
+) -> T {
+    let mut volume = T::from_f64(0.0);
+    for q in 0..e.rule.len() {
+        let det = e.gradients(q, x, &mut grads[q]);
+        weights[q] = det * e.rule.weights[q];
+        volume += weights[q];
+    }
+    volume
+}
+
 /// Residual `r` (N × (D+1)) of the cell for the unknowns `up`.
 pub fn cell_residual<T: Scalar, const D: usize, const N: usize>(
     e: &Q1<D, N>,
@@ -67,16 +173,10 @@ pub fn cell_residual<T: Scalar, const D: usize, const N: usize>(
     let nv = D + 1;
     let zero = T::from_f64(0.0);
     r[..N * nv].fill(zero);
-    let nq = e.rule.len();
-    debug_assert!(nq <= MAX_POINTS);
+    debug_assert!(e.rule.len() <= MAX_POINTS);
     let mut grads = [[[zero; D]; N]; MAX_POINTS];
     let mut weights = [zero; MAX_POINTS];
-    let mut volume = zero;
-    for q in 0..nq {
-        let det = e.gradients(q, cell.x, &mut grads[q]);
-        weights[q] = det * e.rule.weights[q];
-        volume += weights[q];
-    }
+    let volume = geometry(e, cell.x, &mut grads, &mut weights);
     // Callers reject inverted cells; the sign guard only keeps h finite.
     let h = if volume.value() > 0.0 { volume } else { -volume }.powf(1.0 / D as f64);
     let h2 = h * h;
@@ -88,47 +188,26 @@ pub fn cell_residual<T: Scalar, const D: usize, const N: usize>(
     // No 2ρ/Δt term: with it τ → Δt/2ρ for small steps, and the dropped
     // viscous part of R_M would leave an O(Δt) inconsistency as h → 0.
     let viscous = T::from_f64(12.0 * mu) / h2;
-    let tau_const = viscous * viscous;
-    let tau_conv = T::from_f64(4.0 * rho * rho) / h2;
-    for q in 0..nq {
+    let scale = CellScale {
+        h,
+        h2,
+        tau_const: viscous * viscous,
+        tau_conv: T::from_f64(4.0 * rho * rho) / h2,
+    };
+    for q in 0..e.rule.len() {
         let g = &grads[q];
         let w = weights[q];
         let shape = &e.values[q];
-        let mut u = [zero; D];
-        let mut gu = [[zero; D]; D];
-        let mut p = zero;
-        let mut gp = [zero; D];
-        let mut uo = [0.0; D];
-        let mut guo = [[zero; D]; D];
-        let mut ug = [zero; D];
-        for a in 0..N {
-            let na = shape[a];
-            for i in 0..D {
-                let ua = up[a * nv + i];
-                let uoa = cell.old[a * nv + i];
-                u[i] += ua * na;
-                uo[i] += uoa * na;
-                ug[i] += cell.grid_velocity[a * D + i] * na;
-                for j in 0..D {
-                    gu[i][j] += ua * g[a][j];
-                    guo[i][j] += g[a][j] * uoa;
-                }
-            }
-            let pa = up[a * nv + D];
-            p += pa * na;
-            for j in 0..D {
-                gp[j] += pa * g[a][j];
-            }
-        }
+        let pt = interpolate(shape, g, cell, up);
         let mut c = [zero; D];
         let mut cc = zero;
         for j in 0..D {
-            c[j] = u[j] - ug[j];
+            c[j] = pt.u[j] - pt.ug[j];
             cc += c[j] * c[j];
         }
         let mut div = zero;
         for i in 0..D {
-            div += gu[i][i];
+            div += pt.gu[i][i];
         }
         // Time derivative plus θ-weighted convection and force: the Galerkin
         // "mass" part, which is also the strong residual without ∇p.
@@ -138,33 +217,17 @@ pub fn cell_residual<T: Scalar, const D: usize, const N: usize>(
             let mut conv = zero;
             let mut conv_old = zero;
             for j in 0..D {
-                conv += c[j] * gu[i][j];
-                conv_old += (-ug[j] + uo[j]) * guo[i][j];
+                conv += c[j] * pt.gu[i][j];
+                conv_old += (-pt.ug[j] + pt.uo[j]) * pt.guo[i][j];
             }
             let known = (conv_old * rho - cell.force_old[q][i]) * (1.0 - theta) - theta * cell.force_new[q][i];
-            inertia[i] = (u[i] - uo[i]) * (rho * inv_dt) + conv * (theta * rho) + known;
-            strong[i] = inertia[i] + gp[i];
+            inertia[i] = (pt.u[i] - pt.uo[i]) * (rho * inv_dt) + conv * (theta * rho) + known;
+            strong[i] = inertia[i] + pt.gp[i];
         }
-        let tau_m = T::from_f64(1.0) / (cc * tau_conv + tau_const).sqrt();
-        let re_h = cc.value().sqrt() * rho * h.value() / (2.0 * mu);
-        let tau_c = if re_h < 3.0 {
-            cc * h2 * (rho * rho / (12.0 * mu))
-        } else {
-            cc.sqrt() * h * (rho / 2.0)
-        };
+        let (tau_m, tau_c) = stabilisation(cc, scale, rho, mu);
         let graddiv = tau_c * div;
         let supg = tau_m * rho;
-        // Viscous flux μ(∇u + ∇uᵀ) (or μ∇u), θ-weighted.
-        let mut flux = [[zero; D]; D];
-        for i in 0..D {
-            for j in 0..D {
-                let mut f = gu[i][j] * (theta * mu) + guo[i][j] * ((1.0 - theta) * mu);
-                if !k.laplacian {
-                    f += gu[j][i] * (theta * mu) + guo[j][i] * ((1.0 - theta) * mu);
-                }
-                flux[i][j] = f;
-            }
-        }
+        let flux = viscous_flux(&pt, mu, theta, k.laplacian);
         let mut tau_strong = [zero; D];
         for i in 0..D {
             tau_strong[i] = strong[i] * supg;
@@ -176,7 +239,7 @@ pub fn cell_residual<T: Scalar, const D: usize, const N: usize>(
                 c_grad_w += c[j] * g[a][j];
             }
             for i in 0..D {
-                let mut v = inertia[i] * na - p * g[a][i] + graddiv * g[a][i] + c_grad_w * tau_strong[i];
+                let mut v = inertia[i] * na - pt.p * g[a][i] + graddiv * g[a][i] + c_grad_w * tau_strong[i];
                 for j in 0..D {
                     v += flux[i][j] * g[a][j];
                 }

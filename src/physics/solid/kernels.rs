@@ -93,8 +93,15 @@ pub fn cell_energy<const D: usize, const N: usize>(e: &Q1<D, N>, x: &[f64], u: &
 
 /// Element consistent mass ∫ ρ N_a N_b δ_ik (N·D × N·D, node-major).
 pub fn consistent_mass<const D: usize, const N: usize>(e: &Q1<D, N>, x: &[f64], rho: f64) -> Vec<f64> {
+    let mut me = vec![0.0; N * D * N * D];
+    consistent_mass_into(e, x, rho, &mut me);
+    me
+}
+
+/// [`consistent_mass`] into `me` (N·D × N·D), without allocating.
+pub fn consistent_mass_into<const D: usize, const N: usize>(e: &Q1<D, N>, x: &[f64], rho: f64, me: &mut [f64]) {
     let nd = N * D;
-    let mut me = vec![0.0; nd * nd];
+    me[..nd * nd].fill(0.0);
     let mut g = [[0.0; D]; N];
     for q in 0..e.rule.len() {
         let w = e.gradients(q, x, &mut g) * e.rule.weights[q] * rho;
@@ -107,5 +114,4 @@ pub fn consistent_mass<const D: usize, const N: usize>(e: &Q1<D, N>, x: &[f64], 
             }
         }
     }
-    me
 }

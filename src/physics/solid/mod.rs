@@ -41,7 +41,7 @@ pub const DEFAULT_OPTIONS: &str = "-solid_ksp_type gmres -solid_ksp_gmres_restar
 pub mod kernels;
 mod step;
 
-pub use kernels::{cell_energy, consistent_mass};
+pub use kernels::{cell_energy, consistent_mass, consistent_mass_into};
 use step::*;
 
 pub const DYNAMIC_OPTIONS: &str = "-solid_pc_gamg_reuse_interpolation false";
@@ -452,21 +452,11 @@ impl<'m> Solid<'m> {
             .map_err(Error::runtime)
     }
 
-    /// Solve the quasi-static problem in `steps` load increments.
-    pub fn solve_static(&mut self, steps: usize) -> Result<Vec<LoadStep>> {
-        let mut out = Vec::new();
-        for s in 1..=steps {
-            let factor = s as f64 / steps as f64;
-            out.push(self.load_step(factor)?);
-        }
-        Ok(out)
-    }
-
     /// Newton at load factor `factor`: the Dirichlet rows' residual is the
     /// distance to their new values, so the first update carries the
     /// increment and (through the Jacobian's coupling) spreads it smoothly
     /// into the interior.
-    fn load_step(&mut self, factor: f64) -> Result<LoadStep> {
+    pub fn load_step(&mut self, factor: f64) -> Result<LoadStep> {
         let (idx, val) = self.dirichlet_entries(factor);
         let mut target = Vector::new(self.comm, self.layout.n_owned)?;
         target.set_all(0.0)?;

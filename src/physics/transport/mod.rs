@@ -251,88 +251,17 @@ impl<'m> Transport<'m> {
     ) -> Result<Self> {
         let c = &case.case;
         let dim = mesh.dim;
-        let mut regions = Vec::new();
-        for name in &mesh.regions {
-            let m = &c.materials[name];
-            let kinetics = kinetics_of(m);
-            let form = match m.form {
-                TransportForm::Conservative => Form::Conservative,
-                TransportForm::Convective => Form::Convective,
-            };
-            regions.push(RegionModel {
-                diffusivity: m.diffusivity,
-                kinetics,
-                form,
-                source: case.expr(&format!("materials.{name}.source"), &m.source)?,
-            });
-        }
-        let mut bcs = Vec::new();
-        // Growth cases also list the flow's conditions.
-        for (i, b) in c
-            .boundary
-            .iter()
-            .enumerate()
-            .filter(|(_, b)| b.field != Some(BoundaryField::Flow))
-        {
-            let kind = match b.kind {
-                BoundaryKind::Dirichlet => BcKind::Dirichlet,
-                BoundaryKind::Neumann => BcKind::Neumann,
-                BoundaryKind::Robin | BoundaryKind::Slip => BcKind::Robin(b.coefficient),
-            };
-            let tags = b
-                .tags
-                .iter()
-                .map(|t| mesh.boundary_id(t).expect("tags validated against the mesh"))
-                .collect();
-            bcs.push(Bc {
-                tags,
-                kind,
-                value: case.expr(&format!("boundary[{i}].value"), &b.value)?,
-            });
-        }
-        let velocity: Vec<Expr> = c
-            .transport
-            .velocity
-            .iter()
-            .enumerate()
-            .map(|(i, v)| case.expr(&format!("transport.velocity[{i}]"), v))
-            .collect::<std::result::Result<_, _>>()?;
-        let motion = match &c.mesh_motion {
-            Some(mm) => Some(
-                mm.displacement
-                    .iter()
-                    .enumerate()
-                    .map(|(i, v)| case.expr(&format!("mesh_motion.displacement[{i}]"), v))
-                    .collect::<std::result::Result<Vec<_>, _>>()?,
-            ),
-            None => None,
-        };
+        let regions = region_models(case, mesh)?;
+        let bcs = boundary_conditions(case, mesh)?;
+        let (velocity, motion) = prescribed_kinematics(case)?;
         // Reaction Jacobians are symmetric; convection (u or a moving mesh) is not.
         let symmetric =
             velocity.iter().all(|v| v.is_constant() && v.eval(&[], 0.0) == 0.0) && motion.is_none() && !external;
         Options::insert_defaults(&c.solver.options)?;
         Options::insert_defaults(&default_options(dim, symmetric))?;
-
         let t0 = std::time::Instant::now();
-        let pattern = ScalarPattern::build(mesh, &layout.fields[0]).map_err(Error::input)?;
-        let zeros = vec![0.0; pattern.n_values()];
-        let jac = Matrix::from_local_csr(
-            comm,
-            layout.n_owned,
-            &pattern.row_dof,
-            &pattern.row_start,
-            &pattern.cols,
-            &zeros,
-        )?;
+        let (pattern, jac, snes) = nonlinear_solver(case, mesh, &layout, comm)?;
         let matrix_setup = t0.elapsed().as_secs_f64();
-        let tolerances = Tolerances {
-            rtol: c.solver.newton_rtol,
-            atol: 0.0,
-            max_it: c.solver.newton_max_iterations,
-        };
-        let mut snes = Snes::new(comm, "transport_", layout.n_owned, tolerances)?;
-        snes.set_jacobian(&jac)?;
-        snes.set_from_options()?;
         let phi = GhostedVector::new(comm, layout.n_owned, &layout.ghosts)?;
         let nloc = mesh.n_nodes();
         let mut s = Transport {
@@ -750,4 +679,94 @@ impl<'m> Transport<'m> {
     pub fn ksp_description(&self) -> Result<String> {
         Ok(self.snes.as_ref().expect("the transport's SNES").description()?)
     }
+}
+
+/// The transport model of each region, from its material.
+fn region_models(case: &LoadedCase, mesh: &LocalMesh) -> Result<Vec<RegionModel>> {
+    let mut regions = Vec::new();
+    for name in &mesh.regions {
+        let m = &case.case.materials[name];
+        let form = match m.form {
+            TransportForm::Conservative => Form::Conservative,
+            TransportForm::Convective => Form::Convective,
+        };
+        regions.push(RegionModel {
+            diffusivity: m.diffusivity,
+            kinetics: kinetics_of(m),
+            form,
+            source: case.expr(&format!("materials.{name}.source"), &m.source)?,
+        });
+    }
+    Ok(regions)
+}
+
+/// The substrate's boundary conditions (growth cases also list the flow's,
+/// which are skipped).
+fn boundary_conditions(case: &LoadedCase, mesh: &LocalMesh) -> Result<Vec<Bc>> {
+    let mut bcs = Vec::new();
+    let own = |b: &&crate::case::Boundary| b.field != Some(BoundaryField::Flow);
+    for (i, b) in case.case.boundary.iter().enumerate().filter(|(_, b)| own(b)) {
+        let kind = match b.kind {
+            BoundaryKind::Dirichlet => BcKind::Dirichlet,
+            BoundaryKind::Neumann => BcKind::Neumann,
+            BoundaryKind::Robin | BoundaryKind::Slip => BcKind::Robin(b.coefficient),
+        };
+        let tags = b
+            .tags
+            .iter()
+            .map(|t| mesh.boundary_id(t).expect("tags validated against the mesh"))
+            .collect();
+        bcs.push(Bc {
+            tags,
+            kind,
+            value: case.expr(&format!("boundary[{i}].value"), &b.value)?,
+        });
+    }
+    Ok(bcs)
+}
+
+/// The case's prescribed velocity and mesh displacement (if any).
+fn prescribed_kinematics(case: &LoadedCase) -> Result<(Vec<Expr>, Option<Vec<Expr>>)> {
+    let c = &case.case;
+    let list = |key: &str, v: &[String]| -> Result<Vec<Expr>> {
+        v.iter()
+            .enumerate()
+            .map(|(i, e)| Ok(case.expr(&format!("{key}[{i}]"), e)?))
+            .collect()
+    };
+    let velocity = list("transport.velocity", &c.transport.velocity)?;
+    let motion = match &c.mesh_motion {
+        Some(mm) => Some(list("mesh_motion.displacement", &mm.displacement)?),
+        None => None,
+    };
+    Ok((velocity, motion))
+}
+
+/// The Jacobian's sparsity and matrix, and the SNES under `-transport_`.
+fn nonlinear_solver(
+    case: &LoadedCase,
+    mesh: &LocalMesh,
+    layout: &DofLayout,
+    comm: &SimpleCommunicator,
+) -> Result<(ScalarPattern, Matrix, Snes)> {
+    let pattern = ScalarPattern::build(mesh, &layout.fields[0]).map_err(Error::input)?;
+    let zeros = vec![0.0; pattern.n_values()];
+    let jac = Matrix::from_local_csr(
+        comm,
+        layout.n_owned,
+        &pattern.row_dof,
+        &pattern.row_start,
+        &pattern.cols,
+        &zeros,
+    )?;
+    let s = &case.case.solver;
+    let tolerances = Tolerances {
+        rtol: s.newton_rtol,
+        atol: 0.0,
+        max_it: s.newton_max_iterations,
+    };
+    let mut snes = Snes::new(comm, "transport_", layout.n_owned, tolerances)?;
+    snes.set_jacobian(&jac)?;
+    snes.set_from_options()?;
+    Ok((pattern, jac, snes))
 }
