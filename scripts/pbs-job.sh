@@ -25,34 +25,12 @@ biofilm=${BIOFILM:-target/release/biofilm}
 launch=${BIOFILM_LAUNCH:-mpirun}
 walltime=${BIOFILM_WALLTIME:-86400}
 margin=${BIOFILM_MARGIN:-300}
-mkdir -p "$out"
+# shellcheck source=scripts/job-common.sh
+source scripts/job-common.sh
 
-restart=()
-if [[ -f $out/checkpoint.latest ]]; then
-  restart=(--restart "$out/$(cat "$out/checkpoint.latest")")
-fi
-
-echo "job $job: $launch $biofilm run $case_file -o $out ${restart[*]}" >>"$out/job-$job.log"
-# shellcheck disable=SC2086
-$launch "$biofilm" run "$case_file" -o "$out" "${restart[@]}" >>"$out/job-$job.log" 2>&1 &
-run=$!
-warn() { echo "job $job: walltime near, asking the run to checkpoint" >>"$out/job-$job.log"; kill -USR1 "$run" 2>/dev/null; }
-trap warn USR1 TERM
+start_run
 ( sleep $(( walltime > margin ? walltime - margin : 1 )); kill -USR1 $$ 2>/dev/null ) &
 timer=$!
-rc=0
-while true; do
-  wait "$run"; rc=$?
-  kill -0 "$run" 2>/dev/null || break
-done
+wait_run
 kill "$timer" 2>/dev/null
-
-case $rc in
-  0) echo "job $job: finished" >>"$out/job-$job.log" ;;
-  75)
-    echo "job $job: checkpointed; submitting the next job" >>"$out/job-$job.log"
-    qsub -v CASE="$case_file",OUT="$out" "$0" >>"$out/job-$job.log" 2>&1 || rc=1
-    ;;
-  *) echo "job $job: the run failed (exit $rc); not resubmitting" >>"$out/job-$job.log" ;;
-esac
-exit "$rc"
+finish_job qsub -v CASE="$case_file",OUT="$out" "$0"

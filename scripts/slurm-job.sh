@@ -22,34 +22,13 @@ job=${SLURM_JOB_ID:-local}
 out=${2:-results/$(basename "$case_file" .toml)-$job}
 biofilm=${BIOFILM:-target/release/biofilm}
 launch=${BIOFILM_LAUNCH:-srun}
-mkdir -p "$out"
+# SLURM runs a copy of this script: the shared part is found from the
+# directory the job was submitted from (the repository root).
+common=$(dirname "$0")/job-common.sh
+[[ -f $common ]] || common=scripts/job-common.sh
+# shellcheck source=scripts/job-common.sh
+source "$common"
 
-# Continue from the newest checkpoint of this output directory, if any.
-restart=()
-if [[ -f $out/checkpoint.latest ]]; then
-  restart=(--restart "$out/$(cat "$out/checkpoint.latest")")
-fi
-
-echo "job $job: $launch $biofilm run $case_file -o $out ${restart[*]}" >>"$out/job-$job.log"
-# shellcheck disable=SC2086  # the launcher may carry its own options
-$launch "$biofilm" run "$case_file" -o "$out" "${restart[@]}" >>"$out/job-$job.log" 2>&1 &
-run=$!
-# The walltime warning reaches this shell; pass it on to the run (srun and
-# mpirun both forward SIGUSR1 to every rank).
-trap 'echo "job $job: walltime near, asking the run to checkpoint" >>"$out/job-$job.log"; kill -USR1 $run 2>/dev/null' USR1 TERM
-rc=0
-while true; do
-  wait "$run"; rc=$?
-  # A trapped signal interrupts `wait` (status > 128) while the run goes on.
-  kill -0 "$run" 2>/dev/null || break
-done
-
-case $rc in
-  0) echo "job $job: finished" >>"$out/job-$job.log" ;;
-  75)
-    echo "job $job: checkpointed; submitting the next job" >>"$out/job-$job.log"
-    sbatch --dependency=afterany:"$job" "$0" "$case_file" "$out" >>"$out/job-$job.log" 2>&1 || rc=1
-    ;;
-  *) echo "job $job: the run failed (exit $rc); not resubmitting" >>"$out/job-$job.log" ;;
-esac
-exit "$rc"
+start_run
+wait_run
+finish_job sbatch --dependency=afterany:"$job" "$0" "$case_file" "$out"

@@ -36,6 +36,20 @@ impl Error {
 
 pub type Result<T> = std::result::Result<T, Error>;
 
+/// `Display` (the message itself) and `std::error::Error` for an error
+/// type that is one message, `T(pub String)`.
+macro_rules! message_error {
+    ($t:ident) => {
+        impl std::fmt::Display for $t {
+            fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+                f.write_str(&self.0)
+            }
+        }
+        impl std::error::Error for $t {}
+    };
+}
+pub(crate) use message_error;
+
 /// `s` cut to at most `n` characters (on a character boundary), with `…`
 /// where it was cut: error lines echo input, and input can be huge.
 pub fn clip(s: &str, n: usize) -> String {

@@ -218,36 +218,27 @@ impl Parser<'_> {
         self.tokens.get(self.pos)
     }
     fn eat(&mut self, op: char) -> bool {
-        if self.peek() == Some(&Tok::Op(op)) {
-            self.pos += 1;
-            true
-        } else {
-            false
+        self.eat_any(&[op]).is_some()
+    }
+    /// The first of `ops` that is the next token, consumed.
+    fn eat_any(&mut self, ops: &[char]) -> Option<char> {
+        let op = ops.iter().copied().find(|&op| self.peek() == Some(&Tok::Op(op)))?;
+        self.pos += 1;
+        Some(op)
+    }
+    /// Operands parsed by `operand`, joined left-associatively by `ops`.
+    fn left_chain(&mut self, ops: &[char], operand: fn(&mut Self) -> Result<Node, String>) -> Result<Node, String> {
+        let mut a = operand(self)?;
+        while let Some(op) = self.eat_any(ops) {
+            a = Node::Bin(op, Box::new(a), Box::new(operand(self)?));
         }
+        Ok(a)
     }
     fn expr(&mut self) -> Result<Node, String> {
-        let mut a = self.term()?;
-        loop {
-            if self.eat('+') {
-                a = Node::Bin('+', Box::new(a), Box::new(self.term()?));
-            } else if self.eat('-') {
-                a = Node::Bin('-', Box::new(a), Box::new(self.term()?));
-            } else {
-                return Ok(a);
-            }
-        }
+        self.left_chain(&['+', '-'], Self::term)
     }
     fn term(&mut self) -> Result<Node, String> {
-        let mut a = self.unary()?;
-        loop {
-            if self.eat('*') {
-                a = Node::Bin('*', Box::new(a), Box::new(self.unary()?));
-            } else if self.eat('/') {
-                a = Node::Bin('/', Box::new(a), Box::new(self.unary()?));
-            } else {
-                return Ok(a);
-            }
-        }
+        self.left_chain(&['*', '/'], Self::unary)
     }
     fn unary(&mut self) -> Result<Node, String> {
         self.depth += 1;

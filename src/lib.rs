@@ -16,6 +16,7 @@ pub mod fem;
 pub mod io;
 pub mod log;
 pub mod mesh;
+pub mod parallel;
 pub mod petsc;
 pub mod physics;
 pub mod signals;

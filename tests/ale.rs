@@ -6,21 +6,16 @@ use common::*;
 
 #[test]
 fn affine_motion_is_reproduced_on_two_ranks() {
-    let out = out_dir("ale-affine");
-    let s = run_case(&case("mesh-motion-affine.toml"), 2, &out, &[]);
-    let e = num(&s, "displacement_max_nodal_error");
-    eprintln!("affine mesh motion: largest nodal error {e:.3e}");
-    assert!(e <= 1e-12, "affine motion not reproduced: {e}");
+    let (_, s) = run_fresh("ale-affine", "mesh-motion-affine.toml", 2, &[]);
+    at_most(&s, "displacement_max_nodal_error", 1e-12, "affine mesh motion");
     // det(I + A) of the affine map.
     assert!((num(&s, "min_jacobian_ratio") - 1.1895).abs() < 1e-10);
 }
 
 #[test]
 fn stiffening_keeps_small_cells_valid() {
-    let (a, b, c) = (out_dir("ale-stiff-1"), out_dir("ale-stiff-2"), out_dir("ale-plain"));
-    let stiff = run_case(&case("mesh-motion-obstacle.toml"), 1, &a, &[]);
-    let stiff2 = run_case(&case("mesh-motion-obstacle.toml"), 2, &b, &[]);
-    let plain = run_case(&case("mesh-motion-obstacle.toml"), 1, &c, &["ale.stiffening=0.0"]);
+    let [(a, stiff), (b, stiff2)] = run_on_one_and_two_ranks(&case("mesh-motion-obstacle.toml"), "ale-stiff", &[]);
+    let (_, plain) = run_fresh("ale-plain", "mesh-motion-obstacle.toml", 1, &["ale.stiffening=0.0"]);
     let (rs, rp) = (num(&stiff, "min_jacobian_ratio"), num(&plain, "min_jacobian_ratio"));
     eprintln!("worst Jacobian ratio: stiffening 1 -> {rs:.4}, none -> {rp:.4}");
     assert!(rs > 0.1, "stiffened motion leaves a cell at ratio {rs}");

@@ -231,30 +231,19 @@ fn version_names_petsc_and_mpi() {
     );
 }
 
-const FLUID: &str = r#"
-[problem]
-kind = "fluid"
-
-[mesh]
-kind = "box"
-x = { points = [0.0, 1.0], cells = [4] }
-y = { points = [0.0, 1.0], cells = [4] }
-
-[materials.domain]
-density = 1.0
-viscosity = 1e-3
-
-[[boundary]]
-tags = ["left"]
-type = "dirichlet"
-values = ["1", "0"]
-"#;
+/// The good case as a fluid: the same mesh and condition, with a density,
+/// a viscosity and a velocity on the left.
+fn fluid() -> String {
+    GOOD.replace("kind = \"diffusion\"", "kind = \"fluid\"")
+        .replace("diffusivity = 1.0", "density = 1.0\nviscosity = 1e-3")
+        .replace("value = \"0\"", "values = [\"1\", \"0\"]")
+}
 
 #[test]
 fn fluid_without_viscosity() {
     check_fails(
         "fluid-viscosity",
-        &FLUID.replace("viscosity = 1e-3", ""),
+        &fluid().replace("viscosity = 1e-3", ""),
         &["materials.domain.viscosity", "viscosity > 0"],
     );
 }
@@ -263,7 +252,7 @@ fn fluid_without_viscosity() {
 fn fluid_velocity_with_wrong_component_count() {
     check_fails(
         "fluid-components",
-        &FLUID.replace(r#"values = ["1", "0"]"#, r#"values = ["1", "0", "0"]"#),
+        &fluid().replace(r#"values = ["1", "0"]"#, r#"values = ["1", "0", "0"]"#),
         &["boundary[0].values", "2D"],
     );
 }
@@ -272,22 +261,25 @@ fn fluid_velocity_with_wrong_component_count() {
 fn fluid_condition_that_does_not_exist() {
     check_fails(
         "fluid-robin",
-        &FLUID.replace(r#"type = "dirichlet""#, r#"type = "robin""#),
+        &fluid().replace(r#"type = "dirichlet""#, r#"type = "robin""#),
         &["boundary[0].type", "slip"],
     );
 }
 
-const GROWTH: &str = r#"
-[problem]
-kind = "growth"
+/// The good case's square split at y = 0.5, the lower half a biofilm
+/// region, with `GROWTH_MODEL`.
+fn growth() -> String {
+    let (square, _) = GOOD.split_once("[materials.domain]").unwrap();
+    let square = square.replace("kind = \"diffusion\"", "kind = \"growth\"").replace(
+        "y = { points = [0.0, 1.0], cells = [4] }",
+        "y = { points = [0.0, 0.5, 1.0], cells = [2, 2] }\n\
+         region = [{ name = \"biofilm\", min = [0.0, 0.0], max = [1.0, 0.5] }]",
+    );
+    square + GROWTH_MODEL
+}
 
-[mesh]
-kind = "box"
-x = { points = [0.0, 1.0], cells = [4] }
-y = { points = [0.0, 0.5, 1.0], cells = [2, 2] }
-region = [{ name = "biofilm", min = [0.0, 0.0], max = [1.0, 0.5] }]
-
-[materials.domain]
+/// Monod uptake in the biofilm, the concentration fixed on top, one growth step.
+const GROWTH_MODEL: &str = r#"[materials.domain]
 diffusivity = 1.0
 
 [materials.biofilm]
@@ -318,27 +310,24 @@ inner_steps = 1
 fixed = ["top"]
 "#;
 
+/// Mistakes in the growth case: the output directory's name, the text
+/// replaced, its replacement, and what the error line must mention.
+#[rustfmt::skip]
+const GROWTH_MISTAKES: [(&str, &str, &str, &[&str]); 3] = [
+    ("growth-boundary-field", "field = \"concentration\"\n", "", &["boundary[0].field", "flow", "concentration"]),
+    ("growth-fixed-tag", "fixed = [\"top\"]", "fixed = [\"lid\"]", &["growth.fixed", "lid"]),
+    ("growth-no-biofilm", "form = \"conservative\"\n", "", &["materials", "conservative"]),
+];
+
 #[test]
 fn growth_case_passes_check_and_its_mistakes_are_named() {
     let dir = out_dir("bad-growth-good");
-    let p = write(&dir, "case.toml", GROWTH);
+    let p = write(&dir, "case.toml", &growth());
     let o = biofilm(1).arg("check").arg(&p).output().unwrap();
     assert_success(&o, "check of a growth case");
-    check_fails(
-        "growth-boundary-field",
-        &GROWTH.replace("field = \"concentration\"\n", ""),
-        &["boundary[0].field", "flow", "concentration"],
-    );
-    check_fails(
-        "growth-fixed-tag",
-        &GROWTH.replace("fixed = [\"top\"]", "fixed = [\"lid\"]"),
-        &["growth.fixed", "lid"],
-    );
-    check_fails(
-        "growth-no-biofilm",
-        &GROWTH.replace("form = \"conservative\"\n", ""),
-        &["materials", "conservative"],
-    );
+    for (name, from, to, expect) in GROWTH_MISTAKES {
+        check_fails(name, &growth().replace(from, to), expect);
+    }
     check_fails(
         "growth-section-elsewhere",
         &GOOD.replace(

@@ -53,30 +53,24 @@ fn turek_hron_cfd1_drag_and_lift() {
 fn ale_manufactured_solution_converges_at_second_order() {
     let (mut h, mut err) = (Vec::new(), Vec::new());
     for (n, ranks) in [(8, 1), (16, 1), (32, 2)] {
-        let out = out_dir(&format!("fluid-mms-{n}"));
         let cells = format!("[{n}]");
         let dt = format!("time.dt={}", 0.1 / n as f64);
         let sx = format!("mesh.x.cells={cells}");
         let sy = format!("mesh.y.cells={cells}");
-        let s = run_case(&case("mms-fluid-ale.toml"), ranks, &out, &[&sx, &sy, &dt]);
+        let (_, s) = run_fresh(&format!("fluid-mms-{n}"), "mms-fluid-ale.toml", ranks, &[&sx, &sy, &dt]);
         eprintln!("n = {n}: velocity L2 error {:.4e}", num(&s, "velocity_l2_error"));
         h.push(1.0 / n as f64);
         err.push(num(&s, "velocity_l2_error"));
     }
-    let order = fitted_order(&h, &err);
-    eprintln!("velocity L2 order {order:.3}");
-    assert!(order >= 1.9, "velocity L2 order {order}");
+    assert_order_at_least(&h, &err, 1.9, "velocity L2");
 }
 
 /// A uniform flow stays uniform on a strongly moving mesh (2 ranks).
 #[test]
 fn uniform_flow_stays_uniform_on_a_moving_mesh() {
-    let out = out_dir("fluid-gcl");
-    let s = run_case(&case("uniform-flow-ale.toml"), 2, &out, &[]);
-    let e = num(&s, "velocity_max_nodal_error");
-    eprintln!("largest nodal deviation from the uniform flow {e:.3e}");
-    assert!(e <= 1e-12, "uniform flow not preserved: {e}");
-    assert!(num(&s, "pressure_l2_error") <= 1e-12);
+    let (_, s) = run_fresh("fluid-gcl", "uniform-flow-ale.toml", 2, &[]);
+    at_most(&s, "velocity_max_nodal_error", 1e-12, "uniform flow on a moving mesh");
+    at_most(&s, "pressure_l2_error", 1e-12, "uniform flow on a moving mesh");
     assert_eq!(num(&s, "steps"), 10.0);
 }
 
@@ -85,17 +79,10 @@ fn uniform_flow_stays_uniform_on_a_moving_mesh() {
 /// large as the bound), 100 times below the agreement asked for.
 #[test]
 fn channel_obstacle_3d_one_and_two_ranks_agree() {
-    let (a, b) = (out_dir("fluid-3d-1"), out_dir("fluid-3d-2"));
     let tight = ["solver.newton_rtol=1e-10", "solver.options=\"-fluid_ksp_rtol 1e-10\""];
-    let s1 = run_case(&case("channel-obstacle-3d.toml"), 1, &a, &tight);
-    let s2 = run_case(&case("channel-obstacle-3d.toml"), 2, &b, &tight);
-    for f in ["velocity", "pressure"] {
-        let d = rel_diff(&read_field(&a, f).values, &read_field(&b, f).values);
-        eprintln!("{f}: 1 vs 2 ranks {d:.3e}");
-        assert!(d <= 1e-8, "{f} differs by {d} between 1 and 2 ranks");
-    }
-    let dd = (num(&s1, "drag") - num(&s2, "drag")).abs() / num(&s1, "drag").abs();
-    assert!(dd <= 1e-8, "drag differs by {dd}");
+    let [(a, s1), (b, s2)] = run_on_one_and_two_ranks(&case("channel-obstacle-3d.toml"), "fluid-3d", &tight);
+    assert_fields_agree(&a, &b, &["velocity", "pressure"], 1e-8);
+    assert_same_values(&s1, &s2, &["drag"], 1e-8, "1 vs 2 ranks");
     assert!(num(&s1, "drag") > 0.0);
 }
 
@@ -106,7 +93,6 @@ fn channel_obstacle_3d_one_and_two_ranks_agree() {
 /// on this problem).
 #[test]
 fn transient_3d_channel_with_the_default_preconditioner_on_two_ranks() {
-    let (a, b) = (out_dir("fluid-3d-transient-1"), out_dir("fluid-3d-transient-2"));
     let text = std::fs::read_to_string(case("channel-obstacle-3d.toml")).unwrap();
     let inflow = "\"16*Um*y*z*(H - y)*(H - z)/H^4\"";
     assert!(text.contains(inflow), "the inflow of channel-obstacle-3d.toml changed");
@@ -114,13 +100,8 @@ fn transient_3d_channel_with_the_default_preconditioner_on_two_ranks() {
     let path = out_dir("fluid-3d-transient-case").join("channel-obstacle-3d-ramped.toml");
     std::fs::write(&path, ramped).unwrap();
     let sets = ["time.steady=false", "time.dt=0.01", "time.t_end=0.05"];
-    let s1 = run_case(&path, 1, &a, &sets);
-    let s2 = run_case(&path, 2, &b, &sets);
-    for f in ["velocity", "pressure"] {
-        let d = rel_diff(&read_field(&a, f).values, &read_field(&b, f).values);
-        eprintln!("{f}: 1 vs 2 ranks {d:.3e}");
-        assert!(d <= 1e-8, "{f} differs by {d} between 1 and 2 ranks");
-    }
+    let [(a, s1), (b, s2)] = run_on_one_and_two_ranks(&path, "fluid-3d-transient", &sets);
+    assert_fields_agree(&a, &b, &["velocity", "pressure"], 1e-8);
     for s in [&s1, &s2] {
         let its = num(s, "ksp_iterations_max");
         eprintln!("most GMRES iterations per Newton step: {its}");

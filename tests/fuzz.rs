@@ -158,17 +158,19 @@ fn read(path: &Path) -> Vec<u8> {
     std::fs::read(path).unwrap()
 }
 
+/// The bytes of each of the committed `cases/` files `names` (fuzz seeds).
+fn committed(names: &[&str]) -> Vec<Vec<u8>> {
+    names.iter().map(|c| read(&case(c))).collect()
+}
+
 #[test]
 fn the_case_reader_survives_mutated_cases() {
-    let seeds: Vec<Vec<u8>> = [
+    let seeds = committed(&[
         "heat-transient-2d.toml",
         "turek-hron-fsi2.toml",
         "finger-deformable.toml",
         "mms-diffusion-3d.toml",
-    ]
-    .iter()
-    .map(|c| read(&case(c)))
-    .collect();
+    ]);
     let words = [
         "[[",
         "]]",
@@ -199,14 +201,11 @@ fn the_case_reader_survives_mutated_cases() {
 
 #[test]
 fn the_mesh_reader_survives_mutated_meshes() {
-    let seeds: Vec<Vec<u8>> = [
+    let seeds = committed(&[
         "meshes/unit-square.msh",
         "meshes/unit-cube.msh",
         "meshes/distorted-square.msh",
-    ]
-    .iter()
-    .map(|m| read(&case(m)))
-    .collect();
+    ]);
     let words = [
         "$Nodes\n",
         "$EndNodes\n",

@@ -408,11 +408,9 @@ fn sigterm_mid_inner_loop_leaves_a_checkpoint_to_restart_from() {
         .unwrap();
     // Into the second inner loop (40 steps), then SIGTERM to every rank,
     // as a batch system does before the kill.
-    let t0 = std::time::Instant::now();
-    while !part.join("checkpoint-g0001.h5").exists() {
-        assert!(t0.elapsed().as_secs() < 300, "growth step 1 never finished");
-        std::thread::sleep(std::time::Duration::from_millis(20));
-    }
+    wait_until(300, "growth step 1 never finished", || {
+        part.join("checkpoint-g0001.h5").exists()
+    });
     std::thread::sleep(std::time::Duration::from_millis(300));
     let ranks = children(child.id());
     assert_eq!(ranks.len(), 2, "two rank processes under mpirun");
@@ -454,25 +452,11 @@ fn growth_the_mesh_cannot_follow_stops_with_a_clear_message() {
     // K1 400× too large: the layer would rise through the whole fluid in
     // the first growth step, which no sub-stepping can make valid.
     let out = out_dir("growth-too-fast");
-    let o = biofilm(1)
-        .arg("run")
-        .arg(case("operating-conditions-i.toml"))
-        .arg("-o")
-        .arg(&out)
-        .args([
-            "--set",
-            "growth.k1=1.0",
-            "--set",
-            "growth.steps=2",
-            "--set",
-            "growth.max_splits=2",
-        ])
-        .output()
-        .unwrap();
-    let err = String::from_utf8_lossy(&o.stderr);
+    let sets = ["growth.k1=1.0", "growth.steps=2", "growth.max_splits=2"];
+    let run = run_command(&case("operating-conditions-i.toml"), 1, &out, false, &sets);
+    let err = stderr_of_exit(run, 3, "growth the mesh cannot follow");
     let line = err.lines().find(|l| l.starts_with("error")).unwrap_or_default();
     eprintln!("{line}");
-    assert_eq!(o.status.code(), Some(3), "{err}");
     assert!(err.contains("splitting into 2 sub-steps") && err.contains("splitting into 4 sub-steps"));
     assert!(
         line.contains("growth step 1") && line.contains("cannot follow") && line.contains("initial mesh"),

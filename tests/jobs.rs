@@ -4,13 +4,13 @@
 mod common;
 use common::*;
 use std::os::unix::fs::PermissionsExt;
-use std::path::Path;
-use std::process::{Command, Stdio};
-use std::time::{Duration, Instant};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::Duration;
 
 #[test]
 fn job_scripts_pass_bash_syntax_check() {
-    for s in ["slurm-job.sh", "pbs-job.sh"] {
+    for s in ["slurm-job.sh", "pbs-job.sh", "job-common.sh"] {
         let o = Command::new("bash")
             .arg("-n")
             .arg(root().join("scripts").join(s))
@@ -21,7 +21,7 @@ fn job_scripts_pass_bash_syntax_check() {
 }
 
 /// A coarse growth case (the finger, 3 growth steps) in `dir`.
-fn coarse_case(dir: &Path) -> std::path::PathBuf {
+fn coarse_case(dir: &Path) -> PathBuf {
     let text = std::fs::read_to_string(case("finger-deformable.toml"))
         .unwrap()
         .replace("cells = [20, 8, 36]", "cells = [10, 4, 18]")
@@ -55,25 +55,51 @@ fn slurm_job(case_file: &Path, out: &Path, path: &str, id: &str) -> Command {
     c
 }
 
-#[test]
-fn slurm_script_checkpoints_on_the_walltime_signal_and_resubmits_itself() {
-    let dir = out_dir("jobs-slurm");
-    let case_file = coarse_case(&dir);
-    // The scheduler: a fake sbatch that records how it was called.
+/// A fake `sbatch` in `dir/bin` that appends its arguments to
+/// `dir/sbatch.calls` and then runs `reply`: that record and a PATH with
+/// the fake first.
+fn fake_sbatch(dir: &Path, reply: &str) -> (PathBuf, String) {
     let bin = dir.join("bin");
     std::fs::create_dir_all(&bin).unwrap();
     let record = dir.join("sbatch.calls");
     let fake = bin.join("sbatch");
     std::fs::write(
         &fake,
-        format!(
-            "#!/bin/sh\necho \"$@\" >> {}\necho Submitted batch job 102\n",
-            record.display()
-        ),
+        format!("#!/bin/sh\necho \"$@\" >> {}\n{reply}", record.display()),
     )
     .unwrap();
     std::fs::set_permissions(&fake, std::fs::Permissions::from_mode(0o755)).unwrap();
     let path = format!("{}:{}", bin.display(), std::env::var("PATH").unwrap());
+    (record, path)
+}
+
+/// SLURM's walltime warning (SIGUSR1 to the batch shell) to the running
+/// job `id`, which must end with the checkpoint code.
+fn warn_of_walltime(job: Child, out: &Path, id: &str) {
+    unsafe { libc::kill(job.id() as i32, libc::SIGUSR1) };
+    let o = job.wait_with_output().unwrap();
+    let log = std::fs::read_to_string(out.join(format!("job-{id}.log"))).unwrap_or_default();
+    assert_eq!(
+        o.status.code(),
+        Some(75),
+        "the job ends with the checkpoint code:\n{log}"
+    );
+}
+
+/// Run job `id` to its end, which must be a success: its log.
+fn finish(mut job: Command, out: &Path, id: &str) -> String {
+    let o = job.output().unwrap();
+    let log = std::fs::read_to_string(out.join(format!("job-{id}.log"))).unwrap_or_default();
+    assert_eq!(o.status.code(), Some(0), "{log}");
+    log
+}
+
+#[test]
+fn slurm_script_checkpoints_on_the_walltime_signal_and_resubmits_itself() {
+    let dir = out_dir("jobs-slurm");
+    let case_file = coarse_case(&dir);
+    // The scheduler: a fake sbatch that records how it was called.
+    let (record, path) = fake_sbatch(&dir, "echo Submitted batch job 102\n");
     let out = dir.join("run");
     let script = root().join("scripts").join("slurm-job.sh");
     let job = |id: &str| slurm_job(&case_file, &out, &path, id);
@@ -81,20 +107,11 @@ fn slurm_script_checkpoints_on_the_walltime_signal_and_resubmits_itself() {
     // First job: SLURM's walltime warning (SIGUSR1 to the batch shell)
     // arrives during the second inner loop.
     let first = job("101").spawn().unwrap();
-    let t0 = Instant::now();
-    while !out.join("checkpoint-g0001.h5").exists() {
-        assert!(t0.elapsed().as_secs() < 300, "growth step 1 never finished");
-        std::thread::sleep(Duration::from_millis(20));
-    }
+    wait_until(300, "growth step 1 never finished", || {
+        out.join("checkpoint-g0001.h5").exists()
+    });
     std::thread::sleep(Duration::from_millis(200));
-    unsafe { libc::kill(first.id() as i32, libc::SIGUSR1) };
-    let o = first.wait_with_output().unwrap();
-    let log1 = std::fs::read_to_string(out.join("job-101.log")).unwrap_or_default();
-    assert_eq!(
-        o.status.code(),
-        Some(75),
-        "the job ends with the checkpoint code:\n{log1}"
-    );
+    warn_of_walltime(first, &out, "101");
     let calls = std::fs::read_to_string(&record).expect("sbatch was called");
     eprintln!("sbatch {}", calls.trim());
     assert_eq!(calls.lines().count(), 1);
@@ -109,9 +126,7 @@ fn slurm_script_checkpoints_on_the_walltime_signal_and_resubmits_itself() {
     assert!(out.join(latest.trim()).exists(), "checkpoint.latest names a file");
 
     // The resubmitted job: continues from that checkpoint and finishes.
-    let o = job("102").output().unwrap();
-    let log2 = std::fs::read_to_string(out.join("job-102.log")).unwrap_or_default();
-    assert_eq!(o.status.code(), Some(0), "{log2}");
+    let log2 = finish(job("102"), &out, "102");
     assert!(
         log2.contains(&format!("--restart {}", out.join(latest.trim()).display())),
         "{log2}"
@@ -143,38 +158,19 @@ fn slurm_script_chains_a_transient_fsi_run_the_same_way() {
         .replace("t_end = 15.0", "t_end = 1.0");
     let case_file = dir.join("fsi2-coarse.toml");
     std::fs::write(&case_file, text).unwrap();
-    let bin = dir.join("bin");
-    std::fs::create_dir_all(&bin).unwrap();
-    let record = dir.join("sbatch.calls");
-    let fake = bin.join("sbatch");
-    std::fs::write(&fake, format!("#!/bin/sh\necho \"$@\" >> {}\n", record.display())).unwrap();
-    std::fs::set_permissions(&fake, std::fs::Permissions::from_mode(0o755)).unwrap();
-    let path = format!("{}:{}", bin.display(), std::env::var("PATH").unwrap());
+    let (record, path) = fake_sbatch(&dir, "");
     let out = dir.join("run");
     let job = |id: &str| slurm_job(&case_file, &out, &path, id);
     // The walltime warning once 50 steps are written.
     let first = job("201").spawn().unwrap();
-    let t0 = Instant::now();
     let rows = || std::fs::read_to_string(out.join("timeseries.csv")).map_or(0, |t| t.lines().count());
-    while rows() < 51 {
-        assert!(t0.elapsed().as_secs() < 300, "no steps written");
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    unsafe { libc::kill(first.id() as i32, libc::SIGUSR1) };
-    let o = first.wait_with_output().unwrap();
-    let log1 = std::fs::read_to_string(out.join("job-201.log")).unwrap_or_default();
-    assert_eq!(
-        o.status.code(),
-        Some(75),
-        "the job ends with the checkpoint code:\n{log1}"
-    );
+    wait_until(300, "no steps written", || rows() >= 51);
+    warn_of_walltime(first, &out, "201");
     let calls = std::fs::read_to_string(&record).expect("sbatch was called");
     assert!(calls.contains("--dependency=afterany:201"), "{calls}");
     let latest = std::fs::read_to_string(out.join("checkpoint.latest")).unwrap();
     assert!(latest.starts_with("checkpoint-s"), "{latest}");
-    let o = job("202").output().unwrap();
-    let log2 = std::fs::read_to_string(out.join("job-202.log")).unwrap_or_default();
-    assert_eq!(o.status.code(), Some(0), "{log2}");
+    let log2 = finish(job("202"), &out, "202");
     assert!(log2.contains("--restart"), "{log2}");
     let s = read_summary(&out);
     assert!((num(&s, "final_time") - 1.0).abs() < 1e-9, "{s}");

@@ -6,33 +6,30 @@
 mod common;
 use common::*;
 
-fn convergence(case_name: &str, levels: &[u32], ranks_finest: usize) -> (f64, f64) {
+/// L2 and H1 errors of `case_name` over `mesh.refine` `levels` (the finest
+/// on `ranks_finest` ranks) fall at orders of at least 1.9 and 0.95.
+fn assert_converges(case_name: &str, levels: &[u32], ranks_finest: usize) {
     let (mut h, mut l2, mut h1) = (vec![], vec![], vec![]);
     for (i, &r) in levels.iter().enumerate() {
         let ranks = if i + 1 == levels.len() { ranks_finest } else { 1 };
-        let out = out_dir(&format!("mms-{case_name}-{r}"));
-        let s = run_case(&case(case_name), ranks, &out, &[&format!("mesh.refine={r}")]);
+        let name = format!("mms-{case_name}-{r}");
+        let (_, s) = run_fresh(&name, case_name, ranks, &[&format!("mesh.refine={r}")]);
         h.push(0.5f64.powi(r as i32));
         l2.push(num(&s, "l2_error"));
         h1.push(num(&s, "h1_error"));
     }
-    let (o2, o1) = (fitted_order(&h, &l2), fitted_order(&h, &h1));
-    eprintln!("{case_name}: L2 {l2:?} order {o2:.3}; H1 {h1:?} order {o1:.3}");
-    (o2, o1)
+    assert_order_at_least(&h, &l2, 1.9, &format!("{case_name}: L2"));
+    assert_order_at_least(&h, &h1, 0.95, &format!("{case_name}: H1"));
 }
 
 #[test]
 fn quadrilaterals_converge_at_orders_2_and_1() {
-    let (l2, h1) = convergence("mms-diffusion-2d.toml", &[1, 2, 3], 1);
-    assert!(l2 >= 1.9, "L2 order {l2}");
-    assert!(h1 >= 0.95, "H1 order {h1}");
+    assert_converges("mms-diffusion-2d.toml", &[1, 2, 3], 1);
 }
 
 #[test]
 fn hexahedra_converge_at_orders_2_and_1() {
-    let (l2, h1) = convergence("mms-diffusion-3d.toml", &[0, 1, 2], 2);
-    assert!(l2 >= 1.9, "L2 order {l2}");
-    assert!(h1 >= 0.95, "H1 order {h1}");
+    assert_converges("mms-diffusion-3d.toml", &[0, 1, 2], 2);
 }
 
 /// One-step-θ: backward Euler (θ = 1) is first order, Crank–Nicolson
@@ -44,24 +41,9 @@ fn theta_scheme_time_orders() {
         (1.0, 1.0, 0.048, [0.2, 0.1, 0.05], 2),
         (0.5, 2.0, 0.12, [0.25, 0.125, 0.0625], 3),
     ] {
-        let mut err = vec![];
-        for dt in dts {
-            let out = out_dir(&format!("theta-{theta}-{dt}"));
-            let s = run_case(
-                &case("heat-transient-2d.toml"),
-                1,
-                &out,
-                &[
-                    &format!("time.theta={theta}"),
-                    &format!("time.dt={dt}"),
-                    &format!("mesh.refine={refine}"),
-                    "output.fields=false",
-                ],
-            );
-            err.push(num(&s, "l2_error"));
-        }
-        let order = fitted_order(&dts, &err);
-        eprintln!("theta {theta}: errors {err:?}, order {order:.3}");
+        let refine = format!("mesh.refine={refine}");
+        let sets = [refine.as_str(), "output.fields=false"];
+        let order = time_order("theta", "heat-transient-2d.toml", theta, &dts, &sets, "l2_error");
         assert!(
             (order - expected).abs() < slack,
             "theta {theta}: time order {order}, expected {expected}"

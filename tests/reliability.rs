@@ -196,29 +196,33 @@ fn unit_square() -> String {
     std::fs::read_to_string(case("meshes/unit-square.msh")).unwrap()
 }
 
+/// The node block header of unit-square.msh, and node 2's entity block.
+const NODES: &str = "$Nodes\n9 81 1 81\n";
+const NODE_2: &str = "0 2 0 1\n2\n";
+
+/// Broken copies of unit-square.msh: the output directory, the text
+/// replaced, its replacement, and what the error line must mention.
+#[rustfmt::skip]
+const BROKEN_MESHES: [(&str, &str, &str, &[&str]); 7] = [
+    // A node no cell uses (an extra block of one node).
+    ("rel-msh-orphan", NODES, "$Nodes\n10 82 1 82\n0 1 0 1\n82\n5 5 0\n", &["mesh.msh:", "node 82 belongs to no"]),
+    // A duplicate tag: node 2's tag given to node 1.
+    ("rel-msh-dup", NODE_2, "0 2 0 1\n1\n", &["mesh.msh:", "node tag 1 appears twice"]),
+    ("rel-msh-negative", NODE_2, "0 2 0 -1\n2\n", &["mesh.msh:", "negative count -1"]),
+    ("rel-msh-huge", NODES, "$Nodes\n9 999999999999 1 999999999999\n",
+        &["mesh.msh:25:", "999999999999", "header disagrees"]),
+    ("rel-msh-count", NODES, "$Nodes\n9 80 1 81\n", &["mesh.msh:", "announces 80 nodes"]),
+    ("rel-msh-nan", "\n1 0 0\n", "\nnan 0 0\n", &["mesh.msh:", "non-finite coordinate"]),
+    ("rel-msh-big-block", NODE_2, "0 2 0 2000000000\n2\n", &["mesh.msh:", "2000000000"]),
+];
+
 #[test]
 fn broken_mesh_files_are_refused_naming_file_and_line() {
     let sq = unit_square();
-    // A node no cell uses (an extra block of one node).
-    let orphan = sq.replace("$Nodes\n9 81 1 81\n", "$Nodes\n10 82 1 82\n0 1 0 1\n82\n5 5 0\n");
-    mesh_refused("rel-msh-orphan", &orphan, &["mesh.msh:", "node 82 belongs to no"]);
-    // A duplicate tag: node 2's tag given to node 1.
-    let dup = sq.replacen("0 2 0 1\n2\n", "0 2 0 1\n1\n", 1);
-    mesh_refused("rel-msh-dup", &dup, &["mesh.msh:", "node tag 1 appears twice"]);
-    let negative = sq.replacen("0 2 0 1\n2\n", "0 2 0 -1\n2\n", 1);
-    mesh_refused("rel-msh-negative", &negative, &["mesh.msh:", "negative count -1"]);
-    let huge = sq.replace("$Nodes\n9 81 1 81\n", "$Nodes\n9 999999999999 1 999999999999\n");
-    mesh_refused(
-        "rel-msh-huge",
-        &huge,
-        &["mesh.msh:25:", "999999999999", "header disagrees"],
-    );
-    let fewer = sq.replace("$Nodes\n9 81 1 81\n", "$Nodes\n9 80 1 81\n");
-    mesh_refused("rel-msh-count", &fewer, &["mesh.msh:", "announces 80 nodes"]);
-    let nan = sq.replacen("\n1 0 0\n", "\nnan 0 0\n", 1);
-    mesh_refused("rel-msh-nan", &nan, &["mesh.msh:", "non-finite coordinate"]);
-    let big_block = sq.replacen("0 2 0 1\n2\n", "0 2 0 2000000000\n2\n", 1);
-    mesh_refused("rel-msh-big-block", &big_block, &["mesh.msh:", "2000000000"]);
+    for (name, from, to, expect) in BROKEN_MESHES {
+        assert_eq!(sq.matches(from).count(), 1, "{name}: `{from}` once in unit-square.msh");
+        mesh_refused(name, &sq.replacen(from, to, 1), expect);
+    }
 }
 
 #[test]

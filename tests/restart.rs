@@ -163,6 +163,38 @@ fn transport_continues_bit_for_bit() {
 }
 
 #[test]
+fn periodic_checkpoints_keep_the_newest_and_continue_bit_for_bit() {
+    let sets = ["time.dt=1e-4", "time.t_end=0.1", "output.every=100"];
+    let periodic = [&sets[..], &["output.checkpoint_every=200", "output.keep_checkpoints=2"]].concat();
+    let heat = case("heat-transient-2d.toml");
+    let full = out_dir("periodic-full");
+    assert_success(&run_cmd(&heat, 1, &full, &sets).output().unwrap(), "uninterrupted run");
+    let part = out_dir("periodic-part");
+    assert_success(
+        &run_cmd(&heat, 1, &part, &periodic).output().unwrap(),
+        "run with checkpoints",
+    );
+    let exists = |step: usize| part.join(format!("checkpoint-s{step:07}.h5")).exists();
+    assert!(exists(600) && exists(800), "the newest two checkpoints are kept");
+    assert!(
+        !exists(200) && !exists(400) && !exists(1000),
+        "older ones are deleted, none after the last step"
+    );
+    let latest = std::fs::read_to_string(part.join("checkpoint.latest")).unwrap();
+    assert_eq!(latest.trim(), "checkpoint-s0000800.h5");
+    // As if the job had died after step 799: continue from step 600.
+    let o = run_cmd(&heat, 1, &part, &periodic)
+        .arg("--restart")
+        .arg(part.join("checkpoint-s0000600.h5"))
+        .output()
+        .unwrap();
+    assert_success(&o, "restart from a periodic checkpoint");
+    assert_eq!(series_difference(&full, &part), 0.0, "the time series differ");
+    assert_eq!(summary_without_timing(&full), summary_without_timing(&part), "summary");
+    assert_same_fields(&full, &part, &["u"]);
+}
+
+#[test]
 fn a_moving_mesh_fluid_continues_bit_for_bit() {
     let sets = ["time.dt=0.004", "time.t_end=0.2", "output.every=10"];
     bit_identical(

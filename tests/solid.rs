@@ -113,12 +113,10 @@ fn patch_test_reproduces_a_homogeneous_deformation() {
 /// periods), θ = 0.66 dissipates it; 2 ranks for the first.
 #[test]
 fn cantilever_energy_is_conserved_by_crank_nicolson_and_damped_by_theta_066() {
-    let out = out_dir("vibration-cn");
-    let s = run_case(&case("cantilever-vibration.toml"), 2, &out, &[]);
-    let drift = num(&s, "energy_max_rel_drift");
-    eprintln!("theta 0.5: largest relative energy drift over 10 periods {drift:.3e}");
+    let (out, s) = run_fresh("vibration-cn", "cantilever-vibration.toml", 2, &[]);
     // At most twice the drift of this mesh and step (1.26e-7).
-    assert!(drift <= 2.5e-7, "{drift}");
+    let what = "theta 0.5: largest relative energy drift over 10 periods";
+    at_most(&s, "energy_max_rel_drift", 2.5e-7, what);
     // It really vibrated: the tip moved through zero several times.
     let text = std::fs::read_to_string(out.join("timeseries.csv")).unwrap();
     let uy: Vec<f64> = text
@@ -129,8 +127,7 @@ fn cantilever_energy_is_conserved_by_crank_nicolson_and_damped_by_theta_066() {
     let crossings = uy.windows(2).filter(|w| w[0] * w[1] < 0.0).count();
     eprintln!("theta 0.5: {crossings} zero crossings of the tip deflection");
     assert!(crossings >= 18, "{crossings} zero crossings");
-    let out = out_dir("vibration-066");
-    let s = run_case(&case("cantilever-vibration.toml"), 1, &out, &["time.theta=0.66"]);
+    let (_, s) = run_fresh("vibration-066", "cantilever-vibration.toml", 1, &["time.theta=0.66"]);
     let (e0, e1) = (num(&s, "energy_initial"), num(&s, "energy_final"));
     eprintln!("theta 0.66: energy {e0:.4e} -> {e1:.4e}");
     assert!(e1 < 0.5 * e0, "theta 0.66 should dissipate: {e0} -> {e1}");

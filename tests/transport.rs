@@ -24,8 +24,7 @@ fn read_csv(path: &std::path::Path) -> Vec<std::collections::HashMap<String, f64
 #[test]
 fn kinetics_benchmarks_match_the_exact_solutions() {
     for name in ["kinetics-batch.toml", "kinetics-column.toml"] {
-        let out = out_dir(&format!("kin-{name}"));
-        let s = run_case(&case(name), 1, &out, &[]);
+        let (_, s) = run_fresh(&format!("kin-{name}"), name, 1, &[]);
         // At most twice the errors of these meshes and steps.
         let bounds = if name.contains("batch") {
             [3.0e-6, 9.5e-4, 1.39e-4]
@@ -53,25 +52,14 @@ fn kinetics_benchmarks_match_the_exact_solutions() {
 fn theta_scheme_orders_on_the_monod_batch() {
     // At most twice the deviations of the fitted orders (2.26e-3, 3.8e-6).
     for (theta, expected, slack) in [(0.66, 1.0, 0.0045), (0.5, 2.0, 7e-6)] {
-        let dts = [3456.0, 1728.0, 864.0];
-        let mut errs = vec![];
-        for dt in dts {
-            let out = out_dir(&format!("kin-theta-{theta}-{dt}"));
-            let s = run_case(
-                &case("kinetics-batch.toml"),
-                1,
-                &out,
-                &[
-                    &format!("time.theta={theta}"),
-                    &format!("time.dt={dt}"),
-                    "time.t_end=259200.0",
-                    "verification.sweep=[\"monod\"]",
-                ],
-            );
-            errs.push(num(&s, "max_rel_error_monod"));
-        }
-        let order = fitted_order(&dts, &errs);
-        eprintln!("theta {theta}: errors {errs:?}, order {order:.3}");
+        let order = time_order(
+            "kin-theta",
+            "kinetics-batch.toml",
+            theta,
+            &[3456.0, 1728.0, 864.0],
+            &["time.t_end=259200.0", "verification.sweep=[\"monod\"]"],
+            "max_rel_error_monod",
+        );
         assert!((order - expected).abs() < slack, "theta {theta}: order {order}");
     }
 }
@@ -147,31 +135,24 @@ fn mass_is_conserved_at_every_step_on_one_and_two_ranks() {
 fn ale_monod_manufactured_solution_converges_at_order_2() {
     let (mut h, mut l2) = (vec![], vec![]);
     for r in 0..3u32 {
-        let out = out_dir(&format!("ale-mms-{r}"));
         let dt = 0.025 / 2f64.powi(r as i32);
         let ranks = if r == 2 { 2 } else { 1 };
-        let s = run_case(
-            &case("mms-transport-ale.toml"),
-            ranks,
-            &out,
-            &[&format!("mesh.refine={r}"), &format!("time.dt={dt}")],
-        );
+        let (refine, dt) = (format!("mesh.refine={r}"), format!("time.dt={dt}"));
+        let name = format!("ale-mms-{r}");
+        let (_, s) = run_fresh(&name, "mms-transport-ale.toml", ranks, &[&refine, &dt]);
         h.push(0.5f64.powi(r as i32));
         l2.push(num(&s, "l2_error"));
         assert!(num(&s, "newton_iterations_max") <= 5.0);
     }
-    let order = fitted_order(&h, &l2);
-    eprintln!("ALE MMS: L2 {l2:?} order {order:.3}");
-    assert!(order >= 1.9, "L2 order {order}");
+    assert_order_at_least(&h, &l2, 1.9, "ALE MMS: L2");
 }
 
 #[test]
 fn uniform_field_stays_uniform_on_a_moving_mesh() {
-    let out = out_dir("gcl");
-    let s = run_case(
-        &case("mms-transport-ale.toml"),
+    let (out, s) = run_fresh(
+        "gcl",
+        "mms-transport-ale.toml",
         2,
-        &out,
         &[
             "materials.domain.kinetics=\"none\"",
             "materials.domain.source=\"0\"",
@@ -215,11 +196,10 @@ fn plot_command_draws_the_figures() {
 #[test]
 fn mass_conservation_case_balances_at_every_step() {
     for ranks in [1, 2] {
-        let out = out_dir(&format!("mass-cube-full-{ranks}"));
-        let s = run_case(&case("mass-conservation.toml"), ranks, &out, &["output.fields=false"]);
-        let worst = num(&s, "mass_balance_max_rel_per_step");
-        eprintln!("mass-conservation.toml on {ranks} rank(s): worst per-step |sum|/largest term {worst:.3e}");
-        assert!(worst <= 1e-10, "{worst}");
+        let name = format!("mass-cube-full-{ranks}");
+        let (_, s) = run_fresh(&name, "mass-conservation.toml", ranks, &["output.fields=false"]);
+        let what = format!("mass-conservation.toml on {ranks} rank(s): worst per-step |sum|/largest term");
+        at_most(&s, "mass_balance_max_rel_per_step", 1e-10, &what);
         assert!(num(&s, "newton_iterations_max") <= 5.0);
     }
 }
@@ -228,11 +208,10 @@ fn mass_conservation_case_balances_at_every_step() {
 /// comes from the data, the Dirichlet inflow from the residual), on 2 ranks.
 #[test]
 fn mass_balance_closes_with_natural_boundaries() {
-    let out = out_dir("balance-natural");
-    let s = run_case(
-        &case("heat-transient-2d.toml"),
+    let (out, s) = run_fresh(
+        "balance-natural",
+        "heat-transient-2d.toml",
         2,
-        &out,
         &[
             "boundary=[{tags=[\"left\",\"right\"],type=\"dirichlet\",value=\"exp(-t)*sin(pi*x)*sin(pi*y) + x\"},\
 {tags=[\"bottom\"],type=\"neumann\",value=\"0.1*exp(-t)*pi*sin(pi*x)\"},\
@@ -240,9 +219,12 @@ fn mass_balance_closes_with_natural_boundaries() {
             "output.fields=false",
         ],
     );
-    let worst = num(&s, "mass_balance_max_rel_per_step");
-    eprintln!("natural boundaries: worst per-step balance {worst:.3e}");
-    assert!(worst <= 1e-10, "{worst}");
+    at_most(
+        &s,
+        "mass_balance_max_rel_per_step",
+        1e-10,
+        "natural boundaries: worst per-step balance",
+    );
     let rows = read_csv(&out.join("timeseries.csv"));
     assert!(rows.iter().all(|r| r["inflow_bottom"] != 0.0 && r["inflow_top"] != 0.0));
 }

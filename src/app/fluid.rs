@@ -2,7 +2,7 @@
 //! forces, pressure probes and errors against exact solutions.
 
 use super::restart::{self, Resume};
-use super::runner::{Advance, Inputs, Problem};
+use super::runner::{Advance, Inputs, Plan, Problem};
 use super::summary::Results;
 use crate::error::Result;
 use crate::expr::Expr;
@@ -24,7 +24,7 @@ impl<'a> FluidRun<'a> {
     pub(super) fn new(cx: Inputs<'a>) -> Result<Self> {
         let time = &cx.lc.case.time;
         let dt = (!time.steady).then_some(time.dt);
-        let fluid = Fluid::new(cx.lc, &cx.s.mesh, cx.s.layout.clone(), cx.world, dt)?;
+        let fluid = Fluid::new(cx.lc, cx.discrete(), dt)?;
         Ok(FluidRun {
             cx,
             fluid,
@@ -111,16 +111,8 @@ impl<'a> FluidRun<'a> {
 }
 
 impl Problem for FluidRun<'_> {
-    fn kind(&self) -> &'static str {
-        "fluid"
-    }
-
-    fn transient(&self) -> bool {
-        self.cx.transient()
-    }
-
-    fn n_steps(&self) -> usize {
-        self.cx.steps()
+    fn plan(&self) -> Plan {
+        Plan::of_case("fluid", &self.cx)
     }
 
     fn time(&self) -> f64 {

@@ -3,7 +3,7 @@
 //! state of every monitored quantity that settles into periods.
 
 use super::restart::{self, Resume};
-use super::runner::{Advance, Inputs, Problem, COMMON_COLUMNS};
+use super::runner::{Advance, Inputs, Plan, Problem, COMMON_COLUMNS};
 use super::summary::Results;
 use crate::coupling::fsi::{Fsi, FsiSnapshot, JacobianInputs, StepReport};
 use crate::error::Result;
@@ -28,6 +28,7 @@ const COUNTERS: [&str; 6] = [
 pub(super) struct FsiRun<'a> {
     cx: Inputs<'a>,
     fsi: Fsi<'a>,
+    /// LU factorisations and Jacobian assemblies over the run.
     factorisations: usize,
     jacobians: usize,
 }
@@ -35,7 +36,7 @@ pub(super) struct FsiRun<'a> {
 impl<'a> FsiRun<'a> {
     pub(super) fn new(cx: Inputs<'a>) -> Result<Self> {
         Ok(FsiRun {
-            fsi: Fsi::new(cx.lc, &cx.s.mesh, cx.s.layout.clone(), cx.world)?,
+            fsi: Fsi::new(cx.lc, cx.discrete())?,
             factorisations: 0,
             jacobians: 0,
             cx,
@@ -123,16 +124,8 @@ impl<'a> FsiRun<'a> {
 }
 
 impl Problem for FsiRun<'_> {
-    fn kind(&self) -> &'static str {
-        "fsi"
-    }
-
-    fn transient(&self) -> bool {
-        self.cx.transient()
-    }
-
-    fn n_steps(&self) -> usize {
-        self.cx.steps()
+    fn plan(&self) -> Plan {
+        Plan::of_case("fsi", &self.cx)
     }
 
     fn time(&self) -> f64 {
@@ -247,7 +240,7 @@ impl Problem for FsiRun<'_> {
     }
 
     fn summarise(&mut self, series: &TimeSeries, results: &mut Results) -> Result<()> {
-        if self.transient() {
+        if self.cx.transient() {
             results.set("factorisations", self.factorisations);
             results.set("jacobians", self.jacobians);
             self.periodic_into(series, results);

@@ -3,7 +3,7 @@
 //! moved mesh.
 
 use super::restart::Resume;
-use super::runner::{Advance, Inputs, Problem};
+use super::runner::{Advance, Inputs, Plan, Problem};
 use super::summary::Results;
 use crate::error::{Error, Result};
 use crate::expr::Expr;
@@ -116,16 +116,12 @@ fn exprs(lc: &crate::case::LoadedCase, key: &str, list: &[String]) -> Result<Vec
 }
 
 impl Problem for MeshRun<'_> {
-    fn kind(&self) -> &'static str {
-        "mesh"
-    }
-
-    fn transient(&self) -> bool {
-        false
-    }
-
-    fn n_steps(&self) -> usize {
-        1
+    fn plan(&self) -> Plan {
+        Plan {
+            kind: "mesh",
+            transient: false,
+            n_steps: 1,
+        }
     }
 
     fn time(&self) -> f64 {

@@ -336,12 +336,11 @@ fn run_growth(lc: &LoadedCase, out: &mut Output, restart: Option<&Path>, world: 
     let t_start = Instant::now();
     let mesh = build_mesh(lc, world)?;
     let setup_seconds = t_start.elapsed().as_secs_f64();
+    let size = format!("{} cells, {} nodes", mesh.n_cells(), mesh.n_nodes());
     info!(
-        "{}: growth, {}D, {} cells, {} nodes on {} rank(s)",
+        "{}: growth, {}D, {size} on {} rank(s)",
         lc.file(),
         mesh.dim,
-        mesh.n_cells(),
-        mesh.n_nodes(),
         world.size()
     );
     let report = crate::coupling::multiscale::run(lc, mesh, out, restart, world)?;
@@ -386,15 +385,11 @@ fn run_fixed_mesh(lc: &LoadedCase, out: &mut Output, restart: Option<&Path>, wor
     let t0 = Instant::now();
     let s = setup(lc, world)?;
     let setup_seconds = t0.elapsed().as_secs_f64();
-    info!(
-        "{}: {}D, {} cells, {} nodes, {} dofs on {} rank(s)",
-        lc.file(),
-        s.mesh.dim,
-        s.global_cells,
-        s.global_nodes,
-        s.layout.n_global,
-        world.size()
+    let size = format!(
+        "{} cells, {} nodes, {} dofs",
+        s.global_cells, s.global_nodes, s.layout.n_global
     );
+    info!("{}: {}D, {size} on {} rank(s)", lc.file(), s.mesh.dim, world.size());
     let sweep = lc
         .case
         .verification

@@ -71,6 +71,25 @@ pub fn write_and_stop(record: &Record, out_dir: &Path, step: usize, world: &Simp
     ))
 }
 
+/// Write the periodic checkpoint after step `step` and delete the one
+/// `keep` checkpoints older, once the new one is complete; `(every, keep)`.
+pub fn write_periodic(
+    record: &Record,
+    out_dir: &Path,
+    step: usize,
+    (every, keep): (usize, usize),
+    world: &SimpleCommunicator,
+) -> Result<()> {
+    let path = checkpoint::step_path_for(out_dir, step);
+    record
+        .write(&path, world)
+        .map_err(|e| Error::runtime(format!("writing {}: {}", path.display(), e.0)))?;
+    if world.rank() == 0 && step > keep * every {
+        let _ = std::fs::remove_file(checkpoint::step_path_for(out_dir, step - keep * every));
+    }
+    Ok(())
+}
+
 /// The loop position of a checkpoint: (steps done, time reached), with the
 /// time series' rows put back into `series`.
 pub fn resume_loop(res: &Resume, series: &mut TimeSeries, n_steps: usize) -> Result<(usize, f64)> {

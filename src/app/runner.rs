@@ -27,7 +27,16 @@ pub(super) struct Inputs<'a> {
     pub world: &'a SimpleCommunicator,
 }
 
-impl Inputs<'_> {
+impl<'a> Inputs<'a> {
+    /// The mesh part, numbering and communicator a field's solver is built on.
+    pub fn discrete(&self) -> crate::physics::Discrete<'a> {
+        crate::physics::Discrete {
+            mesh: &self.s.mesh,
+            layout: self.s.layout.clone(),
+            comm: self.world,
+        }
+    }
+
     /// Time steps of a transient case.
     pub fn time_steps(&self) -> usize {
         let time = &self.lc.case.time;
@@ -59,13 +68,29 @@ pub(super) struct Advance {
     pub progress: String,
 }
 
+/// What the runner needs to know of a problem before it steps.
+pub(super) struct Plan {
+    /// The checkpoint kind, checked when a run continues from one.
+    pub kind: &'static str,
+    /// Whether the problem steps in time (and so can stop and continue).
+    pub transient: bool,
+    pub n_steps: usize,
+}
+
+impl Plan {
+    /// Time steps as the case's `[time]` says, or one solve when steady.
+    pub fn of_case(kind: &'static str, cx: &Inputs) -> Plan {
+        Plan {
+            kind,
+            transient: cx.transient(),
+            n_steps: cx.steps(),
+        }
+    }
+}
+
 /// The hooks of one problem kind.
 pub(super) trait Problem {
-    /// The checkpoint kind, checked when a run continues from one.
-    fn kind(&self) -> &'static str;
-    /// Whether the problem steps in time (and so can stop and continue).
-    fn transient(&self) -> bool;
-    fn n_steps(&self) -> usize;
+    fn plan(&self) -> Plan;
     /// Time reached (the load factor for load steps).
     fn time(&self) -> f64;
     /// The problem's own time-series columns, after the common ones.
@@ -108,7 +133,7 @@ pub(super) fn run<'a, P: Problem>(
     let t0 = Instant::now();
     let mut problem = build(*cx)?;
     let resume = match restart {
-        Some(path) => Some(restart::read(path, problem.kind(), &cx.s.fingerprint)?),
+        Some(path) => Some(restart::read(path, problem.plan().kind, &cx.s.fingerprint)?),
         None => None,
     };
     let resume = resume.as_ref();
@@ -119,7 +144,7 @@ pub(super) fn run<'a, P: Problem>(
     wall.solver_setup = t0.elapsed().as_secs_f64();
     let out_dir = out.open(cx.lc)?;
     run.open(&out_dir, resume)?;
-    if problem.transient() && resume.is_none() {
+    if problem.plan().transient && resume.is_none() {
         run.write_fields(&mut problem)?;
     }
     run.steps(&mut problem, &out_dir)?;
@@ -182,7 +207,7 @@ impl<'c, 'a> Run<'c, 'a> {
             writer: None,
             work: Work::default(),
             first: 0,
-            n_steps: problem.n_steps(),
+            n_steps: problem.plan().n_steps,
             solve_seconds: 0.0,
             output_seconds: 0.0,
         }
@@ -256,7 +281,14 @@ impl<'c, 'a> Run<'c, 'a> {
             } else if step % 50 == 0 {
                 self.flush()?;
             }
-            if problem.transient() && restart::stop_requested(self.cx.world, step, self.n_steps) {
+            let out = &self.cx.lc.case.output;
+            if problem.plan().transient && out.checkpoint_every > 0 && step % out.checkpoint_every == 0 && !last {
+                self.flush()?;
+                let record = self.checkpoint(problem, step)?;
+                let keep = (out.checkpoint_every, out.keep_checkpoints);
+                restart::write_periodic(&record, out_dir, step, keep, self.cx.world)?;
+            }
+            if problem.plan().transient && restart::stop_requested(self.cx.world, step, self.n_steps) {
                 self.flush()?;
                 let record = self.checkpoint(problem, step)?;
                 return Err(restart::write_and_stop(&record, out_dir, step, self.cx.world));
@@ -269,7 +301,7 @@ impl<'c, 'a> Run<'c, 'a> {
     fn checkpoint<P: Problem>(&self, problem: &P, step: usize) -> Result<Record> {
         let cx = self.cx;
         let t = problem.time();
-        let mut r = restart::loop_record(problem.kind(), &cx.s.fingerprint, cx.world, step, t, &self.series);
+        let mut r = restart::loop_record(problem.plan().kind, &cx.s.fingerprint, cx.world, step, t, &self.series);
         restart::put_totals(&mut r, &self.work.named());
         r.put("work/residuals", 1, self.work.newton_residuals.clone());
         r.put_ints("work/ksp", self.work.ksp_iterations.iter().map(|&k| k as i64).collect());

@@ -2,7 +2,7 @@
 //! elastodynamics with the energy per step.
 
 use super::restart::{self, Resume};
-use super::runner::{Advance, Inputs, Problem};
+use super::runner::{Advance, Inputs, Plan, Problem};
 use super::summary::Results;
 use crate::error::{Error, Result};
 use crate::expr::Expr;
@@ -45,6 +45,7 @@ fn write_displacement(solid: &Solid, w: &mut FieldWriter, t: f64, dim: usize) ->
 pub(super) struct LoadSteps<'a> {
     cx: Inputs<'a>,
     solid: Solid<'a>,
+    /// Load increments, and the load factor reached.
     steps: usize,
     factor: f64,
 }
@@ -52,7 +53,7 @@ pub(super) struct LoadSteps<'a> {
 impl<'a> LoadSteps<'a> {
     pub(super) fn new(cx: Inputs<'a>) -> Result<Self> {
         Ok(LoadSteps {
-            solid: Solid::new(cx.lc, &cx.s.mesh, cx.s.layout.clone(), cx.world)?,
+            solid: Solid::new(cx.lc, cx.discrete())?,
             steps: cx.lc.case.solid.load_steps.unwrap_or(1).max(1),
             factor: 0.0,
             cx,
@@ -61,16 +62,12 @@ impl<'a> LoadSteps<'a> {
 }
 
 impl Problem for LoadSteps<'_> {
-    fn kind(&self) -> &'static str {
-        "solid"
-    }
-
-    fn transient(&self) -> bool {
-        false
-    }
-
-    fn n_steps(&self) -> usize {
-        self.steps
+    fn plan(&self) -> Plan {
+        Plan {
+            kind: "solid",
+            transient: false,
+            n_steps: self.steps,
+        }
     }
 
     fn time(&self) -> f64 {
@@ -126,14 +123,16 @@ impl Problem for LoadSteps<'_> {
 pub(super) struct Dynamics<'a> {
     cx: Inputs<'a>,
     solid: Solid<'a>,
+    /// Time reached.
     t: f64,
+    /// Kinetic plus strain energy at t = 0, and its largest change in a step.
     energy_initial: f64,
     drift: f64,
 }
 
 impl<'a> Dynamics<'a> {
     pub(super) fn new(cx: Inputs<'a>) -> Result<Self> {
-        let mut solid = Solid::new(cx.lc, &cx.s.mesh, cx.s.layout.clone(), cx.world)?;
+        let mut solid = Solid::new(cx.lc, cx.discrete())?;
         let time = &cx.lc.case.time;
         solid.start_dynamics(time.dt, time.theta, &initial_velocity(&cx)?)?;
         let (k0, w0) = solid.energy()?;
@@ -168,16 +167,12 @@ fn initial_velocity(cx: &Inputs) -> Result<Vec<Expr>> {
 }
 
 impl Problem for Dynamics<'_> {
-    fn kind(&self) -> &'static str {
-        "solid"
-    }
-
-    fn transient(&self) -> bool {
-        true
-    }
-
-    fn n_steps(&self) -> usize {
-        self.cx.time_steps()
+    fn plan(&self) -> Plan {
+        Plan {
+            kind: "solid",
+            transient: true,
+            n_steps: self.cx.time_steps(),
+        }
     }
 
     fn time(&self) -> f64 {

@@ -55,11 +55,14 @@ impl Summary {
 /// solve of a steady problem).
 #[derive(Serialize, Default, Clone)]
 pub struct Work {
+    /// Steps taken (time steps, load steps, or 1).
     pub steps: usize,
     /// Time at the end of the run (the load factor for load steps).
     pub final_time: f64,
+    /// Newton iterations: most in one step, and over the run.
     pub newton_iterations_max: usize,
     pub newton_iterations_total: usize,
+    /// Krylov iterations over the run.
     pub ksp_iterations_total: usize,
     /// Most Krylov iterations of any one linear solve, and the mean.
     pub ksp_iterations_max: usize,

@@ -2,7 +2,7 @@
 //! the mass balance per step, errors against exact or kinetic solutions.
 
 use super::restart::{self, Resume};
-use super::runner::{Advance, Inputs, Problem};
+use super::runner::{Advance, Inputs, Plan, Problem};
 use super::summary::Results;
 use crate::case::{KineticsCheck, LoadedCase, ProblemKind};
 use crate::error::{Error, Result};
@@ -98,14 +98,16 @@ fn batch_kinetics(lc: &LoadedCase) -> bool {
 pub(super) struct TransportRun<'a> {
     cx: Inputs<'a>,
     solver: Transport<'a>,
+    /// Time reached.
     t: f64,
     balance: Balance,
+    /// The linear solver has been named in the log (after the first step).
     announced: bool,
 }
 
 impl<'a> TransportRun<'a> {
     pub(super) fn new(cx: Inputs<'a>) -> Result<Self> {
-        let mut solver = Transport::new(cx.lc, &cx.s.mesh, cx.s.layout.clone(), cx.world)?;
+        let mut solver = Transport::new(cx.lc, cx.discrete())?;
         let init = cx.lc.expr("initial.value", &cx.lc.case.initial.value)?;
         solver.set_initial(&init)?;
         Ok(TransportRun {
@@ -196,16 +198,8 @@ impl<'a> TransportRun<'a> {
 }
 
 impl Problem for TransportRun<'_> {
-    fn kind(&self) -> &'static str {
-        "transport"
-    }
-
-    fn transient(&self) -> bool {
-        self.cx.transient()
-    }
-
-    fn n_steps(&self) -> usize {
-        self.cx.steps()
+    fn plan(&self) -> Plan {
+        Plan::of_case("transport", &self.cx)
     }
 
     fn time(&self) -> f64 {
@@ -225,7 +219,7 @@ impl Problem for TransportRun<'_> {
             );
             self.announced = true;
         }
-        if self.transient() {
+        if self.cx.transient() {
             self.t += self.cx.lc.case.time.dt;
         }
         let row = self.row(step, &r)?;

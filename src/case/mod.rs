@@ -25,36 +25,53 @@ use std::path::{Path, PathBuf};
 #[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Case {
+    /// `[problem]`: what is solved.
     pub problem: Problem,
+    /// `[constants]`: named numbers that every expression may use.
     #[serde(default)]
     pub constants: BTreeMap<String, f64>,
+    /// `[mesh]`: a built-in box or a Gmsh file.
     pub mesh: MeshSection,
+    /// `[materials.<region>]`: the coefficients of each mesh region.
     #[serde(default)]
     pub materials: BTreeMap<String, Material>,
+    /// `[[boundary]]`: the boundary conditions, each on a set of tags.
     #[serde(default)]
     pub boundary: Vec<Boundary>,
+    /// `[initial]`: the initial value of scalar problems.
     #[serde(default)]
     pub initial: Initial,
+    /// `[time]`: steady or transient, and the time step.
     #[serde(default)]
     pub time: Time,
+    /// `[solver]`: Newton settings and PETSc options.
     #[serde(default)]
     pub solver: Solver,
+    /// `[output]`: what is written, and how often.
     #[serde(default)]
     pub output: Output,
+    /// `[verification]`: exact solutions and benchmark comparisons.
     #[serde(default)]
     pub verification: Option<Verification>,
+    /// `[transport]`: the flow that carries the substrate.
     #[serde(default)]
     pub transport: TransportSection,
+    /// `[mesh_motion]`: a prescribed motion of the mesh.
     #[serde(default)]
     pub mesh_motion: Option<MeshMotion>,
+    /// `[solid]`: loads, probes and the initial velocity of structures.
     #[serde(default)]
     pub solid: SolidSection,
+    /// `[fluid]`: forms, forces, initial state and probes of flows.
     #[serde(default)]
     pub fluid: FluidSection,
+    /// `[ale]`: the motion of the fluid mesh.
     #[serde(default)]
     pub ale: AleSection,
+    /// `[fsi]`: fluid–structure coupling and its solver.
     #[serde(default)]
     pub fsi: FsiSection,
+    /// `[growth]`: growth cases only.
     #[serde(default)]
     pub growth: Option<GrowthSection>,
 }
@@ -71,24 +88,29 @@ pub struct GrowthSection {
     /// Hold the biofilm fixed in the flow (a rigid body; still grows).
     #[serde(default)]
     pub rigid: bool,
-    /// Number of growth steps and the biological step Δt_bio (s).
+    /// Number of growth steps.
     pub steps: usize,
+    /// The biological time step Δt_bio (s).
     pub dt_bio: f64,
-    /// Growth law v = K1 J − K2 |σ| − K3 |τ| (m/s); K2 for tension
-    /// (σ > 0) and `k2_compression` for compression (defaults to `k2`).
+    /// Growth law v = K1 J − K2 |σ| − K3 |τ| (m/s): K1, the factor of the
+    /// substrate flux J into the biofilm.
     #[serde(default)]
     pub k1: f64,
+    /// K2 for tension (σ > 0).
     #[serde(default)]
     pub k2: f64,
+    /// K2 for compression (σ < 0); defaults to `k2`.
     #[serde(default)]
     pub k2_compression: Option<f64>,
+    /// K3, the factor of the shear stress τ.
     #[serde(default)]
     pub k3: f64,
     /// The part Γ_g of the interface that may move (default: all of Γ).
     #[serde(default)]
     pub grow_tag: Option<String>,
-    /// Inner loop length: the first loop and the later (warm-started) ones.
+    /// Inner loop length: the first loop.
     pub inner_steps_first: usize,
+    /// Inner loop length: the later (warm-started) loops.
     pub inner_steps: usize,
     /// Stop an inner loop early once the relative change per step of the
     /// velocity and the concentration falls below this (0: fixed length).
@@ -106,16 +128,19 @@ pub struct GrowthSection {
     #[serde(default)]
     pub smoothing: usize,
     /// Boundaries whose nodes stay put in the growth step (besides the
-    /// biofilm's own outer boundary, always fixed), and boundaries along
-    /// which nodes may slide (axis-aligned; normal displacement zero).
+    /// biofilm's own outer boundary, always fixed).
     #[serde(default)]
     pub fixed: Vec<String>,
+    /// Boundaries along which nodes may slide in the growth step
+    /// (axis-aligned; normal displacement zero).
     #[serde(default)]
     pub slip: Vec<String>,
     /// Smallest allowed ratio of a cell's corner Jacobian after a growth
     /// step to its value before; below it the step is split in halves.
     #[serde(default = "default_min_jacobian_ratio")]
     pub min_jacobian_ratio: f64,
+    /// How often a growth step may be split (at most 2^max_splits
+    /// sub-steps) before the run stops.
     #[serde(default = "default_max_splits")]
     pub max_splits: usize,
     /// Repartition after each growth step: "auto" (when the owned-cell
@@ -354,6 +379,7 @@ pub struct Problem {
     /// What is solved: "diffusion" (scalar diffusion–reaction, field `u`)
     /// or "transport" (substrate transport, field `phi`).
     pub kind: ProblemKind,
+    /// Free text about the case (not part of the solution).
     #[serde(default)]
     pub description: String,
 }
@@ -365,18 +391,24 @@ pub struct MeshSection {
     pub kind: MeshKind,
     /// Gmsh file, relative to the case file.
     pub file: Option<PathBuf>,
+    /// Box mesh: the axes, `[mesh.z]` only in 3D.
     pub x: Option<AxisSection>,
     pub y: Option<AxisSection>,
     pub z: Option<AxisSection>,
     /// Each refinement halves every cell of a box mesh.
     #[serde(default)]
     pub refine: u32,
+    /// Box mesh: the region of the cells in no `[[mesh.region]]`.
     #[serde(default = "default_region")]
     pub default_region: String,
+    /// The boundary tag of the faces between two regions (the biofilm
+    /// surface).
     #[serde(default = "default_interface")]
     pub interface: String,
+    /// Box mesh: boxes of cells of a named region (later ones win).
     #[serde(default)]
     pub region: Vec<BoxSection>,
+    /// Box mesh: boxes of removed cells; their faces get the hole's name.
     #[serde(default)]
     pub hole: Vec<BoxSection>,
 }
@@ -391,8 +423,11 @@ fn default_interface() -> String {
 #[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct AxisSection {
+    /// Segment ends (m), increasing.
     pub points: Vec<f64>,
+    /// Cells per segment.
     pub cells: Vec<usize>,
+    /// Last over first cell size per segment; empty: uniform.
     #[serde(default)]
     pub grading: Vec<f64>,
 }
@@ -400,7 +435,9 @@ pub struct AxisSection {
 #[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct BoxSection {
+    /// Region name, or for a hole the boundary tag of its faces.
     pub name: String,
+    /// Lower and upper corner (m), one entry per direction.
     pub min: Vec<f64>,
     pub max: Vec<f64>,
 }
@@ -414,11 +451,13 @@ pub struct Material {
     /// Solid: "svk" (St. Venant–Kirchhoff) or "neo-hooke".
     #[serde(default)]
     pub law: Option<SolidLaw>,
-    /// Solid: Young's modulus (Pa), Poisson's ratio, density (kg/m³).
+    /// Solid: Young's modulus (Pa).
     #[serde(default)]
     pub young: f64,
+    /// Solid: Poisson's ratio.
     #[serde(default)]
     pub poisson: f64,
+    /// Density (kg/m³); a fluid needs one, for a solid it may be 0.
     #[serde(default)]
     pub density: f64,
     /// Fluid: dynamic viscosity μ (Pa s).
@@ -463,6 +502,7 @@ fn zero_expr() -> String {
 #[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Boundary {
+    /// The mesh boundary tags the condition holds on.
     pub tags: Vec<String>,
     /// "dirichlet": u = value; "neumann": D∇u·n = value (inflow positive);
     /// "robin": D∇u·n = coefficient·(value − u).
@@ -475,6 +515,7 @@ pub struct Boundary {
     /// traction in Pa (neumann); empty = all zero.
     #[serde(default)]
     pub values: Vec<String>,
+    /// Robin: the transfer coefficient (m/s).
     #[serde(default)]
     pub coefficient: f64,
     /// Growth cases: which field the condition is for, "flow" or
@@ -486,6 +527,7 @@ pub struct Boundary {
 #[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Initial {
+    /// Expression in x, y, z.
     #[serde(default = "zero_expr")]
     pub value: String,
 }
@@ -499,12 +541,15 @@ impl Default for Initial {
 #[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Time {
+    /// One steady solve (default) instead of time steps.
     #[serde(default = "yes")]
     pub steady: bool,
+    /// Transient runs: the end time and the step Δt (s).
     #[serde(default)]
     pub t_end: f64,
     #[serde(default)]
     pub dt: f64,
+    /// θ of the one-step-θ scheme: 0.5 Crank–Nicolson, 1 backward Euler.
     #[serde(default = "default_theta")]
     pub theta: f64,
     /// After a solver failure the step is redone in sub-steps of
@@ -556,6 +601,7 @@ pub struct Solver {
     /// Newton stops when the residual falls by this factor.
     #[serde(default = "default_newton_rtol")]
     pub newton_rtol: f64,
+    /// Newton iterations at most, per solve.
     #[serde(default = "default_newton_max")]
     pub newton_max_iterations: usize,
 }
@@ -583,17 +629,35 @@ pub struct Output {
     /// Write fields every this many steps (0 = only the last).
     #[serde(default = "one")]
     pub every: usize,
+    /// Write the fields (`fields.xdmf`) at all.
     #[serde(default = "yes")]
     pub fields: bool,
+    /// Time-stepping runs: write a checkpoint every this many steps
+    /// (0 = only when a stop is requested), so that a crashed job loses
+    /// at most that many steps.
+    #[serde(default)]
+    pub checkpoint_every: usize,
+    /// How many of those periodic checkpoints to keep (the newest).
+    #[serde(default = "two")]
+    pub keep_checkpoints: usize,
 }
 
 fn one() -> usize {
     1
 }
 
+fn two() -> usize {
+    2
+}
+
 impl Default for Output {
     fn default() -> Self {
-        Output { every: 1, fields: true }
+        Output {
+            every: 1,
+            fields: true,
+            checkpoint_every: 0,
+            keep_checkpoints: 2,
+        }
     }
 }
 
@@ -608,15 +672,17 @@ pub struct Verification {
     /// Φ(0) = `initial`, at every node).
     #[serde(default)]
     pub kinetics: Option<KineticsCheck>,
+    /// Φ(0): the initial (batch) or inlet (column) concentration.
     #[serde(default)]
     pub initial: f64,
     /// Column velocity u (m/s).
     #[serde(default)]
     pub velocity: f64,
-    /// Fluid: exact velocity (one expression per component) and pressure;
-    /// their L2 errors at the final time go to summary.json.
+    /// Fluid: exact velocity (one expression per component); its L2 error
+    /// at the final time goes to summary.json.
     #[serde(default)]
     pub exact_velocity: Vec<String>,
+    /// Fluid: exact pressure, likewise.
     #[serde(default)]
     pub exact_pressure: Option<String>,
     /// Mesh motion: exact displacement (one expression per component); the
@@ -643,6 +709,7 @@ pub struct Verification {
 #[derive(Debug, Clone)]
 pub struct LoadedCase {
     pub case: Case,
+    /// The case file, and its folder (where relative paths start).
     pub path: PathBuf,
     pub dir: PathBuf,
 }
@@ -728,7 +795,12 @@ impl LoadedCase {
     }
 
     pub fn expr(&self, key: &str, s: &str) -> Result<Expr, CaseError> {
-        Expr::parse(s, &self.case.constants).map_err(|e| format!("{}: {key}: {e}", self.file()))
+        Expr::parse(s, &self.case.constants).or_else(|e| self.bad(key, &e))
+    }
+
+    /// The error for case key `key`: `<file>: <key>: <msg>`.
+    fn bad<T>(&self, key: &str, msg: &str) -> Result<T, CaseError> {
+        Err(format!("{}: {key}: {msg}", self.file()))
     }
 
     pub fn dim(&self) -> usize {

@@ -20,37 +20,35 @@ pub(super) fn validate(lc: &LoadedCase) -> Result<(), CaseError> {
 /// `[mesh]`: a box with sane axes and boxes, or an existing Gmsh file.
 fn mesh(lc: &LoadedCase) -> Result<(), CaseError> {
     let c = &lc.case;
-    let file = lc.file();
-    let bad = |key: &str, msg: &str| Err(format!("{file}: {key}: {msg}"));
     match c.mesh.kind {
         MeshKind::Box => {
             if c.mesh.x.is_none() || c.mesh.y.is_none() {
-                return bad("mesh", "a box mesh needs [mesh.x] and [mesh.y] (and [mesh.z] in 3D)");
+                return lc.bad("mesh", "a box mesh needs [mesh.x] and [mesh.y] (and [mesh.z] in 3D)");
             }
             for (name, axis) in [("x", &c.mesh.x), ("y", &c.mesh.y), ("z", &c.mesh.z)] {
                 let Some(a) = axis else { continue };
                 let key = format!("mesh.{name}");
                 if a.points.len() < 2 || a.cells.len() != a.points.len() - 1 {
-                    return bad(&key, "give n+1 `points` and n `cells` (one count per segment)");
+                    return lc.bad(&key, "give n+1 `points` and n `cells` (one count per segment)");
                 }
                 if a.points.windows(2).any(|w| w[1] <= w[0]) {
-                    return bad(&format!("{key}.points"), "points must increase strictly");
+                    return lc.bad(&format!("{key}.points"), "points must increase strictly");
                 }
                 if a.cells.contains(&0) {
-                    return bad(&format!("{key}.cells"), "every segment needs at least one cell");
+                    return lc.bad(&format!("{key}.cells"), "every segment needs at least one cell");
                 }
                 if !a.grading.is_empty() && a.grading.len() != a.cells.len() {
-                    return bad(
+                    return lc.bad(
                         &format!("{key}.grading"),
                         "give one grading ratio per segment (or none)",
                     );
                 }
                 if a.grading.iter().any(|g| *g <= 0.0) {
-                    return bad(&format!("{key}.grading"), "grading ratios must be > 0");
+                    return lc.bad(&format!("{key}.grading"), "grading ratios must be > 0");
                 }
             }
             if c.mesh.refine > 6 {
-                return bad(
+                return lc.bad(
                     "mesh.refine",
                     "at most 6 refinements (each multiplies the cells by 2^dim)",
                 );
@@ -59,26 +57,26 @@ fn mesh(lc: &LoadedCase) -> Result<(), CaseError> {
                 for (i, b) in list.iter().enumerate() {
                     let dim = lc.dim();
                     if b.min.len() != dim || b.max.len() != dim {
-                        return bad(
+                        return lc.bad(
                             &format!("mesh.{what}[{i}]"),
                             &format!("min and max need {dim} coordinates"),
                         );
                     }
                     if b.min.iter().zip(&b.max).any(|(a, b)| a >= b) {
-                        return bad(&format!("mesh.{what}[{i}]"), "min must be below max in every direction");
+                        return lc.bad(&format!("mesh.{what}[{i}]"), "min must be below max in every direction");
                     }
                 }
             }
         }
         MeshKind::Gmsh => {
             let Some(f) = lc.mesh_file() else {
-                return bad(
+                return lc.bad(
                     "mesh.file",
                     "a gmsh mesh needs `file = \"path.msh\"` (relative to the case file)",
                 );
             };
             if !f.exists() {
-                return bad(
+                return lc.bad(
                     "mesh.file",
                     &format!(
                         "mesh file {} does not exist; check the path (relative to the case file)",
@@ -94,25 +92,23 @@ fn mesh(lc: &LoadedCase) -> Result<(), CaseError> {
 /// `[fsi]` and `[ale]`: the ranges of the solver settings.
 fn fsi_and_ale(lc: &LoadedCase) -> Result<(), CaseError> {
     let c = &lc.case;
-    let file = lc.file();
-    let bad = |key: &str, msg: &str| Err(format!("{file}: {key}: {msg}"));
     if !(0.0..1.0).contains(&c.fsi.jacobian_reuse_contraction) {
-        return bad(
+        return lc.bad(
             "fsi.jacobian_reuse_contraction",
             "the residual contraction that keeps the Jacobian must lie in [0, 1) (0: a fresh Jacobian every iteration)",
         );
     }
     if c.fsi.anderson_depth > 20 {
-        return bad(
+        return lc.bad(
             "fsi.anderson_depth",
             "at most 20 past iterations (5 is the default; 0 turns it off)",
         );
     }
     if !(c.ale.poisson > -1.0 && c.ale.poisson < 0.5) {
-        return bad("ale.poisson", "the pseudo-elastic Poisson ratio must lie in (-1, 0.5)");
+        return lc.bad("ale.poisson", "the pseudo-elastic Poisson ratio must lie in (-1, 0.5)");
     }
     if !(c.ale.stiffening >= 0.0 && c.ale.stiffening.is_finite()) {
-        return bad("ale.stiffening", "must be >= 0 (0: no stiffening)");
+        return lc.bad("ale.stiffening", "must be >= 0 (0: no stiffening)");
     }
     Ok(())
 }
@@ -120,8 +116,6 @@ fn fsi_and_ale(lc: &LoadedCase) -> Result<(), CaseError> {
 /// `[materials.*]`: what each region carries (mechanics, transport or both) and its coefficients.
 fn materials(lc: &LoadedCase) -> Result<(), CaseError> {
     let c = &lc.case;
-    let file = lc.file();
-    let bad = |key: &str, msg: &str| Err(format!("{file}: {key}: {msg}"));
     for (name, m) in &c.materials {
         let key = format!("materials.{name}");
         // FSI: a region with a law is structure, one without is fluid.
@@ -137,24 +131,24 @@ fn materials(lc: &LoadedCase) -> Result<(), CaseError> {
         };
         if solid {
             if m.law.is_none() {
-                return bad(&format!("{key}.law"), "a solid needs law = \"svk\" or \"neo-hooke\"");
+                return lc.bad(&format!("{key}.law"), "a solid needs law = \"svk\" or \"neo-hooke\"");
             }
             if !(m.young > 0.0 && m.young.is_finite()) {
-                return bad(&format!("{key}.young"), "Young's modulus must be > 0 (Pa)");
+                return lc.bad(&format!("{key}.young"), "Young's modulus must be > 0 (Pa)");
             }
             if !(m.poisson > -1.0 && m.poisson < 0.5) {
-                return bad(&format!("{key}.poisson"), "Poisson's ratio must lie in (-1, 0.5)");
+                return lc.bad(&format!("{key}.poisson"), "Poisson's ratio must lie in (-1, 0.5)");
             }
             if m.density < 0.0 {
-                return bad(&format!("{key}.density"), "density must be >= 0 (kg/m^3)");
+                return lc.bad(&format!("{key}.density"), "density must be >= 0 (kg/m^3)");
             }
         }
         if fluid {
             if !(m.density > 0.0 && m.density.is_finite()) {
-                return bad(&format!("{key}.density"), "a fluid needs density > 0 (kg/m^3)");
+                return lc.bad(&format!("{key}.density"), "a fluid needs density > 0 (kg/m^3)");
             }
             if !(m.viscosity > 0.0 && m.viscosity.is_finite()) {
-                return bad(
+                return lc.bad(
                     &format!("{key}.viscosity"),
                     "a fluid needs a dynamic viscosity > 0 (Pa s)",
                 );
@@ -164,41 +158,41 @@ fn materials(lc: &LoadedCase) -> Result<(), CaseError> {
             continue;
         }
         if !(m.diffusivity > 0.0 && m.diffusivity.is_finite()) {
-            return bad(
+            return lc.bad(
                 &format!("{key}.diffusivity"),
                 &format!("{:e} must be a positive number (m^2/s)", m.diffusivity),
             );
         }
         if m.reaction_rate < 0.0 || !m.reaction_rate.is_finite() {
-            return bad(&format!("{key}.reaction_rate"), "must be >= 0 (1/s)");
+            return lc.bad(&format!("{key}.reaction_rate"), "must be >= 0 (1/s)");
         }
         match m.kinetics {
             KineticsKind::None => {}
             KineticsKind::Zero | KineticsKind::First | KineticsKind::Monod => {
                 if m.reaction_rate != 0.0 {
-                    return bad(
+                    return lc.bad(
                         &format!("{key}.reaction_rate"),
                         "give either reaction_rate or kinetics, not both",
                     );
                 }
                 if !(m.rate >= 0.0 && m.rate.is_finite()) {
-                    return bad(&format!("{key}.rate"), "the rate constant k must be >= 0");
+                    return lc.bad(&format!("{key}.rate"), "the rate constant k must be >= 0");
                 }
                 if m.kinetics != KineticsKind::Zero && !(m.half_saturation > 0.0) {
-                    return bad(
+                    return lc.bad(
                         &format!("{key}.half_saturation"),
                         &format!("{} kinetics need half_saturation K > 0", m.kinetics),
                     );
                 }
                 if m.kinetics == KineticsKind::Zero && m.zero_order_cutoff.is_none() && !(m.half_saturation > 0.0) {
-                    return bad(
+                    return lc.bad(
                         &format!("{key}.zero_order_cutoff"),
                         "zero-order kinetics need zero_order_cutoff > 0 (or a half_saturation)",
                     );
                 }
                 if let Some(cut) = m.zero_order_cutoff {
                     if !(cut > 0.0) {
-                        return bad(&format!("{key}.zero_order_cutoff"), "must be > 0");
+                        return lc.bad(&format!("{key}.zero_order_cutoff"), "must be > 0");
                     }
                 }
             }
@@ -211,12 +205,10 @@ fn materials(lc: &LoadedCase) -> Result<(), CaseError> {
 /// `[[boundary]]`: condition types allowed for the problem (and field), their data.
 fn boundaries(lc: &LoadedCase) -> Result<(), CaseError> {
     let c = &lc.case;
-    let file = lc.file();
-    let bad = |key: &str, msg: &str| Err(format!("{file}: {key}: {msg}"));
     if c.problem.kind == ProblemKind::Mesh {
         for (i, b) in c.boundary.iter().enumerate() {
             if b.kind != BoundaryKind::Dirichlet {
-                return bad(
+                return lc.bad(
                     &format!("boundary[{i}].type"),
                     "mesh motion takes dirichlet (prescribed displacement) boundaries only",
                 );
@@ -238,13 +230,13 @@ fn boundaries(lc: &LoadedCase) -> Result<(), CaseError> {
                 "dirichlet, neumann or robin",
             ),
             (ProblemKind::Growth, None) => {
-                return bad(
+                return lc.bad(
                     &format!("{key}.field"),
                     "a growth case needs field = \"flow\" or \"concentration\" on every boundary",
                 )
             }
             (_, Some(_)) => {
-                return bad(
+                return lc.bad(
                     &format!("{key}.field"),
                     "only growth cases name the field of a boundary; remove the key",
                 )
@@ -267,19 +259,19 @@ fn boundaries(lc: &LoadedCase) -> Result<(), CaseError> {
             _ => (&[Dirichlet, Neumann, Robin], "scalar", "dirichlet, neumann or robin"),
         };
         if !allowed.contains(&b.kind) {
-            return bad(
+            return lc.bad(
                 &format!("{key}.type"),
                 &format!("`{}` is not a {what} condition; use {hint}", b.kind),
             );
         }
         if b.kind == Robin && !(b.coefficient > 0.0) {
-            return bad(
+            return lc.bad(
                 &format!("{key}.coefficient"),
                 "a robin condition needs a coefficient > 0",
             );
         }
         if b.tags.is_empty() {
-            return bad(&format!("{key}.tags"), "name at least one boundary tag");
+            return lc.bad(&format!("{key}.tags"), "name at least one boundary tag");
         }
         lc.expr(&format!("{key}.value"), &b.value)?;
         for (j, v) in b.values.iter().enumerate() {
@@ -292,8 +284,6 @@ fn boundaries(lc: &LoadedCase) -> Result<(), CaseError> {
 /// `[initial]`, `[fluid]`, `[transport]`, `[mesh_motion]`: expressions and probes.
 fn fields(lc: &LoadedCase) -> Result<(), CaseError> {
     let c = &lc.case;
-    let file = lc.file();
-    let bad = |key: &str, msg: &str| Err(format!("{file}: {key}: {msg}"));
     lc.expr("initial.value", &c.initial.value)?;
     let f = &c.fluid;
     for (i, v) in f.body_force.iter().enumerate() {
@@ -304,15 +294,15 @@ fn fields(lc: &LoadedCase) -> Result<(), CaseError> {
     }
     lc.expr("fluid.initial_pressure", &f.initial_pressure)?;
     if f.force_coefficient_scale < 0.0 || !f.force_coefficient_scale.is_finite() {
-        return bad("fluid.force_coefficient_scale", "must be >= 0 (0: no coefficients)");
+        return lc.bad("fluid.force_coefficient_scale", "must be >= 0 (0: no coefficients)");
     }
     if !f.pressure_difference.is_empty() {
         if f.pressure_difference.len() != 2 {
-            return bad("fluid.pressure_difference", "name exactly two pressure probes");
+            return lc.bad("fluid.pressure_difference", "name exactly two pressure probes");
         }
         for n in &f.pressure_difference {
             if !f.pressure_probes.contains_key(n) {
-                return bad(
+                return lc.bad(
                     "fluid.pressure_difference",
                     &format!("`{n}` is not a key of [fluid.pressure_probes]; add the probe"),
                 );
@@ -327,7 +317,7 @@ fn fields(lc: &LoadedCase) -> Result<(), CaseError> {
             lc.expr(&format!("mesh_motion.displacement[{i}]"), v)?;
         }
         if c.time.steady {
-            return bad(
+            return lc.bad(
                 "mesh_motion",
                 "a moving mesh needs a transient run ([time] steady = false)",
             );
@@ -339,50 +329,54 @@ fn fields(lc: &LoadedCase) -> Result<(), CaseError> {
 /// `[time]` and `[solver]`: step sizes, θ, Newton settings, PETSc options.
 fn time_and_solver(lc: &LoadedCase) -> Result<(), CaseError> {
     let c = &lc.case;
-    let file = lc.file();
-    let bad = |key: &str, msg: &str| Err(format!("{file}: {key}: {msg}"));
     if !(c.solver.newton_rtol > 0.0 && c.solver.newton_rtol < 1.0) {
-        return bad("solver.newton_rtol", "must lie in (0, 1)");
+        return lc.bad("solver.newton_rtol", "must lie in (0, 1)");
     }
     if c.solver.newton_max_iterations == 0 {
-        return bad("solver.newton_max_iterations", "must be at least 1");
+        return lc.bad("solver.newton_max_iterations", "must be at least 1");
+    }
+    if c.output.checkpoint_every > 0 && c.problem.kind == ProblemKind::Growth {
+        return lc.bad(
+            "output.checkpoint_every",
+            "growth runs checkpoint after every growth step (see growth.keep_checkpoints); remove the key",
+        );
+    }
+    if c.output.keep_checkpoints == 0 {
+        return lc.bad("output.keep_checkpoints", "keep at least the newest checkpoint (1)");
     }
     let t = &c.time;
     if !(t.theta >= 0.5 && t.theta <= 1.0) {
-        return bad(
+        return lc.bad(
             "time.theta",
             &format!("{} is outside [0.5, 1] (0.5 Crank–Nicolson, 1 backward Euler)", t.theta),
         );
     }
     if !t.steady {
         if !(t.dt > 0.0) {
-            return bad("time.dt", "a transient run needs dt > 0 (s)");
+            return lc.bad("time.dt", "a transient run needs dt > 0 (s)");
         }
         if !(t.t_end > 0.0) {
-            return bad("time.t_end", "a transient run needs t_end > 0 (s)");
+            return lc.bad("time.t_end", "a transient run needs t_end > 0 (s)");
         }
         if !(t.cut_factor > 0.0 && t.cut_factor < 1.0) {
-            return bad("time.cut_factor", "must lie in (0, 1), e.g. 0.5 (halve the step)");
+            return lc.bad("time.cut_factor", "must lie in (0, 1), e.g. 0.5 (halve the step)");
         }
         if let Some(m) = t.min_dt {
             if !(m > 0.0 && m <= t.dt) {
-                return bad("time.min_dt", "must lie in (0, dt]");
+                return lc.bad("time.min_dt", "must lie in (0, dt]");
             }
         }
         if t.t_end / t.dt > 1e8 {
-            return bad("time.dt", "more than 1e8 steps; increase dt or decrease t_end");
+            return lc.bad("time.dt", "more than 1e8 steps; increase dt or decrease t_end");
         }
     }
-    crate::petsc::options::parse_option_string(&c.solver.options)
-        .map_err(|e| format!("{file}: solver.options: {}", e.message))?;
+    crate::petsc::options::parse_option_string(&c.solver.options).or_else(|e| lc.bad("solver.options", &e.message))?;
     Ok(())
 }
 
 /// `[verification]`: exact solutions and the kinetics comparisons.
 fn verification(lc: &LoadedCase) -> Result<(), CaseError> {
     let c = &lc.case;
-    let file = lc.file();
-    let bad = |key: &str, msg: &str| Err(format!("{file}: {key}: {msg}"));
     if let Some(v) = &c.verification {
         if let Some(e) = &v.exact {
             lc.expr("verification.exact", e)?;
@@ -397,27 +391,27 @@ fn verification(lc: &LoadedCase) -> Result<(), CaseError> {
             lc.expr("verification.exact_pressure", e)?;
         }
         if v.kinetics.is_some() && !(v.initial > 0.0) {
-            return bad(
+            return lc.bad(
                 "verification.initial",
                 "the kinetics comparison needs the initial/inlet value > 0",
             );
         }
         if v.kinetics == Some(KineticsCheck::Column) && !(v.velocity > 0.0) {
-            return bad(
+            return lc.bad(
                 "verification.velocity",
                 "the column comparison needs the velocity u > 0 (m/s)",
             );
         }
         for k in &v.sweep {
             if *k == KineticsKind::None {
-                return bad(
+                return lc.bad(
                     "verification.sweep",
                     &format!("`{k}` is not a kinetics; use zero, first or monod"),
                 );
             }
         }
         if !v.sweep.is_empty() && v.kinetics.is_none() {
-            return bad(
+            return lc.bad(
                 "verification.sweep",
                 "a sweep compares kinetics: set verification.kinetics too",
             );
@@ -429,11 +423,9 @@ fn verification(lc: &LoadedCase) -> Result<(), CaseError> {
 /// The `[growth]` section: present exactly for growth cases, and sane.
 fn validate_growth(lc: &LoadedCase) -> Result<(), CaseError> {
     let c = &lc.case;
-    let file = lc.file();
-    let bad = |key: &str, msg: &str| Err(format!("{file}: {key}: {msg}"));
     let Some(g) = &c.growth else {
         if c.problem.kind == ProblemKind::Growth {
-            return bad(
+            return lc.bad(
                 "growth",
                 "a growth case needs a [growth] section (steps, dt_bio, inner_steps_first, inner_steps)",
             );
@@ -441,16 +433,16 @@ fn validate_growth(lc: &LoadedCase) -> Result<(), CaseError> {
         return Ok(());
     };
     if c.problem.kind != ProblemKind::Growth {
-        return bad(
+        return lc.bad(
             "growth",
             "only problem.kind = \"growth\" reads [growth]; remove it or change the kind",
         );
     }
     if g.steps == 0 {
-        return bad("growth.steps", "at least one growth step");
+        return lc.bad("growth.steps", "at least one growth step");
     }
     if !(g.dt_bio > 0.0 && g.dt_bio.is_finite()) {
-        return bad("growth.dt_bio", "the biological time step must be > 0 (s)");
+        return lc.bad("growth.dt_bio", "the biological time step must be > 0 (s)");
     }
     for (key, v) in [
         ("k1", g.k1),
@@ -459,32 +451,32 @@ fn validate_growth(lc: &LoadedCase) -> Result<(), CaseError> {
         ("k2_compression", g.k2_compression.unwrap_or(0.0)),
     ] {
         if !v.is_finite() || v < 0.0 {
-            return bad(&format!("growth.{key}"), "growth coefficients must be finite and >= 0");
+            return lc.bad(&format!("growth.{key}"), "growth coefficients must be finite and >= 0");
         }
     }
     if g.inner_steps_first == 0 || g.inner_steps == 0 {
-        return bad(
+        return lc.bad(
             "growth.inner_steps",
             "inner loops need at least one step (inner_steps_first, inner_steps)",
         );
     }
     if !(g.steady_tolerance >= 0.0) {
-        return bad("growth.steady_tolerance", "must be >= 0 (0: fixed inner loop length)");
+        return lc.bad("growth.steady_tolerance", "must be >= 0 (0: fixed inner loop length)");
     }
     if g.keep_checkpoints == 0 {
-        return bad("growth.keep_checkpoints", "keep at least the newest checkpoint (1)");
+        return lc.bad("growth.keep_checkpoints", "keep at least the newest checkpoint (1)");
     }
     if !(g.min_jacobian_ratio > 0.0 && g.min_jacobian_ratio < 1.0) {
-        return bad("growth.min_jacobian_ratio", "must lie in (0, 1)");
+        return lc.bad("growth.min_jacobian_ratio", "must lie in (0, 1)");
     }
     if c.time.steady {
-        return bad(
+        return lc.bad(
             "time.steady",
             "a growth case runs transient inner loops: set steady = false and dt",
         );
     }
     if !c.materials.values().any(|m| m.form == TransportForm::Conservative) {
-        return bad(
+        return lc.bad(
             "materials",
             "a growth case needs a biofilm region: a material with form = \"conservative\"",
         );
@@ -492,7 +484,7 @@ fn validate_growth(lc: &LoadedCase) -> Result<(), CaseError> {
     if g.flow == GrowthFlow::Fsi {
         for (name, m) in &c.materials {
             if (m.form == TransportForm::Conservative) != m.law.is_some() {
-                return bad(
+                return lc.bad(
                     &format!("materials.{name}"),
                     "with flow the biofilm regions (form = \"conservative\") are the structure: give them a law, and only them",
                 );

@@ -8,23 +8,23 @@ use crate::mesh::LocalMesh;
 /// interleaved; -1 where a node does not carry the field, which PETSc skips).
 #[inline]
 pub fn cell_dofs_into(mesh: &LocalMesh, field: &FieldDofs, c: usize, dofs: &mut [Index]) {
-    let nc = field.ncomp;
-    for (a, &n) in mesh.cell(c).iter().enumerate() {
-        let base = field.node_dof[n];
-        for k in 0..nc {
-            dofs[a * nc + k] = if base < 0 { -1 } else { base + k as Index };
-        }
-    }
+    interleave_into(mesh.cell(c), &field.node_dof, field.ncomp, dofs);
 }
 
 /// Local-vector positions of `field` on the nodes of cell `c`.
 #[inline]
 pub fn cell_local_into(mesh: &LocalMesh, field: &FieldDofs, c: usize, pos: &mut [Index]) {
-    let nc = field.ncomp;
-    for (a, &n) in mesh.cell(c).iter().enumerate() {
-        let base = field.node_local[n];
+    interleave_into(mesh.cell(c), &field.node_local, field.ncomp, pos);
+}
+
+/// `first[n] + k` for the components `k < nc` of every node `n` of `nodes`,
+/// component-interleaved; -1 where `first[n]` is negative (no such field).
+#[inline]
+fn interleave_into(nodes: &[usize], first: &[Index], nc: usize, out: &mut [Index]) {
+    for (a, &n) in nodes.iter().enumerate() {
+        let base = first[n];
         for k in 0..nc {
-            pos[a * nc + k] = if base < 0 { -1 } else { base + k as Index };
+            out[a * nc + k] = if base < 0 { -1 } else { base + k as Index };
         }
     }
 }

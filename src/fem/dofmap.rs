@@ -10,16 +10,21 @@ use super::Index;
 use crate::mesh::partition::NodeNumbering;
 use crate::mesh::{LocalMesh, Mesh};
 
+/// A field to number: what [`DofLayout`] is built from.
 #[derive(Debug, Clone)]
 pub struct FieldSpec {
+    /// The field's name (in output files and messages).
     pub name: String,
+    /// Components per node (e.g. `dim` for a velocity).
     pub ncomp: usize,
     /// Regions the field lives on; empty = everywhere.
     pub regions: Vec<String>,
 }
 
+/// One field's numbering on this rank.
 #[derive(Debug, Clone)]
 pub struct FieldDofs {
+    /// As in its [`FieldSpec`].
     pub name: String,
     pub ncomp: usize,
     /// Region ids the field lives on (mask over `LocalMesh::regions`).
@@ -28,7 +33,7 @@ pub struct FieldDofs {
     pub node_dof: Vec<Index>,
     /// Position of component 0 in the ghosted local vector per local node, or -1.
     pub node_local: Vec<Index>,
-    /// Owned dofs of this field: global range on this rank.
+    /// Owned dofs of this field: global range on this rank, first and count.
     pub owned_start: usize,
     pub owned_len: usize,
     /// Global dofs of this field in all ranks.
@@ -49,10 +54,12 @@ impl FieldDofs {
 
 #[derive(Debug, Clone)]
 pub struct DofLayout {
+    /// One per field, in numbering order.
     pub fields: Vec<FieldDofs>,
     /// First global dof of this rank and owned count.
     pub rank_start: usize,
     pub n_owned: usize,
+    /// Global dofs of all fields on all ranks.
     pub n_global: usize,
     /// Global dofs of the ghost entries, in local-vector order.
     pub ghosts: Vec<Index>,
@@ -274,11 +281,7 @@ mod tests {
             axes: vec![Axis::uniform(0.0, 6.0, 6), Axis::uniform(0.0, 4.0, 4)],
             refine: 0,
             default_region: "fluid".into(),
-            regions: vec![BoxRegion {
-                name: "biofilm".into(),
-                min: vec![0.0, 0.0],
-                max: vec![6.0, 1.0],
-            }],
+            regions: vec![BoxRegion::new("biofilm", vec![0.0, 0.0], vec![6.0, 1.0])],
             holes: vec![],
             interface_name: "interface".into(),
         });

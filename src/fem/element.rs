@@ -21,9 +21,53 @@ fn reference_node(dim: usize, a: usize) -> [f64; 3] {
     r
 }
 
+/// Values and reference gradients of the `dim`-dimensional Q1 shape
+/// functions (`N = 2^dim`) at the points of `rule`; gradients have `G ≥ dim`
+/// slots, the first `dim` used.
+fn tabulate<const N: usize, const G: usize>(dim: usize, rule: &TensorRule) -> (Vec<[f64; N]>, Vec<[[f64; G]; N]>) {
+    assert_eq!(N, 1 << dim);
+    let mut values = Vec::with_capacity(rule.len());
+    let mut ref_grads = Vec::with_capacity(rule.len());
+    for q in 0..rule.len() {
+        let xi = rule.point(q);
+        let mut v = [0.0; N];
+        let mut g = [[0.0; G]; N];
+        for a in 0..N {
+            let r = reference_node(dim, a);
+            let f: Vec<f64> = (0..dim).map(|j| 0.5 * (1.0 + r[j] * xi[j])).collect();
+            v[a] = f.iter().product();
+            for j in 0..dim {
+                let mut p = 0.5 * r[j];
+                for k in 0..dim {
+                    if k != j {
+                        p *= f[k];
+                    }
+                }
+                g[a][j] = p;
+            }
+        }
+        values.push(v);
+        ref_grads.push(g);
+    }
+    (values, ref_grads)
+}
+
+/// `Σ_a values[a] x_a` for node coordinates `x` (`N × dim`, node-major).
+#[inline]
+fn combine<const N: usize>(values: &[f64; N], x: &[f64], dim: usize) -> [f64; 3] {
+    let mut p = [0.0; 3];
+    for a in 0..N {
+        for i in 0..dim {
+            p[i] += values[a] * x[a * dim + i];
+        }
+    }
+    p
+}
+
 /// Shape function values and reference gradients tabulated at the points of a rule.
 #[derive(Debug, Clone)]
 pub struct Q1<const D: usize, const N: usize> {
+    /// The rule the functions are tabulated at.
     pub rule: TensorRule,
     /// `values[q][a]`
     pub values: Vec<[f64; N]>,
@@ -42,30 +86,7 @@ impl<const D: usize, const N: usize> Q1<D, N> {
     }
 
     fn with_rule(rule: TensorRule) -> Self {
-        assert_eq!(N, 1 << D);
-        let mut values = Vec::with_capacity(rule.len());
-        let mut ref_grads = Vec::with_capacity(rule.len());
-        for q in 0..rule.len() {
-            let xi = rule.point(q);
-            let mut v = [0.0; N];
-            let mut g = [[0.0; D]; N];
-            for a in 0..N {
-                let r = reference_node(D, a);
-                let f: Vec<f64> = (0..D).map(|j| 0.5 * (1.0 + r[j] * xi[j])).collect();
-                v[a] = f.iter().product();
-                for j in 0..D {
-                    let mut p = 0.5 * r[j];
-                    for k in 0..D {
-                        if k != j {
-                            p *= f[k];
-                        }
-                    }
-                    g[a][j] = p;
-                }
-            }
-            values.push(v);
-            ref_grads.push(g);
-        }
+        let (values, ref_grads) = tabulate(D, &rule);
         Q1 {
             rule,
             values,
@@ -104,13 +125,7 @@ impl<const D: usize, const N: usize> Q1<D, N> {
     /// Physical position of quadrature point `q`.
     #[inline]
     pub fn position(&self, q: usize, x: &[f64]) -> [f64; 3] {
-        let mut p = [0.0; 3];
-        for a in 0..N {
-            for i in 0..D {
-                p[i] += self.values[q][a] * x[a * D + i];
-            }
-        }
-        p
+        combine(&self.values[q], x, D)
     }
 }
 
@@ -158,7 +173,9 @@ pub fn invert<T: Scalar, const D: usize>(m: &[[T; D]; D]) -> (T, [[T; D]; D]) {
 /// `NF = 2^(D-1)` nodes.
 #[derive(Debug, Clone)]
 pub struct FaceQ1<const D: usize, const NF: usize> {
+    /// The rule on the reference face, `D - 1` dimensions.
     pub rule: TensorRule,
+    /// `values[q][a]`
     pub values: Vec<[f64; NF]>,
     /// `ref_grads[q][a][j]`, j < D-1 (only the first D-1 entries are used).
     pub ref_grads: Vec<[[f64; 2]; NF]>,
@@ -166,32 +183,8 @@ pub struct FaceQ1<const D: usize, const NF: usize> {
 
 impl<const D: usize, const NF: usize> FaceQ1<D, NF> {
     pub fn new(points_per_direction: usize) -> Self {
-        let fd = D - 1;
-        assert_eq!(NF, 1 << fd);
-        let rule = TensorRule::new(fd, points_per_direction);
-        let mut values = Vec::new();
-        let mut ref_grads = Vec::new();
-        for q in 0..rule.len() {
-            let xi = rule.point(q);
-            let mut v = [0.0; NF];
-            let mut g = [[0.0; 2]; NF];
-            for a in 0..NF {
-                let r = reference_node(fd, a);
-                let f: Vec<f64> = (0..fd).map(|j| 0.5 * (1.0 + r[j] * xi[j])).collect();
-                v[a] = f.iter().product();
-                for j in 0..fd {
-                    let mut p = 0.5 * r[j];
-                    for k in 0..fd {
-                        if k != j {
-                            p *= f[k];
-                        }
-                    }
-                    g[a][j] = p;
-                }
-            }
-            values.push(v);
-            ref_grads.push(g);
-        }
+        let rule = TensorRule::new(D - 1, points_per_direction);
+        let (values, ref_grads) = tabulate(D - 1, &rule);
         FaceQ1 {
             rule,
             values,
@@ -224,15 +217,10 @@ impl<const D: usize, const NF: usize> FaceQ1<D, NF> {
         (m, [n[0] / m, n[1] / m, n[2] / m])
     }
 
+    /// Physical position of quadrature point `q`.
     #[inline]
     pub fn position(&self, q: usize, x: &[f64]) -> [f64; 3] {
-        let mut p = [0.0; 3];
-        for a in 0..NF {
-            for i in 0..D {
-                p[i] += self.values[q][a] * x[a * D + i];
-            }
-        }
-        p
+        combine(&self.values[q], x, D)
     }
 }
 

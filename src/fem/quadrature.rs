@@ -24,11 +24,14 @@ pub fn gauss_legendre(n: usize) -> (Vec<f64>, Vec<f64>) {
     }
 }
 
-/// Tensor-product rule: `points` is `n^dim × dim`.
+/// Tensor-product rule of `n` points per direction on [-1, 1]^dim.
 #[derive(Debug, Clone)]
 pub struct TensorRule {
+    /// Dimension of the reference cell (coordinates per point).
     pub dim: usize,
+    /// `n^dim × dim`, point-major; the first direction varies fastest.
     pub points: Vec<f64>,
+    /// One per point: the product of the 1D weights.
     pub weights: Vec<f64>,
 }
 

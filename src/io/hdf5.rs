@@ -96,12 +96,7 @@ const CHUNK_ROWS: usize = 1 << 16;
 #[derive(Debug)]
 pub struct H5Error(pub String);
 
-impl std::fmt::Display for H5Error {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(&self.0)
-    }
-}
-impl std::error::Error for H5Error {}
+crate::error::message_error!(H5Error);
 
 fn check(v: i64, what: &str) -> Result<i64, H5Error> {
     if v < 0 {
@@ -117,12 +112,21 @@ fn cstr(s: &str) -> CString {
 
 pub struct H5File {
     id: Hid,
-    parallel: bool,
-    /// Datasets get Fletcher-32 checksums (and the file's metadata its
-    /// own): a damaged file is an error on reading, never data.
-    checksummed: bool,
-    /// Writing may replace datasets that exist (a run continued in place).
-    replace: bool,
+    mode: Mode,
+}
+
+/// How a file was opened, which decides how it is written.
+#[derive(Clone, Copy, PartialEq)]
+enum Mode {
+    /// Serial reading.
+    Read,
+    /// Collective writing by the ranks of a communicator; with `replace`,
+    /// datasets that exist are replaced (a run continued in place).
+    Parallel { replace: bool },
+    /// Writing by one process; datasets get Fletcher-32 checksums (and the
+    /// file's metadata its own): a damaged file is an error on reading,
+    /// never data.
+    Checksummed,
 }
 
 impl Drop for H5File {
@@ -141,6 +145,23 @@ pub enum Kind {
     U8,
 }
 
+/// The Rust types of dataset elements, by their [`Kind`].
+trait Element: Default + Clone {
+    const KIND: Kind;
+}
+
+impl Element for f64 {
+    const KIND: Kind = Kind::F64;
+}
+
+impl Element for i64 {
+    const KIND: Kind = Kind::I64;
+}
+
+impl Element for u8 {
+    const KIND: Kind = Kind::U8;
+}
+
 impl H5File {
     /// Create (truncate) `path` for collective writing by all ranks of `comm`.
     pub fn create(path: &Path, comm: &SimpleCommunicator) -> Result<H5File, H5Error> {
@@ -154,44 +175,33 @@ impl H5File {
     }
 
     fn open_parallel(path: &Path, comm: &SimpleCommunicator, existing: bool) -> Result<H5File, H5Error> {
-        let _guard = library_lock();
-        unsafe {
-            check(h5::H5open() as i64, "H5open")?;
-            h5::H5Eset_auto2(0, None, std::ptr::null_mut());
+        let action = if existing {
+            "opening (to continue it)"
+        } else {
+            "creating"
+        };
+        let what = format!("{action} {}", path.display());
+        Self::open_with(path, &what, Mode::Parallel { replace: existing }, |name| unsafe {
             let fapl = check(h5::H5Pcreate(h5::H5P_CLS_FILE_ACCESS_ID_g), "H5Pcreate")?;
             check(
                 h5::H5Pset_fapl_mpio(fapl, comm.as_raw(), mpi::ffi::RSMPI_INFO_NULL) as i64,
                 "H5Pset_fapl_mpio",
             )?;
-            let name = cstr(&path.to_string_lossy());
             let id = if existing {
                 h5::H5Fopen(name.as_ptr(), H5F_ACC_RDWR, fapl)
             } else {
                 h5::H5Fcreate(name.as_ptr(), H5F_ACC_TRUNC, H5P_DEFAULT, fapl)
             };
             h5::H5Pclose(fapl);
-            let what = if existing {
-                "opening (to continue it)"
-            } else {
-                "creating"
-            };
-            let id = check(id, &format!("{what} {}", path.display()))?;
-            Ok(H5File {
-                id,
-                parallel: true,
-                checksummed: false,
-                replace: existing,
-            })
-        }
+            Ok(id)
+        })
     }
 
     /// Create (truncate) `path` for writing by this process alone, with
     /// checksums on every dataset and on the file's metadata.
     pub fn create_checksummed(path: &Path) -> Result<H5File, H5Error> {
-        let _guard = library_lock();
-        unsafe {
-            check(h5::H5open() as i64, "H5open")?;
-            h5::H5Eset_auto2(0, None, std::ptr::null_mut());
+        let what = format!("creating {}", path.display());
+        Self::open_with(path, &what, Mode::Checksummed, |name| unsafe {
             let fapl = check(h5::H5Pcreate(h5::H5P_CLS_FILE_ACCESS_ID_g), "H5Pcreate")?;
             check(
                 h5::H5Pset_libver_bounds(fapl, h5::H5F_LIBVER_V110, h5::H5F_LIBVER_V110) as i64,
@@ -199,36 +209,40 @@ impl H5File {
             )?;
             let fcpl = check(h5::H5Pcreate(h5::H5P_CLS_FILE_CREATE_ID_g), "H5Pcreate")?;
             check(h5::H5Pset_userblock(fcpl, USER_BLOCK as u64) as i64, "H5Pset_userblock")?;
-            let name = cstr(&path.to_string_lossy());
             let id = h5::H5Fcreate(name.as_ptr(), H5F_ACC_TRUNC, fcpl, fapl);
             h5::H5Pclose(fapl);
             h5::H5Pclose(fcpl);
-            let id = check(id, &format!("creating {}", path.display()))?;
-            Ok(H5File {
-                id,
-                parallel: false,
-                checksummed: true,
-                replace: false,
-            })
-        }
+            Ok(id)
+        })
     }
 
     /// Open for serial reading.
     pub fn open(path: &Path) -> Result<H5File, H5Error> {
+        let what = format!("opening {} (missing or not an HDF5 file)", path.display());
+        Self::open_with(path, &what, Mode::Read, |name| unsafe {
+            Ok(h5::H5Fopen(name.as_ptr(), H5F_ACC_RDONLY, H5P_DEFAULT))
+        })
+    }
+
+    /// Start the library, then open or create `path` with `open` (given its
+    /// C name), which returns the file id; `what` is the error when that
+    /// id is negative.
+    fn open_with(
+        path: &Path,
+        what: &str,
+        mode: Mode,
+        open: impl FnOnce(&CString) -> Result<Hid, H5Error>,
+    ) -> Result<H5File, H5Error> {
         let _guard = library_lock();
         unsafe {
             check(h5::H5open() as i64, "H5open")?;
             h5::H5Eset_auto2(0, None, std::ptr::null_mut());
-            let name = cstr(&path.to_string_lossy());
-            let id = h5::H5Fopen(name.as_ptr(), H5F_ACC_RDONLY, H5P_DEFAULT);
-            let id = check(id, &format!("opening {} (missing or not an HDF5 file)", path.display()))?;
-            Ok(H5File {
-                id,
-                parallel: false,
-                checksummed: false,
-                replace: false,
-            })
         }
+        let id = open(&cstr(&path.to_string_lossy()))?;
+        Ok(H5File {
+            id: check(id, what)?,
+            mode,
+        })
     }
 
     /// Whether a dataset (or group) `name` exists.
@@ -253,7 +267,7 @@ impl H5File {
 
     /// Dataset creation properties: chunked with Fletcher-32 when checksummed.
     unsafe fn creation_properties(&self, global_rows: usize, cols: usize) -> Result<Hid, H5Error> {
-        if !self.checksummed || global_rows == 0 {
+        if self.mode != Mode::Checksummed || global_rows == 0 {
             return Ok(H5P_DEFAULT); // (an empty dataset has nothing to check)
         }
         let dcpl = check(h5::H5Pcreate(h5::H5P_CLS_DATASET_CREATE_ID_g), "H5Pcreate")?;
@@ -273,19 +287,19 @@ impl H5File {
         }
     }
 
-    /// Collective: every rank writes `local_rows` rows starting at `row_offset`
-    /// of a `global_rows × cols` dataset. Intermediate groups are created.
-    #[allow(clippy::too_many_arguments)]
-    fn write_rows_raw(
+    /// Collective: every rank writes its rows `data` (row-major) starting at
+    /// `row_offset` of a `global_rows × cols` dataset. Intermediate groups
+    /// are created.
+    fn write_rows<T: Element>(
         &self,
         name: &str,
-        kind: Kind,
         global_rows: usize,
         cols: usize,
         row_offset: usize,
-        local_rows: usize,
-        data: *const std::ffi::c_void,
+        data: &[T],
     ) -> Result<(), H5Error> {
+        let kind = T::KIND;
+        let local_rows = data.len().checked_div(cols).unwrap_or(0);
         let _guard = library_lock();
         unsafe {
             let dims = [global_rows as u64, cols as u64];
@@ -296,7 +310,7 @@ impl H5File {
             let lcpl = check(h5::H5Pcreate(h5::H5P_CLS_LINK_CREATE_ID_g), "H5Pcreate")?;
             h5::H5Pset_create_intermediate_group(lcpl, 1);
             let n = cstr(name);
-            if self.replace && self.exists_unlocked(name) {
+            if self.mode == (Mode::Parallel { replace: true }) && self.exists_unlocked(name) {
                 check(
                     h5::H5Ldelete(self.id, n.as_ptr(), H5P_DEFAULT) as i64,
                     &format!("replacing {name}"),
@@ -325,10 +339,10 @@ impl H5File {
                 h5::H5Sselect_none(mem);
             }
             let dxpl = h5::H5Pcreate(h5::H5P_CLS_DATASET_XFER_ID_g);
-            if self.parallel {
+            if matches!(self.mode, Mode::Parallel { .. }) {
                 h5::H5Pset_dxpl_mpio(dxpl, h5::H5FD_MPIO_COLLECTIVE);
             }
-            let r = h5::H5Dwrite(dset, Self::native(kind), mem, space, dxpl, data);
+            let r = h5::H5Dwrite(dset, Self::native(kind), mem, space, dxpl, data.as_ptr().cast());
             h5::H5Pclose(dxpl);
             h5::H5Sclose(mem);
             h5::H5Sclose(space);
@@ -338,60 +352,31 @@ impl H5File {
         }
     }
 
-    pub fn write_rows_f64(
-        &self,
-        name: &str,
-        global_rows: usize,
-        cols: usize,
-        row_offset: usize,
-        data: &[f64],
-    ) -> Result<(), H5Error> {
-        let local_rows = data.len().checked_div(cols).unwrap_or(0);
-        self.write_rows_raw(
-            name,
-            Kind::F64,
-            global_rows,
-            cols,
-            row_offset,
-            local_rows,
-            data.as_ptr().cast(),
-        )
+    /// Collective: this rank's rows `data` (`cols` values each) from row
+    /// `at` on of the `rows × cols` dataset `name`.
+    pub fn write_rows_f64(&self, name: &str, rows: usize, cols: usize, at: usize, data: &[f64]) -> Result<(), H5Error> {
+        self.write_rows(name, rows, cols, at, data)
     }
 
-    pub fn write_rows_i64(
-        &self,
-        name: &str,
-        global_rows: usize,
-        cols: usize,
-        row_offset: usize,
-        data: &[i64],
-    ) -> Result<(), H5Error> {
-        let local_rows = data.len().checked_div(cols).unwrap_or(0);
-        self.write_rows_raw(
-            name,
-            Kind::I64,
-            global_rows,
-            cols,
-            row_offset,
-            local_rows,
-            data.as_ptr().cast(),
-        )
+    /// As [`H5File::write_rows_f64`], of integers.
+    pub fn write_rows_i64(&self, name: &str, rows: usize, cols: usize, at: usize, data: &[i64]) -> Result<(), H5Error> {
+        self.write_rows(name, rows, cols, at, data)
     }
 
     /// A text as a one-column byte dataset.
     pub fn write_text(&self, name: &str, text: &str, root: bool) -> Result<(), H5Error> {
         let bytes = text.as_bytes();
         let rows = if root { bytes.len() } else { 0 };
-        self.write_rows_raw(name, Kind::U8, bytes.len(), 1, 0, rows, bytes.as_ptr().cast())
+        self.write_rows(name, bytes.len(), 1, 0, &bytes[..rows])
     }
 
     pub fn read_text(&self, name: &str) -> Result<String, H5Error> {
-        let (_, data) = self.read_raw::<u8>(name, Kind::U8)?;
+        let (_, data) = self.read_raw::<u8>(name)?;
         String::from_utf8(data).map_err(|_| H5Error(format!("{name} is not text")))
     }
 
-    /// A whole dataset of `kind` read into `T` values (dimensions, values).
-    fn read_raw<T: Default + Clone>(&self, name: &str, kind: Kind) -> Result<(Vec<usize>, Vec<T>), H5Error> {
+    /// A whole dataset of `T` values (dimensions, values).
+    fn read_raw<T: Element>(&self, name: &str) -> Result<(Vec<usize>, Vec<T>), H5Error> {
         let _guard = library_lock();
         let (dset, dims) = self.dims(name)?;
         let n = self.checked_len(&dims, std::mem::size_of::<T>(), name);
@@ -402,7 +387,7 @@ impl H5File {
         let r = unsafe {
             h5::H5Dread(
                 dset,
-                Self::native(kind),
+                Self::native(T::KIND),
                 H5S_ALL,
                 H5S_ALL,
                 H5P_DEFAULT,
@@ -453,11 +438,11 @@ impl H5File {
 
     /// Whole dataset: (dimensions, row-major values).
     pub fn read_f64(&self, name: &str) -> Result<(Vec<usize>, Vec<f64>), H5Error> {
-        self.read_raw(name, Kind::F64)
+        self.read_raw(name)
     }
 
     pub fn read_i64(&self, name: &str) -> Result<(Vec<usize>, Vec<i64>), H5Error> {
-        self.read_raw(name, Kind::I64)
+        self.read_raw(name)
     }
 }
 

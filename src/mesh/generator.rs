@@ -8,8 +8,11 @@ use std::collections::HashMap;
 /// (ratio of last to first cell size; 1 = uniform).
 #[derive(Debug, Clone)]
 pub struct Axis {
+    /// Segment ends, increasing.
     pub points: Vec<f64>,
+    /// Cells per segment.
     pub cells: Vec<usize>,
+    /// Last over first cell size per segment (missing entries: 1).
     pub grading: Vec<f64>,
 }
 
@@ -47,12 +50,23 @@ impl Axis {
 /// An axis-aligned box `[min, max]` (dim entries each).
 #[derive(Debug, Clone)]
 pub struct BoxRegion {
+    /// The region of the cells inside; for a hole, the boundary tag of
+    /// the faces it exposes.
     pub name: String,
+    /// Lower and upper corner; a cell is inside when its centre is.
     pub min: Vec<f64>,
     pub max: Vec<f64>,
 }
 
 impl BoxRegion {
+    pub fn new(name: &str, min: Vec<f64>, max: Vec<f64>) -> BoxRegion {
+        BoxRegion {
+            name: name.into(),
+            min,
+            max,
+        }
+    }
+
     fn contains(&self, p: &[f64]) -> bool {
         p.iter()
             .zip(&self.min)
@@ -63,8 +77,11 @@ impl BoxRegion {
 
 #[derive(Debug, Clone)]
 pub struct BlockSpec {
+    /// One axis per direction: 2 or 3.
     pub axes: Vec<Axis>,
+    /// Each refinement halves every cell.
     pub refine: u32,
+    /// The region of the cells in none of `regions`.
     pub default_region: String,
     /// Later regions win where they overlap.
     pub regions: Vec<BoxRegion>,
@@ -363,16 +380,8 @@ mod tests {
             axes: vec![Axis::uniform(0.0, 4.0, 4), Axis::uniform(0.0, 3.0, 3)],
             refine: 0,
             default_region: "fluid".into(),
-            regions: vec![BoxRegion {
-                name: "biofilm".into(),
-                min: vec![0.0, 0.0],
-                max: vec![4.0, 1.0],
-            }],
-            holes: vec![BoxRegion {
-                name: "obstacle".into(),
-                min: vec![1.0, 1.0],
-                max: vec![2.0, 2.0],
-            }],
+            regions: vec![BoxRegion::new("biofilm", vec![0.0, 0.0], vec![4.0, 1.0])],
+            holes: vec![BoxRegion::new("obstacle", vec![1.0, 1.0], vec![2.0, 2.0])],
             interface_name: "interface".into(),
         }
     }

@@ -10,13 +10,7 @@ use std::path::Path;
 #[derive(Debug)]
 pub struct MshError(pub String);
 
-impl std::fmt::Display for MshError {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(&self.0)
-    }
-}
-
-impl std::error::Error for MshError {}
+crate::error::message_error!(MshError);
 
 struct Lines<'a> {
     file: String,

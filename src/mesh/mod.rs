@@ -3,6 +3,43 @@
 //! [`Mesh`] is the whole mesh as built or read (identical on every rank at
 //! set-up); [`partition::LocalMesh`] is one rank's part of it after METIS.
 
+/// The accessors that [`Mesh`] and [`LocalMesh`] share: both keep cells,
+/// tagged faces and coordinates as flat node-major arrays (fields `dim`,
+/// `cells`, `cell_region`, `faces`, `face_tag`, `coords`) and the region
+/// and boundary names (`regions`, `boundaries`).
+macro_rules! flat_mesh_accessors {
+    ($mesh:ty) => {
+        impl $mesh {
+            pub fn n_cells(&self) -> usize {
+                self.cell_region.len()
+            }
+            pub fn n_faces(&self) -> usize {
+                self.face_tag.len()
+            }
+            /// Node indices of cell `c`, in reference order.
+            pub fn cell(&self, c: usize) -> &[usize] {
+                let n = $crate::mesh::nodes_per_cell(self.dim);
+                &self.cells[c * n..(c + 1) * n]
+            }
+            /// Node indices of tagged face `f`.
+            pub fn face(&self, f: usize) -> &[usize] {
+                let n = $crate::mesh::nodes_per_face(self.dim);
+                &self.faces[f * n..(f + 1) * n]
+            }
+            /// Coordinates of node `i`.
+            pub fn node(&self, i: usize) -> &[f64] {
+                &self.coords[i * self.dim..(i + 1) * self.dim]
+            }
+            pub fn region_id(&self, name: &str) -> Option<u32> {
+                self.regions.iter().position(|r| r == name).map(|i| i as u32)
+            }
+            pub fn boundary_id(&self, name: &str) -> Option<u32> {
+                self.boundaries.iter().position(|r| r == name).map(|i| i as u32)
+            }
+        }
+    };
+}
+
 pub mod generator;
 pub mod gmsh;
 pub mod partition;
@@ -41,6 +78,7 @@ pub fn cell_faces(dim: usize) -> Vec<&'static [usize]> {
 /// A whole mesh with named cell regions and named boundary faces.
 #[derive(Debug, Clone, Default)]
 pub struct Mesh {
+    /// Space dimension, 2 or 3.
     pub dim: usize,
     /// `n_nodes × dim`, node-major.
     pub coords: Vec<f64>,
@@ -48,6 +86,7 @@ pub struct Mesh {
     pub cells: Vec<usize>,
     /// Region id of each cell (index into `regions`).
     pub cell_region: Vec<u32>,
+    /// Cell region names.
     pub regions: Vec<String>,
     /// `n_faces × 2^(dim-1)` node indices of tagged faces (boundary or interface).
     pub faces: Vec<usize>,
@@ -55,6 +94,7 @@ pub struct Mesh {
     pub face_tag: Vec<u32>,
     /// A cell containing the face; normals point out of this cell.
     pub face_cell: Vec<usize>,
+    /// Face tag names (boundaries and interfaces).
     pub boundaries: Vec<String>,
     /// The file's element tag of each cell (empty for generated meshes),
     /// so that messages name the element a user can find.
@@ -64,29 +104,6 @@ pub struct Mesh {
 impl Mesh {
     pub fn n_nodes(&self) -> usize {
         self.coords.len() / self.dim
-    }
-    pub fn n_cells(&self) -> usize {
-        self.cell_region.len()
-    }
-    pub fn n_faces(&self) -> usize {
-        self.face_tag.len()
-    }
-    pub fn cell(&self, c: usize) -> &[usize] {
-        let n = nodes_per_cell(self.dim);
-        &self.cells[c * n..(c + 1) * n]
-    }
-    pub fn face(&self, f: usize) -> &[usize] {
-        let n = nodes_per_face(self.dim);
-        &self.faces[f * n..(f + 1) * n]
-    }
-    pub fn node(&self, i: usize) -> &[f64] {
-        &self.coords[i * self.dim..(i + 1) * self.dim]
-    }
-    pub fn region_id(&self, name: &str) -> Option<u32> {
-        self.regions.iter().position(|r| r == name).map(|i| i as u32)
-    }
-    pub fn boundary_id(&self, name: &str) -> Option<u32> {
-        self.boundaries.iter().position(|r| r == name).map(|i| i as u32)
     }
 
     /// Cells per region name, in region order.
@@ -154,6 +171,8 @@ impl Mesh {
         }
     }
 }
+
+flat_mesh_accessors!(Mesh);
 
 /// 64-bit FNV-1a: a stable digest (not a defence against forgery).
 struct Fnv(u64);

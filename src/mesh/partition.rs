@@ -120,12 +120,16 @@ impl NodeNumbering {
 /// One rank's part of the mesh.
 #[derive(Debug, Clone)]
 pub struct LocalMesh {
+    /// Space dimension, 2 or 3.
     pub dim: usize,
+    /// This rank and the number of ranks.
     pub rank: usize,
     pub size: usize,
     /// Local nodes: owned first (in global order), then ghosts (in global order).
     pub n_owned_nodes: usize,
+    /// `n_nodes × dim`, node-major, by local node.
     pub coords: Vec<f64>,
+    /// Global (partition-contiguous) id and owner rank of each local node.
     pub node_global: Vec<usize>,
     pub node_owner: Vec<usize>,
     /// Index of the node in the mesh as built or read.
@@ -134,18 +138,25 @@ pub struct LocalMesh {
     pub node_offsets: Vec<usize>,
     /// Owned cells (assembled here), local node ids.
     pub cells: Vec<usize>,
+    /// Region id of each owned cell (index into `regions`).
     pub cell_region: Vec<u32>,
+    /// Index of each owned cell in the mesh as built or read.
     pub cell_original: Vec<usize>,
     /// First global cell (in rank order) of each rank, plus the total.
     pub cell_offsets: Vec<usize>,
     /// Cells of other ranks touching owned nodes: for sparsity only.
     pub halo_cells: Vec<usize>,
+    /// Region id of each halo cell.
     pub halo_region: Vec<u32>,
+    /// Cell region names, as in the whole [`Mesh`].
     pub regions: Vec<String>,
     /// Tagged faces of owned cells, local node ids.
     pub faces: Vec<usize>,
+    /// Boundary id of each face (index into `boundaries`).
     pub face_tag: Vec<u32>,
+    /// The owned cell (local index) of each face; normals point out of it.
     pub face_cell: Vec<usize>,
+    /// Face tag names, as in the whole [`Mesh`].
     pub boundaries: Vec<String>,
 }
 
@@ -234,12 +245,6 @@ impl LocalMesh {
     pub fn n_nodes(&self) -> usize {
         self.node_global.len()
     }
-    pub fn n_cells(&self) -> usize {
-        self.cell_region.len()
-    }
-    pub fn n_faces(&self) -> usize {
-        self.face_tag.len()
-    }
     pub fn n_global_nodes(&self) -> usize {
         self.node_offsets[self.size]
     }
@@ -249,26 +254,9 @@ impl LocalMesh {
     pub fn nodes_per_cell(&self) -> usize {
         nodes_per_cell(self.dim)
     }
-    pub fn cell(&self, c: usize) -> &[usize] {
-        let n = self.nodes_per_cell();
-        &self.cells[c * n..(c + 1) * n]
-    }
     pub fn halo_cell(&self, c: usize) -> &[usize] {
         let n = self.nodes_per_cell();
         &self.halo_cells[c * n..(c + 1) * n]
-    }
-    pub fn face(&self, f: usize) -> &[usize] {
-        let n = nodes_per_face(self.dim);
-        &self.faces[f * n..(f + 1) * n]
-    }
-    pub fn node(&self, i: usize) -> &[f64] {
-        &self.coords[i * self.dim..(i + 1) * self.dim]
-    }
-    pub fn region_id(&self, name: &str) -> Option<u32> {
-        self.regions.iter().position(|r| r == name).map(|i| i as u32)
-    }
-    pub fn boundary_id(&self, name: &str) -> Option<u32> {
-        self.boundaries.iter().position(|r| r == name).map(|i| i as u32)
     }
     /// Cell node coordinates into `x` (npc × dim).
     #[inline]
@@ -279,3 +267,5 @@ impl LocalMesh {
         }
     }
 }
+
+flat_mesh_accessors!(LocalMesh);

@@ -48,16 +48,7 @@ pub fn check_blocks(
     let n = blocks.of_owned.len();
     let nb = blocks.names.len();
     // Block of every global column (small problems: gathered on every rank).
-    let mut counts = vec![0i32; comm.size() as usize];
-    comm.all_gather_into(&(n as i32), &mut counts[..]);
-    let displs: Vec<i32> = counts
-        .iter()
-        .scan(0, |a, &c| {
-            let d = *a;
-            *a += c;
-            Some(d)
-        })
-        .collect();
+    let (counts, displs) = crate::parallel::gathered_counts(comm, n);
     let n_global = counts.iter().sum::<i32>() as usize;
     let mine: Vec<u64> = blocks.of_owned.iter().map(|&b| b as u64).collect();
     let mut of_global = vec![0u64; n_global];

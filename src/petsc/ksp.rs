@@ -14,13 +14,7 @@ pub struct Ksp {
     pub(crate) contexts: Vec<Box<dyn std::any::Any>>,
 }
 
-impl Drop for Ksp {
-    fn drop(&mut self) {
-        unsafe {
-            sys::KSPDestroy(&mut self.raw);
-        }
-    }
-}
+destroy_on_drop!(Ksp, KSPDestroy);
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct ConvergedReason(pub i32);
@@ -153,16 +147,10 @@ impl Ksp {
     /// Define a named split of the preconditioner (PCFIELDSPLIT), so options
     /// read `-<prefix>fieldsplit_<name>_pc_type`.
     #[track_caller]
-    pub fn field_split(
-        &mut self,
-        name: &str,
-        global_indices: &[Int],
-        comm: &SimpleCommunicator,
-        block_size: usize,
-    ) -> Result<(), PetscError> {
+    pub fn field_split(&mut self, split: Split, comm: &SimpleCommunicator) -> Result<(), PetscError> {
         let mut pc: sys::PC = std::ptr::null_mut();
         chk(unsafe { sys::KSPGetPC(self.raw, &mut pc) })?;
-        pc_field_split(pc, name, global_indices, comm, block_size)
+        pc_field_split(pc, split, comm)
     }
 
     /// Splits of the `index`-th split's own PCFIELDSPLIT (a nested field
@@ -173,7 +161,7 @@ impl Ksp {
     pub fn nested_field_split(
         &mut self,
         index: usize,
-        splits: &[(&str, &[Int], usize)],
+        splits: &[Split],
         comm: &SimpleCommunicator,
     ) -> Result<bool, PetscError> {
         self.set_up()?;
@@ -186,8 +174,8 @@ impl Ksp {
             if t.is_null() || std::ffi::CStr::from_ptr(t).to_bytes() != b"fieldsplit" {
                 return Ok(false);
             }
-            for (name, indices, bs) in splits {
-                pc_field_split(inner, name, indices, comm, *bs)?;
+            for &split in splits {
+                pc_field_split(inner, split, comm)?;
             }
         }
         Ok(true)
@@ -291,13 +279,16 @@ pub(crate) fn sub_ksp_of(ksp: sys::KSP, index: usize, prefix: &str) -> Result<sy
     }
 }
 
+/// One split of a PCFIELDSPLIT: its name (options read
+/// `-<prefix>fieldsplit_<name>_…`), the global indices of its rows and
+/// their block size.
+pub type Split<'a> = (&'a str, &'a [Int], usize);
+
 /// PCFieldSplitSetIS with a named split of the given global indices.
 fn pc_field_split(
     pc: sys::PC,
-    name: &str,
-    global_indices: &[Int],
+    (name, global_indices, block_size): Split,
     comm: &SimpleCommunicator,
-    block_size: usize,
 ) -> Result<(), PetscError> {
     let mut is: sys::IS = std::ptr::null_mut();
     let n = CString::new(name).map_err(|_| PetscError::other("NUL in split name"))?;

@@ -15,13 +15,7 @@ impl Matrix {
     }
 }
 
-impl Drop for Matrix {
-    fn drop(&mut self) {
-        unsafe {
-            sys::MatDestroy(&mut self.raw);
-        }
-    }
-}
+destroy_on_drop!(Matrix, MatDestroy);
 
 impl Matrix {
     /// `diag_nnz[i]`/`offdiag_nnz[i]`: nonzeros of owned row i in the owned
@@ -372,34 +366,39 @@ impl Matrix {
     }
 }
 
-/// Row offsets and values of a sequential AIJ block, borrowed from PETSc
-/// until [`restore_seq_arrays`].
+/// The CSR structure of a sequential AIJ block, borrowed from PETSc
+/// (MatGetRowIJ) until it is given back (MatRestoreRowIJ).
 struct SeqArrays {
     n: Int,
     ia: *const Int,
     ja: *const Int,
 }
 
+impl SeqArrays {
+    /// MatGetRowIJ, or with `restore` MatRestoreRowIJ (the same arguments):
+    /// whether PETSc could do it.
+    fn row_ij(m: sys::Mat, restore: bool) -> Result<(SeqArrays, bool), PetscError> {
+        let mut a = SeqArrays {
+            n: 0,
+            ia: std::ptr::null(),
+            ja: std::ptr::null(),
+        };
+        let call = if restore {
+            sys::MatRestoreRowIJ
+        } else {
+            sys::MatGetRowIJ
+        };
+        let (no, mut done) = (sys::PETSC_FALSE, sys::PETSC_FALSE);
+        chk(unsafe { call(m, 0, no, no, &mut a.n, &mut a.ia, &mut a.ja, &mut done) })?;
+        Ok((a, done == sys::PETSC_TRUE))
+    }
+}
+
+/// Row offsets and values of a sequential AIJ block, borrowed from PETSc
+/// until [`restore_seq_arrays`].
 fn seq_arrays(m: sys::Mat) -> Result<(*const Int, *mut f64), PetscError> {
-    let mut a = SeqArrays {
-        n: 0,
-        ia: std::ptr::null(),
-        ja: std::ptr::null(),
-    };
-    let mut done = sys::PETSC_FALSE;
-    chk(unsafe {
-        sys::MatGetRowIJ(
-            m,
-            0,
-            sys::PETSC_FALSE,
-            sys::PETSC_FALSE,
-            &mut a.n,
-            &mut a.ia,
-            &mut a.ja,
-            &mut done,
-        )
-    })?;
-    if done != sys::PETSC_TRUE {
+    let (a, done) = SeqArrays::row_ij(m, false)?;
+    if !done {
         return Err(PetscError::other("MatGetRowIJ is not available for this matrix type"));
     }
     let mut v: *mut f64 = std::ptr::null_mut();
@@ -408,27 +407,10 @@ fn seq_arrays(m: sys::Mat) -> Result<(*const Int, *mut f64), PetscError> {
 }
 
 fn restore_seq_arrays(m: sys::Mat, mut v: *mut f64) -> Result<(), PetscError> {
-    let mut a = SeqArrays {
-        n: 0,
-        ia: std::ptr::null(),
-        ja: std::ptr::null(),
-    };
-    let mut done = sys::PETSC_FALSE;
     chk(unsafe { sys::MatSeqAIJRestoreArray(m, &mut v) })?;
     // For SeqAIJ without shift or symmetrisation the row arrays are PETSc's
     // own (not copies); restoring only clears the borrowed pointers.
-    chk(unsafe {
-        sys::MatRestoreRowIJ(
-            m,
-            0,
-            sys::PETSC_FALSE,
-            sys::PETSC_FALSE,
-            &mut a.n,
-            &mut a.ia,
-            &mut a.ja,
-            &mut done,
-        )
-    })
+    SeqArrays::row_ij(m, true).map(|_| ())
 }
 
 /// A (near-)null space spanned by the given vectors (e.g. rigid-body modes).
@@ -436,13 +418,7 @@ pub struct NullSpace {
     raw: sys::MatNullSpace,
 }
 
-impl Drop for NullSpace {
-    fn drop(&mut self) {
-        unsafe {
-            sys::MatNullSpaceDestroy(&mut self.raw);
-        }
-    }
-}
+destroy_on_drop!(NullSpace, MatNullSpaceDestroy);
 
 impl NullSpace {
     /// Rigid-body modes (translations and rotations) from node coordinates

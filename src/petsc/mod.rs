@@ -4,6 +4,20 @@
 //! Every call goes through [`chk`], which turns PETSc's error code into a
 //! [`PetscError`] carrying PETSc's message and the Rust call site.
 
+/// `Drop` for a wrapper that owns the PETSc object in its `raw` field:
+/// the object's `XxxDestroy` releases it.
+macro_rules! destroy_on_drop {
+    ($wrapper:ty, $destroy:ident) => {
+        impl Drop for $wrapper {
+            fn drop(&mut self) {
+                unsafe {
+                    crate::petsc::sys::$destroy(&mut self.raw);
+                }
+            }
+        }
+    };
+}
+
 pub mod error;
 pub mod jacobian_check;
 pub mod ksp;

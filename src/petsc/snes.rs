@@ -89,6 +89,7 @@ pub struct SnesOutcome {
     /// PETSc's converged reason (> 0 converged, < 0 diverged) and its name.
     pub reason: i32,
     pub reason_name: String,
+    /// Newton iterations, and Krylov iterations over all of them.
     pub iterations: usize,
     pub linear_iterations: usize,
     /// |F| at each iteration, from the initial one.
@@ -109,6 +110,16 @@ impl SnesOutcome {
             true => format!("after {} iterations", self.iterations),
             false => format!("after {} iterations; |F|: {}", self.iterations, norms.join(" ")),
         }
+    }
+
+    /// "`what` did not converge (REASON after … ; |F|: …)" and what to try.
+    pub fn failure(&self, what: &str) -> String {
+        format!(
+            "{what} did not converge ({} {}){}",
+            self.reason_name,
+            self.history(),
+            hint_for(self.reason)
+        )
     }
 }
 
@@ -322,13 +333,7 @@ pub struct Snes {
     linear: Box<Vec<usize>>,
 }
 
-impl Drop for Snes {
-    fn drop(&mut self) {
-        unsafe {
-            sys::SNESDestroy(&mut self.raw);
-        }
-    }
-}
+destroy_on_drop!(Snes, SNESDestroy);
 
 /// The name of a converged reason (`CONVERGED_FNORM_RELATIVE`, …).
 pub fn reason_name(reason: i32) -> String {

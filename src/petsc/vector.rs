@@ -6,13 +6,7 @@ pub struct Vector {
     pub(crate) raw: sys::Vec,
 }
 
-impl Drop for Vector {
-    fn drop(&mut self) {
-        unsafe {
-            sys::VecDestroy(&mut self.raw);
-        }
-    }
-}
+destroy_on_drop!(Vector, VecDestroy);
 
 impl Vector {
     #[track_caller]
@@ -41,29 +35,20 @@ impl Vector {
 
     #[track_caller]
     pub fn add_values(&mut self, indices: &[Int], values: &[f64]) -> Result<(), PetscError> {
-        debug_assert_eq!(indices.len(), values.len());
-        chk(unsafe {
-            sys::VecSetValues(
-                self.raw,
-                indices.len() as Int,
-                indices.as_ptr(),
-                values.as_ptr(),
-                sys::ADD_VALUES,
-            )
-        })
+        self.set_values_with(indices, values, sys::ADD_VALUES)
     }
 
     #[track_caller]
     pub fn set_values(&mut self, indices: &[Int], values: &[f64]) -> Result<(), PetscError> {
-        chk(unsafe {
-            sys::VecSetValues(
-                self.raw,
-                indices.len() as Int,
-                indices.as_ptr(),
-                values.as_ptr(),
-                sys::INSERT_VALUES,
-            )
-        })
+        self.set_values_with(indices, values, sys::INSERT_VALUES)
+    }
+
+    /// VecSetValues: global `indices`, `mode` ADD_VALUES or INSERT_VALUES.
+    #[track_caller]
+    fn set_values_with(&mut self, indices: &[Int], values: &[f64], mode: sys::InsertMode) -> Result<(), PetscError> {
+        debug_assert_eq!(indices.len(), values.len());
+        let n = indices.len() as Int;
+        chk(unsafe { sys::VecSetValues(self.raw, n, indices.as_ptr(), values.as_ptr(), mode) })
     }
 
     /// Communicate off-rank contributions (collective).
@@ -100,12 +85,12 @@ impl Vector {
         let n = self.local_size()?;
         let mut ptr: *const f64 = std::ptr::null();
         chk(unsafe { sys::VecGetArrayRead(self.raw, &mut ptr) })?;
-        let slice = if n == 0 {
-            &[][..]
+        // PETSc may return no array for an empty part.
+        let r = f(if n == 0 {
+            &[]
         } else {
             unsafe { std::slice::from_raw_parts(ptr, n) }
-        };
-        let r = f(slice);
+        });
         chk(unsafe { sys::VecRestoreArrayRead(self.raw, &mut ptr) })?;
         Ok(r)
     }
@@ -116,12 +101,11 @@ impl Vector {
         let n = self.local_size()?;
         let mut ptr: *mut f64 = std::ptr::null_mut();
         chk(unsafe { sys::VecGetArray(self.raw, &mut ptr) })?;
-        let slice = if n == 0 {
-            &mut [][..]
+        let r = f(if n == 0 {
+            &mut []
         } else {
             unsafe { std::slice::from_raw_parts_mut(ptr, n) }
-        };
-        let r = f(slice);
+        });
         chk(unsafe { sys::VecRestoreArray(self.raw, &mut ptr) })?;
         Ok(r)
     }

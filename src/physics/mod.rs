@@ -1,5 +1,15 @@
 //! One module per physical field.
 
+/// `f::<2, 4, …>(args)` on a 2D mesh (quadrilaterals, 4 nodes), else
+/// `f::<3, 8, …>(args)` (hexahedra, 8 nodes); the further const arguments
+/// of each dimension follow, e.g. `by_dim!(dim, f(a, b); 2, 12; 4, 32)`.
+macro_rules! by_dim {
+    ($dim:expr, $f:ident ( $($arg:expr),* $(,)? ); $($c2:expr),+ ; $($c3:expr),+ $(,)?) => {
+        if $dim == 2 { $f::<2, 4, $($c2),+>($($arg),*) } else { $f::<3, 8, $($c3),+>($($arg),*) }
+    };
+}
+pub(crate) use by_dim;
+
 pub mod ale;
 pub mod fluid;
 pub mod growth;
@@ -9,12 +19,65 @@ pub mod solid;
 pub mod transport;
 
 use crate::error::{Error, Result};
-use crate::fem::DofLayout;
+use crate::expr::Expr;
+use crate::fem::{DofLayout, FieldDofs};
 use crate::mesh::LocalMesh;
-use crate::petsc::{Int, NullSpace, Vector};
+use crate::petsc::{GhostedVector, Int, NullSpace, Vector};
 use mpi::collective::SystemOperation;
 use mpi::topology::SimpleCommunicator;
 use mpi::traits::*;
+
+/// What every field's solver is built on: this rank's part of the mesh,
+/// the numbering of its unknowns and the communicator of the run.
+pub struct Discrete<'m> {
+    pub mesh: &'m LocalMesh,
+    pub layout: DofLayout,
+    pub comm: &'m SimpleCommunicator,
+}
+
+/// A prescribed mesh motion m(X, t) (one expression per component; none:
+/// the mesh stays put): the positions X + m(X, t) into `x_new` and the grid
+/// velocity (x_new − x_old)/Δt into `grid_velocity` (zero when steady or
+/// fixed), so that a uniform field stays uniform on any motion.
+pub(crate) fn prescribed_motion(
+    mesh: &LocalMesh,
+    motion: Option<&[Expr]>,
+    (t, dt): (f64, Option<f64>),
+    x_old: &[f64],
+    x_new: &mut [f64],
+    grid_velocity: &mut [f64],
+) {
+    let d = mesh.dim;
+    for n in 0..mesh.n_nodes() {
+        let xref = mesh.node(n);
+        for i in 0..d {
+            let k = n * d + i;
+            x_new[k] = xref[i] + motion.map_or(0.0, |m| m[i].eval(xref, t));
+            grid_velocity[k] = match dt {
+                Some(dt) if motion.is_some() => (x_new[k] - x_old[k]) / dt,
+                _ => 0.0,
+            };
+        }
+    }
+}
+
+/// The SNES tolerances of `[solver]`: relative `newton_rtol` and
+/// `newton_max_iterations`, with the absolute floor `atol` of the field.
+pub(crate) fn newton_tolerances(solver: &crate::case::Solver, atol: f64) -> crate::petsc::Tolerances {
+    crate::petsc::Tolerances {
+        rtol: solver.newton_rtol,
+        atol,
+        max_it: solver.newton_max_iterations,
+    }
+}
+
+/// Mesh ids of boundary tags (names the case layer has checked against
+/// the mesh).
+pub(crate) fn tag_ids(mesh: &LocalMesh, tags: &[String]) -> Vec<u32> {
+    tags.iter()
+        .map(|t| mesh.boundary_id(t).expect("tags validated against the mesh"))
+        .collect()
+}
 
 /// Sum a local (owned then ghost) vector into a distributed one.
 pub(crate) fn local_to_global(comm: &SimpleCommunicator, layout: &DofLayout, local: &[f64]) -> Result<Vector> {
@@ -127,6 +190,45 @@ pub(crate) fn impose_rows(x: &mut Vector, rows: &[Int], g: &[f64], start: usize)
         }
     })?;
     Ok(())
+}
+
+/// The iterate `x` with the values `g` on the owned constrained `rows`, in
+/// the ghosted `state` (ghosts updated); its local values.
+pub(crate) fn constrained_local(
+    state: &mut GhostedVector,
+    x: &Vector,
+    (rows, g): (&[Int], &[f64]),
+    start: usize,
+) -> Result<Vec<f64>> {
+    state.vector_mut().copy_from(x)?;
+    impose_rows(state.vector_mut(), rows, g, start)?;
+    state.update_ghosts()?;
+    let mut local = Vec::new();
+    state.read_local_into(&mut local)?;
+    Ok(local)
+}
+
+/// The force the flagged nodes `on` exert on the fluid: −Σ R over their
+/// velocity rows of the distributed residual `r`, summed over ranks.
+pub(crate) fn reaction_force(
+    comm: &SimpleCommunicator,
+    r: &Vector,
+    (velocity, start): (&FieldDofs, usize),
+    on: &[bool],
+    d: usize,
+) -> Result<Vec<f64>> {
+    let mine: Vec<f64> = r.read(|v| {
+        let mut s = vec![0.0; d];
+        for (n, _) in on.iter().enumerate().filter(|(_, &b)| b) {
+            for i in 0..d {
+                s[i] -= v[velocity.node_dof[n] as usize - start + i];
+            }
+        }
+        s
+    })?;
+    let mut total = vec![0.0; d];
+    comm.all_reduce_into(&mine[..], &mut total[..], SystemOperation::sum());
+    Ok(total)
 }
 
 /// The residual of the constrained rows: f = x − g there. Together with

@@ -36,16 +36,57 @@ pub fn biofilm(ranks: usize) -> Command {
     c
 }
 
-/// `biofilm run CASE -o OUT --set ...` on `ranks`; panics with the output on failure.
-pub fn run_case(case_path: &Path, ranks: usize, out: &Path, sets: &[&str]) -> Value {
+/// The command `biofilm run CASE -o OUT [-q] --set ...` on `ranks`.
+pub fn run_command(case_path: &Path, ranks: usize, out: &Path, quiet: bool, sets: &[&str]) -> Command {
     let mut c = biofilm(ranks);
-    c.arg("run").arg(case_path).arg("-o").arg(out).arg("-q");
+    c.arg("run").arg(case_path).arg("-o").arg(out);
+    if quiet {
+        c.arg("-q");
+    }
     for s in sets {
         c.arg("--set").arg(s);
     }
-    let o = c.output().expect("cannot start biofilm");
+    c
+}
+
+/// `biofilm run CASE -o OUT -q --set ...` on `ranks`; panics with the output on failure.
+pub fn run_case(case_path: &Path, ranks: usize, out: &Path, sets: &[&str]) -> Value {
+    let o = run_command(case_path, ranks, out, true, sets)
+        .output()
+        .expect("cannot start biofilm");
     assert_success(&o, &format!("run {} on {ranks} ranks", case_path.display()));
     read_summary(out)
+}
+
+/// `run_case` of the committed case `case_name` into a fresh `out_dir(name)`:
+/// that directory and the summary.
+pub fn run_fresh(name: &str, case_name: &str, ranks: usize, sets: &[&str]) -> (PathBuf, Value) {
+    let out = out_dir(name);
+    let s = run_case(&case(case_name), ranks, &out, sets);
+    (out, s)
+}
+
+/// `run_case` on 1 and on 2 ranks, into fresh `out_dir("{name}-1")` and
+/// `out_dir("{name}-2")`: each run's directory and summary.
+pub fn run_on_one_and_two_ranks(case_path: &Path, name: &str, sets: &[&str]) -> [(PathBuf, Value); 2] {
+    [1, 2].map(|ranks| {
+        let out = out_dir(&format!("{name}-{ranks}"));
+        let s = run_case(case_path, ranks, &out, sets);
+        (out, s)
+    })
+}
+
+/// Run `c` and expect exit `code` (whatever it writes); return its stderr.
+pub fn stderr_of_exit(mut c: Command, code: i32, what: &str) -> String {
+    let o = c.output().expect("cannot start biofilm");
+    let err = String::from_utf8_lossy(&o.stderr).to_string();
+    assert_eq!(
+        o.status.code(),
+        Some(code),
+        "{what}: exit {:?}, stderr:\n{err}",
+        o.status
+    );
+    err
 }
 
 pub fn assert_success(o: &Output, what: &str) {
@@ -137,6 +178,77 @@ pub fn within(value: f64, reference: f64, rel: f64, what: &str) {
     );
 }
 
+/// The number `key` of summary `s`, logged and asserted to be at most `bound`.
+pub fn at_most(s: &Value, key: &str, bound: f64, what: &str) -> f64 {
+    let v = num(s, key);
+    eprintln!("{what}: {key} = {v:.3e} (at most {bound:e})");
+    assert!(v <= bound, "{what}: {key} = {v} is above {bound:e}");
+    v
+}
+
+/// Each of `keys` of summary `b` within `rel` (relative to `a`'s value) of
+/// the same key of summary `a`; `what` names the two runs.
+pub fn assert_same_values(a: &Value, b: &Value, keys: &[&str], rel: f64, what: &str) {
+    for key in keys {
+        let (x, y) = (num(a, key), num(b, key));
+        eprintln!("{key}, {what}: {x:.12e} vs {y:.12e}");
+        assert!(
+            (x - y).abs() <= rel * x.abs(),
+            "{key}, {what}: {y} vs {x} (allowed relative difference {rel:e})"
+        );
+    }
+}
+
+/// The nodal `fields` written in `a` and `b` (1 and 2 ranks, say) agree:
+/// `rel_diff` at most `tol` for each.
+pub fn assert_fields_agree(a: &Path, b: &Path, fields: &[&str], tol: f64) {
+    let name = |d: &Path| d.file_name().unwrap_or_default().to_string_lossy().to_string();
+    for f in fields {
+        let d = rel_diff(&read_field(a, f).values, &read_field(b, f).values);
+        eprintln!("{f}: {} vs {} max relative difference {d:.3e}", name(a), name(b));
+        assert!(
+            d <= tol,
+            "{f} differs by {d} between {} and {} (allowed {tol:e})",
+            name(a),
+            name(b)
+        );
+    }
+}
+
+/// `fitted_order` of `err` against `h`, logged and asserted at least `min`.
+pub fn assert_order_at_least(h: &[f64], err: &[f64], min: f64, what: &str) -> f64 {
+    let order = fitted_order(h, err);
+    eprintln!("{what}: errors {err:?}, order {order:.3}");
+    assert!(order >= min, "{what} order {order} (at least {min} expected)");
+    order
+}
+
+/// The fitted order in time of summary `key` over runs of `case_name` on
+/// one rank with `time.theta=theta`, each `time.dt` of `dts`, then `sets`,
+/// each written to `out_dir("{name}-{theta}-{dt}")`.
+pub fn time_order(name: &str, case_name: &str, theta: f64, dts: &[f64], sets: &[&str], key: &str) -> f64 {
+    let mut err = vec![];
+    for dt in dts {
+        let (t, d) = (format!("time.theta={theta}"), format!("time.dt={dt}"));
+        let mut all = vec![t.as_str(), d.as_str()];
+        all.extend_from_slice(sets);
+        let s = run_case(&case(case_name), 1, &out_dir(&format!("{name}-{theta}-{dt}")), &all);
+        err.push(num(&s, key));
+    }
+    let order = fitted_order(dts, &err);
+    eprintln!("{case_name}, theta {theta}: errors {err:?}, order {order:.3}");
+    order
+}
+
+/// Wait (polling every 20 ms) until `done`, at most `seconds`; panics with `what` after that.
+pub fn wait_until(seconds: u64, what: &str, mut done: impl FnMut() -> bool) {
+    let t0 = std::time::Instant::now();
+    while !done() {
+        assert!(t0.elapsed().as_secs() < seconds, "{what}");
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+}
+
 /// A summary entry that is an array of numbers.
 pub fn numbers(v: &Value, key: &str) -> Vec<f64> {
     v[key]
@@ -171,15 +283,8 @@ pub fn snapshot(dir: &Path) -> std::collections::BTreeMap<PathBuf, Vec<u8>> {
 
 /// Run `biofilm` with `args` and expect exit `code` with one stderr line
 /// (for codes 2 and 3) and no panic; return that line.
-pub fn expect_exit(mut c: Command, code: i32, what: &str) -> String {
-    let o = c.output().expect("cannot start biofilm");
-    let err = String::from_utf8_lossy(&o.stderr).to_string();
-    assert_eq!(
-        o.status.code(),
-        Some(code),
-        "{what}: exit {:?}, stderr:\n{err}",
-        o.status
-    );
+pub fn expect_exit(c: Command, code: i32, what: &str) -> String {
+    let err = stderr_of_exit(c, code, what);
     assert!(
         !err.contains("panicked") && !err.contains("backtrace") && !err.contains("Signal:"),
         "{what}: {err}"

@@ -34,10 +34,12 @@ use crate::fem::dual::{Dual, Scalar};
 use crate::fem::sparsity::preallocate;
 use crate::fem::{DofLayout, Q1};
 use crate::mesh::LocalMesh;
-use crate::petsc::{GhostedVector, Int, Ksp, Matrix, Options, Snes, Tolerances, Vector};
+use crate::petsc::{GhostedVector, Int, Ksp, Matrix, Options, Snes, Vector};
+use crate::physics::by_dim;
 use crate::physics::fluid::kernels::{self as fluid_kernels, CellData, Coefficients, MAX_POINTS};
 use crate::physics::fluid::pcd::{split_layout, Pcd, PcdSetup, PcdState};
 use crate::physics::materials::{lame, Law};
+use crate::physics::Discrete;
 pub use crate::physics::StepReport;
 use crate::physics::{ale, solid};
 use mpi::collective::SystemOperation;
@@ -191,6 +193,9 @@ pub struct Fsi<'m> {
     snes: Option<Snes>,
     /// The linear solver has its operators, options and field splits.
     configured: bool,
+    /// The matrix holds the Jacobian at the current state (assembled to
+    /// configure the solver), so the first Newton iteration can use it.
+    pub(super) jacobian_at_state: bool,
     /// The largest |J x| on the free rows so far (see `fsi_newton`).
     pub(super) residual_scale: f64,
     /// The PCFIELDSPLIT splits are given to PETSc once.
@@ -265,12 +270,6 @@ pub struct Transient {
     previous: Option<(Vec<f64>, f64)>,
 }
 
-macro_rules! by_dim {
-    ($dim:expr, $f:ident ( $($arg:expr),* )) => {
-        if $dim == 2 { $f::<2, 4, 20>($($arg),*) } else { $f::<3, 8, 56>($($arg),*) }
-    };
-}
-
 mod assembly;
 mod observe;
 mod solve;
@@ -279,12 +278,8 @@ mod state;
 use assembly::*;
 
 impl<'m> Fsi<'m> {
-    pub fn new(
-        case: &LoadedCase,
-        mesh: &'m LocalMesh,
-        layout: DofLayout,
-        comm: &'m SimpleCommunicator,
-    ) -> Result<Self> {
+    pub fn new(case: &LoadedCase, d: Discrete<'m>) -> Result<Self> {
+        let Discrete { mesh, layout, comm } = d;
         let c = &case.case;
         let (mut is_fluid, mut density, mut viscosity, mut laws) = (vec![], vec![], vec![], vec![]);
         for name in &mesh.regions {
@@ -319,6 +314,7 @@ impl<'m> Fsi<'m> {
             jac: Some(jac),
             snes: Some(snes),
             configured: false,
+            jacobian_at_state: false,
             residual_scale: 0.0,
             splits_defined: false,
             pcd: None,
@@ -442,7 +438,7 @@ impl<'m> Fsi<'m> {
     /// The assembly at `local` of the rows `rows` (residual local vector,
     /// smallest cell Jacobian on this rank), with the Jacobian if asked.
     pub(super) fn assemble_rows(&mut self, local: &[f64], rows: Rows, jacobian: bool) -> Result<(Vec<f64>, f64)> {
-        by_dim!(self.mesh.dim, assemble(self, local, rows, jacobian))
+        by_dim!(self.mesh.dim, assemble(self, local, rows, jacobian); 20; 56)
     }
 
     /// Rebuild the PCD operators (if used) for the iterate `local`: the
@@ -633,11 +629,7 @@ fn monolithic_solver(
     // The problem's own line search (Anderson acceleration, halving on
     // inverted cells; see `fsi_newton`) unless the options name another.
     Options::insert_defaults("-fsi_snes_linesearch_type shell")?;
-    let tolerances = Tolerances {
-        rtol: c.solver.newton_rtol,
-        atol: f64::MIN_POSITIVE,
-        max_it: c.solver.newton_max_iterations,
-    };
+    let tolerances = crate::physics::newton_tolerances(&c.solver, f64::MIN_POSITIVE);
     let mut snes = Snes::new(comm, "fsi_", n, tolerances)?;
     snes.set_jacobian(&jac)?;
     // A kept factorisation that fails as a preconditioner is refactored

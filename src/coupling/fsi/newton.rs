@@ -78,18 +78,8 @@ impl<'a, 'm> FsiStep<'a, 'm> {
     /// The iterate `x`, with the constrained values, in the solver's state;
     /// its local values.
     fn local_of(&mut self, x: &Vector) -> Result<Vec<f64>> {
-        self.fsi.state.vector_mut().copy_from(x)?;
-        let start = self.fsi.layout.rank_start;
-        crate::physics::impose_rows(
-            self.fsi.state.vector_mut(),
-            &self.fsi.dirichlet_rows,
-            &self.constrained,
-            start,
-        )?;
-        self.fsi.state.update_ghosts()?;
-        let mut local = Vec::new();
-        self.fsi.state.read_local_into(&mut local)?;
-        Ok(local)
+        let rows = (&self.fsi.dirichlet_rows[..], &self.constrained[..]);
+        crate::physics::constrained_local(&mut self.fsi.state, x, rows, self.fsi.layout.rank_start)
     }
 
     /// The residual at `x` into `f` (zero on Dirichlet rows) and its norm,
@@ -147,7 +137,9 @@ impl<'a, 'm> FsiStep<'a, 'm> {
             self.base = (self.norm, self.iteration);
             let local = self.local_of(x)?;
             let clock = Instant::now();
-            self.fsi.assemble_jacobian(&local)?;
+            if !std::mem::take(&mut self.fsi.jacobian_at_state) {
+                self.fsi.assemble_jacobian(&local)?;
+            }
             self.report.jacobian_seconds += clock.elapsed().as_secs_f64();
             self.report.jacobians += 1;
             self.fsi.measure_residual_scale(x)?;
@@ -209,26 +201,27 @@ impl<'a, 'm> FsiStep<'a, 'm> {
         }
     }
 
-    fn search(
+    /// The linear solve did not converge: give up, unless it was the kept
+    /// factorisation's (then the next iteration factors the Jacobian).
+    fn after_unconverged_solve(&mut self, fnorm: f64) -> Option<f64> {
+        if !self.reused {
+            return None;
+        }
+        crate::log::debug("fsi: the kept factorisation did not converge; refactoring");
+        self.fsi.refactor = true;
+        self.force_fresh = true;
+        Some(fnorm)
+    }
+
+    /// The accelerated, admissible update from `x` (residual `f`) along −`y`;
+    /// the new |R|, or None when no admissible update exists.
+    fn update(
         &mut self,
-        x: &mut Vector,
-        f: &mut Vector,
+        (x, f): (&mut Vector, &mut Vector),
         y: &Vector,
         fnorm: f64,
-        linear: (bool, usize),
+        iterations: usize,
     ) -> Result<Option<f64>> {
-        let (converged, iterations) = linear;
-        if !converged {
-            if !self.reused {
-                return Ok(None);
-            }
-            // The kept factorisation did not converge as a preconditioner:
-            // the next iteration factors the Jacobian.
-            crate::log::debug("fsi: the kept factorisation did not converge; refactoring");
-            self.fsi.refactor = true;
-            self.force_fresh = true;
-            return Ok(Some(fnorm));
-        }
         self.fsi.factored_dt = self.dt;
         self.fsi.refactor = iterations > self.fsi.lu_reuse_iterations;
         let (delta, plain) = self.accelerated(y)?;
@@ -305,7 +298,11 @@ impl NonlinearProblem for FsiStep<'_, '_> {
         fnorm: f64,
         linear: (bool, usize),
     ) -> std::result::Result<Option<f64>, String> {
-        self.search(x, f, y, fnorm, linear).map_err(|e| e.0)
+        let (converged, iterations) = linear;
+        if !converged {
+            return Ok(self.after_unconverged_solve(fnorm));
+        }
+        self.update((x, f), y, fnorm, iterations).map_err(|e| e.0)
     }
 
     fn converged_at_floor(&mut self, _iteration: usize, fnorm: f64) -> bool {
@@ -325,12 +322,7 @@ impl NonlinearProblem for FsiStep<'_, '_> {
 
 /// The error of a step whose nonlinear solve did not converge.
 pub(super) fn not_converged(t_new: f64, outcome: &crate::petsc::SnesOutcome) -> Error {
-    Error::runtime(format!(
-        "fsi: the nonlinear solve at t = {t_new:.6e} did not converge ({} {}){}",
-        outcome.reason_name,
-        outcome.history(),
-        crate::petsc::snes::hint_for(outcome.reason)
-    ))
+    Error::runtime(outcome.failure(&format!("fsi: the nonlinear solve at t = {t_new:.6e}")))
 }
 
 impl Fsi<'_> {

@@ -2,6 +2,7 @@
 //! probes, owned values of the fields.
 
 use super::*;
+use crate::physics::by_dim;
 
 impl<'m> Fsi<'m> {
     /// Fluid force on the body made of the boundaries `tags` and the
@@ -23,22 +24,9 @@ impl<'m> Fsi<'m> {
         }
         let mut local = Vec::new();
         self.state.read_local_into(&mut local)?;
-        let (r, _) = by_dim!(d, assemble_residual(self, &local, Rows::FluidForces))?;
+        let (r, _) = by_dim!(d, assemble_residual(self, &local, Rows::FluidForces); 20; 56)?;
         let rv = crate::physics::local_to_global(self.comm, &self.layout, &r)?;
-        let start = self.layout.rank_start;
-        let mine: Vec<f64> = rv.read(|v| {
-            let mut s = vec![0.0; d];
-            for (n, _) in on.iter().enumerate().filter(|(_, &b)| b) {
-                for i in 0..d {
-                    s[i] -= v[vel.node_dof[n] as usize - start + i];
-                }
-            }
-            s
-        })?;
-        let mut total = vec![0.0; d];
-        self.comm
-            .all_reduce_into(&mine[..], &mut total[..], SystemOperation::sum());
-        Ok(total)
+        crate::physics::reaction_force(self.comm, &rv, (vel, self.layout.rank_start), &on, d)
     }
 
     /// The fluid traction on the structure at the owned nodes of the
@@ -70,7 +58,7 @@ impl<'m> Fsi<'m> {
         };
         acc.add_values(&idx, &val)?;
         acc.assemble()?;
-        let (r, _) = by_dim!(d, assemble_residual(self, &local, Rows::FluidForces))?;
+        let (r, _) = by_dim!(d, assemble_residual(self, &local, Rows::FluidForces); 20; 56)?;
         let rv = crate::physics::local_to_global(self.comm, &self.layout, &r)?;
         let start = self.layout.rank_start;
         let mut out = InterfaceStress {

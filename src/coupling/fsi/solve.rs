@@ -104,8 +104,8 @@ impl<'m> Fsi<'m> {
         let mut fluid = f[VELOCITY].owned_indices();
         fluid.extend(f[PRESSURE].owned_indices());
         let (nv, np) = (f[VELOCITY].owned_len, f[PRESSURE].owned_len);
-        ksp.field_split("displacement", &disp, self.comm, d)?;
-        ksp.field_split("fluid", &fluid, self.comm, 1)?;
+        ksp.field_split(("displacement", &disp, d), self.comm)?;
+        ksp.field_split(("fluid", &fluid, 1), self.comm)?;
         // The fluid split's rows: this rank's velocity then pressure rows,
         // after those of the lower ranks.
         let size = self.comm.size() as usize;
@@ -211,6 +211,7 @@ impl<'m> Fsi<'m> {
         });
         self.snes = Some(snes);
         let (outcome, mut report) = solved.map_err(Error::runtime)?;
+        self.jacobian_at_state = false;
         self.state.vector_mut().copy_from(&x)?;
         self.state.update_ghosts()?;
         if !outcome.converged() {
@@ -226,7 +227,7 @@ impl<'m> Fsi<'m> {
 
     /// Operators, options and field splits of the linear solver, once: the
     /// splits need an assembled operator, so the first iterate's Jacobian
-    /// is assembled here (and factored by the first solve).
+    /// is assembled here (and used by the first Newton iteration).
     pub(super) fn configure(&mut self, snes: &mut Snes) -> Result<()> {
         if self.configured {
             return Ok(());
@@ -241,6 +242,10 @@ impl<'m> Fsi<'m> {
         )?;
         ksp.set_from_options()?;
         self.define_splits(ksp)?;
+        // The PCD preconditioner the splits may have created is built from
+        // the same state as the Jacobian.
+        self.update_pcd(&local)?;
+        self.jacobian_at_state = true;
         self.refactor = true;
         self.configured = true;
         Ok(())

@@ -2,6 +2,7 @@
 //! configuration, with its checkpoints inside the loop.
 
 use super::*;
+use crate::physics::Discrete;
 
 /// The FSI predictor's history in a checkpoint: the level before, by
 /// field, and the step that led from it.
@@ -45,16 +46,7 @@ pub(super) fn previous_level(
 /// The original ids of the interface nodes of all ranks, sorted (collective).
 pub(super) fn interface_ids(world: &SimpleCommunicator, local: &LocalMesh, on_interface: &[usize]) -> Vec<usize> {
     let mine: Vec<u64> = on_interface.iter().map(|&n| local.node_original[n] as u64).collect();
-    let mut counts = vec![0i32; world.size() as usize];
-    world.all_gather_into(&(mine.len() as i32), &mut counts[..]);
-    let displs: Vec<i32> = counts
-        .iter()
-        .scan(0, |acc, &c| {
-            let d = *acc;
-            *acc += c;
-            Some(d)
-        })
-        .collect();
+    let (counts, displs) = crate::parallel::gathered_counts(world, mine.len());
     let mut all = vec![0u64; counts.iter().sum::<i32>() as usize];
     let mut partition = mpi::datatype::PartitionMut::new(&mut all[..], &counts[..], &displs[..]);
     world.all_gather_varcount_into(&mine[..], &mut partition);
@@ -141,7 +133,14 @@ pub(super) fn inner_solvers<'m>(
     let mut fsi = if flow {
         let layout =
             DofLayout::build(&st.mesh, &st.part, local, &fsi::field_specs(lc, &st.mesh)).map_err(Error::input)?;
-        let mut f = Fsi::new(lc, local, layout, world)?;
+        let mut f = Fsi::new(
+            lc,
+            Discrete {
+                mesh: local,
+                layout,
+                comm: world,
+            },
+        )?;
         f.time = st.t_fast;
         if st.has_flow {
             f.set_flow_state(
@@ -154,9 +153,23 @@ pub(super) fn inner_solvers<'m>(
         None
     };
     let mut tr = if flow {
-        Transport::coupled(lc, local, scalar_layout, world)?
+        Transport::coupled(
+            lc,
+            Discrete {
+                mesh: local,
+                layout: scalar_layout,
+                comm: world,
+            },
+        )?
     } else {
-        Transport::new(lc, local, scalar_layout, world)?
+        Transport::new(
+            lc,
+            Discrete {
+                mesh: local,
+                layout: scalar_layout,
+                comm: world,
+            },
+        )?
     };
     let extra = st.resume_extra.as_ref().filter(|_| st.resume.is_some());
     match (&st.phi, extra) {

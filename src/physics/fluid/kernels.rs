@@ -283,15 +283,23 @@ mod tests {
             }
         }
         let force = vec![[0.7; D]; MAX_POINTS];
-        let residual = |z: &[f64], k: &Coefficients, r: &mut [f64]| {
-            let cell = CellData {
+        // The cell of z = [unknowns, coordinates, grid velocity], in f64 or dual numbers.
+        fn cell_of<'a, T, const D: usize>(
+            z: &'a [T],
+            (nu, nx): (usize, usize),
+            old: &'a [f64],
+            force: &'a [[f64; D]],
+        ) -> CellData<'a, T, D> {
+            CellData {
                 x: &z[nu..nu + nx],
                 grid_velocity: &z[nu + nx..],
-                old: &old,
-                force_new: &force,
-                force_old: &force,
-            };
-            cell_residual(&e, &cell, k, &z[..nu], r);
+                old,
+                force_new: force,
+                force_old: force,
+            }
+        }
+        let residual = |z: &[f64], k: &Coefficients, r: &mut [f64]| {
+            cell_residual(&e, &cell_of(z, (nu, nx), &old, &force), k, &z[..nu], r);
         };
         for (dt, laplacian, mu) in [(Some(0.01), false, 1e-3), (None, true, 1e-2), (Some(1.0), false, 1.0)] {
             let k = Coefficients {
@@ -302,13 +310,7 @@ mod tests {
                 laplacian,
             };
             let zd: Vec<Dual<M>> = z.iter().enumerate().map(|(j, &v)| Dual::variable(v, j)).collect();
-            let cell = CellData {
-                x: &zd[nu..nu + nx],
-                grid_velocity: &zd[nu + nx..],
-                old: &old,
-                force_new: &force,
-                force_old: &force,
-            };
+            let cell = cell_of(&zd, (nu, nx), &old, &force);
             let mut rd = vec![Dual::<M>::from_f64(0.0); nu];
             cell_residual(&e, &cell, &k, &zd[..nu], &mut rd);
             let (mut rp, mut rm, mut r0) = (vec![0.0; nu], vec![0.0; nu], vec![0.0; nu]);

@@ -30,6 +30,7 @@ mod assembly;
 pub mod kernels;
 pub mod pcd;
 
+use super::Discrete;
 use assembly::*;
 
 use crate::case::{BoundaryKind, LoadedCase};
@@ -39,7 +40,7 @@ use crate::fem::dual::{Dual, Scalar};
 use crate::fem::sparsity::preallocate;
 use crate::fem::{DofLayout, FaceQ1, Q1};
 use crate::mesh::LocalMesh;
-use crate::petsc::{Eval, GhostedVector, Int, Matrix, NonlinearProblem, Options, Snes, Tolerances, Vector};
+use crate::petsc::{Eval, GhostedVector, Int, Matrix, NonlinearProblem, Options, Snes, Vector};
 pub use crate::physics::StepReport;
 use kernels::{CellData, Coefficients, MAX_POINTS};
 use mpi::collective::SystemOperation;
@@ -71,12 +72,6 @@ struct Bc {
     tags: Vec<u32>,
     kind: BcKind,
     values: Vec<Expr>,
-}
-
-macro_rules! by_dim {
-    ($dim:expr, $f:ident ( $($arg:expr),* )) => {
-        if $dim == 2 { $f::<2, 4, 2, 12>($($arg),*) } else { $f::<3, 8, 4, 32>($($arg),*) }
-    };
 }
 
 pub struct Fluid<'m> {
@@ -159,13 +154,8 @@ const ROUND_OFF: f64 = 1e-13;
 
 impl<'m> Fluid<'m> {
     /// `dt = None` for a steady problem.
-    pub fn new(
-        case: &LoadedCase,
-        mesh: &'m LocalMesh,
-        layout: DofLayout,
-        comm: &'m SimpleCommunicator,
-        dt: Option<f64>,
-    ) -> Result<Self> {
+    pub fn new(case: &LoadedCase, d: Discrete<'m>, dt: Option<f64>) -> Result<Self> {
+        let Discrete { mesh, layout, comm } = d;
         let c = &case.case;
         let dim = mesh.dim;
         let file = case.file();
@@ -197,11 +187,7 @@ impl<'m> Fluid<'m> {
                     "{file}: boundary[{i}].values: give {dim} components (velocity for dirichlet, traction for neumann; none for slip)"
                 )));
             };
-            let tags = b
-                .tags
-                .iter()
-                .map(|t| mesh.boundary_id(t).expect("tags validated against the mesh"))
-                .collect();
+            let tags = crate::physics::tag_ids(mesh, &b.tags);
             bcs.push(Bc { tags, kind, values });
         }
         let slip_faces = slip_components(mesh, &bcs, &file)?;
@@ -219,11 +205,7 @@ impl<'m> Fluid<'m> {
         let pp = preallocate(mesh, &pressure, |_, _, _| true);
         let np = pressure.n_owned;
         let schur_pre = Matrix::aij(comm, np, np, &pp.diag, &pp.offdiag)?;
-        let tolerances = Tolerances {
-            rtol: c.solver.newton_rtol,
-            atol: f64::MIN_POSITIVE,
-            max_it: c.solver.newton_max_iterations,
-        };
+        let tolerances = crate::physics::newton_tolerances(&c.solver, f64::MIN_POSITIVE);
         // The default line search: a secant search on |F|² (`l2`). The full
         // Newton step can diverge where the derivative of the stabilisation
         // parameters meets a large strong residual (e.g. a start from rest),
@@ -316,19 +298,17 @@ impl<'m> Fluid<'m> {
     /// grid velocity (position change over the step, so that a uniform flow
     /// stays uniform on any motion).
     fn set_kinematics(&mut self, t: f64, dt: Option<f64>) {
-        let d = self.mesh.dim;
-        for n in 0..self.mesh.n_nodes() {
-            let xref = self.mesh.node(n);
-            for i in 0..d {
-                let disp = self.motion.as_ref().map_or(0.0, |m| m[i].eval(xref, t));
-                let k = n * d + i;
-                self.x_new[k] = xref[i] + disp;
-                self.x_step[k] = self.theta * self.x_new[k] + (1.0 - self.theta) * self.x_old[k];
-                self.grid_velocity[k] = match dt {
-                    Some(dt) if self.motion.is_some() => (self.x_new[k] - self.x_old[k]) / dt,
-                    _ => 0.0,
-                };
-            }
+        let motion = self.motion.as_deref();
+        super::prescribed_motion(
+            self.mesh,
+            motion,
+            (t, dt),
+            &self.x_old,
+            &mut self.x_new,
+            &mut self.grid_velocity,
+        );
+        for (k, xs) in self.x_step.iter_mut().enumerate() {
+            *xs = self.theta * self.x_new[k] + (1.0 - self.theta) * self.x_old[k];
         }
     }
 
@@ -452,12 +432,9 @@ impl<'m> Fluid<'m> {
         self.state.vector_mut().copy_from(&x)?;
         self.state.update_ghosts()?;
         if !outcome.converged() {
-            return Err(Error::runtime(format!(
-                "fluid: the nonlinear solve at t = {t_new:.6e} did not converge ({} {}){}",
-                outcome.reason_name,
-                outcome.history(),
-                crate::petsc::snes::hint_for(outcome.reason)
-            )));
+            return Err(Error::runtime(
+                outcome.failure(&format!("fluid: the nonlinear solve at t = {t_new:.6e}")),
+            ));
         }
         Ok(StepReport::of_solve(outcome))
     }
@@ -488,7 +465,7 @@ impl<'m> Fluid<'m> {
 
     /// The residual at the local values `local` (zero on Dirichlet rows).
     fn residual_at(&mut self, local: &[f64], t_new: f64, f: &mut Vector) -> Result<()> {
-        let r = by_dim!(self.mesh.dim, assemble(self, local, t_new, false))?;
+        let r = by_dim!(self.mesh.dim, assemble(self, local, t_new, false); 2, 12; 4, 32)?;
         let rv = self.local_to_global(&r)?;
         f.copy_from(&rv)?;
         super::zero_rows(f, &self.dirichlet_rows, self.layout.rank_start)
@@ -499,7 +476,7 @@ impl<'m> Fluid<'m> {
     /// operators.
     fn jacobian_at(&mut self, local: &[f64], t_new: f64) -> Result<()> {
         self.jac.zero_entries()?;
-        by_dim!(self.mesh.dim, assemble(self, local, t_new, true))?;
+        by_dim!(self.mesh.dim, assemble(self, local, t_new, true); 2, 12; 4, 32)?;
         self.jac.assemble()?;
         let n = self.layout.n_owned;
         let mut jx = Vector::new(self.comm, n)?;
@@ -511,7 +488,7 @@ impl<'m> Fluid<'m> {
         if self.schur_user {
             let mut sp = self.schur_pre.take().expect("built with the solver");
             sp.zero_entries()?;
-            let assembled = by_dim!(self.mesh.dim, schur_approximation(self, local, &mut sp));
+            let assembled = by_dim!(self.mesh.dim, schur_approximation(self, local, &mut sp); 2, 12; 4, 32);
             sp.assemble()?;
             self.schur_pre = Some(sp);
             assembled?;
@@ -556,7 +533,7 @@ impl<'m> Fluid<'m> {
         if !self.schur_user {
             let mut sp = self.schur_pre.take().expect("built with the solver");
             sp.zero_entries()?;
-            let assembled = by_dim!(self.mesh.dim, schur_approximation(self, &local, &mut sp));
+            let assembled = by_dim!(self.mesh.dim, schur_approximation(self, &local, &mut sp); 2, 12; 4, 32);
             sp.assemble()?;
             self.schur_pre = Some(sp);
             assembled?;
@@ -568,8 +545,8 @@ impl<'m> Fluid<'m> {
             let d = self.mesh.dim;
             let vel = self.velocity_field().owned_indices();
             let pres = self.pressure_field().owned_indices();
-            ksp.field_split("velocity", &vel, self.comm, d)?;
-            ksp.field_split("pressure", &pres, self.comm, 1)?;
+            ksp.field_split(("velocity", &vel, d), self.comm)?;
+            ksp.field_split(("pressure", &pres, 1), self.comm)?;
             let sp = self.schur_pre.as_ref().expect("built with the solver");
             self.schur_user = ksp.use_schur_preconditioner(sp)?;
             if ksp.schur_shell_requested(&[])? {
@@ -618,10 +595,7 @@ impl<'m> Fluid<'m> {
     /// residual of the momentum equations summed over their nodes), all ranks.
     pub fn force(&mut self, tags: &[String]) -> Result<Vec<f64>> {
         let d = self.mesh.dim;
-        let ids: Vec<u32> = tags
-            .iter()
-            .map(|t| self.mesh.boundary_id(t).expect("tags validated against the mesh"))
-            .collect();
+        let ids = crate::physics::tag_ids(self.mesh, tags);
         let mut on = vec![false; self.mesh.n_owned_nodes];
         for f in 0..self.mesh.n_faces() {
             if ids.contains(&self.mesh.face_tag[f]) {
@@ -634,23 +608,9 @@ impl<'m> Fluid<'m> {
         }
         let mut local = Vec::new();
         self.state.read_local_into(&mut local)?;
-        let r = by_dim!(d, assemble(self, &local, self.time, false))?;
+        let r = by_dim!(d, assemble(self, &local, self.time, false); 2, 12; 4, 32)?;
         let rv = self.local_to_global(&r)?;
-        let vel = self.velocity_field();
-        let start = self.layout.rank_start;
-        let mine: Vec<f64> = rv.read(|v| {
-            let mut s = vec![0.0; d];
-            for (l, _) in on.iter().enumerate().filter(|(_, &b)| b) {
-                for i in 0..d {
-                    s[i] -= v[vel.node_dof[l] as usize - start + i];
-                }
-            }
-            s
-        })?;
-        let mut total = vec![0.0; d];
-        self.comm
-            .all_reduce_into(&mine[..], &mut total[..], SystemOperation::sum());
-        Ok(total)
+        super::reaction_force(self.comm, &rv, (self.velocity_field(), self.layout.rank_start), &on, d)
     }
 
     /// Velocity (node-major) and pressure at the owned nodes.
@@ -696,7 +656,7 @@ impl<'m> Fluid<'m> {
     pub fn errors(&self, exact_u: &[Expr], exact_p: Option<&Expr>) -> Result<(f64, f64)> {
         let mut local = Vec::new();
         self.state.read_local_into(&mut local)?;
-        let (eu, ep) = by_dim!(self.mesh.dim, error_integrals(self, &local, exact_u, exact_p));
+        let (eu, ep) = by_dim!(self.mesh.dim, error_integrals(self, &local, exact_u, exact_p); 2, 12; 4, 32);
         let (mut gu, mut gp) = (0.0f64, 0.0f64);
         self.comm.all_reduce_into(&eu, &mut gu, SystemOperation::sum());
         self.comm.all_reduce_into(&ep, &mut gp, SystemOperation::sum());

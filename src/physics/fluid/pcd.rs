@@ -97,6 +97,17 @@ pub struct PcdState<'a> {
     pub moved: bool,
 }
 
+impl PcdState<'_> {
+    /// The weight θ of the new level (1 when steady).
+    fn weight(&self) -> f64 {
+        if self.dt.is_some() {
+            self.theta
+        } else {
+            1.0
+        }
+    }
+}
+
 /// The PCD operators, rebuilt every Newton step (the wind changes), A_p
 /// only when the mesh moves.
 pub struct Pcd {
@@ -184,10 +195,7 @@ impl Pcd {
         with_laplace: bool,
     ) -> Result<()> {
         let e = Q1::<D, N>::new(2);
-        let (theta, inv_dt) = match state.dt {
-            Some(dt) => (state.theta, 1.0 / dt),
-            None => (1.0, 0.0),
-        };
+        let (theta, inv_dt) = (state.weight(), state.dt.map_or(0.0, |dt| 1.0 / dt));
         let mut x = [0.0; 24];
         let mut wind = [[0.0; D]; N];
         let mut dofs = [0 as Int; N];
@@ -251,7 +259,7 @@ impl Pcd {
             self.convection_diffusion.add_values(&dofs, &dofs, &fe[..N * N])?;
             self.stabilised_mass.add_values(&dofs, &dofs, &se[..N * N])?;
         }
-        self.inflow_terms::<D, NF>(mesh, state, theta)
+        self.inflow_terms::<D, NF>(mesh, state)
     }
 
     /// Decouple the held nodes of an element matrix, keeping their diagonal.
@@ -268,12 +276,8 @@ impl Pcd {
 
     /// The Robin condition μ∂p/∂n − ρ(c·n)p = 0 on inflow faces of velocity
     /// Dirichlet boundaries: −θρ ∫ (c·n) q p where c·n < 0 (Elman & Tuminaro 2009).
-    fn inflow_terms<const D: usize, const NF: usize>(
-        &mut self,
-        mesh: &LocalMesh,
-        state: &PcdState,
-        theta: f64,
-    ) -> Result<()> {
+    fn inflow_terms<const D: usize, const NF: usize>(&mut self, mesh: &LocalMesh, state: &PcdState) -> Result<()> {
+        let theta = state.weight();
         let face = FaceQ1::<D, NF>::new(2);
         let x = state.positions;
         let mut xf = [0.0; 12];

@@ -14,14 +14,14 @@
 //! (the problems SNES solves: a load step, a dynamic step), this file
 //! (set-up, assembly, probes and energies).
 
+use super::Discrete;
 use crate::case::LoadedCase;
 use crate::error::{Error, Result};
 use crate::expr::Expr;
 use crate::fem::sparsity::preallocate;
 use crate::fem::{DofLayout, FaceQ1, FieldDofs, Q1};
 use crate::mesh::LocalMesh;
-use crate::petsc::snes::hint_for;
-use crate::petsc::{Eval, GhostedVector, Int, Matrix, NonlinearProblem, NullSpace, Options, Snes, Tolerances, Vector};
+use crate::petsc::{Eval, GhostedVector, Int, Matrix, NonlinearProblem, NullSpace, Options, Snes, Vector};
 use crate::physics::materials::Law;
 use mpi::collective::SystemOperation;
 use mpi::topology::SimpleCommunicator;
@@ -57,6 +57,20 @@ pub struct Dynamics {
     pub v: Vector,
     /// f_int − f_ext at the old level.
     r_old: Vector,
+}
+
+impl Dynamics {
+    /// a (d − dⁿ) + b vⁿ, the θ-scheme's rates of a displacement `d`: the
+    /// new velocity with (a, b) = (1/(θΔt), −(1 − θ)/θ), the acceleration
+    /// with (1/(θΔt²), −1/(θΔt)).
+    fn rate(&self, comm: &SimpleCommunicator, d: &Vector, (a, b): (f64, f64)) -> Result<Vector> {
+        let mut r = Vector::new(comm, d.local_size()?)?;
+        r.copy_from(d)?;
+        r.axpy(-1.0, &self.d_old)?;
+        r.scale(a)?;
+        r.axpy(b, &self.v)?;
+        Ok(r)
+    }
 }
 
 #[derive(Debug, Clone)]
@@ -98,19 +112,9 @@ pub struct LoadStep {
     pub solve: crate::physics::StepReport,
 }
 
-macro_rules! by_dim {
-    ($dim:expr, $f:ident ( $($arg:expr),* )) => {
-        if $dim == 2 { $f::<2, 4, 2>($($arg),*) } else { $f::<3, 8, 4>($($arg),*) }
-    };
-}
-
 impl<'m> Solid<'m> {
-    pub fn new(
-        case: &LoadedCase,
-        mesh: &'m LocalMesh,
-        layout: DofLayout,
-        comm: &'m SimpleCommunicator,
-    ) -> Result<Self> {
+    pub fn new(case: &LoadedCase, d: Discrete<'m>) -> Result<Self> {
+        let Discrete { mesh, layout, comm } = d;
         let c = &case.case;
         let dim = mesh.dim;
         let mut laws = Vec::new();
@@ -146,11 +150,7 @@ impl<'m> Solid<'m> {
                     case.file()
                 )));
             };
-            let tags = b
-                .tags
-                .iter()
-                .map(|t| mesh.boundary_id(t).expect("tags validated against the mesh"))
-                .collect();
+            let tags = crate::physics::tag_ids(mesh, &b.tags);
             bcs.push(Bc {
                 tags,
                 dirichlet: b.kind == crate::case::BoundaryKind::Dirichlet,
@@ -169,11 +169,7 @@ impl<'m> Solid<'m> {
         jac.set_block_size(dim)?;
         let near_null = super::rigid_body_modes(comm, mesh, &layout)?;
         jac.set_near_null_space(&near_null)?;
-        let tolerances = Tolerances {
-            rtol: c.solver.newton_rtol,
-            atol: f64::MIN_POSITIVE,
-            max_it: c.solver.newton_max_iterations,
-        };
+        let tolerances = crate::physics::newton_tolerances(&c.solver, f64::MIN_POSITIVE);
         let mut snes = Snes::new(comm, "solid_", n, tolerances)?;
         snes.set_jacobian(&jac)?;
         snes.set_from_options()?;
@@ -257,7 +253,7 @@ impl<'m> Solid<'m> {
         let n = self.layout.n_owned;
         let d = self.mesh.dim;
         let mut mass = Matrix::aij(self.comm, n, n, &self.pre.diag, &self.pre.offdiag)?;
-        by_dim!(d, assemble_mass(self, &mut mass))?;
+        by_dim!(d, assemble_mass(self, &mut mass); 2; 4)?;
         mass.assemble()?;
         let mut v = Vector::new(self.comm, n)?;
         let field = self.field().clone();
@@ -275,7 +271,7 @@ impl<'m> Solid<'m> {
         d_old.copy_from(self.u.vector())?;
         let mut local = Vec::new();
         self.u.read_local_into(&mut local)?;
-        let (r, _) = by_dim!(d, assemble(self, &local, 1.0, false))?;
+        let (r, _) = by_dim!(d, assemble(self, &local, 1.0, false); 2; 4)?;
         let r_old = self.local_to_global(&r)?;
         Options::insert_defaults(DYNAMIC_OPTIONS)?;
         self.snes.as_mut().expect("the solid's SNES").set_from_options()?;
@@ -311,15 +307,9 @@ impl<'m> Solid<'m> {
                 Err(why) => return Err(Error::runtime(format!("solid: {why}; reduce dt"))),
             },
         };
-        let n = self.layout.n_owned;
         let dy = self.dynamics.as_mut().expect("dynamics");
         let (dt, theta) = (dy.dt, dy.theta);
-        let mut v_new = Vector::new(self.comm, n)?;
-        v_new.copy_from(self.u.vector())?;
-        v_new.axpy(-1.0, &dy.d_old)?;
-        v_new.scale(1.0 / (theta * dt))?;
-        v_new.axpy(-(1.0 - theta) / theta, &dy.v)?;
-        dy.v = v_new;
+        dy.v = dy.rate(self.comm, self.u.vector(), (1.0 / (theta * dt), -(1.0 - theta) / theta))?;
         dy.d_old.copy_from(self.u.vector())?;
         dy.r_old = r_new;
         Ok(outcome)
@@ -344,12 +334,9 @@ impl<'m> Solid<'m> {
         // meets them to its tolerance only).
         self.local_of(&x, problem.constrained())?;
         if !outcome.converged() {
-            return Err(Error::runtime(format!(
-                "solid: the nonlinear solve of {what} did not converge ({} {}){}",
-                outcome.reason_name,
-                outcome.history(),
-                hint_for(outcome.reason)
-            )));
+            return Err(Error::runtime(
+                outcome.failure(&format!("solid: the nonlinear solve of {what}")),
+            ));
         }
         Ok(LoadStep {
             factor: 1.0,
@@ -377,7 +364,7 @@ impl<'m> Solid<'m> {
         factor: f64,
         jacobian: bool,
     ) -> Result<std::result::Result<Vector, String>> {
-        let (r, min_j) = by_dim!(self.mesh.dim, assemble(self, local, factor, jacobian))?;
+        let (r, min_j) = by_dim!(self.mesh.dim, assemble(self, local, factor, jacobian); 2; 4)?;
         let mut mj = 0.0f64;
         self.comm.all_reduce_into(&min_j, &mut mj, SystemOperation::min());
         let mut terms2 = 0.0f64;
@@ -394,7 +381,7 @@ impl<'m> Solid<'m> {
     pub fn energy(&self) -> Result<(f64, f64)> {
         let mut local = Vec::new();
         self.u.read_local_into(&mut local)?;
-        let strain_local = by_dim!(self.mesh.dim, strain_energy(self, &local));
+        let strain_local = by_dim!(self.mesh.dim, strain_energy(self, &local); 2; 4);
         let mut strain = 0.0f64;
         self.comm
             .all_reduce_into(&strain_local, &mut strain, SystemOperation::sum());

@@ -92,15 +92,14 @@ impl SolidStep for DynamicStep {
             Err(why) => return Ok(Eval::Outside(format!("{why}; reduce dt"))),
         };
         self.floor = solid.force_scale * ROUND_OFF;
-        let n = solid.layout.n_owned;
         let dy = solid.dynamics.as_ref().expect("start_dynamics first");
         let (dt, theta) = (dy.dt, dy.theta);
-        // acc = (d − dⁿ)/(θΔt²) − vⁿ/(θΔt), d with its constrained values.
-        let mut acc = Vector::new(solid.comm, n)?;
-        acc.copy_from(solid.u.vector())?;
-        acc.axpy(-1.0, &dy.d_old)?;
-        acc.scale(1.0 / (theta * dt * dt))?;
-        acc.axpy(-1.0 / (theta * dt), &dy.v)?;
+        // The acceleration of d with its constrained values.
+        let acc = dy.rate(
+            solid.comm,
+            solid.u.vector(),
+            (1.0 / (theta * dt * dt), -1.0 / (theta * dt)),
+        )?;
         dy.mass.mult(&acc, f)?;
         f.axpy(theta, &r_new)?;
         f.axpy(1.0 - theta, &dy.r_old)?;

@@ -3,35 +3,82 @@
 
 use super::*;
 
-/// Element data of cell `c` gathered from local arrays.
-#[allow(clippy::too_many_arguments)]
-#[inline]
-pub(super) fn gather<const D: usize, const N: usize>(
-    mesh: &LocalMesh,
-    field: &FieldDofs,
-    c: usize,
-    xs: &[f64],
-    phi_local: &[f64],
-    u: &[f64],
-    ug: &[f64],
-    pos: &mut [Int],
-    x: &mut [f64],
-    phi: &mut [f64; N],
-    ue: &mut [[f64; D]; N],
-    uge: &mut [[f64; D]; N],
-) {
-    cell_local_into(mesh, field, c, pos);
-    // Without flow or mesh motion the velocity arrays stay zero.
-    let kinematics = !u.is_empty();
-    for (a, &n) in mesh.cell(c).iter().enumerate() {
-        for i in 0..D {
-            x[a * D + i] = xs[n * D + i];
-            if kinematics {
-                ue[a][i] = u[n * D + i];
-                uge[a][i] = ug[n * D + i];
-            }
+/// Element data of one cell, gathered from local arrays into buffers
+/// reused from cell to cell.
+pub(super) struct Gathered<const D: usize, const N: usize> {
+    /// Local positions of the cell's unknowns.
+    pub pos: [Int; N],
+    /// Node coordinates (N × D).
+    pub x: Vec<f64>,
+    pub phi: [f64; N],
+    /// Fluid and grid velocity at the nodes (zero without flow or motion).
+    pub u: [[f64; D]; N],
+    pub ug: [[f64; D]; N],
+}
+
+impl<const D: usize, const N: usize> Gathered<D, N> {
+    pub fn new() -> Self {
+        Gathered {
+            pos: [0; N],
+            x: vec![0.0; N * D],
+            phi: [0.0; N],
+            u: [[0.0; D]; N],
+            ug: [[0.0; D]; N],
         }
-        phi[a] = phi_local[pos[a] as usize];
+    }
+
+    /// Cell `c` at coordinates `xs`, with Φ from `phi_local` and the
+    /// velocities `u`, `ug` (empty: no flow or mesh motion).
+    #[inline]
+    pub fn cell(&mut self, s: &Transport, c: usize, xs: &[f64], phi_local: &[f64], (u, ug): (&[f64], &[f64])) {
+        let mesh = s.mesh;
+        cell_local_into(mesh, s.field(), c, &mut self.pos);
+        let kinematics = !u.is_empty();
+        for (a, &n) in mesh.cell(c).iter().enumerate() {
+            for i in 0..D {
+                self.x[a * D + i] = xs[n * D + i];
+                if kinematics {
+                    self.u[a][i] = u[n * D + i];
+                    self.ug[a][i] = ug[n * D + i];
+                }
+            }
+            self.phi[a] = phi_local[self.pos[a] as usize];
+        }
+    }
+
+    pub fn state(&self) -> kernels::CellState<'_, D, N> {
+        kernels::CellState {
+            x: &self.x,
+            phi: &self.phi,
+            u: &self.u,
+            ug: &self.ug,
+        }
+    }
+
+    /// Add the element vector `re` to the local vector `r`.
+    pub fn scatter(&self, re: &[f64; N], r: &mut [f64]) {
+        for a in 0..N {
+            r[self.pos[a] as usize] += re[a];
+        }
+    }
+}
+
+/// The cells (and their region's model) that an assembly restricted to
+/// `only` visits.
+fn cells<'s>(s: &'s Transport, only: Option<Form>) -> impl Iterator<Item = (usize, &'s RegionModel)> + 's {
+    (0..s.mesh.n_cells())
+        .map(move |c| (c, &s.regions[s.mesh.cell_region[c] as usize]))
+        .filter(move |(_, m)| only.map_or(true, |f| f == m.form))
+}
+
+/// Add one cell's balance integrals to `ints` (reaction, source,
+/// convection, dilatation).
+fn accumulate(ints: &mut [f64; 4], ci: &kernels::CellIntegrals) {
+    for (sum, v) in ints
+        .iter_mut()
+        .zip([ci.reaction, ci.source, ci.convection, ci.dilatation])
+    {
+        *sum += v;
     }
 }
 
@@ -43,49 +90,17 @@ pub(super) fn assemble_explicit<const D: usize, const N: usize, const NF: usize>
 ) -> Result<(Vec<f64>, [f64; 4])> {
     let e = Q1::<D, N>::new(2);
     let face = FaceQ1::<D, NF>::new(2);
-    let mesh = s.mesh;
-    let field = s.field();
     let theta = s.theta;
     let mut r = vec![0.0; s.layout.n_local()];
-    let mut pos = vec![0 as Int; N];
-    let mut x = vec![0.0; N * D];
-    let (mut phi, mut ue, mut uge) = ([0.0; N], [[0.0; D]; N], [[0.0; D]; N]);
+    let mut g = Gathered::<D, N>::new();
     let mut re = [0.0; N];
     let mut ints = [0.0; 4];
-    for c in 0..mesh.n_cells() {
-        let model = &s.regions[mesh.cell_region[c] as usize];
-        if only.is_some_and(|f| f != model.form) {
-            continue;
-        }
-        gather(
-            mesh,
-            field,
-            c,
-            &s.x_eval,
-            &s.phi_old,
-            s.kin(&s.u_old),
-            s.kin(&s.ug),
-            &mut pos,
-            &mut x,
-            &mut phi,
-            &mut ue,
-            &mut uge,
-        );
-        let st = kernels::CellState {
-            x: &x,
-            phi: &phi,
-            u: &ue,
-            ug: &uge,
-        };
+    for (c, model) in cells(s, only) {
+        g.cell(s, c, &s.x_eval, &s.phi_old, (s.kin(&s.u_old), s.kin(&s.ug)));
         let src = |p: &[f64]| model.source.eval(p, t_old);
-        let ci = kernels::cell_explicit(&e, &st, model, &src, theta, &mut re);
-        for a in 0..N {
-            r[pos[a] as usize] += re[a];
-        }
-        ints[0] += ci.reaction;
-        ints[1] += ci.source;
-        ints[2] += ci.convection;
-        ints[3] += ci.dilatation;
+        let ci = kernels::cell_explicit(&e, &g.state(), model, &src, theta, &mut re);
+        g.scatter(&re, &mut r);
+        accumulate(&mut ints, &ci);
     }
     if only.is_none() {
         natural_terms::<D, NF>(s, &face, &s.x_eval, &s.phi_old, t_old, 1.0 - theta, &mut r, None);
@@ -207,7 +222,6 @@ pub(super) fn assemble_implicit<const D: usize, const N: usize, const NF: usize,
     let e = Q1::<D, N>::new(2);
     let face = FaceQ1::<D, NF>::new(2);
     let mesh = s.mesh;
-    let field = s.field();
     let mut r = if with_residual {
         r_old.to_vec()
     } else {
@@ -218,48 +232,24 @@ pub(super) fn assemble_implicit<const D: usize, const N: usize, const NF: usize,
     } else {
         Vec::new()
     };
-    let mut pos = vec![0 as Int; N];
-    let mut x = vec![0.0; N * D];
-    let (mut phi, mut phio, mut ue, mut uge) = ([0.0; N], [0.0; N], [[0.0; D]; N], [[0.0; D]; N]);
+    let mut g = Gathered::<D, N>::new();
+    let mut phio = [0.0; N];
     let mut re = [0.0; N];
     let mut je = vec![0.0; N * N];
     let mut ints = [0.0; 4];
     let mut min_det = f64::INFINITY;
-    for c in 0..mesh.n_cells() {
-        let model = &s.regions[mesh.cell_region[c] as usize];
-        if only.is_some_and(|f| f != model.form) {
-            continue;
-        }
-        gather(
-            mesh,
-            field,
-            c,
-            &s.x_eval,
-            phi_local,
-            s.kin(&s.u_new),
-            s.kin(&s.ug),
-            &mut pos,
-            &mut x,
-            &mut phi,
-            &mut ue,
-            &mut uge,
-        );
+    for (c, model) in cells(s, only) {
+        g.cell(s, c, &s.x_eval, phi_local, (s.kin(&s.u_new), s.kin(&s.ug)));
         if RES {
             for a in 0..N {
-                phio[a] = s.phi_old[pos[a] as usize];
+                phio[a] = s.phi_old[g.pos[a] as usize];
             }
         }
-        let st = kernels::CellState {
-            x: &x,
-            phi: &phi,
-            u: &ue,
-            ug: &uge,
-        };
         let src_new = |p: &[f64]| model.source.eval(p, t_new);
         let src_old = |p: &[f64]| model.source.eval(p, t_old);
         let (ci, det) = kernels::cell_implicit(
             &e,
-            &st,
+            &g.state(),
             &phio,
             model,
             &src_new,
@@ -272,17 +262,12 @@ pub(super) fn assemble_implicit<const D: usize, const N: usize, const NF: usize,
         );
         min_det = min_det.min(det);
         if with_residual {
-            for a in 0..N {
-                r[pos[a] as usize] += re[a];
-            }
+            g.scatter(&re, &mut r);
         }
         if with_jacobian {
             s.pattern.add_cell(mesh, c, &je, &mut jv);
         }
-        ints[0] += ci.reaction;
-        ints[1] += ci.source;
-        ints[2] += ci.convection;
-        ints[3] += ci.dilatation;
+        accumulate(&mut ints, &ci);
     }
     let theta = if s.dt.is_some() { s.theta } else { 1.0 };
     if only.is_none() {
@@ -322,21 +307,14 @@ pub(super) fn integrate_local<const D: usize, const N: usize, const NF: usize>(
 ) -> f64 {
     let e = Q1::<D, N>::new(2);
     let mesh = s.mesh;
-    let field = s.field();
-    let mut pos = vec![0 as Int; N];
-    let mut x = vec![0.0; N * D];
-    let mut ve = [0.0; N];
+    let mut g = Gathered::<D, N>::new();
     let mut total = 0.0;
     for c in 0..mesh.n_cells() {
         if region.is_some_and(|r| r != mesh.cell_region[c]) {
             continue;
         }
-        cell_local_into(mesh, field, c, &mut pos);
-        for (a, &n) in mesh.cell(c).iter().enumerate() {
-            x[a * D..(a + 1) * D].copy_from_slice(&xs[n * D..(n + 1) * D]);
-            ve[a] = v[pos[a] as usize];
-        }
-        total += kernels::cell_mass_times(&e, &x, &ve);
+        g.cell(s, c, xs, v, (&[], &[]));
+        total += kernels::cell_mass_times(&e, &g.x, &g.phi);
     }
     total
 }
@@ -349,25 +327,20 @@ pub(super) fn error_integrals<const D: usize, const N: usize, const NF: usize>(
     t: f64,
 ) -> (f64, f64) {
     let e = Q1::<D, N>::new(4);
-    let mesh = s.mesh;
-    let field = s.field();
-    let mut x = vec![0.0; N * D];
-    let mut pos = vec![0 as Int; N];
+    let mut cell = Gathered::<D, N>::new();
     let mut g = [[0.0; D]; N];
     let (mut l2, mut h1) = (0.0, 0.0);
-    for c in 0..mesh.n_cells() {
-        cell_local_into(mesh, field, c, &mut pos);
-        for (a, &n) in mesh.cell(c).iter().enumerate() {
-            x[a * D..(a + 1) * D].copy_from_slice(&s.x_new[n * D..(n + 1) * D]);
-        }
+    for c in 0..s.mesh.n_cells() {
+        cell.cell(s, c, &s.x_new, local, (&[], &[]));
+        let x = &cell.x;
         for q in 0..e.rule.len() {
-            let det = e.gradients(q, &x, &mut g);
+            let det = e.gradients(q, x, &mut g);
             let w = det * e.rule.weights[q];
-            let p = e.position(q, &x);
+            let p = e.position(q, x);
             let mut uh = 0.0;
             let mut guh = [0.0; D];
             for a in 0..N {
-                let ua = local[pos[a] as usize];
+                let ua = cell.phi[a];
                 uh += e.values[q][a] * ua;
                 for i in 0..D {
                     guh[i] += g[a][i] * ua;

@@ -169,12 +169,7 @@ fn point_residual<const D: usize, const N: usize>(
     sources: (f64, &dyn Fn() -> f64),
     tau: f64,
 ) {
-    let Weights {
-        theta,
-        theta_r,
-        inv_dt,
-        beta,
-    } = wt;
+    let (theta, theta_r, inv_dt, beta) = (wt.theta, wt.theta_r, wt.inv_dt, wt.beta);
     let (phi, phio) = (pt.phi, pt.phio);
     let rate = model.kinetics.rate(phi);
     let f = sources.0;
@@ -229,12 +224,7 @@ fn point_jacobian<const D: usize, const N: usize>(
     tau: f64,
     c_norm2: f64,
 ) -> bool {
-    let Weights {
-        theta,
-        theta_r,
-        inv_dt,
-        beta,
-    } = wt;
+    let (theta, theta_r, inv_dt, beta) = (wt.theta, wt.theta_r, wt.inv_dt, wt.beta);
     let drate = model.kinetics.derivative(pt.phi);
     let wm = w * (inv_dt + theta_r * drate + theta * beta * pt.div_ug);
     let wd = w * theta * model.diffusivity;

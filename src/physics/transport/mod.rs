@@ -22,6 +22,7 @@
 //! file (set-up, state, restart, statistics; solver options under
 //! `-transport_`, defaults in [`default_options`]).
 
+use super::Discrete;
 use crate::case::{BoundaryField, BoundaryKind, KineticsKind, LoadedCase, TransportForm};
 use crate::error::{Error, Result};
 use crate::expr::Expr;
@@ -29,8 +30,7 @@ use crate::fem::assembly::cell_local_into;
 use crate::fem::csr::ScalarPattern;
 use crate::fem::{DofLayout, FaceQ1, FieldDofs, Q1};
 use crate::mesh::LocalMesh;
-use crate::petsc::snes::hint_for;
-use crate::petsc::{Eval, GhostedVector, Int, Matrix, NonlinearProblem, Options, Snes, Tolerances, Vector};
+use crate::petsc::{Eval, GhostedVector, Int, Matrix, NonlinearProblem, Options, Snes, Vector};
 use crate::physics::kinetics::Kinetics;
 use mpi::collective::SystemOperation;
 use mpi::topology::SimpleCommunicator;
@@ -203,16 +203,6 @@ pub struct Transport<'m> {
     interface_flux: Vec<f64>,
 }
 
-macro_rules! by_dim {
-    ($dim:expr, $f:ident ( $($arg:expr),* )) => {
-        if $dim == 2 { $f::<2, 4, 2>($($arg),*) } else { $f::<3, 8, 4>($($arg),*) }
-    };
-    // With one more const parameter (e.g. whether the residual is wanted).
-    ($dim:expr, $f:ident :: <$flag:literal> ( $($arg:expr),* )) => {
-        if $dim == 2 { $f::<2, 4, 2, $flag>($($arg),*) } else { $f::<3, 8, 4, $flag>($($arg),*) }
-    };
-}
-
 mod assembly;
 pub mod kernels;
 mod step;
@@ -222,33 +212,18 @@ pub use kernels::{Form, RegionModel};
 use step::*;
 
 impl<'m> Transport<'m> {
-    pub fn new(
-        case: &LoadedCase,
-        mesh: &'m LocalMesh,
-        layout: DofLayout,
-        comm: &'m SimpleCommunicator,
-    ) -> Result<Self> {
-        Self::build(case, mesh, layout, comm, false)
+    pub fn new(case: &LoadedCase, d: Discrete<'m>) -> Result<Self> {
+        Self::build(case, d, false)
     }
 
     /// Transport on the kinematics of another solver: before each step,
     /// [`Transport::set_flow`] gives the node positions and velocities.
-    pub fn coupled(
-        case: &LoadedCase,
-        mesh: &'m LocalMesh,
-        layout: DofLayout,
-        comm: &'m SimpleCommunicator,
-    ) -> Result<Self> {
-        Self::build(case, mesh, layout, comm, true)
+    pub fn coupled(case: &LoadedCase, d: Discrete<'m>) -> Result<Self> {
+        Self::build(case, d, true)
     }
 
-    fn build(
-        case: &LoadedCase,
-        mesh: &'m LocalMesh,
-        layout: DofLayout,
-        comm: &'m SimpleCommunicator,
-        external: bool,
-    ) -> Result<Self> {
+    fn build(case: &LoadedCase, d: Discrete<'m>, external: bool) -> Result<Self> {
+        let Discrete { mesh, layout, comm } = d;
         let c = &case.case;
         let dim = mesh.dim;
         let regions = region_models(case, mesh)?;
@@ -320,25 +295,8 @@ impl<'m> Transport<'m> {
     /// Owned rows constrained by Dirichlet conditions (found on any rank's
     /// faces), and which condition's first tag each belongs to.
     fn find_dirichlet_rows(&mut self) -> Result<()> {
-        let mut marker = Vector::new(self.comm, self.layout.n_owned)?;
-        marker.set_all(0.0)?;
-        let (mut idx, mut val) = (Vec::new(), Vec::new());
-        // Tag index + 1 so that 0 means free; the larger index wins at corners.
-        for (bi, b) in self.bcs.iter().enumerate() {
-            if !matches!(b.kind, BcKind::Dirichlet) {
-                continue;
-            }
-            for f in 0..self.mesh.n_faces() {
-                if b.tags.contains(&self.mesh.face_tag[f]) {
-                    for &n in self.mesh.face(f) {
-                        idx.push(self.field().node_dof[n]);
-                        val.push((bi + 1) as f64);
-                    }
-                }
-            }
-        }
-        marker.set_values(&idx, &val)?;
-        marker.assemble()?;
+        // Condition index + 1 so that 0 means free; the larger index wins at corners.
+        let marker = self.on_dirichlet_nodes(|bi, _, _| (bi + 1) as f64)?;
         let start = self.layout.rank_start as Int;
         let (rows, tags): (Vec<Int>, Vec<usize>) = marker.read(|v| {
             v.iter()
@@ -362,7 +320,7 @@ impl<'m> Transport<'m> {
         let Some(tag) = self.interface_tag else { return Ok(()) };
         let mut v = Vector::new(self.comm, self.layout.n_owned)?;
         v.set_all(0.0)?;
-        let (idx, val) = by_dim!(self.mesh.dim, face_areas(self, tag));
+        let (idx, val) = by_dim!(self.mesh.dim, face_areas(self, tag); 2; 4);
         v.add_values(&idx, &val)?;
         v.assemble()?;
         let field = self.field().clone();
@@ -386,39 +344,39 @@ impl<'m> Transport<'m> {
     /// transported exactly).
     fn set_kinematics(&mut self, t: f64, dt: Option<f64>) {
         let d = self.mesh.dim;
+        let motion = self.motion.as_deref();
+        super::prescribed_motion(self.mesh, motion, (t, dt), &self.x_old, &mut self.x_new, &mut self.ug);
         for n in 0..self.mesh.n_nodes() {
-            let xref = self.mesh.node(n);
+            let x = &self.x_new[n * d..(n + 1) * d];
             for i in 0..d {
-                let disp = self.motion.as_ref().map_or(0.0, |m| m[i].eval(xref, t));
-                self.x_new[n * d + i] = xref[i] + disp;
-            }
-            let xcur: Vec<f64> = self.x_new[n * d..(n + 1) * d].to_vec();
-            for i in 0..d {
-                self.u_new[n * d + i] = self.velocity.get(i).map_or(0.0, |v| v.eval(&xcur, t));
-                self.ug[n * d + i] = match dt {
-                    Some(dt) if self.motion.is_some() => (self.x_new[n * d + i] - self.x_old[n * d + i]) / dt,
-                    _ => 0.0,
-                };
+                self.u_new[n * d + i] = self.velocity.get(i).map_or(0.0, |v| v.eval(x, t));
             }
         }
     }
 
     /// Dirichlet values at time `t` written into `v` (owned rows of the constrained dofs).
     fn dirichlet_values(&self, t: f64) -> Result<Vector> {
+        let d = self.mesh.dim;
+        self.on_dirichlet_nodes(|_, b, n| b.value.eval(&self.x_new[n * d..(n + 1) * d], t))
+    }
+
+    /// A vector with `value(condition index, condition, node)` at the
+    /// nodes of every Dirichlet face of this rank (zero elsewhere; where
+    /// conditions meet, the later one wins).
+    fn on_dirichlet_nodes(&self, value: impl Fn(usize, &Bc, usize) -> f64) -> Result<Vector> {
         let mut v = Vector::new(self.comm, self.layout.n_owned)?;
         v.set_all(0.0)?;
         let (mut idx, mut val) = (Vec::new(), Vec::new());
-        let d = self.mesh.dim;
-        for b in &self.bcs {
-            if !matches!(b.kind, BcKind::Dirichlet) {
-                continue;
-            }
-            for f in 0..self.mesh.n_faces() {
-                if b.tags.contains(&self.mesh.face_tag[f]) {
-                    for &n in self.mesh.face(f) {
-                        idx.push(self.field().node_dof[n]);
-                        val.push(b.value.eval(&self.x_new[n * d..(n + 1) * d], t));
-                    }
+        let dirichlet = self
+            .bcs
+            .iter()
+            .enumerate()
+            .filter(|(_, b)| matches!(b.kind, BcKind::Dirichlet));
+        for (bi, b) in dirichlet {
+            for f in (0..self.mesh.n_faces()).filter(|&f| b.tags.contains(&self.mesh.face_tag[f])) {
+                for &n in self.mesh.face(f) {
+                    idx.push(self.field().node_dof[n]);
+                    val.push(value(bi, b, n));
                 }
             }
         }
@@ -483,7 +441,7 @@ impl<'m> Transport<'m> {
         for (r, name) in self.mesh.regions.iter().enumerate() {
             let v = by_dim!(
                 self.mesh.dim,
-                integrate_local(self, &self.x_new, &local, Some(r as u32))
+                integrate_local(self, &self.x_new, &local, Some(r as u32)); 2; 4
             );
             let mut g = 0.0f64;
             self.comm.all_reduce_into(&v, &mut g, SystemOperation::sum());
@@ -652,7 +610,7 @@ impl<'m> Transport<'m> {
             hi = hi.max(v);
         }
         let local = self.local_values()?;
-        let integral = by_dim!(self.mesh.dim, integrate_local(self, &self.x_new, &local, None));
+        let integral = by_dim!(self.mesh.dim, integrate_local(self, &self.x_new, &local, None); 2; 4);
         let (mut glo, mut ghi, mut gint) = (0.0f64, 0.0f64, 0.0f64);
         self.comm.all_reduce_into(&lo, &mut glo, SystemOperation::min());
         self.comm.all_reduce_into(&hi, &mut ghi, SystemOperation::max());
@@ -666,7 +624,7 @@ impl<'m> Transport<'m> {
             .map(|d| exact.derivative(d))
             .collect::<std::result::Result<_, _>>()?;
         let local = self.local_values()?;
-        let (l2, h1) = by_dim!(self.mesh.dim, error_integrals(self, &local, exact, &grads, t));
+        let (l2, h1) = by_dim!(self.mesh.dim, error_integrals(self, &local, exact, &grads, t); 2; 4);
         let (mut gl2, mut gh1) = (0.0f64, 0.0f64);
         self.comm.all_reduce_into(&l2, &mut gl2, SystemOperation::sum());
         self.comm.all_reduce_into(&h1, &mut gh1, SystemOperation::sum());
@@ -711,11 +669,7 @@ fn boundary_conditions(case: &LoadedCase, mesh: &LocalMesh) -> Result<Vec<Bc>> {
             BoundaryKind::Neumann => BcKind::Neumann,
             BoundaryKind::Robin | BoundaryKind::Slip => BcKind::Robin(b.coefficient),
         };
-        let tags = b
-            .tags
-            .iter()
-            .map(|t| mesh.boundary_id(t).expect("tags validated against the mesh"))
-            .collect();
+        let tags = crate::physics::tag_ids(mesh, &b.tags);
         bcs.push(Bc {
             tags,
             kind,
@@ -760,11 +714,7 @@ fn nonlinear_solver(
         &zeros,
     )?;
     let s = &case.case.solver;
-    let tolerances = Tolerances {
-        rtol: s.newton_rtol,
-        atol: 0.0,
-        max_it: s.newton_max_iterations,
-    };
+    let tolerances = crate::physics::newton_tolerances(s, 0.0);
     let mut snes = Snes::new(comm, "transport_", layout.n_owned, tolerances)?;
     snes.set_jacobian(&jac)?;
     snes.set_from_options()?;

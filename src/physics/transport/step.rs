@@ -29,18 +29,8 @@ impl StepProblem<'_, '_> {
     /// Φ = x, with the Dirichlet values, in the solver's ghosted vector;
     /// its local values.
     pub(super) fn local_of(&mut self, x: &Vector) -> Result<Vec<f64>> {
-        self.tr.phi.vector_mut().copy_from(x)?;
-        let start = self.tr.layout.rank_start;
-        crate::physics::impose_rows(
-            self.tr.phi.vector_mut(),
-            &self.tr.dirichlet_rows,
-            &self.constrained,
-            start,
-        )?;
-        self.tr.phi.update_ghosts()?;
-        let mut local = Vec::new();
-        self.tr.phi.read_local_into(&mut local)?;
-        Ok(local)
+        let rows = (&self.tr.dirichlet_rows[..], &self.constrained[..]);
+        crate::physics::constrained_local(&mut self.tr.phi, x, rows, self.tr.layout.rank_start)
     }
 
     pub(super) fn residual_into(&mut self, x: &Vector, f: &mut Vector) -> Result<Eval> {
@@ -49,7 +39,7 @@ impl StepProblem<'_, '_> {
         let t0 = std::time::Instant::now();
         let (fl, jv, ints, min_det) = by_dim!(
             tr.mesh.dim,
-            assemble_implicit::<true>(tr, &local, self.r_old, self.t, self.t_new, false, None)
+            assemble_implicit(tr, &local, self.r_old, self.t, self.t_new, false, None); 2, true; 4, true
         );
         debug_assert!(jv.is_none());
         let mut md = 0.0f64;
@@ -181,7 +171,7 @@ impl<'m> Transport<'m> {
         let t0 = std::time::Instant::now();
         let explicit = dt.is_some() && self.theta < 1.0;
         let (residual, ints) = if explicit {
-            by_dim!(self.mesh.dim, assemble_explicit(self, t, None))?
+            by_dim!(self.mesh.dim, assemble_explicit(self, t, None); 2; 4)?
         } else {
             (vec![0.0; self.layout.n_local()], [0.0; 4])
         };
@@ -229,12 +219,9 @@ impl<'m> Transport<'m> {
         let callbacks = (self.timings.assembly - assembly_before) + (self.timings.jacobian_assembly - jacobian_before);
         self.timings.solve += (clock.elapsed().as_secs_f64() - callbacks).max(0.0);
         if !outcome.converged() {
-            return Err(Error::runtime(format!(
-                "transport: the nonlinear solve at t = {t_new:.6e} did not converge ({} {}){}",
-                outcome.reason_name,
-                outcome.history(),
-                hint_for(outcome.reason)
-            )));
+            return Err(Error::runtime(
+                outcome.failure(&format!("transport: the nonlinear solve at t = {t_new:.6e}")),
+            ));
         }
         // The solution holds its constrained values exactly (the solve
         // meets them to its tolerance only); so does the state of the last
@@ -250,7 +237,7 @@ impl<'m> Transport<'m> {
             _ => {
                 let (f, _, ints, _) = by_dim!(
                     self.mesh.dim,
-                    assemble_implicit::<true>(self, &local, r_old, t, t_new, false, None)
+                    assemble_implicit(self, &local, r_old, t, t_new, false, None); 2, true; 4, true
                 );
                 (self.local_to_global(&f)?, ints)
             }
@@ -337,7 +324,7 @@ impl<'m> Transport<'m> {
         let t0 = std::time::Instant::now();
         let (_, jv, _, _) = by_dim!(
             self.mesh.dim,
-            assemble_implicit::<false>(self, local, r_old, t, t_new, true, None)
+            assemble_implicit(self, local, r_old, t, t_new, true, None); 2, false; 4, false
         );
         let p = &self.pattern;
         self.jac
@@ -356,13 +343,13 @@ impl<'m> Transport<'m> {
         }
         let only = Some(Form::Conservative);
         let (r_old, _) = if self.dt.is_some() && self.theta < 1.0 {
-            by_dim!(self.mesh.dim, assemble_explicit(self, t_old, only))?
+            by_dim!(self.mesh.dim, assemble_explicit(self, t_old, only); 2; 4)?
         } else {
             (vec![0.0; self.layout.n_local()], [0.0; 4])
         };
         let (r, _, _, _) = by_dim!(
             self.mesh.dim,
-            assemble_implicit::<true>(self, local, &r_old, t_old, t_new, false, only)
+            assemble_implicit(self, local, &r_old, t_old, t_new, false, only); 2, true; 4, true
         );
         let global = self.local_to_global(&r)?;
         let field = self.field();
@@ -450,7 +437,7 @@ impl<'m> Transport<'m> {
     /// ∫ of the Neumann/Robin inflow per condition at time `t` on
     /// configuration `x` (rate, all ranks).
     fn natural_inflow(&self, x: &[f64], phi_local: &[f64], t: f64) -> Result<Vec<f64>> {
-        let v = by_dim!(self.mesh.dim, natural_flux(self, x, phi_local, t));
+        let v = by_dim!(self.mesh.dim, natural_flux(self, x, phi_local, t); 2; 4);
         let mut g = vec![0.0; v.len()];
         self.comm.all_reduce_into(&v[..], &mut g[..], SystemOperation::sum());
         Ok(g)
@@ -459,7 +446,7 @@ impl<'m> Transport<'m> {
     /// 1ᵀ M (Φ − Φⁿ) on the new configuration.
     fn mass_change(&self, local: &[f64]) -> Result<f64> {
         let diff: Vec<f64> = local.iter().zip(&self.phi_old).map(|(a, b)| a - b).collect();
-        let v = by_dim!(self.mesh.dim, integrate_local(self, &self.x_eval, &diff, None));
+        let v = by_dim!(self.mesh.dim, integrate_local(self, &self.x_eval, &diff, None); 2; 4);
         let mut g = 0.0f64;
         self.comm.all_reduce_into(&v, &mut g, SystemOperation::sum());
         Ok(g)
