@@ -174,26 +174,21 @@ fn default_max_splits() -> usize {
 
 /// Fluid–structure interaction (`kind = "fsi"`).
 #[derive(Debug, Clone, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(deny_unknown_fields, default)]
 pub struct FsiSection {
     /// Boundaries where the displacement (structure and fluid mesh) is zero.
-    #[serde(default)]
     pub fixed: Vec<String>,
     /// Points where the structure displacement is reported (`ux_<name>`, `uy_<name>`).
-    #[serde(default)]
     pub probes: BTreeMap<String, Vec<f64>>,
     /// Transient runs: periods analysed at the end for `<key>_mean`,
     /// `<key>_amplitude`, `<key>_frequency` (when the signals are periodic).
-    #[serde(default = "default_periods")]
     pub periods: usize,
     /// The linear solver preset under `-fsi_`: "lu" (MUMPS) or "fieldsplit"
     /// (FGMRES + block Gauss–Seidel with AMG); options override either.
-    #[serde(default = "lu")]
     pub solver: FsiSolver,
     /// Transient runs with "lu": keep the factorisation (as GMRES's
     /// preconditioner for the current Jacobian) while solves take at most
     /// this many iterations; 0 factors at every Newton iteration.
-    #[serde(default = "default_lu_reuse")]
     pub lu_reuse_iterations: usize,
     /// Transient runs with "lu": keep the Jacobian itself with its
     /// factorisation (a Newton iteration is then one residual and one
@@ -204,11 +199,9 @@ pub struct FsiSection {
     /// not reachable at that rate within `solver.newton_max_iterations`).
     /// 0: a fresh Jacobian at every iteration, preconditioned by the kept
     /// factorisation (see `lu_reuse_iterations`).
-    #[serde(default = "default_jacobian_reuse")]
     pub jacobian_reuse_contraction: f64,
     /// With a kept Jacobian: Anderson acceleration of the Newton-chord
     /// iterations over this many past iterations (0: plain chord).
-    #[serde(default = "default_anderson_depth")]
     pub anderson_depth: usize,
 }
 
@@ -244,17 +237,14 @@ impl Default for FsiSection {
 
 /// Pseudo-elastic mesh motion (`kind = "mesh"`, and the fluid mesh of FSI).
 #[derive(Debug, Clone, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(deny_unknown_fields, default)]
 pub struct AleSection {
     /// Poisson ratio of the pseudo-elastic material.
-    #[serde(default = "default_ale_poisson")]
     pub poisson: f64,
     /// Cell stiffness × (mean volume / volume)^stiffening; 0 = none.
-    #[serde(default = "one_f64")]
     pub stiffening: f64,
     /// The FSI fluid mesh: "linear" pseudo-elasticity or a "neo-hooke"
     /// pseudo-solid (nonlinear; resists collapsing cells).
-    #[serde(default = "linear")]
     pub model: AleModel,
 }
 
@@ -280,32 +270,24 @@ impl Default for AleSection {
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(deny_unknown_fields, default)]
 pub struct FluidSection {
     /// "stress": 2μ ε(u):ε(w), traction-free outflow, the form FSI needs;
     /// "laplacian": μ ∇u:∇w, the do-nothing outflow of the DFG benchmarks.
-    #[serde(default = "stress_form")]
     pub viscous_form: ViscousForm,
     /// Body force per volume (N/m³), one expression per component.
-    #[serde(default)]
     pub body_force: Vec<String>,
     /// Initial velocity (m/s), one expression per component; default rest.
-    #[serde(default)]
     pub initial_velocity: Vec<String>,
     /// Initial pressure (Pa): only the first Newton guess.
-    #[serde(default = "zero_expr")]
     pub initial_pressure: String,
     /// Boundaries whose fluid force is reported as `drag` (x) and `lift` (y).
-    #[serde(default)]
     pub force_tags: Vec<String>,
     /// If > 0, also report c_d and c_l = scale × (drag, lift), e.g. 2/(ρ Ū² D).
-    #[serde(default)]
     pub force_coefficient_scale: f64,
     /// Points where the pressure is reported (`p_<name>`): name -> coordinates.
-    #[serde(default)]
     pub pressure_probes: BTreeMap<String, Vec<f64>>,
     /// Two probe names: `delta_p` = p(first) − p(second).
-    #[serde(default)]
     pub pressure_difference: Vec<String>,
 }
 
@@ -328,32 +310,27 @@ impl Default for FluidSection {
     }
 }
 
+/// Every key is optional.
 #[derive(Debug, Clone, Serialize, Deserialize, Default)]
-#[serde(deny_unknown_fields)]
+#[serde(deny_unknown_fields, default)]
 pub struct SolidSection {
     /// Body force per mass (m/s²), one component per direction.
-    #[serde(default)]
     pub gravity: Vec<f64>,
     /// Quasi-static load increments (the load is ramped linearly).
-    #[serde(default)]
     pub load_steps: Option<usize>,
     /// Points where the displacement is reported: name -> coordinates.
-    #[serde(default)]
     pub probes: BTreeMap<String, Vec<f64>>,
     /// Transient runs: initial velocity (m/s), one expression per component.
-    #[serde(default)]
     pub initial_velocity: Vec<String>,
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(deny_unknown_fields, default)]
 pub struct TransportSection {
     /// Fluid velocity u (m/s), one expression per component; the convective
     /// velocity is u − u_G in "convective" regions.
-    #[serde(default)]
     pub velocity: Vec<String>,
     /// Streamline-upwind Petrov–Galerkin stabilisation where c ≠ 0.
-    #[serde(default = "yes")]
     pub supg: bool,
 }
 
@@ -624,30 +601,18 @@ impl Default for Solver {
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(deny_unknown_fields, default)]
 pub struct Output {
     /// Write fields every this many steps (0 = only the last).
-    #[serde(default = "one")]
     pub every: usize,
     /// Write the fields (`fields.xdmf`) at all.
-    #[serde(default = "yes")]
     pub fields: bool,
     /// Time-stepping runs: write a checkpoint every this many steps
     /// (0 = only when a stop is requested), so that a crashed job loses
     /// at most that many steps.
-    #[serde(default)]
     pub checkpoint_every: usize,
     /// How many of those periodic checkpoints to keep (the newest).
-    #[serde(default = "two")]
     pub keep_checkpoints: usize,
-}
-
-fn one() -> usize {
-    1
-}
-
-fn two() -> usize {
-    2
 }
 
 impl Default for Output {
@@ -661,47 +626,38 @@ impl Default for Output {
     }
 }
 
-#[derive(Debug, Clone, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
+/// Every key is optional.
+#[derive(Debug, Clone, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields, default)]
 pub struct Verification {
     /// Exact solution; L2 and H1 errors go to summary.json.
-    #[serde(default)]
     pub exact: Option<String>,
     /// Compare with the exact kinetics solutions: "batch" (dΦ/dt = −R(Φ),
     /// Φ(0) = `initial`, at every step) or "column" (steady u dΦ/dx = −R(Φ),
     /// Φ(0) = `initial`, at every node).
-    #[serde(default)]
     pub kinetics: Option<KineticsCheck>,
     /// Φ(0): the initial (batch) or inlet (column) concentration.
-    #[serde(default)]
     pub initial: f64,
     /// Column velocity u (m/s).
-    #[serde(default)]
     pub velocity: f64,
     /// Fluid: exact velocity (one expression per component); its L2 error
     /// at the final time goes to summary.json.
-    #[serde(default)]
     pub exact_velocity: Vec<String>,
     /// Fluid: exact pressure, likewise.
-    #[serde(default)]
     pub exact_pressure: Option<String>,
     /// Mesh motion: exact displacement (one expression per component); the
     /// largest nodal error goes to summary.json.
-    #[serde(default)]
     pub exact_displacement: Vec<String>,
     /// Compare the Jacobian with central differences of the residual at
     /// the solution, block by block (tiny meshes only; FSI, fluid, solid,
     /// transport): `jacobian_fd_blocks` and `jacobian_fd_max_rel_error` in
     /// summary.json.
-    #[serde(default)]
     pub check_jacobian: bool,
     /// A check of that check: scale the block "rows/cols" (names as in
     /// `jacobian_fd_blocks`) of the Jacobian by 1 + 1e-3 before comparing.
-    #[serde(default)]
     pub perturb_jacobian: Option<String>,
     /// Run the case once per kinetics listed (all materials with kinetics),
     /// each in its own subdirectory; the summary gets max_rel_error_<kinetics>.
-    #[serde(default)]
     pub sweep: Vec<KineticsKind>,
 }
 
