@@ -221,6 +221,20 @@ fn kept_jacobian_settings_outside_their_range() {
 }
 
 #[test]
+fn checkpoint_settings_that_cannot_work() {
+    check_fails(
+        "keep-no-checkpoint",
+        &GOOD.replace("[problem]", "[output]\nkeep_checkpoints = 0\n\n[problem]"),
+        &["output.keep_checkpoints", "at least the newest"],
+    );
+    check_fails(
+        "periodic-checkpoints-of-growth",
+        &growth().replace("[problem]", "[output]\ncheckpoint_every = 10\n\n[problem]"),
+        &["output.checkpoint_every", "growth.keep_checkpoints"],
+    );
+}
+
+#[test]
 fn version_names_petsc_and_mpi() {
     let o = biofilm(1).arg("--version").output().unwrap();
     assert_success(&o, "--version");
