@@ -11,7 +11,12 @@ impl Matrix {
     /// A second handle to the same PETSc matrix that does not own it (for
     /// a callback that must see the matrix its caller holds).
     pub fn alias(&self) -> std::mem::ManuallyDrop<Matrix> {
-        std::mem::ManuallyDrop::new(Matrix { raw: self.raw })
+        Matrix::borrowed(self.raw)
+    }
+
+    /// A view of a matrix PETSc passes to a callback (not destroyed by it).
+    pub(crate) fn borrowed(raw: sys::Mat) -> std::mem::ManuallyDrop<Matrix> {
+        std::mem::ManuallyDrop::new(Matrix { raw })
     }
 }
 

@@ -3,7 +3,6 @@
 
 use super::{chk, sys, Ksp, PetscError, Vector};
 use std::cell::RefCell;
-use std::mem::ManuallyDrop;
 use std::os::raw::c_void;
 use std::rc::Rc;
 
@@ -26,8 +25,7 @@ unsafe extern "C" fn shell_apply(pc: sys::PC, x: sys::Vec, y: sys::Vec) -> sys::
     }
     let handle = unsafe { &*(ctx as *const ShellHandle) };
     // Borrowed views: PETSc owns x and y.
-    let xv = ManuallyDrop::new(Vector { raw: x });
-    let mut yv = ManuallyDrop::new(Vector { raw: y });
+    let (xv, mut yv) = (Vector::borrowed(x), Vector::borrowed(y));
     let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
         handle.try_borrow_mut().map(|mut p| p.apply(&xv, &mut yv))
     }));

@@ -12,7 +12,6 @@
 use super::{chk, raw_comm, sys, Int, Ksp, Matrix, PetscError, Vector};
 use mpi::topology::SimpleCommunicator;
 use std::ffi::{CStr, CString};
-use std::mem::ManuallyDrop;
 use std::os::raw::c_void;
 
 /// Whether a state is admissible.
@@ -86,12 +85,10 @@ pub fn hint_for(reason: i32) -> &'static str {
 /// What a solve did.
 #[derive(Debug, Clone, Default)]
 pub struct SnesOutcome {
-    /// PETSc's converged reason (> 0 converged, < 0 diverged) and its name.
+    /// PETSc's converged reason (> 0 converged, < 0 diverged).
     pub reason: i32,
-    pub reason_name: String,
-    /// Newton iterations, and Krylov iterations over all of them.
+    /// Newton iterations.
     pub iterations: usize,
-    pub linear_iterations: usize,
     /// |F| at each iteration, from the initial one.
     pub residuals: Vec<f64>,
     /// Krylov iterations of each iteration's linear solve.
@@ -116,7 +113,7 @@ impl SnesOutcome {
     pub fn failure(&self, what: &str) -> String {
         format!(
             "{what} did not converge ({} {}){}",
-            self.reason_name,
+            reason_name(self.reason),
             self.history(),
             hint_for(self.reason)
         )
@@ -160,8 +157,7 @@ unsafe fn guarded(
 unsafe extern "C" fn snes_function(snes: sys::SNES, x: sys::Vec, f: sys::Vec, ctx: *mut c_void) -> sys::PetscErrorCode {
     unsafe {
         guarded(ctx, |p| {
-            let xv = ManuallyDrop::new(Vector { raw: x });
-            let mut fv = ManuallyDrop::new(Vector { raw: f });
+            let (xv, mut fv) = (Vector::borrowed(x), Vector::borrowed(f));
             let eval = p.residual(&xv, &mut fv)?;
             if let Some(atol) = p.absolute_tolerance() {
                 set_atol(snes, atol).map_err(|e| e.to_string())?;
@@ -186,8 +182,7 @@ unsafe extern "C" fn snes_jacobian(
 ) -> sys::PetscErrorCode {
     unsafe {
         guarded(ctx, |p| {
-            let xv = ManuallyDrop::new(Vector { raw: x });
-            let mut jm = ManuallyDrop::new(Matrix { raw: j });
+            let (xv, mut jm) = (Vector::borrowed(x), Matrix::borrowed(j));
             let mut fnorm = 0.0;
             chk(sys::SNESGetFunctionNorm(snes, &mut fnorm)).map_err(|e| e.to_string())?;
             p.observe_norm(fnorm);
@@ -233,9 +228,7 @@ unsafe extern "C" fn snes_line_search(ls: sys::SNESLineSearch, ctx: *mut c_void)
             chk(sys::KSPGetConvergedReason(ksp, &mut reason)).map_err(|e| e.to_string())?;
             let mut its: Int = 0;
             chk(sys::KSPGetIterationNumber(ksp, &mut its)).map_err(|e| e.to_string())?;
-            let mut xv = ManuallyDrop::new(Vector { raw: x });
-            let mut fv = ManuallyDrop::new(Vector { raw: f });
-            let yv = ManuallyDrop::new(Vector { raw: y });
+            let (mut xv, mut fv, yv) = (Vector::borrowed(x), Vector::borrowed(f), Vector::borrowed(y));
             match p.line_search(&mut xv, &mut fv, &yv, fnorm, (reason > 0, its.max(0) as usize))? {
                 Some(new_fnorm) => {
                     let (xn, yn) = (
@@ -301,8 +294,7 @@ unsafe extern "C" fn snes_precheck(
 ) -> sys::PetscErrorCode {
     unsafe {
         guarded(ctx, |p| {
-            let xv = ManuallyDrop::new(Vector { raw: x });
-            let mut yv = ManuallyDrop::new(Vector { raw: y });
+            let (xv, mut yv) = (Vector::borrowed(x), Vector::borrowed(y));
             let did = p.precheck(&xv, &mut yv)?;
             *changed = if did { sys::PETSC_TRUE } else { sys::PETSC_FALSE };
             Ok(())
@@ -488,12 +480,11 @@ impl Snes {
     }
 
     fn outcome(&self) -> Result<SnesOutcome, PetscError> {
-        let (mut reason, mut its, mut lits, mut n) = (0, 0, 0, 0);
+        let (mut reason, mut its, mut n) = (0, 0, 0);
         let mut hist: *mut f64 = std::ptr::null_mut();
         unsafe {
             chk(sys::SNESGetConvergedReason(self.raw, &mut reason))?;
             chk(sys::SNESGetIterationNumber(self.raw, &mut its))?;
-            chk(sys::SNESGetLinearSolveIterations(self.raw, &mut lits))?;
             chk(sys::SNESGetConvergenceHistory(
                 self.raw,
                 &mut hist,
@@ -508,9 +499,7 @@ impl Snes {
         };
         Ok(SnesOutcome {
             reason,
-            reason_name: reason_name(reason),
             iterations: its.max(0) as usize,
-            linear_iterations: lits.max(0) as usize,
             residuals,
             linear_per_iteration: (*self.linear).clone(),
         })

@@ -9,6 +9,14 @@ pub struct Vector {
 destroy_on_drop!(Vector, VecDestroy);
 
 impl Vector {
+    /// A view of a vector PETSc passes to a callback: PETSc owns it, so the
+    /// view must not destroy it.
+    pub(crate) fn borrowed(raw: sys::Vec) -> std::mem::ManuallyDrop<Vector> {
+        std::mem::ManuallyDrop::new(Vector { raw })
+    }
+}
+
+impl Vector {
     #[track_caller]
     pub fn new(comm: &SimpleCommunicator, n_local: usize) -> Result<Vector, PetscError> {
         let mut raw: sys::Vec = std::ptr::null_mut();
