@@ -48,6 +48,38 @@ enum Command {
         #[arg(last = true)]
         petsc: Vec<String>,
     },
+    /// A parameter study: one run per combination of the --vary values,
+    /// collected into sweep.csv; started again, it resumes.
+    Sweep {
+        /// Case file (TOML).
+        case: PathBuf,
+        /// A case value and the values it takes, e.g. --vary
+        /// growth.k3=1e-12,1e-11,1e-10 (repeatable: the cartesian product).
+        #[arg(long = "vary", value_name = "KEY=V1,V2,...")]
+        vary: Vec<String>,
+        /// Override a case value in every run (repeatable).
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        set: Vec<String>,
+        /// Sweep directory (default results/<case name>-sweep).
+        #[arg(short, long)]
+        output: Option<PathBuf>,
+        /// Runs at a time.
+        #[arg(short, long, default_value_t = 1)]
+        jobs: usize,
+        /// MPI ranks per run (more than 1: under mpirun, or $BIOFILM_MPIRUN,
+        /// with $BIOFILM_MPIRUN_FLAGS).
+        #[arg(long, default_value_t = 1)]
+        ranks: usize,
+        /// Replace an earlier sweep's results in the directory.
+        #[arg(long)]
+        overwrite: bool,
+        /// No log lines.
+        #[arg(short, long)]
+        quiet: bool,
+        /// PETSc options after `--`, passed to every run.
+        #[arg(last = true)]
+        petsc: Vec<String>,
+    },
     /// Parse and validate a case, build and partition its mesh, print sizes.
     Check {
         case: PathBuf,
@@ -85,6 +117,7 @@ fn main() {
     let petsc_args = match &command {
         Command::Run { petsc, .. } => petsc.clone(),
         Command::Check { petsc, .. } => petsc.clone(),
+        Command::Sweep { .. } => return run_sweep(&command),
     };
     let petsc = match petsc::Petsc::initialize("biofilm", &petsc_args) {
         Ok(p) => p,
@@ -119,6 +152,8 @@ fn main() {
             app::run(case, &request, &world)
         }
         Command::Check { case, set, petsc } => app::check(case, set, petsc, &world),
+        // Ran (and returned) before PETSc started.
+        Command::Sweep { .. } => Ok(()),
     };
     if let Err(Error(msg, kind)) = result {
         let msg = biofilm::error::one_line(&msg);
@@ -157,5 +192,50 @@ fn main() {
                 std::process::exit(3);
             }
         }
+    }
+}
+
+/// `biofilm sweep`: it starts runs as processes of their own (under mpirun),
+/// so it starts neither MPI nor PETSc itself.
+fn run_sweep(command: &Command) {
+    let Command::Sweep {
+        case,
+        vary,
+        set,
+        output,
+        jobs,
+        ranks,
+        overwrite,
+        quiet,
+        petsc,
+    } = command
+    else {
+        return;
+    };
+    log::init(0, *quiet);
+    let request = app::SweepRequest {
+        case,
+        vary,
+        set,
+        output: output.as_deref(),
+        jobs: *jobs,
+        ranks: *ranks,
+        overwrite: *overwrite,
+        petsc_options: petsc,
+    };
+    if let Err(Error(msg, kind)) = app::sweep(&request) {
+        let msg = biofilm::error::one_line(&msg);
+        let code = match kind {
+            ErrorKind::Input => 2,
+            ErrorKind::Interrupted => biofilm::signals::EXIT_CHECKPOINTED,
+            ErrorKind::Runtime => 3,
+        };
+        let label = if kind == ErrorKind::Interrupted {
+            "stopped"
+        } else {
+            "error"
+        };
+        eprintln!("{label}: {msg}");
+        std::process::exit(code);
     }
 }

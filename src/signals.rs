@@ -38,10 +38,15 @@ pub fn install() {
     }
 }
 
+/// Whether this process has been asked to stop (not collective).
+pub fn received() -> bool {
+    RECEIVED.load(Ordering::SeqCst) > 0
+}
+
 /// Whether any rank has been asked to stop (collective: every rank calls
 /// it at the same point, so all stop after the same step).
 pub fn stop_requested(comm: &SimpleCommunicator) -> bool {
-    let mine = u8::from(RECEIVED.load(Ordering::SeqCst) > 0);
+    let mine = u8::from(received());
     let mut any = 0u8;
     comm.all_reduce_into(&mine, &mut any, SystemOperation::max());
     any != 0

@@ -90,6 +90,39 @@ fn uniform_concentration_keeps_the_interface_flat_and_it_rises_uniformly() {
     let balance = num(&s, "balance_rel_end_of_inner_loops_max");
     eprintln!("mass balance at the end of every inner loop: {balance:.2e} of the largest term");
     assert!(balance <= 1e-8);
+    substrate_mass_follows_the_affine_rise(&s, &sh);
+}
+
+/// Φ is kept per node while the mesh moves: a flat rise stretches the
+/// biofilm by y_new/y_old and compresses the fluid above it (to the top at
+/// 10 mm) by (H − y_new)/(H − y_old), so each region's substrate mass
+/// scales by exactly that factor.
+fn substrate_mass_follows_the_affine_rise(s: &serde_json::Value, sh: &BTreeMap<usize, Vec<Node>>) {
+    let records = s["growth_records"].as_array().expect("growth_records");
+    let top = 0.01;
+    for (k, r) in records.iter().enumerate() {
+        let (y_old, y_new) = (heights(&sh[&k]).0, heights(&sh[&(k + 1)]).0);
+        let region = |when: &str, name: &str| num(&r[format!("substrate_mass_by_region_{when}")], name);
+        let scale_b = region("after", "biofilm") / region("before", "biofilm");
+        let scale_f = region("after", "fluid") / region("before", "fluid");
+        let (want_b, want_f) = (y_new / y_old, (top - y_new) / (top - y_old));
+        eprintln!(
+            "step {}: substrate mass {:.6e} -> {:.6e}; biofilm x{scale_b:.9} (rise x{want_b:.9}), fluid x{scale_f:.9} (x{want_f:.9})",
+            k + 1,
+            num(r, "substrate_mass_before"),
+            num(r, "substrate_mass_after")
+        );
+        assert!(
+            (scale_b / want_b - 1.0).abs() <= 1e-9,
+            "biofilm mass scales with its height"
+        );
+        assert!(
+            (scale_f / want_f - 1.0).abs() <= 1e-9,
+            "fluid mass scales with its height"
+        );
+        let total = region("after", "biofilm") + region("after", "fluid");
+        assert!((num(r, "substrate_mass_after") / total - 1.0).abs() <= 1e-14);
+    }
 }
 
 #[test]

@@ -22,9 +22,11 @@ mod restart;
 mod runner;
 mod solid;
 pub mod summary;
+mod sweep;
 mod transport;
 
 pub use crate::io::run_dir::Output;
+pub use sweep::{sweep, SweepRequest};
 
 /// Bytes per cell that setting up a box mesh takes on each rank (the whole
 /// mesh, its faces, the partition and the dof layout; measured with

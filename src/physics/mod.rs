@@ -82,11 +82,18 @@ pub(crate) fn tag_ids(mesh: &LocalMesh, tags: &[String]) -> Vec<u32> {
 /// Sum a local (owned then ghost) vector into a distributed one.
 pub(crate) fn local_to_global(comm: &SimpleCommunicator, layout: &DofLayout, local: &[f64]) -> Result<Vector> {
     let mut v = Vector::new(comm, layout.n_owned)?;
+    local_to_global_into(layout, local, &mut v)?;
+    Ok(v)
+}
+
+/// [`local_to_global`] into an existing vector of the layout (its values
+/// are replaced).
+pub(crate) fn local_to_global_into(layout: &DofLayout, local: &[f64], v: &mut Vector) -> Result<()> {
     let n = layout.n_owned;
     v.write(|a| a.copy_from_slice(&local[..n]))?;
     v.add_values(&layout.ghosts, &local[n..])?;
     v.assemble()?;
-    Ok(v)
+    Ok(())
 }
 
 /// The owned rows (global indices, sorted) among the dofs `dofs` that any
@@ -197,15 +204,27 @@ pub(crate) fn impose_rows(x: &mut Vector, rows: &[Int], g: &[f64], start: usize)
 pub(crate) fn constrained_local(
     state: &mut GhostedVector,
     x: &Vector,
-    (rows, g): (&[Int], &[f64]),
+    rows: (&[Int], &[f64]),
     start: usize,
 ) -> Result<Vec<f64>> {
+    let mut local = Vec::new();
+    constrained_local_into(state, x, rows, start, &mut local)?;
+    Ok(local)
+}
+
+/// [`constrained_local`] into a buffer the caller keeps between calls.
+pub(crate) fn constrained_local_into(
+    state: &mut GhostedVector,
+    x: &Vector,
+    (rows, g): (&[Int], &[f64]),
+    start: usize,
+    local: &mut Vec<f64>,
+) -> Result<()> {
     state.vector_mut().copy_from(x)?;
     impose_rows(state.vector_mut(), rows, g, start)?;
     state.update_ghosts()?;
-    let mut local = Vec::new();
-    state.read_local_into(&mut local)?;
-    Ok(local)
+    state.read_local_into(local)?;
+    Ok(())
 }
 
 /// The force the flagged nodes `on` exert on the fluid: −Σ R over their

@@ -510,20 +510,24 @@ impl<'m> Fsi<'m> {
         let disp = &self.layout.fields[DISPLACEMENT];
         let theta = self.transient.as_ref().map_or(1.0, |t| t.theta);
         let mut mine = f64::INFINITY;
-        let mut x = Vec::with_capacity(8 * d);
+        // Corner coordinates of one cell (at most 8 corners in 3D).
+        let mut x = [0.0; 24];
         for c in 0..self.mesh.n_cells() {
             let fluid = self.is_fluid[self.mesh.cell_region[c] as usize];
             let w = if fluid { theta } else { 1.0 };
-            x.clear();
-            for &n in self.mesh.cell(c) {
+            let nodes = self.mesh.cell(c);
+            for (a, &n) in nodes.iter().enumerate() {
                 for i in 0..d {
                     let k = disp.node_local[n] as usize + i;
                     let old = self.transient.as_ref().map_or(0.0, |t| t.old[k]);
-                    x.push(self.mesh.node(n)[i] + w * local[k] + (1.0 - w) * old);
+                    x[a * d + i] = self.mesh.node(n)[i] + w * local[k] + (1.0 - w) * old;
                 }
             }
-            let corners: Vec<&[f64]> = x.chunks(d).collect();
-            mine = mine.min(crate::mesh::corner_jacobian_min(d, &corners));
+            let mut corners: [&[f64]; 8] = [&[]; 8];
+            for (corner, p) in corners.iter_mut().zip(x[..nodes.len() * d].chunks(d)) {
+                *corner = p;
+            }
+            mine = mine.min(crate::mesh::corner_jacobian_min(d, &corners[..nodes.len()]));
         }
         let mut all = 0.0f64;
         self.comm.all_reduce_into(&mine, &mut all, SystemOperation::min());

@@ -48,7 +48,32 @@ pub(super) struct FsiStep<'a, 'm> {
     /// The last update was made with a freshly assembled Jacobian.
     fresh_update: bool,
     anderson: crate::coupling::anderson::Anderson,
+    /// Local values (ghosts included) of the state last loaded, and the
+    /// work vectors of an update: kept for the whole step.
+    local: Vec<f64>,
+    vectors: Option<UpdateVectors>,
     pub report: StepReport,
+}
+
+/// The vectors an update works with (the size of the iterate).
+struct UpdateVectors {
+    /// The accelerated update, the trial iterate, and the iterate and
+    /// residual before the update (to undo it).
+    delta: Vector,
+    trial: Vector,
+    x_old: Vector,
+    f_old: Vector,
+}
+
+impl UpdateVectors {
+    fn like(x: &Vector) -> Result<UpdateVectors> {
+        Ok(UpdateVectors {
+            delta: x.duplicate()?,
+            trial: x.duplicate()?,
+            x_old: x.duplicate()?,
+            f_old: x.duplicate()?,
+        })
+    }
 }
 
 impl<'a, 'm> FsiStep<'a, 'm> {
@@ -71,30 +96,39 @@ impl<'a, 'm> FsiStep<'a, 'm> {
             force_fresh: false,
             fresh_update: false,
             anderson,
+            local: Vec::new(),
+            vectors: None,
             report: StepReport::default(),
         }
     }
 
-    /// The iterate `x`, with the constrained values, in the solver's state;
-    /// its local values.
-    fn local_of(&mut self, x: &Vector) -> Result<Vec<f64>> {
+    /// The iterate `x`, with the constrained values, into the solver's
+    /// state, and its local values into `self.local`.
+    fn load(&mut self, x: &Vector) -> Result<()> {
         let rows = (&self.fsi.dirichlet_rows[..], &self.constrained[..]);
-        crate::physics::constrained_local(&mut self.fsi.state, x, rows, self.fsi.layout.rank_start)
+        let start = self.fsi.layout.rank_start;
+        crate::physics::constrained_local_into(&mut self.fsi.state, x, rows, start, &mut self.local)
     }
 
     /// The residual at `x` into `f` (zero on Dirichlet rows) and its norm,
     /// or why `x` is not admissible.
     fn residual_at(&mut self, x: &Vector, f: &mut Vector) -> Result<std::result::Result<f64, String>> {
-        let local = self.local_of(x)?;
+        self.load(x)?;
+        self.residual_of_loaded(x, f)
+    }
+
+    /// [`Self::residual_at`] for the `x` that [`Self::load`] has just loaded.
+    fn residual_of_loaded(&mut self, x: &Vector, f: &mut Vector) -> Result<std::result::Result<f64, String>> {
         let clock = Instant::now();
-        let (r, min_j) = self.fsi.assemble_residual(&local)?;
+        let (r, min_j) = self.fsi.assemble_rows(&self.local, Rows::Coupled, false)?;
         self.report.residual_seconds += clock.elapsed().as_secs_f64();
+        let min_j = self.fsi.global_min(min_j);
         if min_j <= 0.0 {
             return Ok(Err(format!("an element inverted (Jacobian {min_j:.3e})")));
         }
-        let rv = self.fsi.residual_vector(&r)?;
-        f.copy_from(&rv)?;
         let start = self.fsi.layout.rank_start;
+        crate::physics::local_to_global_into(&self.fsi.layout, &r, f)?;
+        crate::physics::zero_rows(f, &self.fsi.dirichlet_rows, start)?;
         crate::physics::constraint_residual(f, x, &self.fsi.dirichlet_rows, &self.constrained, start)?;
         let norm = f.norm2()?;
         if !norm.is_finite() {
@@ -135,7 +169,8 @@ impl<'a, 'm> FsiStep<'a, 'm> {
         self.force_fresh = false;
         if !self.kept {
             self.base = (self.norm, self.iteration);
-            let local = self.local_of(x)?;
+            self.load(x)?;
+            let local = self.local.clone();
             let clock = Instant::now();
             if !std::mem::take(&mut self.fsi.jacobian_at_state) {
                 self.fsi.assemble_jacobian(&local)?;
@@ -163,14 +198,13 @@ impl<'a, 'm> FsiStep<'a, 'm> {
         Ok(())
     }
 
-    /// The update −y, Anderson-accelerated over the kept Jacobian's
-    /// iterations; the plain update for the history.
-    fn accelerated(&mut self, y: &Vector) -> Result<(Vector, Option<Vec<f64>>)> {
-        let mut delta = y.duplicate()?;
+    /// The update −y into `delta`, Anderson-accelerated over the kept
+    /// Jacobian's iterations; the plain update for the history.
+    fn accelerated(&mut self, y: &Vector, delta: &mut Vector) -> Result<Option<Vec<f64>>> {
         delta.copy_from(y)?;
         delta.scale(-1.0)?;
         if self.fsi.jacobian_reuse_contraction <= 0.0 || self.fsi.anderson_depth == 0 {
-            return Ok((delta, None));
+            return Ok(None);
         }
         if !self.kept {
             self.anderson.reset();
@@ -178,19 +212,19 @@ impl<'a, 'm> FsiStep<'a, 'm> {
         let plain = delta.read(|v| v.to_vec())?;
         let step = self.anderson.update(self.fsi.comm, &plain);
         delta.write(|v| v.copy_from_slice(&step))?;
-        Ok((delta, Some(plain)))
+        Ok(Some(plain))
     }
 
-    /// x + α δ with α halved while a cell would invert (at most to 1/64).
-    fn admissible_step(&mut self, x: &mut Vector, delta: &Vector) -> Result<Option<f64>> {
+    /// x + α δ with α halved while a cell would invert (at most to 1/64);
+    /// the accepted x is loaded (see [`Self::load`]).
+    fn admissible_step(&mut self, x: &mut Vector, delta: &Vector, trial: &mut Vector) -> Result<Option<f64>> {
         let mut alpha = 1.0;
-        let mut trial = x.duplicate()?;
         loop {
             trial.copy_from(x)?;
             trial.axpy(alpha, delta)?;
-            let local = self.local_of(&trial)?;
-            if self.fsi.min_cell_jacobian(&local) > 0.0 {
-                x.copy_from(&trial)?;
+            self.load(trial)?;
+            if self.fsi.min_cell_jacobian(&self.local) > 0.0 {
+                x.copy_from(trial)?;
                 return Ok(Some(alpha));
             }
             if alpha < 1.0 / 64.0 {
@@ -222,14 +256,32 @@ impl<'a, 'm> FsiStep<'a, 'm> {
         fnorm: f64,
         iterations: usize,
     ) -> Result<Option<f64>> {
+        let mut v = match self.vectors.take() {
+            Some(v) => v,
+            None => UpdateVectors::like(x)?,
+        };
+        let result = self.update_with(&mut v, (x, f), y, fnorm, iterations);
+        self.vectors = Some(v);
+        result
+    }
+
+    fn update_with(
+        &mut self,
+        v: &mut UpdateVectors,
+        (x, f): (&mut Vector, &mut Vector),
+        y: &Vector,
+        fnorm: f64,
+        iterations: usize,
+    ) -> Result<Option<f64>> {
         self.fsi.factored_dt = self.dt;
         self.fsi.refactor = iterations > self.fsi.lu_reuse_iterations;
-        let (delta, plain) = self.accelerated(y)?;
-        let (x_old, f_old) = (copy(x)?, copy(f)?);
-        let Some(alpha) = self.admissible_step(x, &delta)? else {
+        let plain = self.accelerated(y, &mut v.delta)?;
+        v.x_old.copy_from(x)?;
+        v.f_old.copy_from(f)?;
+        let Some(alpha) = self.admissible_step(x, &v.delta, &mut v.trial)? else {
             return Ok(None);
         };
-        let norm = match self.residual_at(x, f)? {
+        let norm = match self.residual_of_loaded(x, f)? {
             Ok(n) => n,
             Err(why) => {
                 crate::log::debug(&format!("fsi: {why} after the update"));
@@ -240,14 +292,14 @@ impl<'a, 'm> FsiStep<'a, 'm> {
             // A stale Jacobian's update that raised |R| is undone; the next
             // Jacobian is fresh.
             crate::log::debug("fsi: the kept Jacobian's update raised |R|; undone");
-            x.copy_from(&x_old)?;
-            f.copy_from(&f_old)?;
+            x.copy_from(&v.x_old)?;
+            f.copy_from(&v.f_old)?;
             self.force_fresh = true;
-            self.local_of(x)?;
+            self.load(x)?;
             return Ok(Some(fnorm));
         }
         if let Some(p) = plain {
-            let applied = delta.read(|v| v.iter().map(|d| alpha * d).collect())?;
+            let applied = v.delta.read(|d| d.iter().map(|d| alpha * d).collect())?;
             self.anderson.applied(p, applied);
         }
         self.fresh_update = !self.kept;
@@ -255,12 +307,6 @@ impl<'a, 'm> FsiStep<'a, 'm> {
         self.norm = norm;
         Ok(Some(norm))
     }
-}
-
-fn copy(v: &Vector) -> Result<Vector> {
-    let mut c = v.duplicate()?;
-    c.copy_from(v)?;
-    Ok(c)
 }
 
 impl NonlinearProblem for FsiStep<'_, '_> {
@@ -326,21 +372,13 @@ pub(super) fn not_converged(t_new: f64, outcome: &crate::petsc::SnesOutcome) -> 
 }
 
 impl Fsi<'_> {
-    /// The residual (local vector) at `local` and its smallest cell Jacobian.
-    pub(super) fn assemble_residual(&mut self, local: &[f64]) -> Result<(Vec<f64>, f64)> {
-        let (r, min_j) = self.assemble_rows(local, Rows::Coupled, false)?;
-        let mut mj = 0.0f64;
+    /// The smallest of every rank's `mine` (collective).
+    pub(super) fn global_min(&self, mine: f64) -> f64 {
         use mpi::collective::SystemOperation;
         use mpi::traits::*;
-        self.comm.all_reduce_into(&min_j, &mut mj, SystemOperation::min());
-        Ok((r, mj))
-    }
-
-    /// The residual's global vector, zero on Dirichlet rows.
-    pub(super) fn residual_vector(&self, r: &[f64]) -> Result<Vector> {
-        let mut rv = crate::physics::local_to_global(self.comm, &self.layout, r)?;
-        crate::physics::zero_rows(&mut rv, &self.dirichlet_rows, self.layout.rank_start)?;
-        Ok(rv)
+        let mut all = 0.0f64;
+        self.comm.all_reduce_into(&mine, &mut all, SystemOperation::min());
+        all
     }
 
     /// |J x| on the free rows of the Jacobian just assembled (before the

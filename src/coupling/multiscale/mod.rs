@@ -13,6 +13,7 @@
 use crate::case::{GrowthAverage, GrowthFlow, GrowthSection, LoadedCase, Repartition, TransportForm};
 use crate::coupling::fsi::{self, Fsi};
 use crate::error::{Context, Error, Result};
+use crate::fem::assembly::region_integrals_of_nodal_field;
 use crate::fem::{DofLayout, FieldSpec};
 use crate::info;
 use crate::io::checkpoint::{self, Checkpoint, Fingerprint, InnerState, Record};
@@ -345,7 +346,11 @@ impl Growth<'_> {
             moved.sub_steps,
             moved.jacobian_ratio
         );
-        let record = step_record(step, &inner, &moved, (min_speed, max_speed), world);
+        // Φ is kept per node while the mesh moves, so the substrate mass changes.
+        let substrate = [&st.mesh.coords, &moved.coords]
+            .map(|coords| region_integrals_of_nodal_field(&st.mesh, coords, &inner.phi));
+        let regions = &st.mesh.regions;
+        let record = step_record(step, &inner, &moved, (min_speed, max_speed), substrate, world, regions);
         st.totals.records.push(record);
 
         // The moved mesh is the new reference configuration.
@@ -520,11 +525,17 @@ fn step_record(
     inner: &Inner,
     moved: &Moved,
     speed: (f64, f64),
+    substrate: [Vec<f64>; 2],
     world: &SimpleCommunicator,
+    regions: &[String],
 ) -> serde_json::Value {
     let (mut min_speed, mut max_speed) = if world.rank() == 0 { speed } else { (0.0, 0.0) };
     world.process_at_rank(0).broadcast_into(&mut max_speed);
     world.process_at_rank(0).broadcast_into(&mut min_speed);
+    let [before, after] = [substrate[0].iter().sum::<f64>(), substrate[1].iter().sum::<f64>()];
+    let by_region = |m: &[f64]| -> serde_json::Map<String, serde_json::Value> {
+        regions.iter().cloned().zip(m.iter().map(|&v| json!(v))).collect()
+    };
     json!({
         "step": step + 1,
         "inner_steps": inner.steps,
@@ -543,6 +554,11 @@ fn step_record(
         "sub_steps": moved.sub_steps,
         "jacobian_ratio": moved.jacobian_ratio,
         "aspect_ratio": moved.aspect,
+        "substrate_mass_before": before,
+        "substrate_mass_after": after,
+        "substrate_mass_change_rel": (after - before) / before.abs().max(f64::MIN_POSITIVE),
+        "substrate_mass_by_region_before": by_region(&substrate[0]),
+        "substrate_mass_by_region_after": by_region(&substrate[1]),
     })
 }
 
