@@ -327,10 +327,15 @@ fixed = ["top"]
 /// Mistakes in the growth case: the output directory's name, the text
 /// replaced, its replacement, and what the error line must mention.
 #[rustfmt::skip]
-const GROWTH_MISTAKES: [(&str, &str, &str, &[&str]); 3] = [
+const GROWTH_MISTAKES: [(&str, &str, &str, &[&str]); 8] = [
     ("growth-boundary-field", "field = \"concentration\"\n", "", &["boundary[0].field", "flow", "concentration"]),
     ("growth-fixed-tag", "fixed = [\"top\"]", "fixed = [\"lid\"]", &["growth.fixed", "lid"]),
     ("growth-no-biofilm", "form = \"conservative\"\n", "", &["materials", "conservative"]),
+    ("growth-stress-measure", "k1 = 1e-3\n", "k1 = 1e-3\nstress_measure = \"force\"\n", &["growth.stress_measure", "force", "nodal-force"]),
+    ("growth-reference-name", "k1 = 1e-3\n", "k1 = 1e-3\nreference_pressure = \"inlet\"\n", &["growth.reference_pressure", "inlet", "interface-mean"]),
+    ("growth-reference-no-flow", "k1 = 1e-3\n", "k1 = 1e-3\nreference_pressure = 1.0\n", &["growth.reference_pressure", "no pressure"]),
+    ("growth-depth", "k1 = 1e-3\n", "k1 = 1e-3\ndepth = 0.0\n", &["growth.depth", "> 0"]),
+    ("growth-mean-skip", "k1 = 1e-3\n", "k1 = 1e-3\nmean_skip = 1\n", &["growth.mean_skip", "mean"]),
 ];
 
 #[test]

@@ -13,6 +13,8 @@ struct Node {
     x: f64,
     y: f64,
     flux: f64,
+    sigma: f64,
+    tau: f64,
     speed: f64,
 }
 
@@ -23,6 +25,7 @@ fn shapes(out: &Path) -> BTreeMap<usize, Vec<Node>> {
     let header: Vec<&str> = lines.next().unwrap().split(',').collect();
     let col = |name: &str| header.iter().position(|h| *h == name).unwrap();
     let (cs, cn, cx, cy, cj, cv) = (col("step"), col("node"), col("x"), col("y"), col("flux"), col("speed"));
+    let (csig, ctau) = (col("normal_stress"), col("shear_stress"));
     let mut out: BTreeMap<usize, Vec<Node>> = BTreeMap::new();
     for l in lines {
         let f: Vec<&str> = l.split(',').collect();
@@ -32,6 +35,8 @@ fn shapes(out: &Path) -> BTreeMap<usize, Vec<Node>> {
             x: num(cx),
             y: num(cy),
             flux: num(cj),
+            sigma: num(csig),
+            tau: num(ctau),
             speed: num(cv),
         });
     }
@@ -497,4 +502,124 @@ fn growth_the_mesh_cannot_follow_stops_with_a_clear_message() {
     );
     assert!(!err.contains("panicked"));
     assert!(!out.join("summary.json").exists() && !out.join("checkpoint-g0001.h5").exists());
+}
+
+/// One growth step of the coarse rigid finger (steady flow after 24 fast
+/// steps): interface.csv's step-0 nodes, by position in nm.
+fn rigid_finger_step(name: &str, sets: &[&str]) -> BTreeMap<(i64, i64), Node> {
+    let out = out_dir(name);
+    let base = [
+        "mesh.y.cells=[10, 10]",
+        "growth.steps=1",
+        "growth.inner_steps_first=24",
+        "constants.T_RAMP=0.05",
+    ];
+    let all: Vec<&str> = base.iter().chain(sets).copied().collect();
+    run_case(&case("finger-rigid.toml"), 2, &out, &all);
+    let nm = |x: f64| (x * 1e9).round() as i64;
+    shapes(&out)[&0]
+        .iter()
+        .map(|n| ((nm(n.x), nm(n.y)), n.clone()))
+        .collect()
+}
+
+#[test]
+fn nodal_forces_are_tractions_times_the_surface_a_node_carries() {
+    let cells = "mesh.x.cells=[10, 4, 18]";
+    let traction = rigid_finger_step("growth-measure-traction", &[cells]);
+    let depth = 2e-5;
+    let nodal = rigid_finger_step(
+        "growth-measure-nodal",
+        &[cells, "growth.stress_measure=\"nodal-force\"", "growth.depth=2e-5"],
+    );
+    // Interior nodes of the finger's flat faces carry h = 10 µm (both
+    // faces have 10 µm cells here) times the slab depth.
+    let (x0, x1, top) = (200_000, 240_000, 100_000);
+    let interior = |&(x, y): &(i64, i64)| (y > 0 && y < top && (x == x0 || x == x1)) || (y == top && x > x0 && x < x1);
+    let surface = 1e-5 * depth;
+    let scale = traction.values().map(|n| n.sigma.abs().max(n.tau)).fold(0.0, f64::max);
+    let mut checked = 0;
+    for (at, t) in traction.iter().filter(|(at, _)| interior(at)) {
+        let n = &nodal[at];
+        for (what, a, b) in [("σ", t.sigma, n.sigma), ("τ", t.tau, n.tau)] {
+            assert!(
+                (b / surface - a).abs() <= 1e-9 * scale,
+                "{what} at {at:?}: nodal force {b:e} N is not traction {a:e} Pa × {surface:e} m²"
+            );
+        }
+        checked += 1;
+    }
+    assert_eq!(checked, 9 + 9 + 3, "the interior nodes of the three faces");
+}
+
+/// Largest difference of the growth speed at the same positions, over the
+/// largest speed.
+fn speed_difference(a: &BTreeMap<(i64, i64), Node>, b: &BTreeMap<(i64, i64), Node>) -> f64 {
+    let largest = a.values().map(|n| n.speed.abs()).fold(0.0, f64::max);
+    a.iter()
+        .map(|(at, n)| (n.speed - b[at].speed).abs())
+        .fold(0.0, f64::max)
+        / largest
+}
+
+#[test]
+fn a_reference_pressure_makes_normal_stress_erosion_independent_of_the_outlet() {
+    let k2_only = ["growth.k1=0", "growth.k3=0"];
+    let short = [
+        "mesh.x.points=[0.0, 0.2e-3, 0.24e-3, 0.6e-3]",
+        "mesh.x.cells=[10, 4, 18]",
+    ];
+    let long = [
+        "mesh.x.points=[0.0, 0.2e-3, 0.24e-3, 0.9e-3]",
+        "mesh.x.cells=[10, 4, 33]",
+    ];
+    let run = |name: &str, outlet: &[&'static str], reference: &'static str| {
+        let sets: Vec<&str> = k2_only.iter().chain(outlet).copied().chain([reference]).collect();
+        rigid_finger_step(name, &sets)
+    };
+    let mean = "growth.reference_pressure=\"interface-mean\"";
+    let with_reference = speed_difference(
+        &run("growth-pref-short", &short, mean),
+        &run("growth-pref-long", &long, mean),
+    );
+    let level = "growth.reference_pressure=0.0";
+    let on_outflow_level = speed_difference(
+        &run("growth-plevel-short", &short, level),
+        &run("growth-plevel-long", &long, level),
+    );
+    eprintln!("K2 erosion, outlet 0.6 → 0.9 mm: changes by {with_reference:.2e} (interface-mean reference), {on_outflow_level:.2e} (outflow level)");
+    assert!(
+        with_reference < 0.01,
+        "measured from the interface mean, σ does not see the outlet"
+    );
+    // The contrast: on the outflow's pressure scale σ follows the outlet.
+    assert!(
+        on_outflow_level > 0.05,
+        "the absolute pressure level moves with the outlet"
+    );
+}
+
+#[test]
+fn the_mean_over_the_inner_loop_leaves_out_its_start() {
+    let cells = "mesh.x.cells=[10, 4, 18]";
+    let last = rigid_finger_step("growth-average-last", &[cells]);
+    let run = |name: &str, skip: Option<&'static str>| {
+        let mut sets = vec![cells, "growth.inner_steps=24", "growth.average=\"mean\""];
+        sets.extend(skip);
+        rigid_finger_step(name, &sets)
+    };
+    // Averaged over the last of the 24 steps only, the mean is that step.
+    let only_last = run("growth-average-mean-23", Some("growth.mean_skip=23"));
+    assert!(
+        speed_difference(&only_last, &last) <= 1e-12,
+        "the mean of one step is that step"
+    );
+    let whole = run("growth-average-mean-0", Some("growth.mean_skip=0"));
+    let second_half = run("growth-average-mean-default", None);
+    let (with_start, without) = (speed_difference(&whole, &last), speed_difference(&second_half, &last));
+    eprintln!("mean of the inner loop against its last step: whole loop {with_start:.3e}, second half (default) {without:.3e}");
+    // The inflow ramps up over the first 10 steps: in the mean of the whole
+    // loop it weighs; the default window starts after it.
+    assert!(with_start > 0.05, "the start-up is part of the whole-loop mean");
+    assert!(without < 0.2 * with_start, "the default mean leaves the start-up out");
 }

@@ -1,4 +1,4 @@
-//! Hyperelastic structure (issue 5): Turek–Hron CSM1 against the published
+//! Hyperelastic structure: Turek–Hron CSM1 against the published
 //! tip displacement, Newton convergence, and 1 vs 2 ranks.
 
 mod common;

@@ -1,10 +1,11 @@
-//! Substrate transport (issue 3): the kinetics benchmarks of Fig. 3 against
+//! Substrate transport: the kinetics benchmarks of Fig. 3 against
 //! their exact solutions, θ-scheme time orders, the mass balance of the
 //! fluid–biofilm cube on 1 and 2 ranks, ALE manufactured solution with Monod
 //! kinetics, and geometric conservation on a moving mesh.
 
 mod common;
 use common::*;
+use std::path::Path;
 
 fn read_csv(path: &std::path::Path) -> Vec<std::collections::HashMap<String, f64>> {
     let text = std::fs::read_to_string(path).unwrap();
@@ -202,6 +203,42 @@ fn mass_conservation_case_balances_at_every_step() {
         at_most(&s, "mass_balance_max_rel_per_step", 1e-10, &what);
         assert!(num(&s, "newton_iterations_max") <= 5.0);
     }
+}
+
+/// Table I's uptake rate, consumed within ~14 µm of Γ, on the case's
+/// resolving mesh, on 2 ranks: the balance closes at every step, Newton
+/// converges, and the flux into the biofilm is mesh-converged (the layer
+/// with 10 cells instead of 25 changes it by less than 1e-4).
+#[test]
+fn mass_balance_closes_at_the_papers_uptake_rate() {
+    let (out, s) = run_fresh(
+        "mass-cube-table1",
+        "mass-conservation-table1.toml",
+        2,
+        &["output.fields=false"],
+    );
+    // What is left of the balance is the summed residual at Newton's stop
+    // (rtol 1e-12 of each step's first residual, which the fast uptake of
+    // the first steps makes large): 1.3e-10 here; the fast-loop target is 1e-8.
+    at_most(
+        &s,
+        "mass_balance_max_rel_per_step",
+        1e-8,
+        "mass-conservation-table1.toml: worst per-step balance",
+    );
+    assert!(num(&s, "newton_iterations_max") <= 8.0);
+    let coarse_out = out_dir("mass-cube-table1-coarse");
+    run_case(
+        &case("mass-conservation-table1.toml"),
+        2,
+        &coarse_out,
+        &["output.fields=false", "mesh.y.cells=[4, 10, 8]"],
+    );
+    let last = |dir: &Path| read_csv(&dir.join("timeseries.csv")).last().expect("steps")["interface_inflow"];
+    let (fine, coarse) = (last(&out), last(&coarse_out));
+    let change = (fine - coarse).abs() / fine;
+    eprintln!("flux into the biofilm: {fine:.9e} (25 cells), {coarse:.9e} (10 cells): {change:.2e}");
+    assert!(fine > 0.0 && change < 1e-4, "the uptake layer is resolved");
 }
 
 /// The balance also closes with Neumann and Robin boundaries (their inflow

@@ -10,6 +10,7 @@ use crate::error::Result;
 use crate::info;
 use crate::io::checkpoint::Record;
 use crate::io::{FieldWriter, TimeSeries};
+use crate::physics::growth::StressMeasure;
 
 const COMPONENTS: [&str; 3] = ["ux", "uy", "uz"];
 
@@ -80,7 +81,9 @@ impl<'a> FsiRun<'a> {
             results.set(format!("probe_distance_{name}"), distance);
             info!("probe {name}: displacement {value:?} (node {distance:.2e} m away)");
         }
-        let stress = self.fsi.interface_stress(&lc.case.mesh.interface)?;
+        let stress = self
+            .fsi
+            .interface_stress(&lc.case.mesh.interface, &StressMeasure::traction())?;
         results.set("interface_max_abs_normal_stress", stress.max_abs_normal);
         results.set("interface_max_shear_stress", stress.max_shear);
         results.set("interface_area", stress.area);

@@ -204,6 +204,74 @@ named!(
     }
 );
 
+named!(
+    /// The σ and τ the growth law acts on (`growth.stress_measure`).
+    StressMeasureKind, "growth.stress_measure" {
+        /// The fluid traction on Γ (Pa).
+        Traction = "traction",
+        /// The fluid force on each Γ node (N; in 2D times `growth.depth`).
+        NodalForce = "nodal-force",
+    }
+);
+
+/// The pressure level σ is measured from (`growth.reference_pressure`):
+/// a number (Pa, on the scale the outflow condition fixes: p = 0 where the
+/// traction is zero), `"interface-mean"` (the mean pressure on Γ at each
+/// step), or a point `[x, y(, z)]` (the pressure at the nearest fluid node).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(try_from = "toml::Value", into = "toml::Value")]
+pub enum ReferencePressure {
+    Level(f64),
+    InterfaceMean,
+    Point(Vec<f64>),
+}
+
+impl Default for ReferencePressure {
+    fn default() -> Self {
+        ReferencePressure::Level(0.0)
+    }
+}
+
+const INTERFACE_MEAN: &str = "interface-mean";
+
+impl TryFrom<toml::Value> for ReferencePressure {
+    type Error = String;
+    fn try_from(v: toml::Value) -> Result<Self, String> {
+        let bad = || {
+            format!(
+                "growth.reference_pressure: use a pressure in Pa (0.0: the outflow level), \"{INTERFACE_MEAN}\" or a point [x, y(, z)]; got `{}`",
+                clip(&v.to_string(), 40)
+            )
+        };
+        match &v {
+            toml::Value::Float(x) => Ok(ReferencePressure::Level(*x)),
+            toml::Value::Integer(i) => Ok(ReferencePressure::Level(*i as f64)),
+            toml::Value::String(s) if s.as_str() == INTERFACE_MEAN => Ok(ReferencePressure::InterfaceMean),
+            toml::Value::Array(items) if (2..=3).contains(&items.len()) => items
+                .iter()
+                .map(|x| match x {
+                    toml::Value::Float(f) => Some(*f),
+                    toml::Value::Integer(i) => Some(*i as f64),
+                    _ => None,
+                })
+                .collect::<Option<Vec<f64>>>()
+                .map(ReferencePressure::Point)
+                .ok_or_else(bad),
+            _ => Err(bad()),
+        }
+    }
+}
+
+impl From<ReferencePressure> for toml::Value {
+    fn from(r: ReferencePressure) -> toml::Value {
+        match r {
+            ReferencePressure::Level(x) => toml::Value::Float(x),
+            ReferencePressure::InterfaceMean => toml::Value::String(INTERFACE_MEAN.to_owned()),
+            ReferencePressure::Point(p) => toml::Value::Array(p.into_iter().map(toml::Value::Float).collect()),
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

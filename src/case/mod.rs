@@ -105,6 +105,18 @@ pub struct GrowthSection {
     /// K3, the factor of the shear stress τ.
     #[serde(default)]
     pub k3: f64,
+    /// What σ and τ are: the fluid "traction" on Γ (Pa; K2, K3 in
+    /// m/(Pa s)) or the "nodal-force" of each Γ node (N; K2, K3 in m/(N s)),
+    /// as the paper's code, whose Table I constants assume it.
+    #[serde(default = "traction")]
+    pub stress_measure: StressMeasureKind,
+    /// Plane (2D) problems with nodal forces: the slab depth (m) that turns
+    /// a line force into a force. Default: the paper's 0.01 mm.
+    #[serde(default = "default_depth")]
+    pub depth: f64,
+    /// The pressure σ is measured from (see [`ReferencePressure`]).
+    #[serde(default)]
+    pub reference_pressure: ReferencePressure,
     /// The part Γ_g of the interface that may move (default: all of Γ).
     #[serde(default)]
     pub grow_tag: Option<String>,
@@ -123,6 +135,10 @@ pub struct GrowthSection {
     /// `steady_tolerance`.
     #[serde(default = "last")]
     pub average: GrowthAverage,
+    /// `average = "mean"`: the inner steps at the start of each loop left
+    /// out of the mean (the start-up transient); default half the loop.
+    #[serde(default)]
+    pub mean_skip: Option<usize>,
     /// Sweeps of neighbour averaging of the growth speed along Γ_g (0:
     /// none; convex corners, where nodal stresses are singular, need some).
     #[serde(default)]
@@ -156,6 +172,12 @@ fn default_keep() -> usize {
     2
 }
 
+fn traction() -> StressMeasureKind {
+    StressMeasureKind::Traction
+}
+fn default_depth() -> f64 {
+    1e-5
+}
 fn flow_fsi() -> GrowthFlow {
     GrowthFlow::Fsi
 }

@@ -454,12 +454,14 @@ fn validate_growth(lc: &LoadedCase) -> Result<(), CaseError> {
             return lc.bad(&format!("growth.{key}"), "growth coefficients must be finite and >= 0");
         }
     }
+    validate_stress_measure(lc, g)?;
     if g.inner_steps_first == 0 || g.inner_steps == 0 {
         return lc.bad(
             "growth.inner_steps",
             "inner loops need at least one step (inner_steps_first, inner_steps)",
         );
     }
+    validate_mean_skip(lc, g)?;
     if !(g.steady_tolerance >= 0.0) {
         return lc.bad("growth.steady_tolerance", "must be >= 0 (0: fixed inner loop length)");
     }
@@ -600,6 +602,48 @@ pub fn validate_against_mesh(
                     boundaries.join(", ")
                 ));
             }
+        }
+    }
+    Ok(())
+}
+
+/// `growth.depth` and `growth.reference_pressure`.
+fn validate_stress_measure(lc: &LoadedCase, g: &GrowthSection) -> Result<(), CaseError> {
+    if !(g.depth > 0.0 && g.depth.is_finite()) {
+        return lc.bad("growth.depth", "the slab depth must be > 0 (m; the paper's is 1e-5)");
+    }
+    match &g.reference_pressure {
+        ReferencePressure::Level(p) if !p.is_finite() => {
+            return lc.bad("growth.reference_pressure", "the pressure level must be finite (Pa)");
+        }
+        ReferencePressure::Point(x) if x.len() != lc.dim() || x.iter().any(|v| !v.is_finite()) => {
+            return lc.bad(
+                "growth.reference_pressure",
+                &format!("the reference point needs {} finite coordinates", lc.dim()),
+            );
+        }
+        _ => {}
+    }
+    if g.flow == GrowthFlow::None && g.reference_pressure != ReferencePressure::default() {
+        return lc.bad(
+            "growth.reference_pressure",
+            "a growth case without flow has no pressure (σ = 0); remove the key",
+        );
+    }
+    Ok(())
+}
+
+/// `growth.mean_skip`: only for the mean, and shorter than every loop.
+fn validate_mean_skip(lc: &LoadedCase, g: &GrowthSection) -> Result<(), CaseError> {
+    if let Some(skip) = g.mean_skip {
+        if g.average != GrowthAverage::Mean {
+            return lc.bad("growth.mean_skip", "only average = \"mean\" reads it; remove it");
+        }
+        if skip >= g.inner_steps_first.min(g.inner_steps) {
+            return lc.bad(
+                "growth.mean_skip",
+                "must be smaller than inner_steps_first and inner_steps (the mean needs a step)",
+            );
         }
     }
     Ok(())

@@ -6,7 +6,7 @@
 //! from gathered interface data, and the mesh-motion solve that follows is
 //! distributed (see `coupling::multiscale`).
 
-use crate::case::GrowthSection;
+use crate::case::{GrowthSection, ReferencePressure, StressMeasureKind};
 use crate::mesh::{corner_jacobian_min, Mesh};
 use std::collections::BTreeMap;
 
@@ -42,6 +42,55 @@ impl GrowthLaw {
             self.k2_compression
         };
         self.k1 * j - k2 * sigma.abs() - self.k3 * tau.abs()
+    }
+}
+
+/// What the growth law's σ and τ are, computed from the fluid force on
+/// each Γ node (see `Fsi::interface_stress`).
+#[derive(Debug, Clone, PartialEq)]
+pub struct StressMeasure {
+    /// `None`: the traction, force over the node's lumped area (Pa).
+    /// `Some(s)`: the nodal force times `s` (N): the slab depth for the
+    /// line forces of plane problems, 1 in 3D.
+    pub nodal_force_scale: Option<f64>,
+    /// The pressure level σ is measured from.
+    pub reference: PressureReference,
+}
+
+/// The pressure that counts as zero normal stress.
+#[derive(Debug, Clone, PartialEq)]
+pub enum PressureReference {
+    /// A fixed level (Pa) on the outflow's scale.
+    Level(f64),
+    /// The mean pressure over Γ at each step.
+    InterfaceMean,
+    /// The pressure at the fluid node nearest this point.
+    Point(Vec<f64>),
+}
+
+impl StressMeasure {
+    /// The traction with the pressure on the outflow's scale.
+    pub fn traction() -> StressMeasure {
+        StressMeasure {
+            nodal_force_scale: None,
+            reference: PressureReference::Level(0.0),
+        }
+    }
+
+    pub fn of_case(g: &GrowthSection, dim: usize) -> StressMeasure {
+        let nodal_force_scale = match g.stress_measure {
+            StressMeasureKind::Traction => None,
+            StressMeasureKind::NodalForce => Some(if dim == 2 { g.depth } else { 1.0 }),
+        };
+        let reference = match &g.reference_pressure {
+            ReferencePressure::Level(p) => PressureReference::Level(*p),
+            ReferencePressure::InterfaceMean => PressureReference::InterfaceMean,
+            ReferencePressure::Point(x) => PressureReference::Point(x.clone()),
+        };
+        StressMeasure {
+            nodal_force_scale,
+            reference,
+        }
     }
 }
 

@@ -71,11 +71,15 @@ impl Kinetics {
     }
 }
 
+/// Below Φ = 0 (undershoots of a steep uptake layer) the rate continues
+/// as its tangent (k/K) Φ: rate and derivative stay continuous, so Newton
+/// converges quadratically there too, and a negative Φ is pushed back.
 #[inline]
 fn monod(k: f64, kh: f64, phi: f64) -> f64 {
-    // Negative Φ (round-off) consumes nothing.
-    let p = phi.max(0.0);
-    k * p / (kh + p)
+    if phi < 0.0 {
+        return k / kh * phi;
+    }
+    k * phi / (kh + phi)
 }
 
 #[inline]
@@ -161,10 +165,20 @@ mod tests {
     }
 
     #[test]
-    fn zero_order_switches_off_at_zero() {
+    fn zero_order_vanishes_at_zero_and_continues_as_its_tangent_below() {
         let z = Kinetics::Zero { k: 2.0, cutoff: 1e-6 };
         assert_eq!(z.rate(0.0), 0.0);
-        assert_eq!(z.rate(-1e-3), 0.0);
         assert!((z.rate(1.0) - 2.0).abs() < 3e-6);
+        let slope = 2.0 / 1e-6;
+        assert!((z.rate(-1e-9) + slope * 1e-9).abs() < 1e-15);
+        assert_eq!(z.derivative(-1e-9), slope);
+        assert_eq!(z.derivative(0.0), slope);
+        let m = Kinetics::Monod {
+            k: 3e-2,
+            half_saturation: 3e-3,
+        };
+        // C¹ at 0 (not C²: the difference quotient errs by h R''(0⁺)/4).
+        let h = 1e-8;
+        assert!(((m.rate(h) - m.rate(-h)) / (2.0 * h) - m.derivative(0.0)).abs() < 1e-4 * m.derivative(0.0));
     }
 }

@@ -74,6 +74,100 @@ pub(super) fn assemble<const D: usize, const N: usize, const M: usize>(
     out
 }
 
+/// The terms of the transient structure rows that one time step's Newton
+/// iterations share, per structure cell: the scalar consistent mass M_ab
+/// (N × N, fixed for the reference configuration) and the old-level part
+/// −M vⁿ/(θΔt) + (1 − θ) f(dⁿ) (N·D). Valid only while `ready`: between
+/// [`Fsi::prepare_structure_step`] and [`Fsi::forget_structure_step`], which
+/// bracket the Newton solve (the old level, Δt and θ do not change inside).
+#[derive(Default)]
+pub(super) struct StructureStep {
+    /// The structure-cell index of each mesh cell (`usize::MAX`: fluid).
+    slot: Vec<usize>,
+    mass: Vec<f64>,
+    old_level: Vec<f64>,
+    ready: bool,
+}
+
+impl StructureStep {
+    /// M and the old-level part of cell `c`, when prepared.
+    fn cell<const D: usize, const N: usize>(&self, c: usize) -> Option<(&[f64], &[f64])> {
+        let k = *self.slot.get(c).filter(|_| self.ready)?;
+        let (nn, nd) = (N * N, N * D);
+        Some((&self.mass[k * nn..(k + 1) * nn], &self.old_level[k * nd..(k + 1) * nd]))
+    }
+}
+
+impl Fsi<'_> {
+    /// Compute the shared structure terms for the current old level.
+    pub(super) fn prepare_structure_step(&mut self) {
+        if self.mesh.dim == 2 {
+            prepare_structure::<2, 4>(self);
+        } else {
+            prepare_structure::<3, 8>(self);
+        }
+    }
+
+    pub(super) fn forget_structure_step(&mut self) {
+        if let Some(tr) = self.transient.as_mut() {
+            tr.structure.ready = false;
+        }
+    }
+}
+
+fn prepare_structure<const D: usize, const N: usize>(s: &mut Fsi) {
+    let Some(mut st) = s.transient.as_mut().map(|tr| std::mem::take(&mut tr.structure)) else {
+        return;
+    };
+    let tr = s.transient.as_ref().expect("transient");
+    let e = Q1::<D, N>::new(2);
+    let first = st.slot.is_empty();
+    let mesh = s.mesh;
+    if first {
+        let mut k = 0;
+        st.slot = (0..mesh.n_cells())
+            .map(|c| {
+                if s.is_fluid[mesh.cell_region[c] as usize] {
+                    usize::MAX
+                } else {
+                    k += 1;
+                    k - 1
+                }
+            })
+            .collect();
+        st.mass = vec![0.0; k * N * N];
+        st.old_level = vec![0.0; k * N * D];
+    }
+    let disp = &s.layout.fields[DISPLACEMENT];
+    let (mut x, mut d_old, mut r_old) = (vec![0.0; N * D], vec![0.0; N * D], vec![0.0; N * D]);
+    let mut v_old = vec![0.0; N * D];
+    for c in (0..mesh.n_cells()).filter(|&c| st.slot[c] != usize::MAX) {
+        let (k, reg) = (st.slot[c], mesh.cell_region[c] as usize);
+        mesh.cell_coords_into(c, &mut x);
+        for (a, &n) in mesh.cell(c).iter().enumerate() {
+            for i in 0..D {
+                let l = disp.node_local[n] as usize + i;
+                (d_old[a * D + i], v_old[a * D + i]) = (tr.old[l], tr.velocity[l]);
+            }
+        }
+        let mass = &mut st.mass[k * N * N..(k + 1) * N * N];
+        if first {
+            solid::scalar_mass_into::<D, N>(&e, &x, s.density[reg], mass);
+        }
+        let law = s.laws[reg].as_ref().expect("structure regions have a law");
+        solid::kernels::cell(&e, &x, &d_old, law, &[0.0; D], &mut r_old, None);
+        let out = &mut st.old_level[k * N * D..(k + 1) * N * D];
+        for a in 0..N {
+            for i in 0..D {
+                let mv: f64 = (0..N).map(|b| mass[a * N + b] * v_old[b * D + i]).sum();
+                out[a * D + i] = -mv / (tr.theta * tr.dt) + (1.0 - tr.theta) * r_old[a * D + i];
+            }
+        }
+    }
+    st.ready = true;
+    s.transient.as_mut().expect("transient").structure = st;
+}
+
 /// Per-cell work arrays of the assembly, allocated once per assembly.
 struct Scratch<const M: usize> {
     /// Reference coordinates X, displacement d and dⁿ, structure velocity vⁿ.
@@ -202,12 +296,13 @@ impl<'a, 'm, const D: usize, const N: usize, const M: usize> Assembly<'a, 'm, D,
     /// the exact tangent.
     fn run(mut self, mut jac: Option<&mut Matrix>) -> Result<(Vec<f64>, f64)> {
         for c in 0..self.s.mesh.n_cells() {
+            let fluid = self.s.is_fluid[self.s.mesh.cell_region[c] as usize];
+            if !fluid && self.rows == Rows::FluidForces {
+                continue;
+            }
             self.gather(c);
-            let reg = self.s.mesh.cell_region[c] as usize;
-            if !self.s.is_fluid[reg] {
-                if self.rows != Rows::FluidForces {
-                    self.structure_structure(c, jac.as_deref_mut())?;
-                }
+            if !fluid {
+                self.structure_structure(c, jac.as_deref_mut())?;
                 continue;
             }
             self.fluid_fluid_and_shape(c, jac.as_deref_mut())?;
@@ -261,21 +356,47 @@ impl<'a, 'm, const D: usize, const N: usize, const M: usize> Assembly<'a, 'm, D,
         self.min_j = self.min_j.min(mj);
         if let Some(tr) = &s.transient {
             let (theta, dt) = (tr.theta, tr.dt);
-            solid::kernels::cell(e, &w.x, &w.d_old, law, &[0.0; D], &mut w.r_old, None);
-            solid::consistent_mass_into::<D, N>(e, &w.x, s.density[reg], &mut w.mass);
-            let nd = N * D;
-            for k in 0..nd {
-                let mut inertia = 0.0;
-                for l in 0..nd {
-                    let accel = (w.de[l] - w.d_old[l]) / (theta * dt * dt) - w.v_old[l] / (theta * dt);
-                    inertia += w.mass[k * nd + l] * accel;
+            let (mass, old_level) = match tr.structure.cell::<D, N>(c) {
+                Some(prepared) => prepared,
+                None => {
+                    solid::scalar_mass_into::<D, N>(e, &w.x, s.density[reg], &mut w.mass);
+                    solid::kernels::cell(e, &w.x, &w.d_old, law, &[0.0; D], &mut w.r_old, None);
+                    for k in 0..N * D {
+                        let (a, i) = (k / D, k % D);
+                        let mv: f64 = (0..N).map(|b| w.mass[a * N + b] * w.v_old[b * D + i]).sum();
+                        w.r_old[k] = -mv / (theta * dt) + (1.0 - theta) * w.r_old[k];
+                    }
+                    (&w.mass[..N * N], &w.r_old[..])
                 }
-                w.re[k] = inertia + theta * w.re[k] + (1.0 - theta) * w.r_old[k];
+            };
+            // M (d − dⁿ)/(θΔt²) + θ f(d) + [−M vⁿ/(θΔt) + (1 − θ) f(dⁿ)]
+            let (nd, c2) = (N * D, 1.0 / (theta * dt * dt));
+            for k in 0..nd {
+                let (a, i) = (k / D, k % D);
+                let inertia: f64 = (0..N)
+                    .map(|b| mass[a * N + b] * (w.de[b * D + i] - w.d_old[b * D + i]))
+                    .sum();
+                w.re[k] = inertia * c2 + theta * w.re[k] + old_level[k];
             }
-            for (kk, m) in w.ke.iter_mut().zip(&w.mass) {
-                *kk = theta * *kk + m / (theta * dt * dt);
+            if jac.is_none() {
+                return self.finish_structure(c, None);
+            }
+            for kk in w.ke.iter_mut() {
+                *kk *= theta;
+            }
+            for a in 0..N {
+                for b in 0..N {
+                    for i in 0..D {
+                        w.ke[(a * D + i) * nd + b * D + i] += mass[a * N + b] * c2;
+                    }
+                }
             }
         }
+        self.finish_structure(c, jac)
+    }
+
+    /// Scatter the structure cell's rows, and its block with `jac`.
+    fn finish_structure(&mut self, c: usize, jac: Option<&mut Matrix>) -> Result<()> {
         self.scatter_displacement(c);
         if let Some(j) = jac {
             j.add_values(&self.w.ddofs, &self.w.ddofs, &self.w.ke)?;

@@ -140,10 +140,12 @@ struct VelocityBc {
     values: Vec<Expr>,
 }
 
-/// Fluid stresses on the interface at the owned nodes (see
+/// Fluid load on the interface at the owned nodes (see
 /// [`Fsi::interface_stress`]); zero off Γ.
 pub struct InterfaceStress {
+    /// The traction t (Pa, node-major).
     pub traction: Vec<f64>,
+    /// The growth law's σ and τ, in the stress measure asked for.
     pub normal_stress: Vec<f64>,
     pub shear_stress: Vec<f64>,
     pub on: Vec<bool>,
@@ -153,6 +155,57 @@ pub struct InterfaceStress {
     pub area: f64,
     /// Over all ranks: Σ_a t_a A_a, the fluid force on the interface.
     pub force: Vec<f64>,
+}
+
+impl InterfaceStress {
+    fn zeros(n_owned: usize, dim: usize) -> InterfaceStress {
+        InterfaceStress {
+            traction: vec![0.0; n_owned * dim],
+            normal_stress: vec![0.0; n_owned],
+            shear_stress: vec![0.0; n_owned],
+            on: vec![false; n_owned],
+            max_abs_normal: 0.0,
+            max_shear: 0.0,
+            area: 0.0,
+            force: vec![0.0; dim],
+        }
+    }
+
+    /// Node `n` of Γ: its traction, and σ, τ of the `measured` load.
+    fn add_node(&mut self, n: usize, traction: &[f64], measured: &[f64], normal: &[f64], area: f64) {
+        let d = traction.len();
+        let sigma: f64 = measured.iter().zip(normal).map(|(a, b)| a * b).sum();
+        let tau = measured
+            .iter()
+            .zip(normal)
+            .map(|(m, ni)| (m - sigma * ni).powi(2))
+            .sum::<f64>()
+            .sqrt();
+        self.traction[n * d..(n + 1) * d].copy_from_slice(traction);
+        self.normal_stress[n] = sigma;
+        self.shear_stress[n] = tau;
+        self.on[n] = true;
+        self.max_abs_normal = self.max_abs_normal.max(sigma.abs());
+        self.max_shear = self.max_shear.max(tau);
+        self.area += area;
+        for (f, t) in self.force.iter_mut().zip(traction) {
+            *f += t * area;
+        }
+    }
+
+    /// The totals and extremes over all ranks.
+    fn reduce(&mut self, comm: &SimpleCommunicator) {
+        let mine = [self.max_abs_normal, self.max_shear];
+        let mut max = [0.0f64; 2];
+        comm.all_reduce_into(&mine[..], &mut max[..], SystemOperation::max());
+        [self.max_abs_normal, self.max_shear] = max;
+        let mut sums = self.force.clone();
+        sums.push(self.area);
+        let mut all = vec![0.0; sums.len()];
+        comm.all_reduce_into(&sums[..], &mut all[..], SystemOperation::sum());
+        self.area = all.pop().unwrap_or(0.0);
+        self.force = all;
+    }
 }
 
 /// Which rows the assembly fills.
@@ -268,6 +321,8 @@ pub struct Transient {
     /// The level before (xⁿ⁻¹) and the step that led from it to xⁿ: the
     /// velocity and pressure predictor extrapolates from it.
     previous: Option<(Vec<f64>, f64)>,
+    /// The structure rows' terms that one step's Newton iterations share.
+    structure: StructureStep,
 }
 
 mod assembly;
@@ -345,6 +400,7 @@ impl<'m> Fsi<'m> {
                 old: vec![0.0; f.layout.n_local()],
                 velocity: vec![0.0; f.layout.n_local()],
                 previous: None,
+                structure: StructureStep::default(),
             });
         }
         let (idx, _) = f.dirichlet_entries(0.0);

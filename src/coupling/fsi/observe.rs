@@ -3,6 +3,7 @@
 
 use super::*;
 use crate::physics::by_dim;
+use crate::physics::growth::{PressureReference, StressMeasure};
 
 impl<'m> Fsi<'m> {
     /// Fluid force on the body made of the boundaries `tags` and the
@@ -29,13 +30,18 @@ impl<'m> Fsi<'m> {
         crate::physics::reaction_force(self.comm, &rv, (vel, self.layout.rank_start), &on, d)
     }
 
-    /// The fluid traction on the structure at the owned nodes of the
-    /// interface faces tagged `tag`, on the deformed configuration: the
-    /// nodal fluid force (minus the fluid momentum residual) over the lumped
-    /// area ∫_Γ N_a, split along the area-weighted unit normal n_a that
-    /// points out of the structure into the fluid: σ = t·n (tension
-    /// positive), τ = |t − σn|. These are the σ and τ of the growth law.
-    pub fn interface_stress(&self, tag: &str) -> Result<InterfaceStress> {
+    /// The fluid load on the structure at the owned nodes of the interface
+    /// faces tagged `tag`, on the deformed configuration. The nodal fluid
+    /// force f_a is minus the fluid momentum residual; the traction is
+    /// t_a = f_a / ∫_Γ N_a, and n_a the area-weighted unit normal out of
+    /// the structure into the fluid. The growth law's σ (tension positive)
+    /// and τ are the normal part and the size of the tangential part of the
+    /// traction, or of the nodal force, as `measure` says, with the
+    /// reference pressure p_ref taken as zero load: f_a + p_ref ∫_Γ N_a n,
+    /// the nodal force of the uniform pressure p_ref taken off, so that it
+    /// cancels at corners too. `traction` and `force` are the physical
+    /// load, without p_ref.
+    pub fn interface_stress(&self, tag: &str, measure: &StressMeasure) -> Result<InterfaceStress> {
         let d = self.mesh.dim;
         let id = self.mesh.boundary_id(tag).ok_or_else(|| {
             Error::input(format!(
@@ -45,77 +51,90 @@ impl<'m> Fsi<'m> {
         })?;
         let mut local = Vec::new();
         self.state.read_local_into(&mut local)?;
-        let (fields, no) = (&self.layout.fields, self.mesh.n_owned_nodes);
-        let (disp, vel) = (&fields[DISPLACEMENT], &fields[VELOCITY]);
-        // Area-weighted normals (D comps) and areas, summed over ranks in
-        // the displacement and velocity slots of a layout vector.
+        let weights = self.interface_weights(&local, id)?;
+        let (r, _) = by_dim!(d, assemble_residual(self, &local, Rows::FluidForces); 20; 56)?;
+        let residual = crate::physics::local_to_global(self.comm, &self.layout, &r)?.read(|v| v.to_vec())?;
+        let p_ref = self.reference_pressure(&measure.reference, &local, &weights)?;
+        let mut out = InterfaceStress::zeros(self.mesh.n_owned_nodes, d);
+        for n in 0..self.mesh.n_owned_nodes {
+            let Some((area_normal, area)) = self.node_area_normal(n, &weights) else {
+                continue;
+            };
+            let len = area_normal.iter().map(|x| x * x).sum::<f64>().sqrt();
+            let normal: Vec<f64> = area_normal.iter().map(|x| x / len).collect();
+            let slot = self.layout.fields[VELOCITY].node_dof[n] as usize - self.layout.rank_start;
+            let force: Vec<f64> = (0..d).map(|i| -residual[slot + i]).collect();
+            let measured: Vec<f64> = (0..d)
+                .map(|i| {
+                    let relative = force[i] + p_ref * area_normal[i];
+                    measure.nodal_force_scale.map_or(relative / area, |s| relative * s)
+                })
+                .collect();
+            let traction: Vec<f64> = force.iter().map(|f| f / area).collect();
+            out.add_node(n, &traction, &measured, &normal, area);
+        }
+        out.reduce(self.comm);
+        Ok(out)
+    }
+
+    /// Area-weighted normals (in the displacement slots) and lumped areas
+    /// (in the first velocity slot) of the interface nodes, summed over
+    /// ranks: the owned part of a layout vector.
+    fn interface_weights(&self, local: &[f64], id: u32) -> Result<Vec<f64>> {
         let mut acc = Vector::new(self.comm, self.layout.n_owned)?;
         acc.set_all(0.0)?;
-        let (idx, val) = if d == 2 {
-            face_normals::<2, 2>(self, &local, id)
+        let (idx, val) = if self.mesh.dim == 2 {
+            face_normals::<2, 2>(self, local, id)
         } else {
-            face_normals::<3, 4>(self, &local, id)
+            face_normals::<3, 4>(self, local, id)
         };
         acc.add_values(&idx, &val)?;
         acc.assemble()?;
-        let (r, _) = by_dim!(d, assemble_residual(self, &local, Rows::FluidForces); 20; 56)?;
-        let rv = crate::physics::local_to_global(self.comm, &self.layout, &r)?;
-        let start = self.layout.rank_start;
-        let mut out = InterfaceStress {
-            traction: vec![0.0; no * d],
-            normal_stress: vec![0.0; no],
-            shear_stress: vec![0.0; no],
-            on: vec![false; no],
-            max_abs_normal: 0.0,
-            max_shear: 0.0,
-            area: 0.0,
-            force: vec![0.0; d],
-        };
-        let mut force = vec![0.0; d];
-        let (a, res) = (acc.read(|v| v.to_vec())?, rv.read(|v| v.to_vec())?);
-        let mut area = 0.0;
-        for n in 0..no {
-            if vel.node_dof[n] < 0 {
-                continue;
+        Ok(acc.read(|v| v.to_vec())?)
+    }
+
+    /// ∫_Γ N_a n and the lumped area ∫_Γ N_a of owned node `n` when it
+    /// lies on the interface.
+    fn node_area_normal<'w>(&self, n: usize, weights: &'w [f64]) -> Option<(&'w [f64], f64)> {
+        let (fields, start) = (&self.layout.fields, self.layout.rank_start);
+        let vel = fields[VELOCITY].node_dof[n];
+        if vel < 0 || weights[vel as usize - start] <= 0.0 {
+            return None;
+        }
+        let ad = fields[DISPLACEMENT].node_dof[n] as usize - start;
+        Some((&weights[ad..ad + self.mesh.dim], weights[vel as usize - start]))
+    }
+
+    /// The pressure that counts as zero normal stress (same on all ranks).
+    fn reference_pressure(&self, reference: &PressureReference, local: &[f64], weights: &[f64]) -> Result<f64> {
+        let pres = &self.layout.fields[PRESSURE];
+        let with_pressure = (0..self.mesh.n_owned_nodes).filter(|&n| pres.node_local[n] >= 0);
+        match reference {
+            PressureReference::Level(p) => Ok(*p),
+            PressureReference::InterfaceMean => {
+                let mut sums = [0.0f64; 2];
+                for n in with_pressure {
+                    if let Some((_, area)) = self.node_area_normal(n, weights) {
+                        sums[0] += area * local[pres.node_local[n] as usize];
+                        sums[1] += area;
+                    }
+                }
+                let mut all = [0.0f64; 2];
+                self.comm
+                    .all_reduce_into(&sums[..], &mut all[..], SystemOperation::sum());
+                Ok(all[0] / all[1].max(f64::MIN_POSITIVE))
             }
-            let (ad, weight) = (disp.node_dof[n] as usize - start, a[vel.node_dof[n] as usize - start]);
-            if weight <= 0.0 {
-                continue;
-            }
-            let mut normal: Vec<f64> = (0..d).map(|i| a[ad + i]).collect();
-            let len = normal.iter().map(|x| x * x).sum::<f64>().sqrt();
-            normal.iter_mut().for_each(|x| *x /= len);
-            let t: Vec<f64> = (0..d)
-                .map(|i| -res[vel.node_dof[n] as usize - start + i] / weight)
-                .collect();
-            let sigma: f64 = t.iter().zip(&normal).map(|(a, b)| a * b).sum();
-            let tau = t
-                .iter()
-                .zip(&normal)
-                .map(|(ti, ni)| (ti - sigma * ni).powi(2))
-                .sum::<f64>()
-                .sqrt();
-            out.traction[n * d..(n + 1) * d].copy_from_slice(&t);
-            out.normal_stress[n] = sigma;
-            out.shear_stress[n] = tau;
-            out.on[n] = true;
-            out.max_abs_normal = out.max_abs_normal.max(sigma.abs());
-            out.max_shear = out.max_shear.max(tau);
-            area += weight;
-            for i in 0..d {
-                force[i] += t[i] * weight;
+            PressureReference::Point(x) => {
+                let d = self.mesh.dim;
+                let (mut coords, mut values) = (Vec::new(), Vec::new());
+                for n in with_pressure {
+                    coords.extend_from_slice(&self.mesh.node(n)[..d]);
+                    values.push(local[pres.node_local[n] as usize]);
+                }
+                let (p, _) = crate::physics::nearest_node_value(self.comm, d, &coords, &values, 1, x);
+                Ok(p[0])
             }
         }
-        let (mut gn, mut gs, mut ga) = (0.0f64, 0.0f64, 0.0f64);
-        self.comm
-            .all_reduce_into(&out.max_abs_normal, &mut gn, SystemOperation::max());
-        self.comm
-            .all_reduce_into(&out.max_shear, &mut gs, SystemOperation::max());
-        self.comm.all_reduce_into(&area, &mut ga, SystemOperation::sum());
-        (out.max_abs_normal, out.max_shear, out.area) = (gn, gs, ga);
-        self.comm
-            .all_reduce_into(&force[..], &mut out.force[..], SystemOperation::sum());
-        Ok(out)
     }
 
     /// Displacement (node-major), velocity and pressure at the owned nodes

@@ -204,11 +204,14 @@ impl<'m> Fsi<'m> {
         let mut x = Vector::new(self.comm, self.layout.n_owned)?;
         x.copy_from(self.state.vector())?;
         let clock = Instant::now();
+        // The old level, Δt and θ stay fixed while SNES iterates.
+        self.prepare_structure_step();
         let solved = configured.map_err(|e| e.0).and_then(|_| {
             let mut step = newton::FsiStep::new(self, t_new);
             let outcome = snes.solve(&mut step, &mut x);
             outcome.map(|o| (o, std::mem::take(&mut step.report)))
         });
+        self.forget_structure_step();
         self.snes = Some(snes);
         let (outcome, mut report) = solved.map_err(Error::runtime)?;
         self.jacobian_at_state = false;

@@ -252,6 +252,9 @@ pub(super) struct InnerLoop<'a, 'm> {
     on_interface: Vec<usize>,
     interface_ids: Vec<usize>,
     by_periods: bool,
+    stress_measure: StressMeasure,
+    /// `average = "mean"`: the first steps of the loop left out (start-up).
+    mean_skip: usize,
 }
 
 impl InnerLoop<'_, '_> {
@@ -321,13 +324,15 @@ impl InnerLoop<'_, '_> {
         let mut monitored = r.interface_inflow.unwrap_or(0.0);
         if let Some(f) = self.fsi.as_ref() {
             let tf = Instant::now();
-            let s = f.interface_stress(&case.mesh.interface)?;
+            let s = f.interface_stress(&case.mesh.interface, &self.stress_measure)?;
             p.last.normal_stress = s.normal_stress;
             p.last.shear_stress = s.shear_stress;
             monitored = s.force[1];
             timers.fsi += tf.elapsed().as_secs_f64();
         }
-        p.sum.add_scaled(1.0, &p.last);
+        if p.steps > self.mean_skip {
+            p.sum.add_scaled(1.0, &p.last);
+        }
         if self.by_periods {
             let (times, signal, history) = &mut p.periods;
             times.push(p.t);
@@ -456,10 +461,20 @@ impl InnerLoop<'_, '_> {
     fn driving_data(&self, p: InnerProgress) -> InterfaceData {
         let no = self.local.n_owned_nodes;
         match (self.g.average, p.periodic) {
-            (GrowthAverage::Mean, _) => {
+            (GrowthAverage::Mean, _) if p.steps > self.mean_skip => {
                 let mut m = InterfaceData::zeros(no);
-                m.add_scaled(1.0 / p.steps as f64, &p.sum);
+                m.add_scaled(1.0 / (p.steps - self.mean_skip) as f64, &p.sum);
+                info!(
+                    "inner loop: J, σ, τ averaged over steps {}..{} (the first {} left out)",
+                    self.mean_skip + 1,
+                    p.steps,
+                    self.mean_skip
+                );
                 m
+            }
+            (GrowthAverage::Mean, _) => {
+                info!("inner loop: it ended before the averaging window; the last step's J, σ, τ drive growth");
+                p.last
             }
             (GrowthAverage::Periods, Some(q)) => {
                 let (a, b) = q.window;
@@ -540,12 +555,15 @@ pub(super) fn inner_loop(
         interface_ids: interface_ids(world, local, &on_interface),
         on_interface,
         by_periods: g.average == GrowthAverage::Periods,
+        stress_measure: StressMeasure::of_case(g, local.dim),
+        mean_skip: 0,
     };
     let n_steps = if st.step == 0 {
         g.inner_steps_first
     } else {
         g.inner_steps
     };
+    lp.mean_skip = g.mean_skip.unwrap_or(n_steps / 2).min(n_steps - 1);
     let mut p = lp.start()?;
     let progress = Progress::new(n_steps);
     for k in p.steps..n_steps {

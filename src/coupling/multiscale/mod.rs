@@ -23,7 +23,7 @@ use crate::log::Progress;
 use crate::mesh::partition::{imbalance, partition_cells_weighted};
 use crate::mesh::{LocalMesh, Mesh};
 use crate::physics::ale::MeshMotion;
-use crate::physics::growth::{self, GrowthLaw, GrowthTags, InterfaceData};
+use crate::physics::growth::{self, GrowthLaw, GrowthTags, InterfaceData, StressMeasure};
 use crate::physics::transport::Transport;
 use mpi::collective::SystemOperation;
 use mpi::topology::SimpleCommunicator;

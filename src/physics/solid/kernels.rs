@@ -98,6 +98,21 @@ pub fn consistent_mass<const D: usize, const N: usize>(e: &Q1<D, N>, x: &[f64], 
     me
 }
 
+/// The scalar consistent mass ∫ ρ N_a N_b (N × N) into `me`: the vector
+/// field's mass is M_ab δ_ij.
+pub fn scalar_mass_into<const D: usize, const N: usize>(e: &Q1<D, N>, x: &[f64], rho: f64, me: &mut [f64]) {
+    me[..N * N].fill(0.0);
+    let mut g = [[0.0; D]; N];
+    for q in 0..e.rule.len() {
+        let w = e.gradients(q, x, &mut g) * e.rule.weights[q] * rho;
+        for a in 0..N {
+            for b in 0..N {
+                me[a * N + b] += w * e.values[q][a] * e.values[q][b];
+            }
+        }
+    }
+}
+
 /// [`consistent_mass`] into `me` (N·D × N·D), without allocating.
 pub fn consistent_mass_into<const D: usize, const N: usize>(e: &Q1<D, N>, x: &[f64], rho: f64, me: &mut [f64]) {
     let nd = N * D;

@@ -41,7 +41,7 @@ pub const DEFAULT_OPTIONS: &str = "-solid_ksp_type gmres -solid_ksp_gmres_restar
 pub mod kernels;
 mod step;
 
-pub use kernels::{cell_energy, consistent_mass, consistent_mass_into};
+pub use kernels::{cell_energy, consistent_mass, consistent_mass_into, scalar_mass_into};
 use step::*;
 
 pub const DYNAMIC_OPTIONS: &str = "-solid_pc_gamg_reuse_interpolation false";

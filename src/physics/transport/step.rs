@@ -98,14 +98,6 @@ impl NonlinearProblem for StepProblem<'_, '_> {
         // exact state converges at once.
         Some((1e-14 * self.tr.residual_scale).max(f64::MIN_POSITIVE))
     }
-
-    fn precheck(&mut self, x: &Vector, y: &mut Vector) -> std::result::Result<bool, String> {
-        let step = self.tr.positivity_step(x, y).map_err(|e| e.0)?;
-        if step < 1.0 {
-            y.scale(step).map_err(|e| e.to_string())?;
-        }
-        Ok(step < 1.0)
-    }
 }
 
 /// The old level's part of a θ-step: the explicit residual (local
@@ -385,35 +377,6 @@ impl<'m> Transport<'m> {
             .zip(&self.interface_area)
             .map(|(j, a)| if *a > 0.0 { j / a } else { 0.0 })
             .collect()
-    }
-
-    /// Fraction of the Newton update that keeps Φ ≥ 0 where it is positive
-    /// (Monod and zero-order rates switch off at 0 and the update from a
-    /// linearisation can overshoot it). 1 for the other kinetics.
-    /// The largest fraction (at most 1) of the update `x − y` (a Newton
-    /// search direction `y`) that keeps a positive Φ positive, where the
-    /// kinetics need it.
-    fn positivity_step(&self, x: &Vector, y: &Vector) -> Result<f64> {
-        let limited = self
-            .regions
-            .iter()
-            .any(|r| matches!(r.kinetics, Kinetics::Monod { .. } | Kinetics::Zero { .. }));
-        if !limited {
-            return Ok(1.0);
-        }
-        let mut step = 1.0f64;
-        x.read(|p| {
-            y.read(|d| {
-                for (pi, di) in p.iter().zip(d) {
-                    if *pi > 0.0 && pi - di < 0.0 {
-                        step = step.min(0.99 * pi / di);
-                    }
-                }
-            })
-        })??;
-        let mut global = 1.0f64;
-        self.comm.all_reduce_into(&step, &mut global, SystemOperation::min());
-        Ok(global)
     }
 
     /// Inflow through the Dirichlet boundaries (rate), in total and per
