@@ -113,19 +113,17 @@ pub fn scalar_mass_into<const D: usize, const N: usize>(e: &Q1<D, N>, x: &[f64],
     }
 }
 
-/// [`consistent_mass`] into `me` (N·D × N·D), without allocating.
+/// [`consistent_mass`] into `me` (N·D × N·D), without allocating: the
+/// scalar mass on the diagonal of each D × D block.
 pub fn consistent_mass_into<const D: usize, const N: usize>(e: &Q1<D, N>, x: &[f64], rho: f64, me: &mut [f64]) {
     let nd = N * D;
+    let mut scalar = [0.0; 64]; // N ≤ 8 (Q1 in 3D)
+    scalar_mass_into::<D, N>(e, x, rho, &mut scalar);
     me[..nd * nd].fill(0.0);
-    let mut g = [[0.0; D]; N];
-    for q in 0..e.rule.len() {
-        let w = e.gradients(q, x, &mut g) * e.rule.weights[q] * rho;
-        for a in 0..N {
-            for b in 0..N {
-                let v = w * e.values[q][a] * e.values[q][b];
-                for i in 0..D {
-                    me[(a * D + i) * nd + b * D + i] += v;
-                }
+    for a in 0..N {
+        for b in 0..N {
+            for i in 0..D {
+                me[(a * D + i) * nd + b * D + i] = scalar[a * N + b];
             }
         }
     }
