@@ -16,6 +16,8 @@ struct Node {
     sigma: f64,
     tau: f64,
     speed: f64,
+    /// The structure's displacement along x at the end of the inner loop.
+    dx: f64,
 }
 
 /// interface.csv: the nodes of every growth step, in interface order.
@@ -25,7 +27,7 @@ fn shapes(out: &Path) -> BTreeMap<usize, Vec<Node>> {
     let header: Vec<&str> = lines.next().unwrap().split(',').collect();
     let col = |name: &str| header.iter().position(|h| *h == name).unwrap();
     let (cs, cn, cx, cy, cj, cv) = (col("step"), col("node"), col("x"), col("y"), col("flux"), col("speed"));
-    let (csig, ctau) = (col("normal_stress"), col("shear_stress"));
+    let (csig, ctau, cdx) = (col("normal_stress"), col("shear_stress"), col("dx"));
     let mut out: BTreeMap<usize, Vec<Node>> = BTreeMap::new();
     for l in lines {
         let f: Vec<&str> = l.split(',').collect();
@@ -38,6 +40,7 @@ fn shapes(out: &Path) -> BTreeMap<usize, Vec<Node>> {
             sigma: num(csig),
             tau: num(ctau),
             speed: num(cv),
+            dx: num(cdx),
         });
     }
     out
@@ -63,6 +66,9 @@ fn shape_difference(a: &[Node], b: &[Node]) -> f64 {
 
 #[test]
 fn uniform_concentration_keeps_the_interface_flat_and_it_rises_uniformly() {
+    // growth.dt_bio and growth.k1 of cases/operating-conditions-i.toml.
+    const DT_BIO: f64 = 100.0;
+    const K1: f64 = 2.5e-5;
     let out = out_dir("growth-oc-i");
     let s = run_case(&case("operating-conditions-i.toml"), 2, &out, &["growth.steps=3"]);
     let sh = shapes(&out);
@@ -82,13 +88,13 @@ fn uniform_concentration_keeps_the_interface_flat_and_it_rises_uniformly() {
         // The growth of the step is Δt_bio · K1 · J along the normal (0, 1).
         if let Some(next) = sh.get(&(step + 1)) {
             for (n, m) in nodes.iter().zip(next) {
-                let expected = 1e6 * 2.5e-3 * n.flux;
+                let expected = DT_BIO * K1 * n.flux;
                 assert!(
                     ((m.y - n.y) - expected).abs() <= 1e-10 * expected,
                     "step {step}: node rises {} instead of Δt_bio K1 J = {expected}",
                     m.y - n.y
                 );
-                assert!((m.y - n.y - 1e6 * n.speed).abs() <= 1e-10 * expected);
+                assert!((m.y - n.y - DT_BIO * n.speed).abs() <= 1e-10 * expected);
             }
         }
     }
@@ -384,6 +390,21 @@ fn rigid_and_deformable_fingers_end_differently_and_grow_more_in_width() {
             w1 > w0 && w1 - w0 > h1 - h0,
             "{name}: grows more in width than in height"
         );
+        // The deformed configuration: the flow bends the soft finger's top
+        // downstream; the rigid one stays put.
+        for (step, nodes) in sh.range(..3) {
+            let top = nodes.iter().max_by(|a, b| a.y.total_cmp(&b.y)).unwrap();
+            let largest = nodes.iter().map(|n| n.dx.abs()).fold(0.0, f64::max);
+            eprintln!(
+                "{name}, growth step {step}: top node deflected {:.3e} m downstream",
+                top.dx
+            );
+            if name == "finger-rigid" {
+                assert_eq!(largest, 0.0, "a rigid finger does not deflect");
+            } else {
+                assert!(top.dx > 0.0 && top.dx >= 0.5 * largest, "the top bends downstream");
+            }
+        }
         results.push(sh);
     }
     let moved = shape_difference(&results[0][&0], &results[0][&3]);
@@ -622,4 +643,62 @@ fn the_mean_over_the_inner_loop_leaves_out_its_start() {
     // loop it weighs; the default window starts after it.
     assert!(with_start > 0.05, "the start-up is part of the whole-loop mean");
     assert!(without < 0.2 * with_start, "the default mean leaves the start-up out");
+}
+
+/// `scripts/plot-growth` on coarse runs of the mass-conservation cube, the
+/// operating conditions and the deformable finger: every figure of those
+/// examples is drawn, with the concentration fields the runs wrote.
+#[test]
+fn plot_growth_draws_the_example_figures_from_coarse_runs() {
+    let results = out_dir("growth-plots");
+    let runs: [(&str, Vec<&str>); 5] = [
+        ("mass-conservation-growth", vec!["growth.steps=2"]),
+        ("operating-conditions-i", vec!["growth.steps=2"]),
+        ("operating-conditions-ii", vec!["growth.steps=2"]),
+        (
+            "operating-conditions-iii",
+            vec!["growth.steps=2", "growth.inner_steps_first=30"],
+        ),
+        (
+            "finger-deformable",
+            with(COARSE_FINGER, &["growth.steps=2", "output.fields=true"]),
+        ),
+    ];
+    for (name, sets) in &runs {
+        run_case(&case(&format!("{name}.toml")), 2, &results.join(name), sets);
+    }
+    let figs = results.join("figures");
+    let o = std::process::Command::new(root().join("scripts/plot-growth"))
+        .arg("--results")
+        .arg(&results)
+        .arg("--figures")
+        .arg(&figs)
+        .output()
+        .unwrap();
+    assert_success(&o, "scripts/plot-growth");
+    for f in [
+        "mass-conservation-growth.png",
+        "fig4-concentration.png",
+        "fig5-profiles.png",
+        "fig6a-mass-balance-growth.png",
+        "operating-conditions.png",
+        "operating-conditions-rise.png",
+        "finger.png",
+        "finger-deflection.png",
+    ] {
+        let meta = std::fs::metadata(figs.join(f)).unwrap_or_else(|_| panic!("{f} not drawn"));
+        assert!(meta.len() > 10_000, "{f} is suspiciously small");
+    }
+    // A damaged result is refused with a message, not drawn.
+    let broken = results.join("broken");
+    std::fs::create_dir_all(&broken).unwrap();
+    std::fs::write(broken.join("interface.csv"), "step,x\n0,oops\n").unwrap();
+    let o = std::process::Command::new(root().join("scripts/plot-growth"))
+        .arg(&broken)
+        .arg("-o")
+        .arg(results.join("broken.png"))
+        .output()
+        .unwrap();
+    assert!(!o.status.success(), "a damaged interface.csv must not plot");
+    assert!(!results.join("broken.png").exists());
 }

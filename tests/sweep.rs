@@ -44,7 +44,7 @@ fn modified(p: &Path) -> std::time::SystemTime {
     std::fs::metadata(p).and_then(|m| m.modified()).expect("file exists")
 }
 
-const VARY: &[&str] = &["growth.k1=2.5e-3,5e-3"];
+const VARY: &[&str] = &["growth.k1=2.5e-5,5e-5"];
 const SETS: &[&str] = &["growth.steps=1", "growth.inner_steps_first=20"];
 
 #[test]
@@ -57,7 +57,7 @@ fn a_two_run_sweep_collects_its_results_and_resumes_without_rerunning() {
     assert_success(&o, "the sweep");
     let rows = read_table(&out);
     assert_eq!(rows.len(), 2, "one row per value of growth.k1");
-    for (row, k1) in rows.iter().zip(["2.5e-3", "5e-3"]) {
+    for (row, k1) in rows.iter().zip(["2.5e-5", "5e-5"]) {
         assert_eq!(row["status"], "done");
         assert_eq!(row["growth.k1"], k1);
     }

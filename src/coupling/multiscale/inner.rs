@@ -627,6 +627,7 @@ pub(super) fn finish_inner_loop(
         velocity: gather(&velocity, dim),
         pressure: gather(&pressure, 1),
         phi: gather(&phi, 1),
+        displacement: gather(&displacement, dim),
         balance_rel,
         balance,
         fsi_newton_max,

@@ -153,6 +153,9 @@ struct Inner {
     velocity: Vec<f64>,
     pressure: Vec<f64>,
     phi: Vec<f64>,
+    /// The structure's displacement at the end of the loop (zero when
+    /// rigid or without flow): the deformed configuration.
+    displacement: Vec<f64>,
     /// The last step's mass balance: |sum| / largest term, and the terms.
     balance_rel: f64,
     balance: crate::physics::transport::Balance,
@@ -234,8 +237,9 @@ pub fn run(
     let out_dir = &out.open(lc)?;
     let coord_names = ["x", "y", "z"];
     let header = format!(
-        "step,t_bio,node,{},flux,normal_stress,shear_stress,speed",
-        coord_names[..st.mesh.dim].join(",")
+        "step,t_bio,node,{},flux,normal_stress,shear_stress,speed,{}",
+        coord_names[..st.mesh.dim].join(","),
+        ["dx", "dy", "dz"][..st.mesh.dim].join(",")
     );
     let run = Growth {
         lc,
@@ -325,7 +329,11 @@ impl Growth<'_> {
 
         // Interface rows of this step: the shape the inner loop ran on.
         if rank == 0 {
-            csv_rows.extend(interface_rows(st, &self.order, Some((&inner.data, &speeds))));
+            csv_rows.extend(interface_rows(
+                st,
+                &self.order,
+                Some((&inner.data, &inner.displacement, &speeds)),
+            ));
         }
         let (max_speed, min_speed) = speeds
             .values()
@@ -496,9 +504,14 @@ fn log_largest_speed(st: &State, inner: &Inner, speeds: &BTreeMap<usize, f64>) {
 }
 
 /// Rows of interface.csv for the interface nodes `order` of `st` (with the
-/// inner loop's J, σ, τ and the growth speed, or empty columns for the
-/// final shape).
-fn interface_rows(st: &State, order: &[usize], data: Option<(&InterfaceData, &BTreeMap<usize, f64>)>) -> Vec<String> {
+/// inner loop's J, σ, τ, the growth speed and the structure's displacement
+/// at the end of the loop, or empty columns for the final shape).
+fn interface_rows(
+    st: &State,
+    order: &[usize],
+    data: Option<(&InterfaceData, &[f64], &BTreeMap<usize, f64>)>,
+) -> Vec<String> {
+    let dim = st.mesh.dim;
     order
         .iter()
         .map(|&n| {
@@ -507,12 +520,15 @@ fn interface_rows(st: &State, order: &[usize], data: Option<(&InterfaceData, &BT
                 write!(row, ",{xi:.15e}").ok();
             }
             match data {
-                Some((d, speeds)) => {
+                Some((d, displacement, speeds)) => {
                     let v = speeds.get(&n).copied().unwrap_or(0.0);
                     let (j, s, t) = (d.flux[n], d.normal_stress[n], d.shear_stress[n]);
                     write!(row, ",{j:.12e},{s:.12e},{t:.12e},{v:.12e}").ok();
+                    for di in &displacement[n * dim..(n + 1) * dim] {
+                        write!(row, ",{di:.12e}").ok();
+                    }
                 }
-                None => row.push_str(",,,,"),
+                None => row.push_str(&",".repeat(4 + dim)),
             }
             row
         })
