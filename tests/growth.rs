@@ -508,10 +508,11 @@ fn sigterm_mid_inner_loop_leaves_a_checkpoint_to_restart_from() {
 
 #[test]
 fn growth_the_mesh_cannot_follow_stops_with_a_clear_message() {
-    // K1 400× too large: the layer would rise through the whole fluid in
-    // the first growth step, which no sub-stepping can make valid.
+    // K1 800× too large: the layer would rise some 14 mm, through the whole
+    // fluid (8 mm), in the first growth step, which no sub-stepping can
+    // make valid.
     let out = out_dir("growth-too-fast");
-    let sets = ["growth.k1=1.0", "growth.steps=2", "growth.max_splits=2"];
+    let sets = ["growth.k1=2e-2", "growth.steps=2", "growth.max_splits=2"];
     let run = run_command(&case("operating-conditions-i.toml"), 1, &out, false, &sets);
     let err = stderr_of_exit(run, 3, "growth the mesh cannot follow");
     let line = err.lines().find(|l| l.starts_with("error")).unwrap_or_default();
