@@ -327,7 +327,7 @@ fixed = ["top"]
 /// Mistakes in the growth case: the output directory's name, the text
 /// replaced, its replacement, and what the error line must mention.
 #[rustfmt::skip]
-const GROWTH_MISTAKES: [(&str, &str, &str, &[&str]); 8] = [
+const GROWTH_MISTAKES: [(&str, &str, &str, &[&str]); 10] = [
     ("growth-boundary-field", "field = \"concentration\"\n", "", &["boundary[0].field", "flow", "concentration"]),
     ("growth-fixed-tag", "fixed = [\"top\"]", "fixed = [\"lid\"]", &["growth.fixed", "lid"]),
     ("growth-no-biofilm", "form = \"conservative\"\n", "", &["materials", "conservative"]),
@@ -336,6 +336,8 @@ const GROWTH_MISTAKES: [(&str, &str, &str, &[&str]); 8] = [
     ("growth-reference-no-flow", "k1 = 1e-3\n", "k1 = 1e-3\nreference_pressure = 1.0\n", &["growth.reference_pressure", "no pressure"]),
     ("growth-depth", "k1 = 1e-3\n", "k1 = 1e-3\ndepth = 0.0\n", &["growth.depth", "> 0"]),
     ("growth-mean-skip", "k1 = 1e-3\n", "k1 = 1e-3\nmean_skip = 1\n", &["growth.mean_skip", "mean"]),
+    ("growth-period-skip", "k1 = 1e-3\n", "k1 = 1e-3\nperiod_skip = 1\n", &["growth.period_skip", "periods"]),
+    ("growth-period-tolerance", "k1 = 1e-3\n", "k1 = 1e-3\nperiod_tolerance = 0.1\n", &["growth.period_tolerance", "periods"]),
 ];
 
 #[test]

@@ -703,3 +703,71 @@ fn plot_growth_draws_the_example_figures_from_coarse_runs() {
     assert!(!o.status.success(), "a damaged interface.csv must not plot");
     assert!(!results.join("broken.png").exists());
 }
+
+/// The coarse streamer (the Turek–Hron FSI2 filament on the H = 0.016
+/// mesh): the inner loop runs until two periods of the lift agree, growth
+/// uses J, σ, τ averaged over exactly those periods, and that average is
+/// not what the last instant of the flapping would give.
+#[test]
+fn a_flapping_streamer_grows_from_its_period_average() {
+    let out = out_dir("growth-streamer");
+    let s = run_case(
+        &case("streamer.toml"),
+        2,
+        &out,
+        &[
+            "mesh.file=\"meshes/turek-hron-fsi-H16.msh\"",
+            "growth.steps=1",
+            "growth.inner_steps_first=1600",
+            "fsi.periods=2",
+            "growth.period_tolerance=0.1",
+        ],
+    );
+    let r = &s["growth_records"][0];
+    let a = &r["averaging"];
+    eprintln!(
+        "streamer: {a}; speeds {:.3e}..{:.3e} (last step {:.3e}..{:.3e}), largest difference {:.3e}",
+        num(r, "speed_min"),
+        num(r, "speed_max"),
+        num(r, "speed_last_step_min"),
+        num(r, "speed_last_step_max"),
+        num(r, "speed_difference_to_last_step")
+    );
+    assert_eq!(a["kind"], "periods", "growth is driven by the period average");
+    // Turek & Hron (2006), FSI2: the filament flaps at 2.0 Hz (u_y(A), lift).
+    let f = num(a, "frequency");
+    assert!((f - 2.0).abs() <= 0.05 * 2.0, "detected frequency {f} Hz");
+    let variation = num(a, "variation");
+    assert!(
+        variation <= 0.1,
+        "the inner loop stops once the periods agree: {variation}"
+    );
+    // The window is the last two periods, after the start-up (the inlet's
+    // transverse kick ends at t = 2 s, step 400).
+    let (first, last) = (num(a, "first_step"), num(a, "last_step"));
+    let dt = 0.005;
+    let span = (last - first + 1.0) * dt;
+    assert!((span * f - 2.0).abs() < 0.05, "window of {span} s is not two periods");
+    let steps = num(r, "inner_steps");
+    assert!(
+        first * dt > 2.0 && steps - last <= 1.0,
+        "window {first}..{last} of {steps} steps"
+    );
+    // monitored.csv holds the lift of every inner step.
+    let monitored = std::fs::read_to_string(out.join("growth-0000/monitored.csv")).unwrap();
+    assert_eq!(
+        monitored.lines().count() as f64,
+        steps + 1.0,
+        "header and one row per step"
+    );
+    // Averaged over the periods, growth differs from the last instant's.
+    let (largest, difference) = (
+        num(r, "speed_max").abs().max(num(r, "speed_min").abs()),
+        num(r, "speed_difference_to_last_step"),
+    );
+    assert!(
+        difference > 0.05 * largest,
+        "period average vs last step: {difference:e} of {largest:e}"
+    );
+    assert!(num(r, "balance_rel") <= 1e-8);
+}

@@ -130,11 +130,20 @@ pub struct GrowthSection {
     pub steady_tolerance: f64,
     /// Which J, σ, τ drive growth: "last" inner step, the "mean" over the
     /// inner loop, or the mean over the last `fsi.periods` "periods" of the
-    /// fluid force on the interface (flapping streamers). With
-    /// "periods" the inner loop also stops once those periods agree to
-    /// `steady_tolerance`.
+    /// fluid force on the interface across the flow (flapping streamers).
     #[serde(default = "last")]
     pub average: GrowthAverage,
+    /// `average = "periods"`: stop an inner loop once its last periods
+    /// agree (period and amplitude) to this relative variation (0: run
+    /// the loop's length). Kept apart from `steady_tolerance`, because a
+    /// flow that has not started to oscillate yet changes slowly too.
+    #[serde(default)]
+    pub period_tolerance: f64,
+    /// `average = "periods"`: the inner steps at the start of each loop
+    /// that the period analysis leaves out (a start-up or a forced
+    /// transient that can look periodic over a few periods).
+    #[serde(default)]
+    pub period_skip: usize,
     /// `average = "mean"`: the inner steps at the start of each loop left
     /// out of the mean (the start-up transient); default half the loop.
     #[serde(default)]

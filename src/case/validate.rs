@@ -465,6 +465,15 @@ fn validate_growth(lc: &LoadedCase) -> Result<(), CaseError> {
     if !(g.steady_tolerance >= 0.0) {
         return lc.bad("growth.steady_tolerance", "must be >= 0 (0: fixed inner loop length)");
     }
+    if !(g.period_tolerance >= 0.0) {
+        return lc.bad("growth.period_tolerance", "must be >= 0 (0: fixed inner loop length)");
+    }
+    if g.period_tolerance > 0.0 && g.average != GrowthAverage::Periods {
+        return lc.bad(
+            "growth.period_tolerance",
+            "applies to average = \"periods\" only: set average = \"periods\" or remove period_tolerance",
+        );
+    }
     if g.keep_checkpoints == 0 {
         return lc.bad("growth.keep_checkpoints", "keep at least the newest checkpoint (1)");
     }
@@ -635,6 +644,17 @@ fn validate_stress_measure(lc: &LoadedCase, g: &GrowthSection) -> Result<(), Cas
 
 /// `growth.mean_skip`: only for the mean, and shorter than every loop.
 fn validate_mean_skip(lc: &LoadedCase, g: &GrowthSection) -> Result<(), CaseError> {
+    if g.period_skip > 0 {
+        if g.average != GrowthAverage::Periods {
+            return lc.bad("growth.period_skip", "only average = \"periods\" reads it; remove it");
+        }
+        if g.period_skip >= g.inner_steps_first.min(g.inner_steps) {
+            return lc.bad(
+                "growth.period_skip",
+                "must be smaller than inner_steps_first and inner_steps (the analysis needs the periods after it)",
+            );
+        }
+    }
     if let Some(skip) = g.mean_skip {
         if g.average != GrowthAverage::Mean {
             return lc.bad("growth.mean_skip", "only average = \"mean\" reads it; remove it");

@@ -25,6 +25,9 @@ impl Periodic {
     }
 }
 
+/// Fewest samples a period must span to count (resolved in time).
+const MIN_SAMPLES_PER_PERIOD: usize = 8;
+
 /// Analyse the last `periods` complete periods of `(t, y)` (uniform or not),
 /// cut at upward crossings of the signal's mean over the window. `None` if
 /// fewer periods are there.
@@ -36,18 +39,32 @@ pub fn analyse(t: &[f64], y: &[f64], periods: usize) -> Option<Periodic> {
     // Mean over the second half, then upward crossings of it.
     let half = n / 2;
     let level = y[half..].iter().sum::<f64>() / (n - half) as f64;
+    // A crossing counts only after the signal has been below the level by
+    // a tenth of its half range since the last one: ripples riding on the
+    // oscillation (a transient, a higher harmonic) cross the mean too.
+    let (lo, hi) = y[half..]
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &v| (a.min(v), b.max(v)));
+    let band = 0.05 * (hi - lo);
+    let mut armed = false;
     let mut crossings = Vec::new();
     for k in 1..n {
-        if y[k - 1] < level && y[k] >= level {
+        armed |= y[k - 1] < level - band;
+        if armed && y[k - 1] < level && y[k] >= level {
             // Linear interpolation of the crossing time.
             let s = (level - y[k - 1]) / (y[k] - y[k - 1]);
             crossings.push((k, t[k - 1] + s * (t[k] - t[k - 1])));
+            armed = false;
         }
     }
     if crossings.len() < periods + 1 {
         return None;
     }
     let used = &crossings[crossings.len() - periods - 1..];
+    // A period of a few samples is the time step's noise, not an oscillation.
+    if used.windows(2).any(|w| w[1].0 - w[0].0 < MIN_SAMPLES_PER_PERIOD) {
+        return None;
+    }
     let mut lengths = Vec::new();
     let mut amplitudes = Vec::new();
     let (mut sum, mut weight) = (0.0, 0.0);
@@ -124,6 +141,35 @@ mod tests {
             (span - 5.0 / f).abs() < 2e-3 && p.window.1 >= t.len() - 1 - (1e3 / f) as usize,
             "{p:?}"
         );
+    }
+
+    #[test]
+    fn ripples_at_the_mean_do_not_count_as_periods() {
+        let f = 2.0;
+        let t: Vec<f64> = (0..8000).map(|k| k as f64 * 5e-4).collect();
+        // A fast ripple steeper than the oscillation where it crosses its
+        // mean: every crossing of the sine comes with several of the sum.
+        let y: Vec<f64> = t
+            .iter()
+            .map(|&t| {
+                let w = 2.0 * std::f64::consts::PI * f * t;
+                w.sin() + 0.06 * (40.0 * w).sin()
+            })
+            .collect();
+        let p = analyse(&t, &y, 3).expect("periodic");
+        assert!((p.frequency - f).abs() < 1e-2 * f, "{p:?}");
+        assert!(p.variation < 0.05, "{p:?}");
+    }
+
+    #[test]
+    fn an_unresolved_oscillation_is_not_periodic() {
+        // Five samples per period: a step-to-step ripple.
+        let t: Vec<f64> = (0..200).map(|k| k as f64).collect();
+        let y: Vec<f64> = t
+            .iter()
+            .map(|&t| (2.0 * std::f64::consts::PI * t / 5.0).sin())
+            .collect();
+        assert!(analyse(&t, &y, 3).is_none());
     }
 
     #[test]

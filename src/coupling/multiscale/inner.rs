@@ -110,7 +110,27 @@ pub(super) fn restore_periods(
     Ok((times, signal, history))
 }
 
-/// Seconds per phase.
+/// The inner steps whose J, σ, τ drive a growth step (1-based, inclusive),
+/// and the oscillation they span when averaged over periods.
+#[derive(Debug, Clone, Copy)]
+pub(super) struct Averaging {
+    pub kind: GrowthAverage,
+    pub first_step: usize,
+    pub last_step: usize,
+    pub periodic: Option<crate::coupling::periodic::Periodic>,
+}
+
+impl Averaging {
+    fn over(kind: GrowthAverage, first_step: usize, last_step: usize) -> Self {
+        Averaging {
+            kind,
+            first_step,
+            last_step,
+            periodic: None,
+        }
+    }
+}
+
 /// The solvers of one inner loop on the reference configuration of `st`:
 /// the FSI (with flow) and the transport, at the state the loop starts
 /// from (the last loop's flow and concentration, or a checkpoint's state
@@ -344,7 +364,12 @@ impl InnerLoop<'_, '_> {
                     .map(|&n| [last.flux[n], last.normal_stress[n], last.shear_stress[n]])
                     .collect(),
             );
-            p.periodic = crate::coupling::periodic::analyse(times, signal, case.fsi.periods);
+            let skip = self.g.period_skip.min(times.len());
+            p.periodic =
+                crate::coupling::periodic::analyse(&times[skip..], &signal[skip..], case.fsi.periods).map(|mut q| {
+                    q.window = (q.window.0 + skip, q.window.1 + skip);
+                    q
+                });
         }
         p.report = Some(r);
         self.measure_change(p)
@@ -377,8 +402,9 @@ impl InnerLoop<'_, '_> {
     /// Whether the loop may stop early: a steady state, or a periodic one
     /// whose periods agree.
     fn settled(&self, p: &InnerProgress) -> bool {
-        let tol = self.g.steady_tolerance;
-        tol > 0.0 && (p.last_change <= tol || p.periodic.is_some_and(|q| q.is_settled(tol)))
+        let (steady, periodic) = (self.g.steady_tolerance, self.g.period_tolerance);
+        (steady > 0.0 && p.last_change <= steady)
+            || (periodic > 0.0 && p.periodic.is_some_and(|q| q.is_settled(periodic)))
     }
 
     /// Write the state after inner step `p.steps` to a checkpoint; the
@@ -457,9 +483,11 @@ impl InnerLoop<'_, '_> {
         )))
     }
 
-    /// The J, σ, τ that drive growth (`growth.average`), owned nodes.
-    fn driving_data(&self, p: InnerProgress) -> InterfaceData {
+    /// The J, σ, τ that drive growth (`growth.average`), owned nodes, and
+    /// the inner steps they were averaged over.
+    fn driving_data(&self, p: InnerProgress) -> (InterfaceData, Averaging) {
         let no = self.local.n_owned_nodes;
+        let last_only = Averaging::over(GrowthAverage::Last, p.steps, p.steps);
         match (self.g.average, p.periodic) {
             (GrowthAverage::Mean, _) if p.steps > self.mean_skip => {
                 let mut m = InterfaceData::zeros(no);
@@ -470,11 +498,11 @@ impl InnerLoop<'_, '_> {
                     p.steps,
                     self.mean_skip
                 );
-                m
+                (m, Averaging::over(GrowthAverage::Mean, self.mean_skip + 1, p.steps))
             }
             (GrowthAverage::Mean, _) => {
                 info!("inner loop: it ended before the averaging window; the last step's J, σ, τ drive growth");
-                p.last
+                (p.last, last_only)
             }
             (GrowthAverage::Periods, Some(q)) => {
                 let (a, b) = q.window;
@@ -490,14 +518,54 @@ impl InnerLoop<'_, '_> {
                     "inner loop: averaged over {} periods ({:.4e} Hz, variation {:.2e}) of the monitored interface signal",
                     q.periods, q.frequency, q.variation
                 );
-                m
+                let tol = self.g.period_tolerance;
+                if tol > 0.0 && !q.is_settled(tol) {
+                    crate::log::warn(&format!(
+                        "inner loop ended before its periods agreed to growth.period_tolerance = {tol:e} (variation {:.2e}): raise growth.inner_steps or inner_steps_first",
+                        q.variation
+                    ));
+                }
+                // History sample k is the loop's step k + 1.
+                let mut avg = Averaging::over(GrowthAverage::Periods, a + 1, b);
+                avg.periodic = Some(q);
+                (m, avg)
             }
             (GrowthAverage::Periods, None) => {
                 info!("inner loop: no periodic state detected; the last step's J, σ, τ drive growth");
-                p.last
+                (p.last, last_only)
             }
-            (GrowthAverage::Last, _) => p.last,
+            (GrowthAverage::Last, _) => (p.last, last_only),
         }
+    }
+
+    /// `average = "periods"`: the monitored signal of the loop, by step, in
+    /// `growth-<step>/monitored.csv` of `out_dir` (written by rank 0).
+    fn write_monitored(&self, out_dir: &Path, (times, signal, _): &Periods) -> Result<()> {
+        if !self.by_periods {
+            return Ok(());
+        }
+        let path = out_dir
+            .join(format!("growth-{:04}", self.st.step))
+            .join("monitored.csv");
+        let mut ok = 1u8;
+        if self.world.rank() == 0 {
+            let mut text = String::from("step,time,signal\n");
+            for (k, (t, y)) in times.iter().zip(signal).enumerate() {
+                writeln!(text, "{},{t:.12e},{y:.12e}", k + 1).ok();
+            }
+            let dir = path.parent().expect("a file in a directory");
+            if std::fs::create_dir_all(dir)
+                .and_then(|_| write_atomic(&path, &text))
+                .is_err()
+            {
+                ok = 0;
+            }
+        }
+        self.world.process_at_rank(0).broadcast_into(&mut ok);
+        if ok == 0 {
+            return Err(Error::runtime(format!("cannot write {}", path.display())));
+        }
+        Ok(())
     }
 
     /// The fields at the end of the loop, in `growth-<step>/` of `out_dir`.
@@ -611,19 +679,24 @@ pub(super) fn finish_inner_loop(
         ];
         lp.write_fields(out_dir, p.t, &displacement, &fields)?;
     }
+    lp.write_monitored(out_dir, &p.periods)?;
     timers.io += tio.elapsed().as_secs_f64();
     let (steps, t_end, last_change) = (p.steps, p.t, p.last_change);
     let (fsi_newton_max, transport_newton_max) = (p.fsi_newton_max, p.transport_newton_max);
-    let data = lp.driving_data(p);
+    let last = p.last.clone();
+    let (data, averaging) = lp.driving_data(p);
     let gather = |v: &[f64], nc: usize| dense::gather_nodes(world, local, v, nc, n_nodes);
+    let gather_data = |d: &InterfaceData| InterfaceData {
+        flux: gather(&d.flux, 1),
+        normal_stress: gather(&d.normal_stress, 1),
+        shear_stress: gather(&d.shear_stress, 1),
+    };
     Ok(Inner {
         steps,
         t_end,
-        data: InterfaceData {
-            flux: gather(&data.flux, 1),
-            normal_stress: gather(&data.normal_stress, 1),
-            shear_stress: gather(&data.shear_stress, 1),
-        },
+        data: gather_data(&data),
+        last: gather_data(&last),
+        averaging,
         velocity: gather(&velocity, dim),
         pressure: gather(&pressure, 1),
         phi: gather(&phi, 1),

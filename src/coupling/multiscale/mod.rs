@@ -149,7 +149,11 @@ impl Totals {
 struct Inner {
     steps: usize,
     t_end: f64,
+    /// J, σ, τ that drive growth, the last step's, and what the first are
+    /// averaged over.
     data: InterfaceData,
+    last: InterfaceData,
+    averaging: inner::Averaging,
     velocity: Vec<f64>,
     pressure: Vec<f64>,
     phi: Vec<f64>,
@@ -335,9 +339,8 @@ impl Growth<'_> {
                 Some((&inner.data, &inner.displacement, &speeds)),
             ));
         }
-        let (max_speed, min_speed) = speeds
-            .values()
-            .fold((f64::NEG_INFINITY, f64::INFINITY), |(a, b), &v| (a.max(v), b.min(v)));
+        let compared = SpeedComparison::on_rank_0(st, g, &self.tags, &self.law, &inner, &speeds, world);
+        let (min_speed, max_speed) = compared.range;
         let finite = |v: f64| if v.is_finite() { v } else { 0.0 };
         st.totals.jacobian_ratio_min = st.totals.jacobian_ratio_min.min(moved.jacobian_ratio);
         st.totals.aspect_max = st.totals.aspect_max.max(moved.aspect);
@@ -358,7 +361,7 @@ impl Growth<'_> {
         let substrate = [&st.mesh.coords, &moved.coords]
             .map(|coords| region_integrals_of_nodal_field(&st.mesh, coords, &inner.phi));
         let regions = &st.mesh.regions;
-        let record = step_record(step, &inner, &moved, (min_speed, max_speed), substrate, world, regions);
+        let record = step_record(step, &inner, &moved, &compared, substrate, regions);
         st.totals.records.push(record);
 
         // The moved mesh is the new reference configuration.
@@ -535,19 +538,92 @@ fn interface_rows(
         .collect()
 }
 
-/// The summary record of one growth step (speeds from rank 0).
+/// The growth speeds of a step next to those the last inner step's J, σ,
+/// τ alone would give (computed on rank 0, known on all ranks).
+struct SpeedComparison {
+    /// Smallest and largest growth speed on Γ_g.
+    range: (f64, f64),
+    /// The same from the last inner step.
+    last_range: (f64, f64),
+    /// Largest difference between the two at a node.
+    largest_difference: f64,
+}
+
+impl SpeedComparison {
+    fn on_rank_0(
+        st: &State,
+        g: &GrowthSection,
+        tags: &GrowthTags,
+        law: &GrowthLaw,
+        inner: &Inner,
+        speeds: &BTreeMap<usize, f64>,
+        world: &SimpleCommunicator,
+    ) -> Self {
+        let range = |v: &BTreeMap<usize, f64>| {
+            v.values()
+                .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| (a.min(x), b.max(x)))
+        };
+        let mut values = [0.0f64; 5];
+        if world.rank() == 0 {
+            let last = growth::speeds(&st.mesh, tags.grow, law, &inner.last, g.smoothing);
+            let difference = speeds
+                .iter()
+                .map(|(n, v)| (v - last.get(n).copied().unwrap_or(0.0)).abs())
+                .fold(0.0, f64::max);
+            let ((a, b), (c, d)) = (range(speeds), range(&last));
+            values = [a, b, c, d, difference];
+        }
+        world.process_at_rank(0).broadcast_into(&mut values[..]);
+        SpeedComparison {
+            range: (values[0], values[1]),
+            last_range: (values[2], values[3]),
+            largest_difference: values[4],
+        }
+    }
+}
+
+/// What a growth step's J, σ, τ were averaged over, for the summary.
+fn averaging_record(a: &inner::Averaging) -> serde_json::Value {
+    let mut r = json!({
+        "kind": a.kind.name(),
+        "first_step": a.first_step,
+        "last_step": a.last_step,
+    });
+    if let Some(q) = a.periodic {
+        r["frequency"] = json!(q.frequency);
+        r["periods"] = json!(q.periods);
+        r["variation"] = json!(q.variation);
+        r["signal_mean"] = json!(q.mean);
+        r["signal_amplitude"] = json!(q.amplitude);
+    }
+    r
+}
+
+/// Largest |J|, |σ|, |τ| on Γ: those that drive growth and the last inner
+/// step's.
+fn interface_extremes(inner: &Inner) -> serde_json::Value {
+    let largest = |v: &[f64]| v.iter().fold(0.0f64, |m, x| m.max(x.abs()));
+    let (d, l) = (&inner.data, &inner.last);
+    json!({
+        "flux": largest(&d.flux),
+        "flux_last_step": largest(&l.flux),
+        "normal_stress": largest(&d.normal_stress),
+        "normal_stress_last_step": largest(&l.normal_stress),
+        "shear_stress": largest(&d.shear_stress),
+        "shear_stress_last_step": largest(&l.shear_stress),
+    })
+}
+
+/// The summary record of one growth step.
 fn step_record(
     step: usize,
     inner: &Inner,
     moved: &Moved,
-    speed: (f64, f64),
+    speeds: &SpeedComparison,
     substrate: [Vec<f64>; 2],
-    world: &SimpleCommunicator,
     regions: &[String],
 ) -> serde_json::Value {
-    let (mut min_speed, mut max_speed) = if world.rank() == 0 { speed } else { (0.0, 0.0) };
-    world.process_at_rank(0).broadcast_into(&mut max_speed);
-    world.process_at_rank(0).broadcast_into(&mut min_speed);
+    let ((min_speed, max_speed), (min_last, max_last)) = (speeds.range, speeds.last_range);
     let [before, after] = [substrate[0].iter().sum::<f64>(), substrate[1].iter().sum::<f64>()];
     let by_region = |m: &[f64]| -> serde_json::Map<String, serde_json::Value> {
         regions.iter().cloned().zip(m.iter().map(|&v| json!(v))).collect()
@@ -567,6 +643,11 @@ fn step_record(
         "transport_newton_max": inner.transport_newton_max,
         "speed_max": max_speed,
         "speed_min": min_speed,
+        "averaging": averaging_record(&inner.averaging),
+        "interface_largest": interface_extremes(inner),
+        "speed_last_step_max": max_last,
+        "speed_last_step_min": min_last,
+        "speed_difference_to_last_step": speeds.largest_difference,
         "sub_steps": moved.sub_steps,
         "jacobian_ratio": moved.jacobian_ratio,
         "aspect_ratio": moved.aspect,

@@ -150,8 +150,8 @@ fn viscous_flux<T: Scalar, const D: usize>(pt: &Point<T, D>, mu: f64, theta: f64
 fn geometry<T: Scalar, const D: usize, const N: usize>(
     e: &Q1<D, N>,
     x: &[T],
-    grads: &mut [[[T; D]; N]; MAX_POINTS],
-    weights: &mut [T; MAX_POINTS],
+    grads: &mut [[[T; D]; N]; N],
+    weights: &mut [T; N],
 ) -> T {
     let mut volume = T::from_f64(0.0);
     for q in 0..e.rule.len() {
@@ -173,9 +173,12 @@ pub fn cell_residual<T: Scalar, const D: usize, const N: usize>(
     let nv = D + 1;
     let zero = T::from_f64(0.0);
     r[..N * nv].fill(zero);
-    debug_assert!(e.rule.len() <= MAX_POINTS);
-    let mut grads = [[[zero; D]; N]; MAX_POINTS];
-    let mut weights = [zero; MAX_POINTS];
+    // The 2^D-point Gauss rule has as many points as the cell has nodes;
+    // buffers of that size (not MAX_POINTS) keep the zeroing of the dual
+    // numbers' derivative arrays to what is used.
+    assert!(e.rule.len() <= N, "the fluid kernel uses the 2-point Gauss rule");
+    let mut grads = [[[zero; D]; N]; N];
+    let mut weights = [zero; N];
     let volume = geometry(e, cell.x, &mut grads, &mut weights);
     // Callers reject inverted cells; the sign guard only keeps h finite.
     let h = if volume.value() > 0.0 { volume } else { -volume }.powf(1.0 / D as f64);
