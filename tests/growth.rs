@@ -710,7 +710,8 @@ fn plot_growth_draws_the_example_figures_from_coarse_runs() {
 /// not what the last instant of the flapping would give.
 #[test]
 fn a_flapping_streamer_grows_from_its_period_average() {
-    let out = out_dir("growth-streamer");
+    // Under results/streamer, where scripts/plot-growth looks for it.
+    let out = out_dir("growth-streamer/streamer");
     let s = run_case(
         &case("streamer.toml"),
         2,
@@ -770,4 +771,16 @@ fn a_flapping_streamer_grows_from_its_period_average() {
         "period average vs last step: {difference:e} of {largest:e}"
     );
     assert!(num(r, "balance_rel") <= 1e-8);
+    // The figure: the lift with the averaged periods, and the shapes.
+    let figs = out.parent().unwrap().join("figures");
+    let o = std::process::Command::new(root().join("scripts/plot-growth"))
+        .arg("--results")
+        .arg(out.parent().unwrap())
+        .arg("--figures")
+        .arg(&figs)
+        .output()
+        .unwrap();
+    assert_success(&o, "scripts/plot-growth");
+    let meta = std::fs::metadata(figs.join("streamer.png")).expect("streamer.png drawn");
+    assert!(meta.len() > 10_000, "streamer.png is suspiciously small");
 }
