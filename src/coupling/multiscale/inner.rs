@@ -547,25 +547,14 @@ impl InnerLoop<'_, '_> {
         let path = out_dir
             .join(format!("growth-{:04}", self.st.step))
             .join("monitored.csv");
-        let mut ok = 1u8;
-        if self.world.rank() == 0 {
+        on_rank_0(self.world, &format!("cannot write {}", path.display()), || {
             let mut text = String::from("step,time,signal\n");
             for (k, (t, y)) in times.iter().zip(signal).enumerate() {
                 writeln!(text, "{},{t:.12e},{y:.12e}", k + 1).ok();
             }
-            let dir = path.parent().expect("a file in a directory");
-            if std::fs::create_dir_all(dir)
-                .and_then(|_| write_atomic(&path, &text))
-                .is_err()
-            {
-                ok = 0;
-            }
-        }
-        self.world.process_at_rank(0).broadcast_into(&mut ok);
-        if ok == 0 {
-            return Err(Error::runtime(format!("cannot write {}", path.display())));
-        }
-        Ok(())
+            std::fs::create_dir_all(path.parent().expect("a file in a directory"))?;
+            write_atomic(&path, &text)
+        })
     }
 
     /// The fields at the end of the loop, in `growth-<step>/` of `out_dir`.
@@ -578,14 +567,9 @@ impl InnerLoop<'_, '_> {
     ) -> Result<()> {
         let (local, world, dim) = (self.local, self.world, self.st.mesh.dim);
         let dir = out_dir.join(format!("growth-{:04}", self.st.step));
-        let mut ok = 1u8;
-        if world.rank() == 0 && std::fs::create_dir_all(&dir).is_err() {
-            ok = 0;
-        }
-        world.process_at_rank(0).broadcast_into(&mut ok);
-        if ok == 0 {
-            return Err(Error::runtime(format!("cannot create {}", dir.display())));
-        }
+        on_rank_0(world, &format!("cannot create {}", dir.display()), || {
+            std::fs::create_dir_all(&dir)
+        })?;
         let mut w = FieldWriter::create(&dir, local, world)?;
         let moved: Vec<f64> = (0..local.n_owned_nodes * dim)
             .map(|k| local.coords[k] + displacement[k])
@@ -594,6 +578,20 @@ impl InnerLoop<'_, '_> {
         w.write_step(t, fields)?;
         Ok(())
     }
+}
+
+/// File work done by rank 0 alone; every rank returns the same error if it
+/// failed (so that none waits in a collective the others left).
+fn on_rank_0(world: &SimpleCommunicator, failure: &str, work: impl FnOnce() -> std::io::Result<()>) -> Result<()> {
+    let mut ok = 1u8;
+    if world.rank() == 0 && work().is_err() {
+        ok = 0;
+    }
+    world.process_at_rank(0).broadcast_into(&mut ok);
+    if ok == 0 {
+        return Err(Error::runtime(failure.to_string()));
+    }
+    Ok(())
 }
 
 /// One inner loop on the reference configuration of `st`: fast steps until
