@@ -327,7 +327,7 @@ fixed = ["top"]
 /// Mistakes in the growth case: the output directory's name, the text
 /// replaced, its replacement, and what the error line must mention.
 #[rustfmt::skip]
-const GROWTH_MISTAKES: [(&str, &str, &str, &[&str]); 10] = [
+const GROWTH_MISTAKES: [(&str, &str, &str, &[&str]); 14] = [
     ("growth-boundary-field", "field = \"concentration\"\n", "", &["boundary[0].field", "flow", "concentration"]),
     ("growth-fixed-tag", "fixed = [\"top\"]", "fixed = [\"lid\"]", &["growth.fixed", "lid"]),
     ("growth-no-biofilm", "form = \"conservative\"\n", "", &["materials", "conservative"]),
@@ -338,6 +338,10 @@ const GROWTH_MISTAKES: [(&str, &str, &str, &[&str]); 10] = [
     ("growth-mean-skip", "k1 = 1e-3\n", "k1 = 1e-3\nmean_skip = 1\n", &["growth.mean_skip", "mean"]),
     ("growth-period-skip", "k1 = 1e-3\n", "k1 = 1e-3\nperiod_skip = 1\n", &["growth.period_skip", "periods"]),
     ("growth-period-tolerance", "k1 = 1e-3\n", "k1 = 1e-3\nperiod_tolerance = 0.1\n", &["growth.period_tolerance", "periods"]),
+    ("remesh-when", "fixed = [\"top\"]\n", "fixed = [\"top\"]\n\n[remesh]\nmax_size = 0.1\n", &["remesh", "remesh.every", "remesh.min_quality"]),
+    ("remesh-quality", "fixed = [\"top\"]\n", "fixed = [\"top\"]\n\n[remesh]\nmin_quality = 1.5\n", &["remesh.min_quality", "[0, 1)"]),
+    ("remesh-size", "fixed = [\"top\"]\n", "fixed = [\"top\"]\n\n[remesh]\nevery = 1\nmax_size = -1.0\n", &["remesh.max_size", "> 0"]),
+    ("remesh-key", "fixed = [\"top\"]\n", "fixed = [\"top\"]\n\n[remesh]\nevery = 1\nsize = 0.1\n", &["size", "max_size"]),
 ];
 
 #[test]
@@ -356,6 +360,24 @@ fn growth_case_passes_check_and_its_mistakes_are_named() {
             "[growth]\nsteps = 1\ndt_bio = 1.0\ninner_steps_first = 1\ninner_steps = 1\n\n[[boundary]]",
         ),
         &["growth", "kind"],
+    );
+    // Remeshing: growth cases only, 2D only.
+    check_fails(
+        "remesh-elsewhere",
+        &format!("{GOOD}\n[remesh]\nevery = 1\n"),
+        &["remesh", "growth"],
+    );
+    let three_d = growth()
+        .replace(
+            "y = { points = [0.0, 0.5, 1.0], cells = [2, 2] }",
+            "y = { points = [0.0, 0.5, 1.0], cells = [2, 2] }\nz = { points = [0.0, 1.0], cells = [1] }",
+        )
+        .replace("max = [1.0, 0.5] }", "max = [1.0, 0.5, 1.0] }")
+        .replace("min = [0.0, 0.0], max", "min = [0.0, 0.0, 0.0], max");
+    check_fails(
+        "remesh-3d",
+        &format!("{three_d}\n[remesh]\nevery = 1\n"),
+        &["remesh", "2D"],
     );
 }
 

@@ -9,10 +9,12 @@
 mod fingerprint;
 mod finite;
 pub mod kinds;
+mod remesh;
 mod validate;
 pub use fingerprint::{case_fingerprint, first_difference};
 pub use finite::check_expressions_on_mesh;
 pub use kinds::*;
+pub use remesh::RemeshSection;
 use validate::validate;
 pub use validate::validate_against_mesh;
 
@@ -74,6 +76,9 @@ pub struct Case {
     /// `[growth]`: growth cases only.
     #[serde(default)]
     pub growth: Option<GrowthSection>,
+    /// `[remesh]`: growth cases only: when to mesh the domain afresh.
+    #[serde(default)]
+    pub remesh: Option<RemeshSection>,
 }
 
 /// The slow time scale (`kind = "growth"`): the growth law (19) on the

@@ -7,6 +7,7 @@ use super::*;
 /// the error).
 pub(super) fn validate(lc: &LoadedCase) -> Result<(), CaseError> {
     validate_growth(lc)?;
+    super::remesh::validate_remesh(lc)?;
     mesh(lc)?;
     fsi_and_ale(lc)?;
     materials(lc)?;
@@ -514,6 +515,11 @@ pub fn validate_against_mesh(
 ) -> Result<(), CaseError> {
     let file = lc.file();
     let c = &lc.case;
+    if c.remesh.is_some() && dim != 2 {
+        return Err(format!(
+            "{file}: remesh: the mesh is {dim}D and remeshing is implemented for 2D meshes only; remove [remesh]"
+        ));
+    }
     if !c.transport.velocity.is_empty() && c.transport.velocity.len() != dim {
         return Err(format!(
             "{file}: transport.velocity: the mesh is {dim}D; give {dim} components"

@@ -8,6 +8,7 @@ pub mod dual;
 pub mod element;
 pub mod quadrature;
 pub mod sparsity;
+pub mod transfer;
 
 pub use dofmap::{DofLayout, FieldDofs, FieldSpec};
 

@@ -43,6 +43,7 @@ macro_rules! flat_mesh_accessors {
 pub mod generator;
 pub mod gmsh;
 pub mod partition;
+pub mod remesh;
 
 pub use partition::LocalMesh;
 
@@ -142,6 +143,18 @@ impl Mesh {
         worst
     }
 
+    /// The worst scaled corner Jacobian over the cells: at each corner the
+    /// determinant of its edge vectors over the product of their lengths
+    /// (1 for a right angle, 0 for a degenerate corner, < 0 inverted).
+    pub fn min_scaled_jacobian(&self) -> f64 {
+        (0..self.n_cells())
+            .map(|c| {
+                let x: Vec<&[f64]> = self.cell(c).iter().map(|&n| self.node(n)).collect();
+                scaled_corner_jacobian_min(self.dim, &x)
+            })
+            .fold(f64::INFINITY, f64::min)
+    }
+
     /// A digest of the mesh as built (nodes, cells, regions, tagged faces):
     /// a checkpoint restarts only on the mesh that wrote it.
     pub fn fingerprint(&self) -> String {
@@ -234,6 +247,47 @@ pub fn corner_jacobian_min(dim: usize, x: &[&[f64]]) -> f64 {
         }
     }
     min
+}
+
+/// [`corner_jacobian_min`] with each corner's determinant divided by the
+/// lengths of its edges.
+pub fn scaled_corner_jacobian_min(dim: usize, x: &[&[f64]]) -> f64 {
+    let corners: &[[usize; 4]] = if dim == 2 {
+        &[[0, 1, 3, 0], [1, 2, 0, 0], [2, 3, 1, 0], [3, 0, 2, 0]]
+    } else {
+        &[
+            [0, 1, 3, 4],
+            [1, 2, 0, 5],
+            [2, 3, 1, 6],
+            [3, 0, 2, 7],
+            [4, 7, 5, 0],
+            [5, 4, 6, 1],
+            [6, 5, 7, 2],
+            [7, 6, 4, 3],
+        ]
+    };
+    let edge = |to: usize, from: usize| -> [f64; 3] {
+        let mut e = [0.0; 3];
+        for k in 0..dim {
+            e[k] = x[to][k] - x[from][k];
+        }
+        e
+    };
+    let norm = |e: &[f64; 3]| (e[0] * e[0] + e[1] * e[1] + e[2] * e[2]).sqrt();
+    let mut worst = f64::INFINITY;
+    for c in corners {
+        let (a, b) = (edge(c[1], c[0]), edge(c[2], c[0]));
+        let q = if dim == 2 {
+            (a[0] * b[1] - a[1] * b[0]) / (norm(&a) * norm(&b))
+        } else {
+            let e = edge(c[3], c[0]);
+            let det = a[0] * (b[1] * e[2] - b[2] * e[1]) - a[1] * (b[0] * e[2] - b[2] * e[0])
+                + a[2] * (b[0] * e[1] - b[1] * e[0]);
+            det / (norm(&a) * norm(&b) * norm(&e))
+        };
+        worst = worst.min(if q.is_finite() { q } else { f64::NEG_INFINITY });
+    }
+    worst
 }
 
 /// Key of a face independent of node order and orientation.

@@ -454,8 +454,7 @@ impl InnerLoop<'_, '_> {
                 balance: [b.mass_change, b.inflow, b.reaction, b.source],
             }),
         };
-        let mut extra = Record::default();
-        st.totals.save(&mut extra);
+        let mut extra = st.extra_record();
         extra.put("inner/transport_hidden", 1, self.tr.hidden_state().to_vec());
         if let Some(f) = self.fsi.as_ref() {
             put_previous_level(&mut extra, world, local, &f.layout, f.previous_level(), n_nodes);

@@ -36,6 +36,7 @@ use std::time::Instant;
 
 mod inner;
 mod mesh_update;
+mod remeshing;
 
 use inner::inner_loop;
 use mesh_update::{move_mesh, Moved};
@@ -86,6 +87,17 @@ struct State {
     totals: Totals,
     /// The checkpoint restarted from inside an inner loop (its solver state).
     resume_extra: Option<Record>,
+    /// Γ's nodes in interface order (the rows of interface.csv).
+    order: Vec<usize>,
+    /// The repartition weight of each cell.
+    weights: Vec<i32>,
+    /// What `order` and `weights` are made from: Γ's tag and the weight
+    /// of each region.
+    interface_tag: u32,
+    region_weights: Vec<i32>,
+    /// The MSH text of the last remesh (the topology the checkpoints must
+    /// carry once the mesh is no longer the one built from the case).
+    msh_text: Option<String>,
 }
 
 /// The summary's record of the growth steps done, kept in checkpoints so
@@ -98,6 +110,8 @@ struct Totals {
     repartitions: usize,
     jacobian_ratio_min: f64,
     aspect_max: f64,
+    /// One record per remesh.
+    remeshes: Vec<serde_json::Value>,
 }
 
 impl Totals {
@@ -109,6 +123,7 @@ impl Totals {
             repartitions: 0,
             jacobian_ratio_min: f64::INFINITY,
             aspect_max: 1.0,
+            remeshes: Vec::new(),
         }
     }
 
@@ -116,6 +131,10 @@ impl Totals {
         r.put_text(
             "totals/records",
             serde_json::Value::Array(self.records.clone()).to_string(),
+        );
+        r.put_text(
+            "totals/remeshes",
+            serde_json::Value::Array(self.remeshes.clone()).to_string(),
         );
         r.put(
             "totals/scalars",
@@ -134,8 +153,13 @@ impl Totals {
         let records: serde_json::Value =
             serde_json::from_str(r.text("totals/records")?).map_err(|_| "totals/records is damaged".to_string())?;
         let v = r.reals("totals/scalars", 5)?;
+        let remeshes: serde_json::Value = match r.text("totals/remeshes") {
+            Ok(text) => serde_json::from_str(text).map_err(|_| "totals/remeshes is damaged".to_string())?,
+            Err(_) => serde_json::Value::Array(Vec::new()),
+        };
         Ok(Totals {
             records: records.as_array().cloned().ok_or("totals/records is damaged")?,
+            remeshes: remeshes.as_array().cloned().ok_or("totals/remeshes is damaged")?,
             balance_end_max: v[0],
             sub_steps: v[1] as usize,
             repartitions: v[2] as usize,
@@ -169,20 +193,18 @@ struct Inner {
     last_change: f64,
 }
 
-/// Unknowns a cell's region carries per node: the weights of a repartition.
-fn cell_weights(lc: &LoadedCase, mesh: &Mesh) -> Vec<i32> {
+/// Unknowns each region carries per node: the cell weights of a repartition.
+fn region_weights(lc: &LoadedCase, mesh: &Mesh) -> Vec<i32> {
     let flow = lc.case.growth.as_ref().is_some_and(|g| g.flow == GrowthFlow::Fsi);
     let d = mesh.dim as i32;
-    let per_region: Vec<i32> = mesh
-        .regions
+    mesh.regions
         .iter()
         .map(|r| match (flow, lc.case.materials[r].law.is_some()) {
             (false, _) => 1,
             (true, true) => d + 1,
             (true, false) => 2 * d + 2,
         })
-        .collect();
-    mesh.cell_region.iter().map(|&r| per_region[r as usize]).collect()
+        .collect()
 }
 
 fn tag_id(mesh: &Mesh, lc: &LoadedCase, key: &str, tag: &str) -> Result<u32> {
@@ -203,9 +225,7 @@ struct Growth<'a> {
     law: GrowthLaw,
     tags: GrowthTags,
     is_biofilm: Vec<bool>,
-    weights: Vec<i32>,
-    /// Γ's nodes in interface order, and the header of interface.csv.
-    order: Vec<usize>,
+    /// The header of interface.csv.
     header: String,
     out_dir: &'a Path,
     world: &'a SimpleCommunicator,
@@ -221,22 +241,20 @@ pub fn run(
     world: &SimpleCommunicator,
 ) -> Result<GrowthReport> {
     let g = lc.case.growth.as_ref().expect("validated: growth cases have [growth]");
-    let size = world.size() as usize;
     let tags = growth_tags(lc, g, &mesh)?;
     let is_biofilm: Vec<bool> = mesh
         .regions
         .iter()
         .map(|r| lc.case.materials[r].form == TransportForm::Conservative)
         .collect();
-    let weights = cell_weights(lc, &mesh);
     let t0 = Instant::now();
     let mut timers = Timers::default();
-    let mut st = State::initial(lc, mesh, world)?;
+    let mut st = State::initial(lc, mesh, tags.interface, world)?;
     timers.setup = t0.elapsed().as_secs_f64();
     let csv_path = out.path().join("interface.csv");
     let mut csv_rows: Vec<String> = Vec::new();
     if let Some(path) = restart {
-        csv_rows = restore(&mut st, path, g, size, &csv_path)?;
+        csv_rows = restore(&mut st, path, g, world, &csv_path)?;
     }
     let out_dir = &out.open(lc)?;
     let coord_names = ["x", "y", "z"];
@@ -249,10 +267,8 @@ pub fn run(
         lc,
         g,
         law: GrowthLaw::of_case(g),
-        order: growth::interface_node_order(&st.mesh, tags.interface),
         tags,
         is_biofilm,
-        weights,
         header,
         out_dir,
         world,
@@ -271,20 +287,21 @@ pub fn run(
             )));
         }
     }
-    Ok(growth_report(g, &run.law, &st, &run.order, timers))
+    Ok(growth_report(g, &run.law, &st, timers))
 }
 
 impl State {
     /// The state before the first growth step: the mesh partitioned, no
     /// flow, no substrate field yet.
-    fn initial(lc: &LoadedCase, mesh: Mesh, world: &SimpleCommunicator) -> Result<State> {
+    fn initial(lc: &LoadedCase, mesh: Mesh, interface_tag: u32, world: &SimpleCommunicator) -> Result<State> {
         let (dim, n_nodes) = (mesh.dim, mesh.n_nodes());
         let fingerprint = Fingerprint {
             case: crate::case::case_fingerprint(&lc.case),
             mesh: mesh.fingerprint(),
         };
         let part = crate::mesh::partition::partition_cells(&mesh, world).map_err(Error::input)?;
-        Ok(State {
+        let region_weights = region_weights(lc, &mesh);
+        let mut st = State {
             mesh,
             part,
             step: 0,
@@ -298,7 +315,37 @@ impl State {
             fingerprint,
             totals: Totals::new(),
             resume_extra: None,
-        })
+            order: Vec::new(),
+            weights: Vec::new(),
+            interface_tag,
+            region_weights,
+            msh_text: None,
+        };
+        st.mesh_changed();
+        Ok(st)
+    }
+
+    /// Γ's order and the cell weights of the current mesh (after it was
+    /// built, restored or remeshed).
+    fn mesh_changed(&mut self) {
+        self.order = growth::interface_node_order(&self.mesh, self.interface_tag);
+        self.weights = self
+            .mesh
+            .cell_region
+            .iter()
+            .map(|&r| self.region_weights[r as usize])
+            .collect();
+    }
+
+    /// What a checkpoint holds besides [`Checkpoint`]: the totals, and the
+    /// mesh's topology once it was remeshed.
+    fn extra_record(&self) -> Record {
+        let mut extra = Record::default();
+        self.totals.save(&mut extra);
+        if let Some(text) = &self.msh_text {
+            extra.put_text("mesh/msh", text.clone());
+        }
+        extra
     }
 }
 
@@ -335,7 +382,7 @@ impl Growth<'_> {
         if rank == 0 {
             csv_rows.extend(interface_rows(
                 st,
-                &self.order,
+                &st.order,
                 Some((&inner.data, &inner.displacement, &speeds)),
             ));
         }
@@ -373,7 +420,8 @@ impl Growth<'_> {
         st.velocity = inner.velocity;
         st.pressure = inner.pressure;
         st.phi = Some(inner.phi);
-        repartition_if_unbalanced(st, g, &self.weights, world)
+        remeshing::remesh_if_wanted(self.lc, st, self.out_dir, world)?;
+        repartition_if_unbalanced(st, g, world)
     }
 
     /// The checkpoint after a growth step and interface.csv so far; the
@@ -382,7 +430,7 @@ impl Growth<'_> {
         let rank = self.world.rank();
         if rank == 0 && st.step == self.g.steps {
             // The final shape (no inner loop ran on it).
-            csv_rows.extend(interface_rows(st, &self.order, None));
+            csv_rows.extend(interface_rows(st, &st.order, None));
         }
         let ck_path = save_growth_step(st, self.g, self.out_dir, self.world)?;
         if rank == 0 {
@@ -409,11 +457,26 @@ fn growth_tags(lc: &LoadedCase, g: &GrowthSection, mesh: &Mesh) -> Result<Growth
 /// Continue `st` from the checkpoint `path` (refused unless it is this
 /// case's, on this mesh, before the last growth step); the interface rows
 /// of `csv_path` before the checkpoint's step.
-fn restore(st: &mut State, path: &Path, g: &GrowthSection, size: usize, csv_path: &Path) -> Result<Vec<String>> {
-    let (n_nodes, dim) = (st.mesh.n_nodes(), st.mesh.dim);
+fn restore(
+    st: &mut State,
+    path: &Path,
+    g: &GrowthSection,
+    world: &SimpleCommunicator,
+    csv_path: &Path,
+) -> Result<Vec<String>> {
+    let size = world.size() as usize;
     let rec = Record::read(path).map_err(Error::input)?;
     rec.check_origin(path, "growth", &st.fingerprint)
         .map_err(Error::input)?;
+    // A remeshed run's checkpoint carries its mesh.
+    let remeshed = rec.texts.get("mesh/msh").cloned();
+    if let Some(text) = &remeshed {
+        st.mesh = crate::mesh::remesh::read_back(text, &format!("{} (mesh/msh)", path.display()), &st.mesh, None)
+            .map_err(|e| Error::input(format!("{}: its remeshed mesh cannot be read: {e}", path.display())))?;
+        st.part = crate::mesh::partition::partition_cells(&st.mesh, world).map_err(Error::input)?;
+        st.msh_text = remeshed;
+    }
+    let (n_nodes, dim) = (st.mesh.n_nodes(), st.mesh.dim);
     let ck = Checkpoint::from_record(&rec, n_nodes, dim, st.mesh.n_cells())
         .map_err(|e| Error::input(format!("{}: {e}; restart with the case that wrote it", path.display())))?;
     if ck.growth_step >= g.steps {
@@ -439,6 +502,7 @@ fn restore(st: &mut State, path: &Path, g: &GrowthSection, size: usize, csv_path
     if ck.partition.iter().all(|&p| p < size) && (0..size).all(|r| ck.partition.contains(&r)) {
         st.part = ck.partition;
     }
+    st.mesh_changed();
     info!(
         "restart from {} after growth step {} (t_bio = {:.4e} s)",
         path.display(),
@@ -660,13 +724,9 @@ fn step_record(
 }
 
 /// A new partition of the moved mesh when `growth.repartition` asks for it.
-fn repartition_if_unbalanced(
-    st: &mut State,
-    g: &GrowthSection,
-    weights: &[i32],
-    world: &SimpleCommunicator,
-) -> Result<()> {
+fn repartition_if_unbalanced(st: &mut State, g: &GrowthSection, world: &SimpleCommunicator) -> Result<()> {
     let size = world.size() as usize;
+    let weights = &st.weights;
     let load = imbalance(&st.part, weights, size);
     let wanted = match g.repartition {
         Repartition::Always => true,
@@ -708,9 +768,7 @@ fn save_growth_step(
         inner: None,
     };
     let ck_path = checkpoint::path_for(out_dir, st.step);
-    let mut extra = Record::default();
-    st.totals.save(&mut extra);
-    ck.into_record(st.fingerprint.clone(), extra)
+    ck.into_record(st.fingerprint.clone(), st.extra_record())
         .write(&ck_path, world)
         .map_err(|e| Error::runtime(format!("writing {}: {}", ck_path.display(), e.0)))?;
     if world.rank() == 0 && st.step > g.keep_checkpoints {
@@ -720,8 +778,8 @@ fn save_growth_step(
 }
 
 /// The report of a finished growth run.
-fn growth_report(g: &GrowthSection, law: &GrowthLaw, st: &State, order: &[usize], timers: Timers) -> GrowthReport {
-    let m = &st.mesh;
+fn growth_report(g: &GrowthSection, law: &GrowthLaw, st: &State, timers: Timers) -> GrowthReport {
+    let (m, order) = (&st.mesh, &st.order);
     let ys: Vec<f64> = order.iter().map(|&n| m.node(n)[1]).collect();
     let xs: Vec<f64> = order.iter().map(|&n| m.node(n)[0]).collect();
     let span = |v: &[f64]| {
@@ -742,6 +800,8 @@ fn growth_report(g: &GrowthSection, law: &GrowthLaw, st: &State, order: &[usize]
         "aspect_ratio_max": st.totals.aspect_max,
         "sub_steps": st.totals.sub_steps,
         "repartitions": st.totals.repartitions,
+        "remeshes": st.totals.remeshes.len(),
+        "remesh_records": st.totals.remeshes,
         "growth_records": st.totals.records,
     });
     GrowthReport {

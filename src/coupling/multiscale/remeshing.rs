@@ -1,0 +1,140 @@
+//! Remeshing between growth steps: when `[remesh]` asks for it, the moved
+//! mesh (the new reference configuration) is meshed afresh by Gmsh on rank
+//! 0, every rank reads the same MSH text, and the warm-start fields move
+//! to the new nodes: velocity and pressure interpolated, the substrate
+//! conservatively (its mass in every region kept to round-off).
+
+use super::*;
+use crate::case::RemeshSection;
+use crate::fem::transfer::Transfer;
+use crate::mesh::remesh::{self, RemeshOptions};
+
+/// Remesh `st` after growth step `st.step` when the case asks for it:
+/// every `remesh.every` steps, or when a cell's scaled Jacobian fell below
+/// `remesh.min_quality`. The record of what it did goes into the totals.
+pub(super) fn remesh_if_wanted(
+    lc: &LoadedCase,
+    st: &mut State,
+    out_dir: &Path,
+    world: &SimpleCommunicator,
+) -> Result<()> {
+    let Some(r) = &lc.case.remesh else {
+        return Ok(());
+    };
+    let quality = st.mesh.min_scaled_jacobian();
+    let due = r.every > 0 && st.step % r.every == 0;
+    if !due && quality >= r.min_quality {
+        return Ok(());
+    }
+    let t0 = Instant::now();
+    let dir = out_dir.join(format!("remesh-{:04}", st.step));
+    // Every rank makes the plan (it says where the outline nodes go); rank 0 runs Gmsh.
+    let plan = remesh::plan(&st.mesh, r.max_size)
+        .map_err(|e| Error::runtime(format!("remeshing after growth step {}: {e}", st.step)))?;
+    let text = gmsh_on_rank_0(&plan, r, &dir, world)?;
+    let file = dir.join("remesh.msh").display().to_string();
+    let new = remesh::read_back(&text, &file, &st.mesh, Some(&plan))
+        .map_err(|e| Error::runtime(format!("remeshing after growth step {}: {e}", st.step)))?;
+    let record = carry_over(st, new, world)?;
+    st.msh_text = Some(text);
+    let seconds = t0.elapsed().as_secs_f64();
+    info!(
+        "remesh after growth step {}: worst scaled Jacobian {quality:.3} → {:.3}, {} → {} cells, substrate mass kept to {:.1e}, {seconds:.2} s",
+        st.step, record.quality_after, record.cells.0, record.cells.1, record.mass_change
+    );
+    st.totals.remeshes.push(json!({
+        "after_growth_step": st.step,
+        "reason": if due { "every" } else { "min_quality" },
+        "quality_before": quality,
+        "quality_after": record.quality_after,
+        "cells_before": record.cells.0,
+        "cells_after": record.cells.1,
+        "interface_nodes_before": record.interface_nodes.0,
+        "interface_nodes_after": record.interface_nodes.1,
+        "substrate_before": record.mass.0,
+        "substrate_after": record.mass.1,
+        "substrate_rel_change": record.mass_change,
+        "substrate_correction": record.correction,
+        "seconds": seconds,
+    }));
+    Ok(())
+}
+
+/// What moving the state to the new mesh changed.
+struct CarriedOver {
+    quality_after: f64,
+    cells: (usize, usize),
+    interface_nodes: (usize, usize),
+    /// Substrate mass per region before and after, the largest relative
+    /// difference, and the largest relative correction of the interpolant.
+    mass: (Vec<f64>, Vec<f64>),
+    mass_change: f64,
+    correction: f64,
+}
+
+/// Move the state's fields to `new` and make it the state's mesh (new
+/// partition, interface order and weights).
+fn carry_over(st: &mut State, new: Mesh, world: &SimpleCommunicator) -> Result<CarriedOver> {
+    let old = &st.mesh;
+    let dim = old.dim;
+    let t = Transfer::new(old, &new);
+    let phi_old = st.phi.as_ref().expect("set after every inner loop");
+    let (phi, correction) = t.conserve(old, &new, phi_old);
+    let before = region_integrals_of_nodal_field(old, &old.coords, phi_old);
+    let after = region_integrals_of_nodal_field(&new, &new.coords, &phi);
+    let mass_change = before
+        .iter()
+        .zip(&after)
+        .map(|(b, a)| if *b == 0.0 { a.abs() } else { ((a - b) / b).abs() })
+        .fold(0.0, f64::max);
+    st.velocity = t.interpolate(old, &st.velocity, dim);
+    st.pressure = t.interpolate(old, &st.pressure, 1);
+    st.phi = Some(phi);
+    let record = CarriedOver {
+        quality_after: new.min_scaled_jacobian(),
+        cells: (old.n_cells(), new.n_cells()),
+        interface_nodes: (st.order.len(), 0),
+        mass: (before, after),
+        mass_change,
+        correction,
+    };
+    st.part = crate::mesh::partition::partition_cells(&new, world).map_err(Error::input)?;
+    st.mesh = new;
+    st.mesh_changed();
+    Ok(CarriedOver {
+        interface_nodes: (record.interface_nodes.0, st.order.len()),
+        ..record
+    })
+}
+
+/// Gmsh's text of the new mesh, made on rank 0 and broadcast; every rank
+/// fails alike when rank 0 could not make it.
+fn gmsh_on_rank_0(plan: &remesh::Plan, r: &RemeshSection, dir: &Path, world: &SimpleCommunicator) -> Result<String> {
+    let opts = RemeshOptions {
+        max_size: r.max_size,
+        gmsh: r
+            .gmsh
+            .as_ref()
+            .map_or_else(remesh::default_gmsh, std::path::PathBuf::from),
+    };
+    let result = if world.rank() == 0 {
+        remesh::gmsh_text(plan, &opts, dir)
+    } else {
+        Ok(String::new())
+    };
+    let (ok, mut bytes) = match result {
+        Ok(text) => (1u8, text.into_bytes()),
+        Err(e) => (0u8, e.into_bytes()),
+    };
+    let root = world.process_at_rank(0);
+    let (mut ok, mut len) = (ok, bytes.len() as u64);
+    root.broadcast_into(&mut ok);
+    root.broadcast_into(&mut len);
+    bytes.resize(len as usize, 0);
+    root.broadcast_into(&mut bytes[..]);
+    let text = String::from_utf8(bytes).map_err(|_| Error::runtime("remeshing: gmsh wrote a file that is not text"))?;
+    if ok == 0 {
+        return Err(Error::runtime(format!("remeshing: {text}")));
+    }
+    Ok(text)
+}
