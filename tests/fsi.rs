@@ -54,6 +54,34 @@ fn monolithic_jacobian_matches_finite_differences() {
     at_most(&s, FD_ERROR, 1e-6, "with a Neo-Hooke fluid mesh");
 }
 
+/// Turek–Hron FSI3 on the coarsest mesh (H = 0.016, Δt = 5 ms), 2 ranks:
+/// a transverse inflow at 5 Hz until t = 3 s starts the flapping, which
+/// then settles on its own limit cycle by t ≈ 4 s; the periodic state of
+/// the last periods has the benchmark's frequencies.
+#[test]
+fn turek_hron_fsi3_flaps_at_the_benchmark_frequencies() {
+    let (_, s) = run_fresh(
+        "fsi3-coarse",
+        "turek-hron-fsi3.toml",
+        2,
+        &[
+            "mesh.file=\"meshes/turek-hron-fsi-H16.msh\"",
+            "constants.KICK=0.5",
+            "time.dt=0.005",
+            "time.t_end=5.5",
+        ],
+    );
+    // Turek & Hron (2006), FSI3: u_y(A) and lift at 5.3 Hz, drag at 10.9 Hz.
+    for (key, reference) in [("uy_A", 5.3), ("lift", 5.3), ("drag", 10.9)] {
+        let f = num(&s, &format!("{key}_frequency"));
+        eprintln!("FSI3 H16: {key} at {f:.4} Hz (Turek & Hron: {reference} Hz)");
+        within(f, reference, 0.05, &format!("{key} frequency"));
+    }
+    // A flapping flag, not a ripple (the benchmark's amplitude is 3.44e-2;
+    // this coarse mesh damps it to about half).
+    assert!(num(&s, "uy_A_amplitude") > 0.25 * 3.438e-2);
+}
+
 /// Coarse FSI1 (H = 0.008): 1 and 2 ranks agree.
 #[test]
 fn fsi1_one_and_two_ranks_agree() {

@@ -668,15 +668,7 @@ fn plot_growth_draws_the_example_figures_from_coarse_runs() {
     for (name, sets) in &runs {
         run_case(&case(&format!("{name}.toml")), 2, &results.join(name), sets);
     }
-    let figs = results.join("figures");
-    let o = std::process::Command::new(root().join("scripts/plot-growth"))
-        .arg("--results")
-        .arg(&results)
-        .arg("--figures")
-        .arg(&figs)
-        .output()
-        .unwrap();
-    assert_success(&o, "scripts/plot-growth");
+    let figs = plot_growth(&results);
     for f in [
         "mass-conservation-growth.png",
         "fig4-concentration.png",
@@ -772,15 +764,7 @@ fn a_flapping_streamer_grows_from_its_period_average() {
     );
     assert!(num(r, "balance_rel") <= 1e-8);
     // The figure: the lift with the averaged periods, and the shapes.
-    let figs = out.parent().unwrap().join("figures");
-    let o = std::process::Command::new(root().join("scripts/plot-growth"))
-        .arg("--results")
-        .arg(out.parent().unwrap())
-        .arg("--figures")
-        .arg(&figs)
-        .output()
-        .unwrap();
-    assert_success(&o, "scripts/plot-growth");
+    let figs = plot_growth(out.parent().unwrap());
     let meta = std::fs::metadata(figs.join("streamer.png")).expect("streamer.png drawn");
     assert!(meta.len() > 10_000, "streamer.png is suspiciously small");
 }

@@ -1,24 +1,26 @@
-//! Remeshing between growth steps: the coarse deformable finger meshed
-//! afresh by Gmsh after every growth step keeps its outline and its
-//! substrate mass, restarts from a checkpoint written after a remesh as if
-//! uninterrupted, and gives the same interface on 1 and 2 ranks.
+//! Remeshing between growth steps: the coarse copy of
+//! cases/finger-remesh.toml meshed afresh by Gmsh after every growth step
+//! keeps its outline and its substrate mass, restarts from a checkpoint
+//! written after a remesh as if uninterrupted, and gives the same
+//! interface on 1 and 2 ranks.
 
 mod common;
 use common::*;
 use std::path::Path;
 
-/// The coarse finger of tests/growth.rs with the Neo-Hooke fluid mesh
-/// (the linear one inverts cells of the unstructured mesh next to the
-/// bent finger) and a remesh after every growth step.
+/// The coarse finger of tests/growth.rs, remeshed after every growth step.
 const REMESHED_FINGER: &[&str] = &[
     "mesh.x.cells=[10, 4, 18]",
     "mesh.y.cells=[10, 10]",
     "growth.inner_steps_first=24",
     "growth.inner_steps=6",
     "constants.T_RAMP=0.05",
-    "ale.model=\"neo-hooke\"",
     "remesh.every=1",
 ];
+
+fn finger() -> std::path::PathBuf {
+    case("finger-remesh.toml")
+}
 
 fn sets(steps: &'static str) -> Vec<&'static str> {
     REMESHED_FINGER.iter().copied().chain([steps]).collect()
@@ -54,8 +56,9 @@ fn difference(a: &[(f64, f64)], b: &[(f64, f64)]) -> f64 {
 
 #[test]
 fn remeshing_keeps_the_outline_and_the_substrate_mass() {
-    let out = out_dir("remesh-finger");
-    let s = run_case(&case("finger-deformable.toml"), 2, &out, &sets("growth.steps=3"));
+    // Under results/finger-remesh, where scripts/plot-growth looks for it.
+    let out = out_dir("remesh-finger/finger-remesh");
+    let s = run_case(&finger(), 2, &out, &sets("growth.steps=3"));
     assert_eq!(num(&s, "remeshes"), 3.0, "a remesh after every growth step");
     for r in s["remesh_records"].as_array().unwrap() {
         eprintln!("remesh: {r}");
@@ -74,16 +77,19 @@ fn remeshing_keeps_the_outline_and_the_substrate_mass() {
     let moved = difference(&sh[0], &sh[3]);
     eprintln!("growth moved the interface {moved:.3e} m through 3 remeshes");
     assert!(moved > 1e-7);
+    // The figure: shapes and the last mesh.
+    let figs = plot_growth(out.parent().unwrap());
+    assert!(figs.join("finger-remesh.png").exists());
 }
 
 #[test]
 fn a_run_restarted_after_a_remesh_ends_as_the_uninterrupted_one() {
     let full = out_dir("remesh-restart-full");
-    run_case(&case("finger-deformable.toml"), 2, &full, &sets("growth.steps=3"));
+    run_case(&finger(), 2, &full, &sets("growth.steps=3"));
     let part = out_dir("remesh-restart-part");
-    run_case(&case("finger-deformable.toml"), 2, &part, &sets("growth.steps=2"));
+    run_case(&finger(), 2, &part, &sets("growth.steps=2"));
     let ck = part.join("checkpoint-g0002.h5");
-    let o = run_command(&case("finger-deformable.toml"), 2, &part, true, &sets("growth.steps=3"))
+    let o = run_command(&finger(), 2, &part, true, &sets("growth.steps=3"))
         .arg("--restart")
         .arg(&ck)
         .output()
@@ -106,8 +112,8 @@ fn a_run_restarted_after_a_remesh_ends_as_the_uninterrupted_one() {
 fn one_and_two_ranks_agree_through_remeshes() {
     let one = out_dir("remesh-ranks-1");
     let two = out_dir("remesh-ranks-2");
-    run_case(&case("finger-deformable.toml"), 1, &one, &sets("growth.steps=3"));
-    run_case(&case("finger-deformable.toml"), 2, &two, &sets("growth.steps=3"));
+    run_case(&finger(), 1, &one, &sets("growth.steps=3"));
+    run_case(&finger(), 2, &two, &sets("growth.steps=3"));
     let (a, b) = (shapes(&one), shapes(&two));
     let moved = difference(&a[0], &a[3]);
     let diff = difference(&a[3], &b[3]);

@@ -56,3 +56,15 @@ pub(super) fn validate_remesh(lc: &LoadedCase) -> Result<(), CaseError> {
     }
     Ok(())
 }
+
+/// Against the mesh read: remeshing is 2D only (a Gmsh file's dimension
+/// is known once it is read).
+pub(super) fn validate_remesh_dim(lc: &LoadedCase, dim: usize) -> Result<(), CaseError> {
+    if lc.case.remesh.is_some() && dim != 2 {
+        return lc.bad(
+            "remesh",
+            &format!("the mesh is {dim}D and remeshing is implemented for 2D meshes only; remove [remesh]"),
+        );
+    }
+    Ok(())
+}

@@ -515,11 +515,7 @@ pub fn validate_against_mesh(
 ) -> Result<(), CaseError> {
     let file = lc.file();
     let c = &lc.case;
-    if c.remesh.is_some() && dim != 2 {
-        return Err(format!(
-            "{file}: remesh: the mesh is {dim}D and remeshing is implemented for 2D meshes only; remove [remesh]"
-        ));
-    }
+    super::remesh::validate_remesh_dim(lc, dim)?;
     if !c.transport.velocity.is_empty() && c.transport.velocity.len() != dim {
         return Err(format!(
             "{file}: transport.velocity: the mesh is {dim}D; give {dim} components"

@@ -204,6 +204,21 @@ impl Fnv {
     }
 }
 
+/// Corner i of a quadrilateral: its next and previous corner
+/// (counter-clockwise); of a hexahedron: its three neighbours, ordered
+/// right-handed.
+const QUAD_CORNER_NEIGHBOURS: [[usize; 2]; 4] = [[1, 3], [2, 0], [3, 1], [0, 2]];
+const HEX_CORNER_NEIGHBOURS: [[usize; 3]; 8] = [
+    [1, 3, 4],
+    [2, 0, 5],
+    [3, 1, 6],
+    [0, 2, 7],
+    [7, 5, 0],
+    [4, 6, 1],
+    [5, 7, 2],
+    [6, 4, 3],
+];
+
 /// Minimum over the corners of the Q1 map's Jacobian determinant; −∞
 /// when a coordinate is not finite (such a cell is never acceptable).
 pub fn corner_jacobian_min(dim: usize, x: &[&[f64]]) -> f64 {
@@ -219,25 +234,13 @@ pub fn corner_jacobian_min(dim: usize, x: &[&[f64]]) -> f64 {
     };
     let mut min = f64::INFINITY;
     if dim == 2 {
-        for i in 0..4 {
-            let (prev, next) = ((i + 3) % 4, (i + 1) % 4);
-            let a = sub(x[next], x[i]);
-            let b = sub(x[prev], x[i]);
+        for (i, nb) in QUAD_CORNER_NEIGHBOURS.iter().enumerate() {
+            let a = sub(x[nb[0]], x[i]);
+            let b = sub(x[nb[1]], x[i]);
             min = min.min(a[0] * b[1] - a[1] * b[0]);
         }
     } else {
-        // Corner i: edges to its three neighbours, ordered right-handed.
-        const NB: [[usize; 3]; 8] = [
-            [1, 3, 4],
-            [2, 0, 5],
-            [3, 1, 6],
-            [0, 2, 7],
-            [7, 5, 0],
-            [4, 6, 1],
-            [5, 7, 2],
-            [6, 4, 3],
-        ];
-        for (i, nb) in NB.iter().enumerate() {
+        for (i, nb) in HEX_CORNER_NEIGHBOURS.iter().enumerate() {
             let a = sub(x[nb[0]], x[i]);
             let b = sub(x[nb[1]], x[i]);
             let c = sub(x[nb[2]], x[i]);
@@ -252,20 +255,6 @@ pub fn corner_jacobian_min(dim: usize, x: &[&[f64]]) -> f64 {
 /// [`corner_jacobian_min`] with each corner's determinant divided by the
 /// lengths of its edges.
 pub fn scaled_corner_jacobian_min(dim: usize, x: &[&[f64]]) -> f64 {
-    let corners: &[[usize; 4]] = if dim == 2 {
-        &[[0, 1, 3, 0], [1, 2, 0, 0], [2, 3, 1, 0], [3, 0, 2, 0]]
-    } else {
-        &[
-            [0, 1, 3, 4],
-            [1, 2, 0, 5],
-            [2, 3, 1, 6],
-            [3, 0, 2, 7],
-            [4, 7, 5, 0],
-            [5, 4, 6, 1],
-            [6, 5, 7, 2],
-            [7, 6, 4, 3],
-        ]
-    };
     let edge = |to: usize, from: usize| -> [f64; 3] {
         let mut e = [0.0; 3];
         for k in 0..dim {
@@ -274,20 +263,30 @@ pub fn scaled_corner_jacobian_min(dim: usize, x: &[&[f64]]) -> f64 {
         e
     };
     let norm = |e: &[f64; 3]| (e[0] * e[0] + e[1] * e[1] + e[2] * e[2]).sqrt();
-    let mut worst = f64::INFINITY;
-    for c in corners {
-        let (a, b) = (edge(c[1], c[0]), edge(c[2], c[0]));
+    let scaled = |i: usize, nb: &[usize]| -> f64 {
+        let (a, b) = (edge(nb[0], i), edge(nb[1], i));
         let q = if dim == 2 {
             (a[0] * b[1] - a[1] * b[0]) / (norm(&a) * norm(&b))
         } else {
-            let e = edge(c[3], c[0]);
-            let det = a[0] * (b[1] * e[2] - b[2] * e[1]) - a[1] * (b[0] * e[2] - b[2] * e[0])
-                + a[2] * (b[0] * e[1] - b[1] * e[0]);
-            det / (norm(&a) * norm(&b) * norm(&e))
+            let c = edge(nb[2], i);
+            let det = a[0] * (b[1] * c[2] - b[2] * c[1]) - a[1] * (b[0] * c[2] - b[2] * c[0])
+                + a[2] * (b[0] * c[1] - b[1] * c[0]);
+            det / (norm(&a) * norm(&b) * norm(&c))
         };
-        worst = worst.min(if q.is_finite() { q } else { f64::NEG_INFINITY });
+        if q.is_finite() {
+            q
+        } else {
+            f64::NEG_INFINITY
+        }
+    };
+    let worst = |nbs: &mut dyn Iterator<Item = (usize, &[usize])>| {
+        nbs.map(|(i, nb)| scaled(i, nb)).fold(f64::INFINITY, f64::min)
+    };
+    if dim == 2 {
+        worst(&mut QUAD_CORNER_NEIGHBOURS.iter().enumerate().map(|(i, nb)| (i, &nb[..])))
+    } else {
+        worst(&mut HEX_CORNER_NEIGHBOURS.iter().enumerate().map(|(i, nb)| (i, &nb[..])))
     }
-    worst
 }
 
 /// Key of a face independent of node order and orientation.
@@ -296,4 +295,30 @@ pub(crate) fn face_key(nodes: &[usize]) -> [usize; 4] {
     k[..nodes.len()].copy_from_slice(nodes);
     k[..nodes.len()].sort_unstable();
     k
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn scaled_jacobians_of_a_square_a_rhombus_and_a_folded_cell() {
+        let q = |p: [[f64; 2]; 4]| scaled_corner_jacobian_min(2, &p.iter().map(|c| &c[..]).collect::<Vec<_>>());
+        assert!((q([[0.0, 0.0], [2.0, 0.0], [2.0, 2.0], [0.0, 2.0]]) - 1.0).abs() < 1e-15);
+        // A rhombus with 60° and 120° corners: sin 60°.
+        let (c, s) = (0.5, 0.75f64.sqrt());
+        let r = q([[0.0, 0.0], [1.0, 0.0], [1.0 + c, s], [c, s]]);
+        assert!((r - s).abs() < 1e-15, "{r}");
+        // A corner folded past 180°: negative.
+        assert!(q([[0.0, 0.0], [1.0, 0.0], [0.2, 0.2], [0.0, 1.0]]) < 0.0);
+        // A hexahedron: the unit cube.
+        let cube: Vec<[f64; 3]> = (0..8)
+            .map(|a| {
+                let xy = [[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]][a % 4];
+                [xy[0], xy[1], (a / 4) as f64]
+            })
+            .collect();
+        let h = scaled_corner_jacobian_min(3, &cube.iter().map(|c| &c[..]).collect::<Vec<_>>());
+        assert!((h - 1.0).abs() < 1e-15, "{h}");
+    }
 }

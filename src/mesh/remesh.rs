@@ -630,14 +630,8 @@ mod tests {
 
     #[test]
     fn three_d_is_refused() {
-        let mesh = build(&BlockSpec {
-            axes: vec![Axis::uniform(0.0, 1.0, 1); 3],
-            refine: 0,
-            default_region: "fluid".into(),
-            regions: Vec::new(),
-            holes: Vec::new(),
-            interface_name: "interface".into(),
-        });
+        let mut mesh = finger(0);
+        mesh.dim = 3;
         assert!(plan(&mesh, None).err().unwrap().contains("2D"));
     }
 }

@@ -301,3 +301,18 @@ pub fn expect_exit(c: Command, code: i32, what: &str) -> String {
     );
     lines[0].to_string()
 }
+
+/// `scripts/plot-growth --results RESULTS --figures RESULTS/figures`,
+/// which must succeed; the figures folder.
+pub fn plot_growth(results: &Path) -> PathBuf {
+    let figures = results.join("figures");
+    let o = Command::new(root().join("scripts/plot-growth"))
+        .arg("--results")
+        .arg(results)
+        .arg("--figures")
+        .arg(&figures)
+        .output()
+        .unwrap();
+    assert_success(&o, "scripts/plot-growth");
+    figures
+}
