@@ -327,7 +327,7 @@ fixed = ["top"]
 /// Mistakes in the growth case: the output directory's name, the text
 /// replaced, its replacement, and what the error line must mention.
 #[rustfmt::skip]
-const GROWTH_MISTAKES: [(&str, &str, &str, &[&str]); 14] = [
+const GROWTH_MISTAKES: [(&str, &str, &str, &[&str]); 18] = [
     ("growth-boundary-field", "field = \"concentration\"\n", "", &["boundary[0].field", "flow", "concentration"]),
     ("growth-fixed-tag", "fixed = [\"top\"]", "fixed = [\"lid\"]", &["growth.fixed", "lid"]),
     ("growth-no-biofilm", "form = \"conservative\"\n", "", &["materials", "conservative"]),
@@ -341,6 +341,10 @@ const GROWTH_MISTAKES: [(&str, &str, &str, &[&str]); 14] = [
     ("remesh-when", "fixed = [\"top\"]\n", "fixed = [\"top\"]\n\n[remesh]\nmax_size = 0.1\n", &["remesh", "remesh.every", "remesh.min_quality"]),
     ("remesh-quality", "fixed = [\"top\"]\n", "fixed = [\"top\"]\n\n[remesh]\nmin_quality = 1.5\n", &["remesh.min_quality", "[0, 1)"]),
     ("remesh-size", "fixed = [\"top\"]\n", "fixed = [\"top\"]\n\n[remesh]\nevery = 1\nmax_size = -1.0\n", &["remesh.max_size", "> 0"]),
+    ("detach-how", "fixed = [\"top\"]\n", "fixed = [\"top\"]\n\n[detachment]\nsubstratum = [\"bottom\"]\n", &["detachment", "erosion_speed", "attachment_strength"]),
+    ("detach-speed", "fixed = [\"top\"]\n", "fixed = [\"top\"]\n\n[detachment]\nerosion_speed = 1e-9\n", &["detachment.erosion_speed", "shear_strength"]),
+    ("detach-strength", "fixed = [\"top\"]\n", "fixed = [\"top\"]\n\n[detachment]\nattachment_strength = -1.0\n", &["detachment.attachment_strength", "> 0"]),
+    ("detach-no-flow", "fixed = [\"top\"]\n", "fixed = [\"top\"]\n\n[detachment]\nattachment_strength = 1.0\nsubstratum = [\"bottom\"]\n", &["detachment.attachment_strength", "fsi"]),
     ("remesh-key", "fixed = [\"top\"]\n", "fixed = [\"top\"]\n\n[remesh]\nevery = 1\nsize = 0.1\n", &["size", "max_size"]),
 ];
 

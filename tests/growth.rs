@@ -170,15 +170,6 @@ fn cosine_concentration_grows_most_under_its_maximum_and_symmetrically() {
     assert!(asym <= 1e-8, "symmetric to 1e-8: {asym:e}");
 }
 
-/// The coarse deformable finger: FSI + transport + growth, short loops.
-const COARSE_FINGER: &[&str] = &[
-    "mesh.x.cells=[10, 4, 18]",
-    "mesh.y.cells=[10, 10]",
-    "growth.inner_steps_first=24",
-    "growth.inner_steps=6",
-    "constants.T_RAMP=0.05",
-];
-
 fn with(base: &[&'static str], more: &[&'static str]) -> Vec<&'static str> {
     base.iter().chain(more).copied().collect()
 }

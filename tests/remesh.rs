@@ -8,22 +8,13 @@ mod common;
 use common::*;
 use std::path::Path;
 
-/// The coarse finger of tests/growth.rs, remeshed after every growth step.
-const REMESHED_FINGER: &[&str] = &[
-    "mesh.x.cells=[10, 4, 18]",
-    "mesh.y.cells=[10, 10]",
-    "growth.inner_steps_first=24",
-    "growth.inner_steps=6",
-    "constants.T_RAMP=0.05",
-    "remesh.every=1",
-];
-
 fn finger() -> std::path::PathBuf {
     case("finger-remesh.toml")
 }
 
+/// The coarse finger, remeshed after every growth step.
 fn sets(steps: &'static str) -> Vec<&'static str> {
-    REMESHED_FINGER.iter().copied().chain([steps]).collect()
+    COARSE_FINGER.iter().copied().chain(["remesh.every=1", steps]).collect()
 }
 
 /// interface.csv: per growth step, the (x, y) of Γ's nodes in interface order.

@@ -6,11 +6,13 @@
 // `!(x > 0.0)` is deliberate: it also rejects NaN.
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 
+mod detachment;
 mod fingerprint;
 mod finite;
 pub mod kinds;
 mod remesh;
 mod validate;
+pub use detachment::DetachmentSection;
 pub use fingerprint::{case_fingerprint, first_difference};
 pub use finite::check_expressions_on_mesh;
 pub use kinds::*;
@@ -79,6 +81,9 @@ pub struct Case {
     /// `[remesh]`: growth cases only: when to mesh the domain afresh.
     #[serde(default)]
     pub remesh: Option<RemeshSection>,
+    /// `[detachment]`: growth cases only: erosion and sloughing.
+    #[serde(default)]
+    pub detachment: Option<DetachmentSection>,
 }
 
 /// The slow time scale (`kind = "growth"`): the growth law (19) on the

@@ -8,6 +8,7 @@ use super::*;
 pub(super) fn validate(lc: &LoadedCase) -> Result<(), CaseError> {
     validate_growth(lc)?;
     super::remesh::validate_remesh(lc)?;
+    super::detachment::validate_detachment(lc)?;
     mesh(lc)?;
     fsi_and_ale(lc)?;
     materials(lc)?;

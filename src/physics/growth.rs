@@ -20,15 +20,33 @@ pub struct GrowthLaw {
     pub k2_compression: f64,
     /// Per unit shear stress (m/(Pa s)).
     pub k3: f64,
+    /// Threshold erosion (detachment), if any.
+    pub erosion: Option<ThresholdErosion>,
+}
+
+/// Where |τ| exceeds `shear_strength` or σ (tension) `normal_strength`,
+/// the interface retreats by `speed` (m/s) on top of the growth law.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ThresholdErosion {
+    pub shear_strength: f64,
+    pub normal_strength: f64,
+    pub speed: f64,
 }
 
 impl GrowthLaw {
-    pub fn of_case(g: &GrowthSection) -> GrowthLaw {
+    /// The law of `[growth]`, with the threshold erosion of `[detachment]`.
+    pub fn of_case(g: &GrowthSection, d: Option<&crate::case::DetachmentSection>) -> GrowthLaw {
+        let erosion = d.filter(|d| d.erosion_speed > 0.0).map(|d| ThresholdErosion {
+            shear_strength: d.shear_strength.unwrap_or(f64::INFINITY),
+            normal_strength: d.normal_strength.unwrap_or(f64::INFINITY),
+            speed: d.erosion_speed,
+        });
         GrowthLaw {
             k1: g.k1,
             k2_tension: g.k2,
             k2_compression: g.k2_compression.unwrap_or(g.k2),
             k3: g.k3,
+            erosion,
         }
     }
 
@@ -41,7 +59,11 @@ impl GrowthLaw {
         } else {
             self.k2_compression
         };
-        self.k1 * j - k2 * sigma.abs() - self.k3 * tau.abs()
+        let eroded = self
+            .erosion
+            .filter(|e| tau.abs() > e.shear_strength || sigma > e.normal_strength)
+            .map_or(0.0, |e| e.speed);
+        self.k1 * j - k2 * sigma.abs() - self.k3 * tau.abs() - eroded
     }
 }
 
@@ -459,7 +481,28 @@ mod tests {
             k2_tension: 0.5,
             k2_compression: 0.25,
             k3: 0.1,
+            erosion: None,
         }
+    }
+
+    #[test]
+    fn threshold_erosion_acts_only_past_a_strength() {
+        let l = GrowthLaw {
+            erosion: Some(ThresholdErosion {
+                shear_strength: 1.0,
+                normal_strength: 2.0,
+                speed: 5.0,
+            }),
+            ..law()
+        };
+        let plain = law();
+        // Below both strengths: the growth law alone.
+        assert_eq!(l.speed(1.0, 1.5, 0.5), plain.speed(1.0, 1.5, 0.5));
+        // Past the shear strength (either sign), or the tensile strength: 5 m/s more erosion.
+        assert_eq!(l.speed(1.0, 0.0, -1.5), plain.speed(1.0, 0.0, -1.5) - 5.0);
+        assert_eq!(l.speed(1.0, 2.5, 0.0), plain.speed(1.0, 2.5, 0.0) - 5.0);
+        // Compression does not erode by the threshold.
+        assert_eq!(l.speed(1.0, -9.0, 0.0), plain.speed(1.0, -9.0, 0.0));
     }
 
     #[test]

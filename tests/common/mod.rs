@@ -316,3 +316,13 @@ pub fn plot_growth(results: &Path) -> PathBuf {
     assert_success(&o, "scripts/plot-growth");
     figures
 }
+
+/// The coarse deformable finger (10 µm cells, short inner loops, a short
+/// ramp): `--set`s for cases/finger-deformable.toml and its variants.
+pub const COARSE_FINGER: &[&str] = &[
+    "mesh.x.cells=[10, 4, 18]",
+    "mesh.y.cells=[10, 10]",
+    "growth.inner_steps_first=24",
+    "growth.inner_steps=6",
+    "constants.T_RAMP=0.05",
+];

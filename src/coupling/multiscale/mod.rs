@@ -34,6 +34,7 @@ use std::fmt::Write as _;
 use std::path::Path;
 use std::time::Instant;
 
+mod detachment;
 mod inner;
 mod mesh_update;
 mod remeshing;
@@ -98,6 +99,9 @@ struct State {
     /// The MSH text of the last remesh (the topology the checkpoints must
     /// carry once the mesh is no longer the one built from the case).
     msh_text: Option<String>,
+    /// Cells changed region (detachment): the checkpoints carry the
+    /// regions and the tagged faces.
+    topology_changed: bool,
 }
 
 /// The summary's record of the growth steps done, kept in checkpoints so
@@ -110,8 +114,9 @@ struct Totals {
     repartitions: usize,
     jacobian_ratio_min: f64,
     aspect_max: f64,
-    /// One record per remesh.
+    /// One record per remesh, and per detachment.
     remeshes: Vec<serde_json::Value>,
+    detachments: Vec<serde_json::Value>,
 }
 
 impl Totals {
@@ -124,6 +129,7 @@ impl Totals {
             jacobian_ratio_min: f64::INFINITY,
             aspect_max: 1.0,
             remeshes: Vec::new(),
+            detachments: Vec::new(),
         }
     }
 
@@ -132,10 +138,12 @@ impl Totals {
             "totals/records",
             serde_json::Value::Array(self.records.clone()).to_string(),
         );
-        r.put_text(
-            "totals/remeshes",
-            serde_json::Value::Array(self.remeshes.clone()).to_string(),
-        );
+        for (name, list) in [
+            ("totals/remeshes", &self.remeshes),
+            ("totals/detachments", &self.detachments),
+        ] {
+            r.put_text(name, serde_json::Value::Array(list.clone()).to_string());
+        }
         r.put(
             "totals/scalars",
             5,
@@ -153,13 +161,20 @@ impl Totals {
         let records: serde_json::Value =
             serde_json::from_str(r.text("totals/records")?).map_err(|_| "totals/records is damaged".to_string())?;
         let v = r.reals("totals/scalars", 5)?;
-        let remeshes: serde_json::Value = match r.text("totals/remeshes") {
-            Ok(text) => serde_json::from_str(text).map_err(|_| "totals/remeshes is damaged".to_string())?,
-            Err(_) => serde_json::Value::Array(Vec::new()),
+        // Lists a checkpoint of a run without remeshing or detachment may lack.
+        let list = |name: &str| -> std::result::Result<Vec<serde_json::Value>, String> {
+            match r.text(name) {
+                Ok(text) => serde_json::from_str::<serde_json::Value>(text)
+                    .ok()
+                    .and_then(|v| v.as_array().cloned())
+                    .ok_or(format!("{name} is damaged")),
+                Err(_) => Ok(Vec::new()),
+            }
         };
         Ok(Totals {
             records: records.as_array().cloned().ok_or("totals/records is damaged")?,
-            remeshes: remeshes.as_array().cloned().ok_or("totals/remeshes is damaged")?,
+            remeshes: list("totals/remeshes")?,
+            detachments: list("totals/detachments")?,
             balance_end_max: v[0],
             sub_steps: v[1] as usize,
             repartitions: v[2] as usize,
@@ -225,6 +240,9 @@ struct Growth<'a> {
     law: GrowthLaw,
     tags: GrowthTags,
     is_biofilm: Vec<bool>,
+    /// Sloughing: the substratum's tags and the region detached cells join.
+    substratum: Vec<u32>,
+    fluid_region: u32,
     /// The header of interface.csv.
     header: String,
     out_dir: &'a Path,
@@ -247,6 +265,14 @@ pub fn run(
         .iter()
         .map(|r| lc.case.materials[r].form == TransportForm::Conservative)
         .collect();
+    let substratum = match &lc.case.detachment {
+        Some(d) => d
+            .substratum
+            .iter()
+            .map(|t| tag_id(&mesh, lc, "detachment.substratum", t))
+            .collect::<Result<Vec<u32>>>()?,
+        None => Vec::new(),
+    };
     let t0 = Instant::now();
     let mut timers = Timers::default();
     let mut st = State::initial(lc, mesh, tags.interface, world)?;
@@ -266,14 +292,16 @@ pub fn run(
     let run = Growth {
         lc,
         g,
-        law: GrowthLaw::of_case(g),
+        law: GrowthLaw::of_case(g, lc.case.detachment.as_ref()),
         tags,
+        substratum,
+        fluid_region: is_biofilm.iter().position(|b| !b).unwrap_or(0) as u32,
         is_biofilm,
         header,
         out_dir,
         world,
     };
-    while st.step < g.steps {
+    while st.step < g.steps && detachment::any_biofilm(&st.mesh, &run.is_biofilm) {
         run.step(&mut st, &mut csv_rows, &mut timers)?;
         let tio = Instant::now();
         let ck_path = run.save(&st, &mut csv_rows, &csv_path)?;
@@ -320,6 +348,7 @@ impl State {
             interface_tag,
             region_weights,
             msh_text: None,
+            topology_changed: false,
         };
         st.mesh_changed();
         Ok(st)
@@ -345,7 +374,48 @@ impl State {
         if let Some(text) = &self.msh_text {
             extra.put_text("mesh/msh", text.clone());
         }
+        if self.topology_changed {
+            let m = &self.mesh;
+            let ints = |v: &[usize]| v.iter().map(|&x| x as i64).collect::<Vec<i64>>();
+            extra.put_ints(
+                "mesh/cell_region",
+                m.cell_region.iter().map(|&r| i64::from(r)).collect(),
+            );
+            extra.put_ints("mesh/faces", ints(&m.faces));
+            extra.put_ints("mesh/face_tag", m.face_tag.iter().map(|&t| i64::from(t)).collect());
+            extra.put_ints("mesh/face_cell", ints(&m.face_cell));
+        }
         extra
+    }
+
+    /// The regions and tagged faces a checkpoint after a detachment holds.
+    fn restore_topology(&mut self, rec: &Record) -> std::result::Result<(), String> {
+        let Ok(regions) = rec.ints("mesh/cell_region") else {
+            return Ok(());
+        };
+        let (faces, tags, cells) = (
+            rec.ints("mesh/faces")?,
+            rec.ints("mesh/face_tag")?,
+            rec.ints("mesh/face_cell")?,
+        );
+        let m = &mut self.mesh;
+        let npf = crate::mesh::nodes_per_face(m.dim);
+        let fits = regions.len() == m.n_cells()
+            && regions.iter().all(|&r| r >= 0 && (r as usize) < m.regions.len())
+            && faces.len() == tags.len() * npf
+            && cells.len() == tags.len()
+            && faces.iter().all(|&n| n >= 0 && (n as usize) < m.n_nodes())
+            && tags.iter().all(|&t| t >= 0 && (t as usize) < m.boundaries.len())
+            && cells.iter().all(|&c| c >= 0 && (c as usize) < m.n_cells());
+        if !fits {
+            return Err("mesh/cell_region and the tagged faces do not fit the mesh".into());
+        }
+        m.cell_region = regions.iter().map(|&r| r as u32).collect();
+        m.faces = faces.iter().map(|&n| n as usize).collect();
+        m.face_tag = tags.iter().map(|&t| t as u32).collect();
+        m.face_cell = cells.iter().map(|&c| c as usize).collect();
+        self.topology_changed = true;
+        Ok(())
     }
 }
 
@@ -360,6 +430,12 @@ impl Growth<'_> {
         let local = LocalMesh::distribute(&st.mesh, &st.part, rank, size);
         let inner = inner_loop(self.lc, g, st, &local, self.out_dir, world, timers)?;
         st.resume = None;
+        // Sloughing is judged on the configuration the inner loop ran on.
+        let strength = self.lc.case.detachment.as_ref().and_then(|d| d.attachment_strength);
+        let pieces = match strength {
+            Some(_) => detachment::pieces(self.lc, st, &self.is_biofilm, &self.substratum, &inner.displacement),
+            None => Vec::new(),
+        };
         st.totals.balance_end_max = st.totals.balance_end_max.max(inner.balance_rel);
 
         // Growth displacement on rank 0, broadcast as mesh-motion constraints.
@@ -408,7 +484,10 @@ impl Growth<'_> {
         let substrate = [&st.mesh.coords, &moved.coords]
             .map(|coords| region_integrals_of_nodal_field(&st.mesh, coords, &inner.phi));
         let regions = &st.mesh.regions;
-        let record = step_record(step, &inner, &moved, &compared, substrate, regions);
+        let mut record = step_record(step, &inner, &moved, &compared, substrate, regions);
+        if strength.is_some() {
+            record["attachment_traction_max"] = json!(detachment::largest_traction(&pieces));
+        }
         st.totals.records.push(record);
 
         // The moved mesh is the new reference configuration.
@@ -420,6 +499,11 @@ impl Growth<'_> {
         st.velocity = inner.velocity;
         st.pressure = inner.pressure;
         st.phi = Some(inner.phi);
+        if let Some(s) = strength {
+            if let Some(r) = detachment::slough(st, &pieces, s, &self.is_biofilm, self.fluid_region) {
+                st.totals.detachments.push(r);
+            }
+        }
         remeshing::remesh_if_wanted(self.lc, st, self.out_dir, world)?;
         repartition_if_unbalanced(st, g, world)
     }
@@ -476,6 +560,8 @@ fn restore(
         st.part = crate::mesh::partition::partition_cells(&st.mesh, world).map_err(Error::input)?;
         st.msh_text = remeshed;
     }
+    st.restore_topology(&rec)
+        .map_err(|e| Error::input(format!("{}: {e}; restart with the case that wrote it", path.display())))?;
     let (n_nodes, dim) = (st.mesh.n_nodes(), st.mesh.dim);
     let ck = Checkpoint::from_record(&rec, n_nodes, dim, st.mesh.n_cells())
         .map_err(|e| Error::input(format!("{}: {e}; restart with the case that wrote it", path.display())))?;
@@ -802,6 +888,9 @@ fn growth_report(g: &GrowthSection, law: &GrowthLaw, st: &State, timers: Timers)
         "repartitions": st.totals.repartitions,
         "remeshes": st.totals.remeshes.len(),
         "remesh_records": st.totals.remeshes,
+        "detachments": st.totals.detachments.len(),
+        "detachment_records": st.totals.detachments,
+        "all_detached": order.is_empty(),
         "growth_records": st.totals.records,
     });
     GrowthReport {
