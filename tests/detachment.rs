@@ -46,7 +46,11 @@ fn threshold_erosion_adds_its_speed_where_the_shear_strength_is_exceeded() {
     let (plain, _) = run("detach-erosion-plain", &["growth.steps=1".into()]);
     let base = speeds(&plain, 0);
     let taus: Vec<f64> = base.values().map(|v| v.0.abs()).collect();
-    let strength = 0.2 * taus.iter().cloned().fold(0.0, f64::max);
+    let mut strength = 0.2 * taus.iter().cloned().fold(0.0, f64::max);
+    // Away from every node's τ, so that solver noise cannot move a node across it.
+    while taus.iter().any(|t| (t - strength).abs() <= 1e-6 * strength) {
+        strength *= 1.01;
+    }
     let erosion = 1e-12;
     let (eroded, _) = run(
         "detach-erosion",
@@ -58,17 +62,24 @@ fn threshold_erosion_adds_its_speed_where_the_shear_strength_is_exceeded() {
     );
     let with = speeds(&eroded, 0);
     let (mut hit, mut spared) = (0, 0);
+    // The two runs' inner loops agree to the solver tolerance (Newton 1e-8
+    // relative), not bit for bit (reductions on 2 ranks).
+    let largest = base.values().map(|v| v.1.abs()).fold(0.0, f64::max);
     for (n, (tau, v)) in &base {
         let (tau2, v2) = with[n];
-        assert_eq!(*tau, tau2, "the inner loop is the same");
-        let expected = if tau.abs() > strength { v - erosion } else { *v };
-        if tau.abs() > strength {
+        assert!(
+            (tau - tau2).abs() <= 1e-8 * tau.abs().max(1e-30),
+            "node {n}: τ {tau:e} vs {tau2:e}"
+        );
+        let eroded = tau.abs() > strength;
+        let expected = if eroded { v - erosion } else { *v };
+        if eroded {
             hit += 1;
         } else {
             spared += 1;
         }
         assert!(
-            (v2 - expected).abs() <= 1e-9 * erosion,
+            (v2 - expected).abs() <= 1e-8 * largest + 1e-9 * erosion,
             "node {n}: {v2:e} vs {expected:e}"
         );
     }

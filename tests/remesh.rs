@@ -111,3 +111,16 @@ fn one_and_two_ranks_agree_through_remeshes() {
     eprintln!("through 3 remeshes: 1 vs 2 ranks {diff:.2e} m (growth moved Γ {moved:.2e} m)");
     assert!(diff <= 1e-8 * moved);
 }
+
+#[test]
+fn a_missing_gmsh_stops_the_run_before_it_starts() {
+    let out = out_dir("remesh-no-gmsh");
+    let mut more = sets("growth.steps=1");
+    more.push("remesh.gmsh=\"/nonexistent/gmsh\"");
+    let err = expect_exit(run_command(&finger(), 2, &out, true, &more), 2, "a run without gmsh");
+    assert!(
+        err.contains("remesh.gmsh") && err.contains("/nonexistent/gmsh"),
+        "{err}"
+    );
+    assert!(!out.join("summary.json").exists() && !out.join("interface.csv").exists());
+}

@@ -53,8 +53,10 @@ pub(super) fn pieces(
         .map(|cells| {
             let (mut area, mut load) = (0.0, 0.0);
             for &c in &cells {
-                let Some(faces) = on_substratum.get(&c) else { continue };
-                let law = laws[mesh.cell_region[c] as usize].expect("biofilm regions have a solid law");
+                // A cell without a solid law carries no stress.
+                let (Some(faces), Some(law)) = (on_substratum.get(&c), laws[mesh.cell_region[c] as usize]) else {
+                    continue;
+                };
                 let sigma = cell_cauchy(mesh, c, displacement, &law);
                 for &f in faces {
                     let (a, n) = face_normal(mesh, f, c);

@@ -273,6 +273,7 @@ pub fn run(
             .collect::<Result<Vec<u32>>>()?,
         None => Vec::new(),
     };
+    remeshing::check_gmsh(lc, world)?;
     let t0 = Instant::now();
     let mut timers = Timers::default();
     let mut st = State::initial(lc, mesh, tags.interface, world)?;

@@ -138,3 +138,30 @@ fn gmsh_on_rank_0(plan: &remesh::Plan, r: &RemeshSection, dir: &Path, world: &Si
     }
     Ok(text)
 }
+
+/// Before the first growth step: the Gmsh executable runs (rank 0), so
+/// that a missing one stops the run before it starts, not at its first
+/// remesh.
+pub(super) fn check_gmsh(lc: &LoadedCase, world: &SimpleCommunicator) -> Result<()> {
+    let Some(r) = &lc.case.remesh else {
+        return Ok(());
+    };
+    let gmsh = r
+        .gmsh
+        .as_ref()
+        .map_or_else(remesh::default_gmsh, std::path::PathBuf::from);
+    let mut ok = 1u8;
+    if world.rank() == 0 {
+        let ran = std::process::Command::new(&gmsh).arg("--version").output();
+        ok = u8::from(ran.is_ok_and(|o| o.status.success()));
+    }
+    world.process_at_rank(0).broadcast_into(&mut ok);
+    if ok == 0 {
+        return Err(Error::input(format!(
+            "{}: remesh.gmsh: cannot run `{}`; install Gmsh (scripts/install-deps) or give its path in remesh.gmsh",
+            lc.file(),
+            gmsh.display()
+        )));
+    }
+    Ok(())
+}
