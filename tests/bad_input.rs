@@ -327,7 +327,7 @@ fixed = ["top"]
 /// Mistakes in the growth case: the output directory's name, the text
 /// replaced, its replacement, and what the error line must mention.
 #[rustfmt::skip]
-const GROWTH_MISTAKES: [(&str, &str, &str, &[&str]); 18] = [
+const GROWTH_MISTAKES: [(&str, &str, &str, &[&str]); 19] = [
     ("growth-boundary-field", "field = \"concentration\"\n", "", &["boundary[0].field", "flow", "concentration"]),
     ("growth-fixed-tag", "fixed = [\"top\"]", "fixed = [\"lid\"]", &["growth.fixed", "lid"]),
     ("growth-no-biofilm", "form = \"conservative\"\n", "", &["materials", "conservative"]),
@@ -345,6 +345,7 @@ const GROWTH_MISTAKES: [(&str, &str, &str, &[&str]); 18] = [
     ("detach-speed", "fixed = [\"top\"]\n", "fixed = [\"top\"]\n\n[detachment]\nerosion_speed = 1e-9\n", &["detachment.erosion_speed", "shear_strength"]),
     ("detach-strength", "fixed = [\"top\"]\n", "fixed = [\"top\"]\n\n[detachment]\nattachment_strength = -1.0\n", &["detachment.attachment_strength", "> 0"]),
     ("detach-no-flow", "fixed = [\"top\"]\n", "fixed = [\"top\"]\n\n[detachment]\nattachment_strength = 1.0\nsubstratum = [\"bottom\"]\n", &["detachment.attachment_strength", "fsi"]),
+    ("detach-grow-tag", "fixed = [\"top\"]\n", "fixed = [\"top\"]\ngrow_tag = \"interface\"\n\n[detachment]\nattachment_strength = 1.0\nsubstratum = [\"bottom\"]\n", &["detachment.attachment_strength", "grow_tag"]),
     ("remesh-key", "fixed = [\"top\"]\n", "fixed = [\"top\"]\n\n[remesh]\nevery = 1\nsize = 0.1\n", &["size", "max_size"]),
 ];
 

@@ -68,6 +68,12 @@ pub(super) fn validate_detachment(lc: &LoadedCase) -> Result<(), CaseError> {
                 "sloughing needs the boundaries the biofilm is attached to, e.g. [\"bottom\"]",
             );
         }
+        if g.grow_tag.is_some() {
+            return lc.bad(
+                "detachment.attachment_strength",
+                "sloughing retags the whole interface, not a growing part of it: remove growth.grow_tag or the sloughing",
+            );
+        }
         if g.flow != GrowthFlow::Fsi || g.rigid {
             return lc.bad(
                 "detachment.attachment_strength",

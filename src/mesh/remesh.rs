@@ -9,8 +9,10 @@
 //! subdivision (`Mesh.SubdivisionAlgorithm = 1`) splits every cell into
 //! quadrilaterals, which also halves the outline edges again. The midpoints
 //! the subdivision puts on the outline are then moved onto the old outline
-//! nodes they stand for: the new mesh has exactly the old outline (nodes,
-//! tagged faces, interface spacing); only the interior changes. Gmsh gets
+//! nodes they stand for: the new mesh has the old outline (nodes, tagged
+//! faces, interface spacing; a curve between junctions with an odd number
+//! of edges gets one node more, the midpoint of one of its edges); only
+//! the interior changes. Gmsh gets
 //! the outline on a grid of 1e-9 of the mesh's size (the points are moved
 //! back afterwards too), because its meshes are not continuous in their
 //! input: two meshes equal to round-off must give it the same script.
@@ -79,7 +81,7 @@ pub fn plan(mesh: &Mesh, max_size: Option<f64>) -> Result<Plan, String> {
         return Err("remeshing is implemented for 2D meshes only".into());
     }
     let (fine, directed) = outline(mesh)?;
-    let (coarse, mids, directed) = coarsen(&fine, &directed);
+    let (coarse, mids, directed) = coarsen(mesh, &fine, &directed);
     let mut surfaces = Vec::new();
     for (r, list) in &directed {
         surfaces.extend(region_surfaces(mesh, *r, list, &coarse)?);
@@ -260,19 +262,32 @@ fn outline(mesh: &Mesh) -> Result<(Vec<Edge>, Directed), String> {
 }
 
 /// The outline at twice its spacing: each curve between junctions (nodes
-/// where the outline branches or its tag or sides change) walked and its
-/// edges taken in pairs (an odd curve ends with a single edge). Returns
-/// the coarse edges, the old node in the middle of each (if paired), and
-/// each region's walk of the coarse edges.
-fn coarsen(fine: &[Edge], directed: &Directed) -> (Vec<Edge>, Vec<Option<usize>>, Directed) {
+/// where the outline branches, its tag or sides change, or it turns by
+/// more than 20°, so that no corner is cut) walked and its edges taken in
+/// pairs. An odd curve ends with a single edge, which the subdivision
+/// splits too: the new outline has one node more there, on the old edge.
+/// A closed curve of fewer than 6 edges is not paired (two coarse edges
+/// would enclose nothing). Returns the coarse edges, the old node in the
+/// middle of each (if paired), and each region's walk of the coarse edges.
+fn coarsen(mesh: &Mesh, fine: &[Edge], directed: &Directed) -> (Vec<Edge>, Vec<Option<usize>>, Directed) {
     let mut at: BTreeMap<usize, Vec<usize>> = BTreeMap::new();
     for (e, edge) in fine.iter().enumerate() {
         at.entry(edge.a).or_default().push(e);
         at.entry(edge.b).or_default().push(e);
     }
     let same = |i: usize, j: usize| fine[i].tag == fine[j].tag && fine[i].sides == fine[j].sides;
-    let junction = |n: usize| at[&n].len() != 2 || !same(at[&n][0], at[&n][1]);
     let other = |e: usize, n: usize| if fine[e].a == n { fine[e].b } else { fine[e].a };
+    let turns = |n: usize| {
+        let (p, q, c) = (
+            mesh.node(other(at[&n][0], n)),
+            mesh.node(other(at[&n][1], n)),
+            mesh.node(n),
+        );
+        let (u, v) = ([p[0] - c[0], p[1] - c[1]], [q[0] - c[0], q[1] - c[1]]);
+        // Straight on: cos = −1; a turn of 20°: cos 160°.
+        (u[0] * v[0] + u[1] * v[1]) / (u[0].hypot(u[1]) * v[0].hypot(v[1])) > (160f64).to_radians().cos()
+    };
+    let junction = |n: usize| at[&n].len() != 2 || !same(at[&n][0], at[&n][1]) || turns(n);
     let mut used = vec![false; fine.len()];
     let (mut coarse, mut mids, mut parts) = (Vec::new(), Vec::new(), Vec::new());
     let starts: Vec<usize> = at.keys().copied().filter(|&n| junction(n)).collect();
@@ -300,15 +315,17 @@ fn coarsen(fine: &[Edge], directed: &Directed) -> (Vec<Edge>, Vec<Option<usize>>
                 None => break,
             }
         }
-        for (k, pair) in chain.chunks(2).enumerate() {
-            let (a, b) = (nodes[2 * k], nodes[2 * k + pair.len()]);
+        let closed = nodes.first() == nodes.last() && !junction(start);
+        let group = if closed && chain.len() < 6 { 1 } else { 2 };
+        for (k, pair) in chain.chunks(group).enumerate() {
+            let (a, b) = (nodes[group * k], nodes[group * k + pair.len()]);
             coarse.push(Edge {
                 a,
                 b,
                 ..fine[pair[0]].clone()
             });
-            mids.push((pair.len() == 2).then(|| nodes[2 * k + 1]));
-            parts.push((pair[0], nodes[2 * k]));
+            mids.push((pair.len() == 2).then(|| nodes[group * k + 1]));
+            parts.push((pair[0], nodes[group * k]));
         }
     }
     // A region walks a coarse edge the way it walks its first fine edge.
@@ -558,14 +575,15 @@ mod tests {
         for name in ["fluid", "biofilm"] {
             assert!(geo.contains(&format!("Physical Surface(\"{name}\")")), "{name} missing");
         }
-        // Curves between junctions (corners, the finger's feet): floor 5,
-        // 3 and 9 edges, right 10, top 17, left 10, interface 13; in pairs,
-        // 3 + 2 + 5 + 5 + 9 + 5 + 7 = 36 lines with 31 midpoints, and the
-        // 66 outline nodes are the 35 points and those 31 midpoints.
-        assert_eq!(geo.matches("Line(").count(), 36);
-        assert_eq!(geo.matches("Point(").count(), 35);
-        assert_eq!(plan.snaps.len(), 31 + 35);
-        assert_eq!(geo.matches("Transfinite Curve").count(), 36);
+        // Curves between junctions (corners, the finger's feet and top
+        // corners): floor 5, 3 and 9 edges, right 10, top 17, left 10,
+        // interface 5, 3, 5; in pairs, 3 + 2 + 5 + 5 + 9 + 5 + 3 + 2 + 3 = 37
+        // lines with 30 midpoints, and the 66 outline nodes are the 36
+        // points and those 30 midpoints (each point snapped back too).
+        assert_eq!(geo.matches("Line(").count(), 37);
+        assert_eq!(geo.matches("Point(").count(), 36);
+        assert_eq!(plan.snaps.len(), 30 + 36);
+        assert_eq!(geo.matches("Transfinite Curve").count(), 37);
         // One loop per region: the finger's and the fluid's (the finger is on the floor).
         assert_eq!(geo.matches("Curve Loop(").count(), 2);
     }
@@ -626,6 +644,44 @@ mod tests {
         };
         assert_eq!(interface(&old), interface(&new));
         assert_ne!(new.n_cells(), old.n_cells(), "a new interior");
+    }
+
+    /// Odd curves (the coarse finger's interface is 5, 3 and 5 edges
+    /// between its corners) keep every old node and gain one each; the
+    /// corners are junctions, not cut and snapped back.
+    #[test]
+    fn odd_curves_keep_their_nodes_and_gain_one_each() {
+        let old = finger(0);
+        let dir = std::env::temp_dir().join(format!("biofilm-remesh-odd-{}", std::process::id()));
+        let opts = RemeshOptions {
+            max_size: None,
+            gmsh: default_gmsh(),
+        };
+        let new = remesh(&old, &opts, &dir).unwrap();
+        std::fs::remove_dir_all(&dir).ok();
+        assert!(new.min_corner_jacobian() > 0.0);
+        let nodes = |m: &Mesh| {
+            let tag = m.boundary_id("interface").unwrap();
+            let mut p: Vec<(i64, i64)> = (0..m.n_faces())
+                .filter(|&f| m.face_tag[f] == tag)
+                .flat_map(|f| m.face(f).to_vec())
+                .map(|n| {
+                    (
+                        (m.node(n)[0] * 1e12).round() as i64,
+                        (m.node(n)[1] * 1e12).round() as i64,
+                    )
+                })
+                .collect();
+            p.sort_unstable();
+            p.dedup();
+            p
+        };
+        let (before, after) = (nodes(&old), nodes(&new));
+        assert!(
+            before.iter().all(|p| after.binary_search(p).is_ok()),
+            "every old Γ node kept"
+        );
+        assert_eq!(after.len(), before.len() + 3);
     }
 
     #[test]

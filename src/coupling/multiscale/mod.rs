@@ -296,7 +296,7 @@ pub fn run(
         law: GrowthLaw::of_case(g, lc.case.detachment.as_ref()),
         tags,
         substratum,
-        fluid_region: is_biofilm.iter().position(|b| !b).unwrap_or(0) as u32,
+        fluid_region: sloughing_fluid_region(lc, &st.mesh, &is_biofilm)?,
         is_biofilm,
         header,
         out_dir,
@@ -523,6 +523,28 @@ impl Growth<'_> {
             write_atomic(csv_path, &text).context("writing interface.csv")?;
         }
         Ok(ck_path)
+    }
+}
+
+/// The region sloughed cells join: the one fluid region (several would
+/// leave it open which; refused).
+fn sloughing_fluid_region(lc: &LoadedCase, mesh: &Mesh, is_biofilm: &[bool]) -> Result<u32> {
+    let fluids: Vec<usize> = (0..mesh.regions.len())
+        .filter(|&r| !is_biofilm[r] && lc.case.materials[&mesh.regions[r]].law.is_none())
+        .collect();
+    let sloughs = lc
+        .case
+        .detachment
+        .as_ref()
+        .is_some_and(|d| d.attachment_strength.is_some());
+    match fluids.as_slice() {
+        [r] => Ok(*r as u32),
+        _ if !sloughs => Ok(0),
+        _ => Err(Error::input(format!(
+            "{}: detachment.attachment_strength: sloughed cells join the fluid, and the mesh has {} fluid regions; use one",
+            lc.file(),
+            fluids.len()
+        ))),
     }
 }
 
