@@ -600,20 +600,43 @@ mod tests {
         assert!(plan(&mesh, None).err().unwrap().contains("inside region"));
     }
 
+    /// `old` remeshed by Gmsh in a scratch folder of its own.
+    fn remeshed(old: &Mesh, name: &str) -> Mesh {
+        let dir = std::env::temp_dir().join(format!("biofilm-remesh-{name}-{}", std::process::id()));
+        let opts = RemeshOptions {
+            max_size: None,
+            gmsh: default_gmsh(),
+        };
+        let new = remesh(old, &opts, &dir).unwrap();
+        std::fs::remove_dir_all(&dir).ok();
+        new
+    }
+
+    /// Γ's node positions (to 1e-12), sorted.
+    fn interface_nodes(m: &Mesh) -> Vec<(i64, i64)> {
+        let tag = m.boundary_id("interface").unwrap();
+        let mut p: Vec<(i64, i64)> = (0..m.n_faces())
+            .filter(|&f| m.face_tag[f] == tag)
+            .flat_map(|f| m.face(f).to_vec())
+            .map(|n| {
+                (
+                    (m.node(n)[0] * 1e12).round() as i64,
+                    (m.node(n)[1] * 1e12).round() as i64,
+                )
+            })
+            .collect();
+        p.sort_unstable();
+        p.dedup();
+        p
+    }
+
     /// Gmsh fills the finger's outline with quadrilaterals: the same
     /// regions (areas to round-off), the same tagged faces, the same
     /// interface nodes, no inverted cell.
     #[test]
     fn gmsh_remeshes_the_finger_keeping_its_outline() {
         let old = finger(1);
-        let dir = std::env::temp_dir().join(format!("biofilm-remesh-test-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
-        let opts = RemeshOptions {
-            max_size: None,
-            gmsh: default_gmsh(),
-        };
-        let new = remesh(&old, &opts, &dir).unwrap();
-        std::fs::remove_dir_all(&dir).ok();
+        let new = remeshed(&old, "finger");
         assert_eq!(new.regions, old.regions);
         assert_eq!(new.boundaries, old.boundaries);
         assert_eq!(new.boundary_face_counts(), old.boundary_face_counts());
@@ -626,23 +649,7 @@ mod tests {
             // Round-off of a sum over a thousand cells.
             assert!((a - b).abs() <= 1e-12 * a, "{a} vs {b}");
         }
-        let interface = |m: &Mesh| {
-            let tag = m.boundary_id("interface").unwrap();
-            let mut p: Vec<(i64, i64)> = (0..m.n_faces())
-                .filter(|&f| m.face_tag[f] == tag)
-                .flat_map(|f| m.face(f).to_vec())
-                .map(|n| {
-                    (
-                        (m.node(n)[0] * 1e12).round() as i64,
-                        (m.node(n)[1] * 1e12).round() as i64,
-                    )
-                })
-                .collect();
-            p.sort_unstable();
-            p.dedup();
-            p
-        };
-        assert_eq!(interface(&old), interface(&new));
+        assert_eq!(interface_nodes(&old), interface_nodes(&new));
         assert_ne!(new.n_cells(), old.n_cells(), "a new interior");
     }
 
@@ -652,31 +659,9 @@ mod tests {
     #[test]
     fn odd_curves_keep_their_nodes_and_gain_one_each() {
         let old = finger(0);
-        let dir = std::env::temp_dir().join(format!("biofilm-remesh-odd-{}", std::process::id()));
-        let opts = RemeshOptions {
-            max_size: None,
-            gmsh: default_gmsh(),
-        };
-        let new = remesh(&old, &opts, &dir).unwrap();
-        std::fs::remove_dir_all(&dir).ok();
+        let new = remeshed(&old, "odd");
         assert!(new.min_corner_jacobian() > 0.0);
-        let nodes = |m: &Mesh| {
-            let tag = m.boundary_id("interface").unwrap();
-            let mut p: Vec<(i64, i64)> = (0..m.n_faces())
-                .filter(|&f| m.face_tag[f] == tag)
-                .flat_map(|f| m.face(f).to_vec())
-                .map(|n| {
-                    (
-                        (m.node(n)[0] * 1e12).round() as i64,
-                        (m.node(n)[1] * 1e12).round() as i64,
-                    )
-                })
-                .collect();
-            p.sort_unstable();
-            p.dedup();
-            p
-        };
-        let (before, after) = (nodes(&old), nodes(&new));
+        let (before, after) = (interface_nodes(&old), interface_nodes(&new));
         assert!(
             before.iter().all(|p| after.binary_search(p).is_ok()),
             "every old Γ node kept"
