@@ -30,6 +30,12 @@ pub fn debug(msg: &str) {
     }
 }
 
+/// Whether the run is verbose (the same on every rank, so that a
+/// collective computation of what `debug` shows stays collective).
+pub fn verbose() -> bool {
+    VERBOSE.load(Ordering::Relaxed)
+}
+
 pub fn enabled() -> bool {
     !QUIET.load(Ordering::Relaxed)
         && (RANK.load(Ordering::Relaxed) == 0 || std::env::var_os("BIOFILM_LOG_ALL").is_some())

@@ -54,23 +54,22 @@ fn monolithic_jacobian_matches_finite_differences() {
     at_most(&s, FD_ERROR, 1e-6, "with a Neo-Hooke fluid mesh");
 }
 
+const FSI3_COARSE: [&str; 4] = [
+    "mesh.file=\"meshes/turek-hron-fsi-H16.msh\"",
+    "constants.KICK=0.5",
+    "time.dt=0.005",
+    "time.t_end=5.5",
+];
+
 /// Turek–Hron FSI3 on the coarsest mesh (H = 0.016, Δt = 5 ms), 2 ranks:
 /// a transverse inflow at 5 Hz until t = 3 s starts the flapping, which
 /// then settles on its own limit cycle by t ≈ 4 s; the periodic state of
-/// the last periods has the benchmark's frequencies.
+/// the last periods has the benchmark's frequencies. The same run with the
+/// kept Jacobian not turned with the flag (`fsi.corotate = false`) reaches
+/// the same periodic state with more fresh Jacobians.
 #[test]
 fn turek_hron_fsi3_flaps_at_the_benchmark_frequencies() {
-    let (_, s) = run_fresh(
-        "fsi3-coarse",
-        "turek-hron-fsi3.toml",
-        2,
-        &[
-            "mesh.file=\"meshes/turek-hron-fsi-H16.msh\"",
-            "constants.KICK=0.5",
-            "time.dt=0.005",
-            "time.t_end=5.5",
-        ],
-    );
+    let (_, s) = run_fresh("fsi3-coarse", "turek-hron-fsi3.toml", 2, &FSI3_COARSE);
     // Turek & Hron (2006), FSI3: u_y(A) and lift at 5.3 Hz, drag at 10.9 Hz.
     for (key, reference) in [("uy_A", 5.3), ("lift", 5.3), ("drag", 10.9)] {
         let f = num(&s, &format!("{key}_frequency"));
@@ -80,6 +79,18 @@ fn turek_hron_fsi3_flaps_at_the_benchmark_frequencies() {
     // A flapping flag, not a ripple (the benchmark's amplitude is 3.44e-2;
     // this coarse mesh damps it to about half).
     assert!(num(&s, "uy_A_amplitude") > 0.25 * 3.438e-2);
+
+    let mut unturned = FSI3_COARSE.to_vec();
+    unturned.push("fsi.corotate=false");
+    let (_, plain) = run_fresh("fsi3-coarse-unturned", "turek-hron-fsi3.toml", 2, &unturned);
+    // Both stop at the Newton tolerance (1e-8 of each step's first
+    // residual); over 1100 steps of a limit cycle the periodic values stay
+    // within 1e-6 of each other (measured: 7e-9).
+    let periodic = ["uy_A_amplitude", "uy_A_frequency", "drag_mean", "lift_amplitude"];
+    assert_same_values(&s, &plain, &periodic, 1e-6, "turned vs unturned kept Jacobian");
+    let (turned, unturned) = (num(&s, "jacobians"), num(&plain, "jacobians"));
+    eprintln!("FSI3 H16: {turned} fresh Jacobians turned with the flag, {unturned} without");
+    assert!(turned < 0.85 * unturned, "{turned} vs {unturned} fresh Jacobians");
 }
 
 /// Coarse FSI1 (H = 0.008): 1 and 2 ranks agree.

@@ -244,6 +244,10 @@ pub struct FsiSection {
     /// With a kept Jacobian: Anderson acceleration of the Newton-chord
     /// iterations over this many past iterations (0: plain chord).
     pub anderson_depth: usize,
+    /// 2D, with a kept Jacobian: apply it turned with the structure's
+    /// rotation since it was assembled (the structure laws are objective),
+    /// so that it stays close to the current Jacobian for longer.
+    pub corotate: bool,
 }
 
 fn default_periods() -> usize {
@@ -272,6 +276,7 @@ impl Default for FsiSection {
             lu_reuse_iterations: default_lu_reuse(),
             jacobian_reuse_contraction: default_jacobian_reuse(),
             anderson_depth: default_anderson_depth(),
+            corotate: true,
         }
     }
 }

@@ -131,9 +131,9 @@ pub const FIELDSPLIT_OPTIONS_3D: &str = "-fsi_fieldsplit_displacement_pc_hypre_b
 -fsi_fieldsplit_fluid_fieldsplit_velocity_pc_hypre_boomeramg_P_max 4";
 
 /// Field indices in the layout.
-const DISPLACEMENT: usize = 0;
-const VELOCITY: usize = 1;
-const PRESSURE: usize = 2;
+pub(super) const DISPLACEMENT: usize = 0;
+pub(super) const VELOCITY: usize = 1;
+pub(super) const PRESSURE: usize = 2;
 
 struct VelocityBc {
     tags: Vec<u32>,
@@ -232,7 +232,7 @@ pub struct Fsi<'m> {
     ale_lame: Vec<(f64, f64)>,
     ale_neo_hooke: bool,
     /// Per local node: belongs to a structure cell (on some rank).
-    on_structure: Vec<bool>,
+    pub(super) on_structure: Vec<bool>,
     velocity_bcs: Vec<VelocityBc>,
     /// Slip faces and the velocity component each holds at zero.
     slip_faces: Vec<(usize, usize)>,
@@ -271,6 +271,8 @@ pub struct Fsi<'m> {
     pub(super) jacobian_reuse_contraction: f64,
     /// Anderson acceleration depth of the kept-Jacobian iterations.
     pub(super) anderson_depth: usize,
+    /// Apply a kept Jacobian turned with the structure (`fsi.corotate`).
+    pub(super) corotate: bool,
     /// The factorisation must be redone before the next solve (none yet, a
     /// slow last solve, a new Δt, a restored state).
     pub(super) refactor: bool,
@@ -326,6 +328,7 @@ pub struct Transient {
 }
 
 mod assembly;
+mod corotation;
 mod observe;
 mod solve;
 mod state;
@@ -385,6 +388,7 @@ impl<'m> Fsi<'m> {
             },
             jacobian_reuse_contraction: chord_contraction(c),
             anderson_depth: c.fsi.anderson_depth,
+            corotate: c.fsi.corotate,
             refactor: true,
             factored_dt: 0.0,
             assembled_at: None,

@@ -13,7 +13,12 @@
 //! that would invert a cell, and undoes a kept Jacobian's update that raised
 //! |R| (the next Jacobian is then fresh). Any PETSc line search can replace
 //! it; inverted cells are then domain errors that it backs off from.
+//!
+//! Whether the next iteration keeps the Jacobian is decided as soon as its
+//! residual is known, so that a kept Jacobian's residual can be turned into
+//! the frame it was assembled in (`fsi.corotate`, see [`Corotation`]).
 
+use super::corotation::Corotation;
 use super::{chord_keeps_pace, Fsi, JacobianInputs, Rows};
 use crate::error::{Error, Result};
 use crate::petsc::{Eval, Matrix, NonlinearProblem, Vector};
@@ -52,6 +57,11 @@ pub(super) struct FsiStep<'a, 'm> {
     /// work vectors of an update: kept for the whole step.
     local: Vec<f64>,
     vectors: Option<UpdateVectors>,
+    /// The next Newton iteration keeps the Jacobian.
+    keep_next: bool,
+    /// The rotation the current residual was turned by (identity when the
+    /// Jacobian is fresh or `fsi.corotate` is off).
+    corotation: Corotation,
     pub report: StepReport,
 }
 
@@ -63,6 +73,8 @@ struct UpdateVectors {
     trial: Vector,
     x_old: Vector,
     f_old: Vector,
+    /// The Newton direction turned back from the kept Jacobian's frame.
+    turned: Vector,
 }
 
 impl UpdateVectors {
@@ -72,6 +84,7 @@ impl UpdateVectors {
             trial: x.duplicate()?,
             x_old: x.duplicate()?,
             f_old: x.duplicate()?,
+            turned: x.duplicate()?,
         })
     }
 }
@@ -98,6 +111,8 @@ impl<'a, 'm> FsiStep<'a, 'm> {
             anderson,
             local: Vec::new(),
             vectors: None,
+            keep_next: false,
+            corotation: Corotation::default(),
             report: StepReport::default(),
         }
     }
@@ -161,11 +176,29 @@ impl<'a, 'm> FsiStep<'a, 'm> {
         !slow
     }
 
-    fn jacobian_at(&mut self, x: &Vector) -> Result<()> {
+    /// Decide whether the next iteration keeps the Jacobian, once the
+    /// residual `f` at the loaded iterate is known; a kept Jacobian's
+    /// residual is turned into its frame.
+    fn decide(&mut self, f: &mut Vector) -> Result<()> {
         if self.iteration == 0 {
             self.base = (self.norm, 0);
         }
-        self.kept = self.keep_jacobian();
+        self.keep_next = self.keep_jacobian();
+        self.corotation = match (&self.fsi.factored_at, self.keep_next && self.fsi.corotate) {
+            (Some(kept), true) => Corotation::between(self.fsi, &kept.iterate, &self.local),
+            _ => Corotation::default(),
+        };
+        if crate::log::verbose() && !self.corotation.is_identity() {
+            crate::log::debug(&format!(
+                "fsi: kept Jacobian turned by up to {:.2e} rad",
+                self.corotation.largest_turn()
+            ));
+        }
+        self.corotation.turn_to_kept_frame(f)
+    }
+
+    fn jacobian_at(&mut self, x: &Vector) -> Result<()> {
+        self.kept = self.keep_next;
         self.force_fresh = false;
         if !self.kept {
             self.base = (self.norm, self.iteration);
@@ -195,6 +228,21 @@ impl<'a, 'm> FsiStep<'a, 'm> {
             self.fsi.factored_at = self.fsi.assembled_at.clone();
         }
         self.iteration += 1;
+        Ok(())
+    }
+
+    /// With `--verbose`: |R| by rows (structure and fluid-mesh displacement,
+    /// velocity, pressure), to see where a kept Jacobian falls short.
+    fn log_rows(&self, f: &Vector) -> Result<()> {
+        if !crate::log::verbose() {
+            return Ok(());
+        }
+        let [s, m, u, p] = self.fsi.norms_by_rows(f)?;
+        crate::log::debug(&format!(
+            "fsi: iteration {} ({}): |R| structure {s:.2e}, fluid mesh {m:.2e}, velocity {u:.2e}, pressure {p:.2e}",
+            self.iteration,
+            if self.kept { "kept Jacobian" } else { "fresh Jacobian" }
+        ));
         Ok(())
     }
 
@@ -275,6 +323,13 @@ impl<'a, 'm> FsiStep<'a, 'm> {
     ) -> Result<Option<f64>> {
         self.fsi.factored_dt = self.dt;
         self.fsi.refactor = iterations > self.fsi.lu_reuse_iterations;
+        let y = if self.corotation.is_identity() {
+            y
+        } else {
+            v.turned.copy_from(y)?;
+            self.corotation.turn_to_current_frame(&mut v.turned)?;
+            &v.turned
+        };
         let plain = self.accelerated(y, &mut v.delta)?;
         v.x_old.copy_from(x)?;
         v.f_old.copy_from(f)?;
@@ -296,6 +351,10 @@ impl<'a, 'm> FsiStep<'a, 'm> {
             f.copy_from(&v.f_old)?;
             self.force_fresh = true;
             self.load(x)?;
+            // The next Jacobian is fresh, in the current frame.
+            self.corotation.turn_to_current_frame(f)?;
+            self.keep_next = false;
+            self.corotation = Corotation::default();
             return Ok(Some(fnorm));
         }
         if let Some(p) = plain {
@@ -305,6 +364,8 @@ impl<'a, 'm> FsiStep<'a, 'm> {
         self.fresh_update = !self.kept;
         self.before_update = fnorm;
         self.norm = norm;
+        self.log_rows(f)?;
+        self.decide(f)?;
         Ok(Some(norm))
     }
 }
@@ -312,7 +373,15 @@ impl<'a, 'm> FsiStep<'a, 'm> {
 impl NonlinearProblem for FsiStep<'_, '_> {
     fn residual(&mut self, x: &Vector, f: &mut Vector) -> std::result::Result<Eval, String> {
         match self.residual_at(x, f).map_err(|e| e.0)? {
-            Ok(_) => Ok(Eval::Ok),
+            Ok(norm) => {
+                // SNES asks for the first residual only; the line search
+                // computes the others.
+                if self.iteration == 0 {
+                    self.norm = norm;
+                    self.decide(f).map_err(|e| e.0)?;
+                }
+                Ok(Eval::Ok)
+            }
             Err(why) => Ok(Eval::Outside(why)),
         }
     }
@@ -346,7 +415,13 @@ impl NonlinearProblem for FsiStep<'_, '_> {
     ) -> std::result::Result<Option<f64>, String> {
         let (converged, iterations) = linear;
         if !converged {
-            return Ok(self.after_unconverged_solve(fnorm));
+            let retry = self.after_unconverged_solve(fnorm);
+            if retry.is_some() {
+                self.corotation.turn_to_current_frame(f).map_err(|e| e.0)?;
+                self.corotation = Corotation::default();
+                self.keep_next = false;
+            }
+            return Ok(retry);
         }
         self.update((x, f), y, fnorm, iterations).map_err(|e| e.0)
     }
@@ -372,6 +447,34 @@ pub(super) fn not_converged(t_new: f64, outcome: &crate::petsc::SnesOutcome) -> 
 }
 
 impl Fsi<'_> {
+    /// |R| on the structure's displacement rows, the fluid mesh's, the
+    /// velocity rows and the pressure rows (collective).
+    pub(super) fn norms_by_rows(&self, f: &Vector) -> Result<[f64; 4]> {
+        use super::{DISPLACEMENT, PRESSURE, VELOCITY};
+        use mpi::collective::SystemOperation;
+        use mpi::traits::*;
+        let start = self.layout.rank_start;
+        let fields = &self.layout.fields;
+        let mut sums = [0.0f64; 4];
+        f.read(|v| {
+            for n in 0..self.mesh.n_owned_nodes {
+                let disp_slot = if self.on_structure[n] { 0 } else { 1 };
+                for (field, slot) in [(DISPLACEMENT, disp_slot), (VELOCITY, 2), (PRESSURE, 3)] {
+                    let field = &fields[field];
+                    if field.node_dof[n] < 0 {
+                        continue;
+                    }
+                    let k = field.node_dof[n] as usize - start;
+                    sums[slot] += v[k..k + field.ncomp].iter().map(|x| x * x).sum::<f64>();
+                }
+            }
+        })?;
+        let mut all = [0.0f64; 4];
+        self.comm
+            .all_reduce_into(&sums[..], &mut all[..], SystemOperation::sum());
+        Ok(all.map(f64::sqrt))
+    }
+
     /// The smallest of every rank's `mine` (collective).
     pub(super) fn global_min(&self, mine: f64) -> f64 {
         use mpi::collective::SystemOperation;

@@ -22,55 +22,7 @@ impl<'m> Fsi<'m> {
         let tr = self.transient.as_mut().expect("a transient FSI run");
         self.state.read_local_into(&mut tr.old)?;
         let t_new = self.time + tr.dt;
-        // Predictor d = dⁿ + Δt vⁿ, so that the first Newton update starts
-        // from a moved mesh close to the new one; velocity and pressure
-        // extrapolated linearly from the last two levels, which saves about
-        // one Newton iteration per step.
-        {
-            let f = &self.layout.fields;
-            let (start, d) = (self.layout.rank_start, self.mesh.dim);
-            let (old, velocity, dt) = (&tr.old, &tr.velocity, tr.dt);
-            let previous = tr.previous.as_ref();
-            let mesh = self.mesh;
-            self.state.vector_mut().write(|v| {
-                for n in 0..mesh.n_owned_nodes {
-                    let disp = &f[DISPLACEMENT];
-                    for i in 0..d {
-                        let k = disp.node_local[n] as usize + i;
-                        v[disp.node_dof[n] as usize - start + i] = old[k] + dt * velocity[k];
-                    }
-                    let Some((before, dt_before)) = previous else { continue };
-                    for field in [&f[VELOCITY], &f[PRESSURE]] {
-                        if field.node_dof[n] < 0 {
-                            continue;
-                        }
-                        for i in 0..field.ncomp {
-                            let k = field.node_local[n] as usize + i;
-                            v[field.node_dof[n] as usize - start + i] = old[k] + dt / dt_before * (old[k] - before[k]);
-                        }
-                    }
-                }
-            })?;
-            self.state.update_ghosts()?;
-            // Keep dⁿ when the prediction would invert a cell (large steps).
-            let mut predicted = Vec::new();
-            self.state.read_local_into(&mut predicted)?;
-            if self.min_cell_jacobian(&predicted) <= 0.0 {
-                let tr = self.transient.as_ref().expect("a transient FSI run");
-                let old = tr.old.clone();
-                let disp = &self.layout.fields[DISPLACEMENT];
-                let (start, d) = (self.layout.rank_start, self.mesh.dim);
-                let mesh = self.mesh;
-                self.state.vector_mut().write(|v| {
-                    for n in 0..mesh.n_owned_nodes {
-                        for i in 0..d {
-                            v[disp.node_dof[n] as usize - start + i] = old[disp.node_local[n] as usize + i];
-                        }
-                    }
-                })?;
-                self.state.update_ghosts()?;
-            }
-        }
+        self.predict()?;
         let report = self.newton(t_new)?;
         // vⁿ⁺¹ = (d − dⁿ)/(θΔt) − (1 − θ)/θ vⁿ on the displacement slots.
         let mut now = Vec::new();
@@ -88,6 +40,65 @@ impl<'m> Fsi<'m> {
         tr.previous = Some((tr.old.clone(), tr.dt));
         self.time = t_new;
         Ok(report)
+    }
+
+    /// The first Newton iterate of a step. Displacement: the θ-scheme's
+    /// dⁿ⁺¹ = dⁿ + Δt((1 − θ)vⁿ + θvⁿ⁺¹) with vⁿ⁺¹ extrapolated from vⁿ and
+    /// the last step's mean velocity (dⁿ − dⁿ⁻¹)/Δtⁿ⁻¹, which lies half a
+    /// step back; second order, so the first update is small enough for the
+    /// kept Jacobian. Velocity and pressure extrapolated linearly from the
+    /// last two levels. Without a last level, d = dⁿ + Δt vⁿ. When the
+    /// prediction would invert a cell (large steps), dⁿ is kept.
+    fn predict(&mut self) -> Result<()> {
+        let tr = self.transient.as_ref().expect("a transient FSI run");
+        let f = &self.layout.fields;
+        let (start, d, mesh) = (self.layout.rank_start, self.mesh.dim, self.mesh);
+        let (old, velocity, dt, theta) = (&tr.old, &tr.velocity, tr.dt, tr.theta);
+        let previous = tr.previous.as_ref();
+        self.state.vector_mut().write(|v| {
+            for n in 0..mesh.n_owned_nodes {
+                let disp = &f[DISPLACEMENT];
+                for i in 0..d {
+                    let k = disp.node_local[n] as usize + i;
+                    let next = match previous {
+                        Some((before, dt_before)) => {
+                            let mean = (old[k] - before[k]) / dt_before;
+                            velocity[k] + 2.0 * dt / dt_before * (velocity[k] - mean)
+                        }
+                        None => velocity[k],
+                    };
+                    v[disp.node_dof[n] as usize - start + i] =
+                        old[k] + dt * ((1.0 - theta) * velocity[k] + theta * next);
+                }
+                let Some((before, dt_before)) = previous else { continue };
+                for field in [&f[VELOCITY], &f[PRESSURE]] {
+                    if field.node_dof[n] < 0 {
+                        continue;
+                    }
+                    for i in 0..field.ncomp {
+                        let k = field.node_local[n] as usize + i;
+                        v[field.node_dof[n] as usize - start + i] = old[k] + dt / dt_before * (old[k] - before[k]);
+                    }
+                }
+            }
+        })?;
+        self.state.update_ghosts()?;
+        let mut predicted = Vec::new();
+        self.state.read_local_into(&mut predicted)?;
+        if self.min_cell_jacobian(&predicted) > 0.0 {
+            return Ok(());
+        }
+        let old = &self.transient.as_ref().expect("a transient FSI run").old;
+        let disp = &self.layout.fields[DISPLACEMENT];
+        self.state.vector_mut().write(|v| {
+            for n in 0..mesh.n_owned_nodes {
+                for i in 0..d {
+                    v[disp.node_dof[n] as usize - start + i] = old[disp.node_local[n] as usize + i];
+                }
+            }
+        })?;
+        self.state.update_ghosts()?;
+        Ok(())
     }
 
     /// With `-fsi_pc_type fieldsplit`: the splits "displacement" (structure
