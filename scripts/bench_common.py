@@ -51,9 +51,10 @@ def machine():
     return f"{cpu}, {os.cpu_count()} cores, {platform.system()} {platform.release()}"
 
 
-def write_section(name, body):
-    """Replace (or append) the section between markers named `name`."""
-    doc = ROOT / "docs" / "performance.md"
+def write_section(name, body, doc="performance.md"):
+    """Replace (or append) the section between markers named `name` in
+    docs/`doc`."""
+    doc = ROOT / "docs" / doc
     text = doc.read_text() if doc.exists() else "# Performance\n\nMeasured by the scripts/bench-* scripts; each replaces its own section.\n"
     start, end = f"<!-- bench:{name} -->", f"<!-- /bench:{name} -->"
     stamp = datetime.date.today().isoformat()

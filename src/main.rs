@@ -41,6 +41,11 @@ enum Command {
         /// Growth cases: continue from this checkpoint (checkpoint-gNNNN.h5).
         #[arg(long, value_name = "FILE")]
         restart: Option<PathBuf>,
+        /// Transient FSI: start a new run from the state in another run's
+        /// checkpoint (same mesh; Δt, solver and other settings may differ),
+        /// at that checkpoint's time.
+        #[arg(long, value_name = "FILE")]
+        start_from: Option<PathBuf>,
         /// Replace the results of an earlier run in the output directory.
         #[arg(long)]
         overwrite: bool,
@@ -139,6 +144,7 @@ fn main() {
             output,
             set,
             restart,
+            start_from,
             overwrite,
             ..
         } => {
@@ -146,6 +152,7 @@ fn main() {
                 output: output.as_deref(),
                 overrides: set,
                 restart: restart.as_deref(),
+                start_from: start_from.as_deref(),
                 overwrite: *overwrite,
                 petsc_options: &petsc_args,
             };

@@ -433,3 +433,60 @@ fn a_rank_killed_ends_the_job_within_30_s_and_the_last_checkpoint_restarts() {
     assert_success(&o, &format!("restart from {} after the kill", ck.display()));
     assert_eq!(num(&read_summary(&out), "growth_steps"), 4.0);
 }
+
+/// `--start-from`: a new FSI run takes the state of another run's
+/// checkpoint at its time, on any rank count and with its own Δt; what is
+/// not such a state is refused before anything is written.
+#[test]
+fn an_fsi_run_starts_from_another_runs_state() {
+    let sets = ["mesh.file=meshes/turek-hron-fsi-H16.msh", "time.t_end=1.5"];
+    let first = out_dir("start-from-first");
+    let mut a = sets.to_vec();
+    a.push("output.checkpoint_every=100");
+    assert_success(
+        &run_cmd(&case("turek-hron-fsi2.toml"), 2, &first, &a).output().unwrap(),
+        "first run",
+    );
+    let whole = read_summary(&first);
+    let ck = first.join("checkpoint-s0000200.h5");
+    let from = |dir: &Path, ranks: usize, extra: &[&str]| -> Command {
+        let mut s = sets.to_vec();
+        s.extend_from_slice(extra);
+        let mut c = run_cmd(&case("turek-hron-fsi2.toml"), ranks, dir, &s);
+        c.arg("--start-from").arg(&ck);
+        c
+    };
+    // The same case from t = 1 s: the last 100 steps again, to the Newton
+    // tolerance (1e-8 of each step's first residual), on 2 ranks and on 1.
+    for (name, ranks) in [("start-from-2", 2), ("start-from-1", 1)] {
+        let dir = out_dir(name);
+        assert_success(&from(&dir, ranks, &[]).output().unwrap(), name);
+        let s = read_summary(&dir);
+        assert_eq!(num(&s, "steps"), 100.0, "steps 201 to 300");
+        assert_same_values(&whole, &s, &["uy_A", "ux_A", "drag", "lift"], 1e-6, name);
+    }
+    // Its own Δt: 200 steps of 2.5 ms, the same motion to the time error.
+    let dir = out_dir("start-from-dt");
+    assert_success(&from(&dir, 2, &["time.dt=0.0025"]).output().unwrap(), "half Δt");
+    let half = read_summary(&dir);
+    assert_eq!(num(&half, "steps"), 200.0);
+    assert_same_values(&whole, &half, &["uy_A", "drag"], 1e-2, "Δt halved from t = 1 s");
+    // Refused, with nothing written: not a step of the run, another mesh,
+    // together with --restart, not FSI.
+    let refused_dir = out_dir("start-from-refused");
+    let refused = |c: Command, expect: &str| {
+        let line = expect_exit(c, 2, expect);
+        assert!(line.contains(expect), "`{line}` should say `{expect}`");
+        let left = std::fs::read_dir(&refused_dir).map_or(0, |d| d.count());
+        assert_eq!(left, 0, "a refused start wrote results");
+    };
+    refused(from(&refused_dir, 1, &["time.dt=0.003"]), "not a step of this run");
+    let other_mesh = ["mesh.file=meshes/turek-hron-fsi-H8.msh"];
+    refused(from(&refused_dir, 1, &other_mesh), "another mesh");
+    let mut both = from(&refused_dir, 1, &[]);
+    both.arg("--restart").arg(&ck);
+    refused(both, "give one of them");
+    let mut heat = run_cmd(&case("heat-transient-2d.toml"), 1, &refused_dir, &[]);
+    heat.arg("--start-from").arg(&ck);
+    refused(heat, "transient FSI runs only");
+}

@@ -126,6 +126,27 @@ impl<'a> FsiRun<'a> {
     }
 }
 
+impl FsiRun<'_> {
+    /// The state saved by `save` (unknowns, node velocity, the level
+    /// before), at time `t`, with a fresh Jacobian to come.
+    fn saved_state(&self, res: &Resume, t: f64) -> Result<FsiSnapshot> {
+        let (r, s) = (&res.record, self.cx.s);
+        let previous = match r.scalar("previous_dt") {
+            Ok(dt) => Some((restart::get_layout(res, "previous", s)?, dt)),
+            Err(_) => None,
+        };
+        Ok(FsiSnapshot {
+            state: restart::get_layout(res, "state", s)?,
+            velocity: restart::get_layout(res, "node_velocity", s)?,
+            previous,
+            time: t,
+            refactor: true,
+            factored_dt: 0.0,
+            factored_at: None,
+        })
+    }
+}
+
 impl Problem for FsiRun<'_> {
     fn plan(&self) -> Plan {
         Plan::of_case("fsi", &self.cx)
@@ -215,10 +236,6 @@ impl Problem for FsiRun<'_> {
     fn restore(&mut self, res: &Resume, t: f64) -> Result<()> {
         let (r, s) = (&res.record, self.cx.s);
         let bad = |e: String| res.damaged(e);
-        let previous = match r.scalar("previous_dt") {
-            Ok(dt) => Some((restart::get_layout(res, "previous", s)?, dt)),
-            Err(_) => None,
-        };
         let factored_at = match r.scalar("jacobian/dt") {
             Ok(dt) => Some(JacobianInputs {
                 iterate: restart::get_layout(res, "jacobian/iterate", s)?,
@@ -227,19 +244,21 @@ impl Problem for FsiRun<'_> {
             }),
             Err(_) => None,
         };
-        self.fsi.resume(FsiSnapshot {
-            state: restart::get_layout(res, "state", s)?,
-            velocity: restart::get_layout(res, "node_velocity", s)?,
-            previous,
-            time: t,
-            refactor: r.count("refactor").map_err(bad)? != 0,
-            factored_dt: r.scalar("factored_dt").map_err(bad)?,
-            factored_at,
-        })?;
+        let mut snap = self.saved_state(res, t)?;
+        snap.refactor = r.count("refactor").map_err(bad)? != 0;
+        snap.factored_dt = r.scalar("factored_dt").map_err(bad)?;
+        snap.factored_at = factored_at;
+        self.fsi.resume(snap)?;
         let v = |name| restart::total(r, name).map_err(bad);
         self.factorisations = v("factorisations")? as usize;
         self.jacobians = v("jacobians")? as usize;
         Ok(())
+    }
+
+    fn start_from(&mut self, res: &Resume, t: f64) -> Result<()> {
+        // Only the state: the first Jacobian is fresh, the totals start at 0.
+        let snap = self.saved_state(res, t)?;
+        self.fsi.resume(snap)
     }
 
     fn summarise(&mut self, series: &TimeSeries, results: &mut Results) -> Result<()> {

@@ -246,6 +246,8 @@ pub struct RunRequest<'a> {
     pub output: Option<&'a Path>,
     pub overrides: &'a [String],
     pub restart: Option<&'a Path>,
+    /// A checkpoint whose state a transient FSI run starts from.
+    pub start_from: Option<&'a Path>,
     pub overwrite: bool,
     /// The PETSc options of the command line (after `--`).
     pub petsc_options: &'a [String],
@@ -278,6 +280,7 @@ pub fn run(path: &Path, req: &RunRequest, world: &SimpleCommunicator) -> Result<
             lc.file()
         )));
     }
+    check_start_from(&lc, req)?;
     let mode = match (req.restart.is_some(), req.overwrite) {
         (true, _) => Mode::Restart,
         (false, true) => Mode::Overwrite,
@@ -289,7 +292,12 @@ pub fn run(path: &Path, req: &RunRequest, world: &SimpleCommunicator) -> Result<
     if is_growth {
         run_growth(&lc, &mut out, req.restart, world)?;
     } else {
-        run_fixed_mesh(&lc, &mut out, req.restart, world)?;
+        let start = match (req.restart, req.start_from) {
+            (Some(path), _) => runner::Start::Restart(path),
+            (None, Some(path)) => runner::Start::From(path),
+            (None, None) => runner::Start::Initial,
+        };
+        run_fixed_mesh(&lc, &mut out, start, world)?;
     }
     report_unused_options(&lc, req.petsc_options);
     info!(
@@ -297,6 +305,27 @@ pub fn run(path: &Path, req: &RunRequest, world: &SimpleCommunicator) -> Result<
         t_start.elapsed().as_secs_f64(),
         out.path().display()
     );
+    Ok(())
+}
+
+/// `--start-from` takes a transient FSI run's state, and not with
+/// `--restart`.
+fn check_start_from(lc: &LoadedCase, req: &RunRequest) -> Result<()> {
+    if req.start_from.is_none() {
+        return Ok(());
+    }
+    if req.restart.is_some() {
+        return Err(Error::input(format!(
+            "{}: --restart continues this case's own run, --start-from starts a new one; give one of them",
+            lc.file()
+        )));
+    }
+    if lc.case.problem.kind != ProblemKind::Fsi || lc.case.time.steady {
+        return Err(Error::input(format!(
+            "{}: --start-from takes the state of transient FSI runs only ([problem] kind = \"fsi\", [time] steady = false); drop it",
+            lc.file()
+        )));
+    }
     Ok(())
 }
 
@@ -383,7 +412,7 @@ fn transient_kind(lc: &LoadedCase) -> bool {
 
 /// Every problem kind but growth: one distributed set-up, then the runner
 /// with the problem's hooks.
-fn run_fixed_mesh(lc: &LoadedCase, out: &mut Output, restart: Option<&Path>, world: &SimpleCommunicator) -> Result<()> {
+fn run_fixed_mesh(lc: &LoadedCase, out: &mut Output, start: runner::Start, world: &SimpleCommunicator) -> Result<()> {
     let t0 = Instant::now();
     let s = setup(lc, world)?;
     let setup_seconds = t0.elapsed().as_secs_f64();
@@ -401,12 +430,12 @@ fn run_fixed_mesh(lc: &LoadedCase, out: &mut Output, restart: Option<&Path>, wor
     let cx = runner::Inputs { lc, s: &s, world };
     let steady = lc.case.time.steady;
     let summary = match lc.case.problem.kind {
-        ProblemKind::Solid if steady => runner::run(&cx, out, setup_seconds, restart, solid::LoadSteps::new)?,
-        ProblemKind::Solid => runner::run(&cx, out, setup_seconds, restart, solid::Dynamics::new)?,
-        ProblemKind::Fsi => runner::run(&cx, out, setup_seconds, restart, fsi::FsiRun::new)?,
-        ProblemKind::Mesh => runner::run(&cx, out, setup_seconds, restart, mesh_motion::MeshRun::new)?,
-        ProblemKind::Fluid => runner::run(&cx, out, setup_seconds, restart, fluid::FluidRun::new)?,
-        _ if sweep.is_empty() => runner::run(&cx, out, setup_seconds, restart, transport::TransportRun::new)?,
+        ProblemKind::Solid if steady => runner::run(&cx, out, setup_seconds, start, solid::LoadSteps::new)?,
+        ProblemKind::Solid => runner::run(&cx, out, setup_seconds, start, solid::Dynamics::new)?,
+        ProblemKind::Fsi => runner::run(&cx, out, setup_seconds, start, fsi::FsiRun::new)?,
+        ProblemKind::Mesh => runner::run(&cx, out, setup_seconds, start, mesh_motion::MeshRun::new)?,
+        ProblemKind::Fluid => runner::run(&cx, out, setup_seconds, start, fluid::FluidRun::new)?,
+        _ if sweep.is_empty() => runner::run(&cx, out, setup_seconds, start, transport::TransportRun::new)?,
         _ => run_kinetics_sweep(&cx, out, &sweep, setup_seconds)?,
     };
     summary.write(out.path(), world.rank() as usize)
@@ -436,7 +465,13 @@ fn run_kinetics_sweep(
         let mut sub = out.child(kin.name());
         info!("kinetics sweep: {kin}");
         let sub_cx = runner::Inputs { lc: &lk, ..*cx };
-        let one = runner::run(&sub_cx, &mut sub, setup_seconds, None, transport::TransportRun::new)?;
+        let one = runner::run(
+            &sub_cx,
+            &mut sub,
+            setup_seconds,
+            runner::Start::Initial,
+            transport::TransportRun::new,
+        )?;
         one.write(sub.path(), rank)?;
         results.set(format!("max_rel_error_{kin}"), one.results.get("max_rel_error"));
         balance = balance.max(one.results.f64("mass_balance_max_rel").unwrap_or(0.0));

@@ -165,6 +165,19 @@ pub fn read(path: &Path, kind: &str, fingerprint: &Fingerprint) -> Result<Resume
     })
 }
 
+/// A `--start-from` file: read, and checked against this run's kind and
+/// mesh only (the case may differ). Errors are input errors naming the file.
+pub fn read_state(path: &Path, kind: &str, fingerprint: &Fingerprint) -> Result<Resume> {
+    let record = Record::read(path).map_err(Error::input)?;
+    record
+        .check_kind_and_mesh(path, kind, &fingerprint.mesh)
+        .map_err(|e| Error::input(format!("--start-from {e}")))?;
+    Ok(Resume {
+        record,
+        path: path.to_path_buf(),
+    })
+}
+
 /// A local vector of the set-up's layout (or an owned dof array: only
 /// owned entries are read), one whole-mesh array per field. Collective.
 pub fn put_layout(r: &mut Record, name: &str, s: &Setup, world: &SimpleCommunicator, local: &[f64]) {

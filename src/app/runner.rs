@@ -103,6 +103,15 @@ pub(super) trait Problem {
     fn save(&self, r: &mut Record) -> Result<()>;
     /// The state of `save` back, at time `t`.
     fn restore(&mut self, res: &Resume, t: f64) -> Result<()>;
+    /// The state (not the solver's history) of another run's `save` as this
+    /// run's state at time `t` (`--start-from`; only FSI takes it, which
+    /// `app::run` checks before anything is written).
+    fn start_from(&mut self, res: &Resume, _t: f64) -> Result<()> {
+        Err(crate::error::Error::input(format!(
+            "{}: --start-from takes the state of transient FSI runs only",
+            res.path.display()
+        )))
+    }
     /// The results after the last step.
     fn summarise(&mut self, series: &TimeSeries, results: &mut Results) -> Result<()>;
     /// The linear solver, as PETSc describes it.
@@ -113,16 +122,28 @@ pub(super) trait Problem {
     }
 }
 
+/// Where a run's first state comes from.
+#[derive(Clone, Copy)]
+pub(super) enum Start<'a> {
+    /// The case's initial state.
+    Initial,
+    /// `--restart`: this case's own checkpoint, continued exactly.
+    Restart(&'a Path),
+    /// `--start-from`: the state in a checkpoint of another run of the same
+    /// problem kind on the same mesh (any other setting may differ), taken
+    /// as this run's state at that checkpoint's time.
+    From(&'a Path),
+}
+
 /// The columns every time series starts with.
 pub(super) const COMMON_COLUMNS: [&str; 5] = ["step", "time", "newton_iterations", "ksp_iterations", "step_seconds"];
 
-/// Build the problem with `build`, then run it from the start or from the
-/// checkpoint at `restart`; the summary.
+/// Build the problem with `build`, then run it from `start`; the summary.
 pub(super) fn run<'a, P: Problem>(
     cx: &Inputs<'a>,
     out: &mut Output,
     setup_seconds: f64,
-    restart: Option<&Path>,
+    start: Start,
     build: impl FnOnce(Inputs<'a>) -> Result<P>,
 ) -> Result<Summary> {
     let t_start = Instant::now();
@@ -132,14 +153,19 @@ pub(super) fn run<'a, P: Problem>(
     };
     let t0 = Instant::now();
     let mut problem = build(*cx)?;
-    let resume = match restart {
-        Some(path) => Some(restart::read(path, problem.plan().kind, &cx.s.fingerprint)?),
-        None => None,
+    let kind = problem.plan().kind;
+    let (resume, state) = match start {
+        Start::Initial => (None, None),
+        Start::Restart(path) => (Some(restart::read(path, kind, &cx.s.fingerprint)?), None),
+        Start::From(path) => (None, Some(restart::read_state(path, kind, &cx.s.fingerprint)?)),
     };
     let resume = resume.as_ref();
     let mut run = Run::new(cx, &problem);
     if let Some(res) = resume {
         run.resume(&mut problem, res)?;
+    }
+    if let Some(res) = &state {
+        run.start_from(&mut problem, res)?;
     }
     wall.solver_setup = t0.elapsed().as_secs_f64();
     let out_dir = out.open(cx.lc)?;
@@ -224,6 +250,26 @@ impl<'c, 'a> Run<'c, 'a> {
         problem.restore(res, t)?;
         self.first = step;
         info!("restart from {} after step {step} (t = {t:.6e})", res.path.display());
+        Ok(())
+    }
+
+    /// Take the state of `res` at its time, which must be a step of this
+    /// run before its last.
+    fn start_from<P: Problem>(&mut self, problem: &mut P, res: &Resume) -> Result<()> {
+        let t = res.record.scalar("loop/time").map_err(|e| res.damaged(e))?;
+        let dt = self.cx.lc.case.time.dt;
+        let step = (t / dt).round();
+        if (step * dt - t).abs() > 1e-9 * dt || step as usize >= self.n_steps {
+            return Err(crate::error::Error::input(format!(
+                "{}: its time {t:.9e} s is not a step of this run (time.dt = {dt:e}, time.t_end = {:e}); \
+                 give a time.dt that divides it and a later time.t_end",
+                res.path.display(),
+                self.cx.lc.case.time.t_end
+            )));
+        }
+        problem.start_from(res, t)?;
+        self.first = step as usize;
+        info!("start from the state in {} (t = {t:.6e})", res.path.display());
         Ok(())
     }
 

@@ -214,6 +214,19 @@ impl Record {
 
     /// Refuse a checkpoint of another problem kind, case or mesh.
     pub fn check_origin(&self, path: &Path, kind: &str, now: &Fingerprint) -> Result<(), String> {
+        self.check_kind_and_mesh(path, kind, &now.mesh)?;
+        if let Some(d) = crate::case::first_difference(&self.fingerprint.case, &now.case) {
+            return Err(format!(
+                "{}: written by another case: {d}; restart with the case that wrote it",
+                path.display()
+            ));
+        }
+        Ok(())
+    }
+
+    /// Refuse a checkpoint of another problem kind or mesh (a state taken
+    /// over by another case).
+    pub fn check_kind_and_mesh(&self, path: &Path, kind: &str, mesh: &str) -> Result<(), String> {
         let name = path.display();
         if self.kind != kind {
             return Err(format!(
@@ -221,15 +234,10 @@ impl Record {
                 self.kind
             ));
         }
-        if self.fingerprint.mesh != now.mesh {
+        if self.fingerprint.mesh != mesh {
             return Err(format!(
-                "{name}: written on another mesh ({}; this case's: {}); restart with the case and mesh that wrote it",
-                self.fingerprint.mesh, now.mesh
-            ));
-        }
-        if let Some(d) = crate::case::first_difference(&self.fingerprint.case, &now.case) {
-            return Err(format!(
-                "{name}: written by another case: {d}; restart with the case that wrote it"
+                "{name}: written on another mesh ({}; this case's: {mesh}); use the mesh that wrote it",
+                self.fingerprint.mesh
             ));
         }
         Ok(())
