@@ -433,6 +433,18 @@ impl Snes {
 
     /// Solve F(x) = 0 from `x` (overwritten with the solution). Converged
     /// or not, the outcome says what happened; an error means a callback
+    /// Whether the line search is the problem's own (`shell`, see
+    /// [`NonlinearProblem::line_search`]).
+    pub fn line_search_is_shell(&self) -> Result<bool, PetscError> {
+        let mut ls: sys::SNESLineSearch = std::ptr::null_mut();
+        let mut t: sys::SNESLineSearchType = std::ptr::null();
+        unsafe {
+            chk(sys::SNESGetLineSearch(self.raw, &mut ls))?;
+            chk(sys::SNESLineSearchGetType(ls, &mut t))?;
+            Ok(!t.is_null() && std::ffi::CStr::from_ptr(t).to_bytes() == b"shell")
+        }
+    }
+
     /// failed (its message) or PETSc did.
     pub fn solve(&mut self, problem: &mut dyn NonlinearProblem, x: &mut Vector) -> Result<SnesOutcome, String> {
         if let Some(atol) = problem.absolute_tolerance() {

@@ -557,7 +557,7 @@ impl<'m> Fsi<'m> {
         self.refactor = true;
         let comm = self.comm;
         let mut j = self.jac.as_ref().expect("Jacobian present").alias();
-        let mut step = newton::FsiStep::new(self, self.time);
+        let mut step = newton::FsiStep::new(self, self.time, false);
         crate::petsc::jacobian_check::check_blocks(comm, &mut step, &x, &mut j, &blocks, perturb)
             .map_err(Error::runtime)
     }

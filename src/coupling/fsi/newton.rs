@@ -62,6 +62,11 @@ pub(super) struct FsiStep<'a, 'm> {
     /// The rotation the current residual was turned by (identity when the
     /// Jacobian is fresh or `fsi.corotate` is off).
     corotation: Corotation,
+    /// [`Self::decide`] ran for the coming iteration; it does not when a
+    /// PETSc line search replaces the problem's own, which alone turns the
+    /// update back (so then nothing is turned).
+    decided: bool,
+    own_search: bool,
     pub report: StepReport,
 }
 
@@ -90,7 +95,8 @@ impl UpdateVectors {
 }
 
 impl<'a, 'm> FsiStep<'a, 'm> {
-    pub fn new(fsi: &'a mut Fsi<'m>, t_new: f64) -> FsiStep<'a, 'm> {
+    /// One step's solve; `own_search`: the problem's own line search runs.
+    pub fn new(fsi: &'a mut Fsi<'m>, t_new: f64, own_search: bool) -> FsiStep<'a, 'm> {
         let dt = fsi.transient.as_ref().map_or(0.0, |t| t.dt);
         let (idx, val) = fsi.dirichlet_entries(t_new);
         let constrained = crate::physics::owned_values_of(&fsi.dirichlet_rows, &idx, &val);
@@ -113,6 +119,8 @@ impl<'a, 'm> FsiStep<'a, 'm> {
             vectors: None,
             keep_next: false,
             corotation: Corotation::default(),
+            decided: false,
+            own_search,
             report: StepReport::default(),
         }
     }
@@ -184,7 +192,9 @@ impl<'a, 'm> FsiStep<'a, 'm> {
             self.base = (self.norm, 0);
         }
         self.keep_next = self.keep_jacobian();
-        self.corotation = match (&self.fsi.factored_at, self.keep_next && self.fsi.corotate) {
+        self.decided = true;
+        let turn = self.keep_next && self.fsi.corotate && self.own_search;
+        self.corotation = match (&self.fsi.factored_at, turn) {
             (Some(kept), true) => Corotation::between(self.fsi, &kept.iterate, &self.local),
             _ => Corotation::default(),
         };
@@ -198,6 +208,14 @@ impl<'a, 'm> FsiStep<'a, 'm> {
     }
 
     fn jacobian_at(&mut self, x: &Vector) -> Result<()> {
+        if !std::mem::take(&mut self.decided) {
+            // A PETSc line search computed this residual.
+            if self.iteration == 0 {
+                self.base = (self.norm, 0);
+            }
+            self.keep_next = self.keep_jacobian();
+            self.corotation = Corotation::default();
+        }
         self.kept = self.keep_next;
         self.force_fresh = false;
         if !self.kept {

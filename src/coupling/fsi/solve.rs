@@ -218,7 +218,8 @@ impl<'m> Fsi<'m> {
         // The old level, Δt and θ stay fixed while SNES iterates.
         self.prepare_structure_step();
         let solved = configured.map_err(|e| e.0).and_then(|_| {
-            let mut step = newton::FsiStep::new(self, t_new);
+            let own_search = snes.line_search_is_shell().map_err(|e| e.to_string())?;
+            let mut step = newton::FsiStep::new(self, t_new, own_search);
             let outcome = snes.solve(&mut step, &mut x);
             outcome.map(|o| (o, std::mem::take(&mut step.report)))
         });
