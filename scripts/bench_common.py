@@ -10,7 +10,8 @@ import tempfile
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
-EXE = ROOT / "target" / "release" / "biofilm"
+# BIOFILM_EXE pins a copy of the binary for studies that outlive a rebuild.
+EXE = Path(os.environ.get("BIOFILM_EXE", ROOT / "target" / "release" / "biofilm"))
 
 
 def mpi_env():
@@ -23,6 +24,31 @@ def mpi_env():
         OMPI_MCA_mpi_yield_when_idle="1",
     )
     return env
+
+
+def scaled_axis(points, cells, k):
+    cells = [max(1, round(c * k)) for c in cells]
+    return f"{{points={points},cells={cells}}}"
+
+
+def block_sets(k):
+    """cases/fsi-block-3d.toml with every `cells` entry times k (5.4e5 unknowns at k = 4), one step."""
+    return [
+        "mesh.x=" + scaled_axis([0.0, 0.4, 0.6, 1.2], [6, 4, 8], k),
+        "mesh.y=" + scaled_axis([0.0, 0.25, 0.5], [4, 4], k),
+        "mesh.z=" + scaled_axis([0.0, 0.1, 0.3, 0.4], [2, 4, 2], k),
+        "time.t_end=0.05",
+    ]
+
+
+def transport_sets(k):
+    """cases/mass-conservation.toml, 3D, every `cells` entry times k (5e5 unknowns at k = 8.5)."""
+    return [
+        "mesh.x=" + scaled_axis([0.0, 0.01], [8], k),
+        "mesh.y=" + scaled_axis([0.0, 0.002, 0.01], [4, 8], k),
+        "mesh.z=" + scaled_axis([0.0, 0.01], [8], k),
+        "time.t_end=200.0",
+    ]
 
 
 def run(case, sets=(), petsc=(), ranks=1):

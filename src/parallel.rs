@@ -3,6 +3,8 @@
 use mpi::topology::SimpleCommunicator;
 use mpi::traits::*;
 
+use crate::error::{Error, ErrorKind};
+
 /// Each rank's count `n` on every rank, and the displacements of a
 /// gather of those counts (exclusive prefix sums).
 pub fn gathered_counts(comm: &SimpleCommunicator, n: usize) -> (Vec<i32>, Vec<i32>) {
@@ -17,4 +19,171 @@ pub fn gathered_counts(comm: &SimpleCommunicator, n: usize) -> (Vec<i32>, Vec<i3
         })
         .collect();
     (counts, displs)
+}
+
+/// Largest message sent at once: MPI counts are 32-bit.
+const CHUNK: usize = 1 << 30;
+
+/// Send `bytes` to rank `to` (any length: long messages go in chunks).
+pub fn send_bytes(comm: &SimpleCommunicator, to: usize, bytes: &[u8]) {
+    let peer = comm.process_at_rank(to as i32);
+    peer.send(&(bytes.len() as u64));
+    for chunk in bytes.chunks(CHUNK) {
+        peer.send(chunk);
+    }
+}
+
+/// Receive what [`send_bytes`] sent from rank `from`.
+pub fn receive_bytes(comm: &SimpleCommunicator, from: usize) -> Vec<u8> {
+    let peer = comm.process_at_rank(from as i32);
+    let (len, _) = peer.receive::<u64>();
+    let mut bytes = Vec::with_capacity(len as usize);
+    while bytes.len() < len as usize {
+        let (chunk, _) = peer.receive_vec::<u8>();
+        bytes.extend_from_slice(&chunk);
+    }
+    bytes
+}
+
+/// Rank 0's `bytes` on every rank.
+pub fn broadcast_bytes(comm: &SimpleCommunicator, bytes: &mut Vec<u8>) {
+    let root = comm.process_at_rank(0);
+    let mut len = bytes.len() as u64;
+    root.broadcast_into(&mut len);
+    bytes.resize(len as usize, 0);
+    for chunk in bytes.chunks_mut(CHUNK) {
+        root.broadcast_into(chunk);
+    }
+}
+
+/// Rank 0's outcome on every rank: `Ok` or rank 0's error, with its kind
+/// and message. For work that only rank 0 does (reading the mesh), so
+/// that every rank stops the same way on bad input.
+pub fn root_outcome(comm: &SimpleCommunicator, mine: Result<(), Error>) -> Result<(), Error> {
+    let mut wire = match &mine {
+        Ok(()) => vec![0u8],
+        Err(Error(msg, kind)) => {
+            let code = match kind {
+                ErrorKind::Input => 1u8,
+                ErrorKind::Runtime => 2,
+                ErrorKind::Interrupted => 3,
+            };
+            std::iter::once(code).chain(msg.bytes()).collect()
+        }
+    };
+    broadcast_bytes(comm, &mut wire);
+    let kind = match wire[0] {
+        0 => return Ok(()),
+        1 => ErrorKind::Input,
+        2 => ErrorKind::Runtime,
+        _ => ErrorKind::Interrupted,
+    };
+    Err(Error(String::from_utf8_lossy(&wire[1..]).into_owned(), kind))
+}
+
+/// All-to-all of variable-length lists: `outgoing[r]` goes to rank `r`;
+/// returns what each rank sent here.
+pub fn exchange(comm: &SimpleCommunicator, outgoing: &[Vec<u64>]) -> Vec<Vec<u64>> {
+    let size = comm.size() as usize;
+    let send_counts: Vec<i32> = outgoing.iter().map(|v| v.len() as i32).collect();
+    let mut recv_counts = vec![0i32; size];
+    comm.all_to_all_into(&send_counts[..], &mut recv_counts[..]);
+    let displs = |counts: &[i32]| -> Vec<i32> {
+        counts
+            .iter()
+            .scan(0, |acc, &c| {
+                let d = *acc;
+                *acc += c;
+                Some(d)
+            })
+            .collect()
+    };
+    let (send_displs, recv_displs) = (displs(&send_counts), displs(&recv_counts));
+    let flat: Vec<u64> = outgoing.concat();
+    let mut received = vec![0u64; recv_counts.iter().sum::<i32>() as usize];
+    {
+        let send = mpi::datatype::Partition::new(&flat[..], &send_counts[..], &send_displs[..]);
+        let mut recv = mpi::datatype::PartitionMut::new(&mut received[..], &recv_counts[..], &recv_displs[..]);
+        comm.all_to_all_varcount_into(&send, &mut recv);
+    }
+    (0..size)
+        .map(|r| {
+            let start = recv_displs[r] as usize;
+            received[start..start + recv_counts[r] as usize].to_vec()
+        })
+        .collect()
+}
+
+/// Values packed into bytes for one message, read back by [`Unpack`] in
+/// the same order (native byte order: both ends run the same binary).
+#[derive(Default)]
+pub struct Pack(pub Vec<u8>);
+
+impl Pack {
+    pub fn usize(&mut self, v: usize) {
+        self.0.extend_from_slice(&(v as u64).to_ne_bytes());
+    }
+    pub fn usizes(&mut self, v: &[usize]) {
+        self.usize(v.len());
+        v.iter()
+            .for_each(|&x| self.0.extend_from_slice(&(x as u64).to_ne_bytes()));
+    }
+    pub fn u32s(&mut self, v: &[u32]) {
+        self.usize(v.len());
+        v.iter().for_each(|x| self.0.extend_from_slice(&x.to_ne_bytes()));
+    }
+    pub fn f64s(&mut self, v: &[f64]) {
+        self.usize(v.len());
+        v.iter().for_each(|x| self.0.extend_from_slice(&x.to_ne_bytes()));
+    }
+    pub fn strings(&mut self, v: &[String]) {
+        self.usize(v.len());
+        for s in v {
+            self.usize(s.len());
+            self.0.extend_from_slice(s.as_bytes());
+        }
+    }
+}
+
+/// Reads what a [`Pack`] wrote.
+pub struct Unpack<'a> {
+    bytes: &'a [u8],
+    at: usize,
+}
+
+impl<'a> Unpack<'a> {
+    pub fn new(bytes: &'a [u8]) -> Self {
+        Unpack { bytes, at: 0 }
+    }
+    fn take<const N: usize>(&mut self) -> [u8; N] {
+        let out = self.bytes[self.at..self.at + N].try_into().expect("N bytes");
+        self.at += N;
+        out
+    }
+    pub fn usize(&mut self) -> usize {
+        u64::from_ne_bytes(self.take()) as usize
+    }
+    pub fn usizes(&mut self) -> Vec<usize> {
+        let n = self.usize();
+        (0..n).map(|_| self.usize()).collect()
+    }
+    pub fn u32s(&mut self) -> Vec<u32> {
+        let n = self.usize();
+        (0..n).map(|_| u32::from_ne_bytes(self.take())).collect()
+    }
+    pub fn f64s(&mut self) -> Vec<f64> {
+        let n = self.usize();
+        (0..n).map(|_| f64::from_ne_bytes(self.take())).collect()
+    }
+    pub fn strings(&mut self) -> Vec<String> {
+        let n = self.usize();
+        (0..n)
+            .map(|_| {
+                let len = self.usize();
+                let s = String::from_utf8_lossy(&self.bytes[self.at..self.at + len]).into_owned();
+                self.at += len;
+                s
+            })
+            .collect()
+    }
 }

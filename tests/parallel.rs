@@ -101,3 +101,24 @@ fn gmsh_and_generated_meshes_give_the_same_answer() {
         assert!((num(&sg, "l2_error") - num(&sm, "l2_error")).abs() < 1e-10);
     }
 }
+
+/// Rank 0 reads the mesh and sends each rank its part: after set-up no
+/// rank holds more than its share of the mesh (1.3 × whole / ranks, the
+/// part's own numbering and the partition's imbalance included) plus its
+/// ghost nodes and halo cells.
+#[test]
+fn each_rank_holds_only_its_part_of_the_mesh() {
+    let (_, s) = run_fresh("mesh-parts-2", "mms-diffusion-3d.toml", 2, &["mesh.refine=2"]);
+    let m = &s["mesh_memory"];
+    let whole = num(m, "whole_mesh_bytes");
+    let parts = numbers(m, "part_bytes_by_rank");
+    let halos = numbers(m, "halo_bytes_by_rank");
+    assert_eq!(parts.len(), 2);
+    assert!(whole > 1e5, "the whole mesh is {whole} B");
+    for (r, (part, halo)) in parts.iter().zip(&halos).enumerate() {
+        let share = (part - halo) / (whole / 2.0);
+        eprintln!("rank {r}: part {part} B, halo {halo} B, {share:.3} × whole/2 without the halo");
+        assert!(share <= 1.3, "rank {r} holds {share:.3} × its share of the mesh");
+        assert!(*halo < 0.25 * part, "rank {r}: halo {halo} B of {part} B");
+    }
+}

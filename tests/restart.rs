@@ -72,9 +72,10 @@ fn stopped_and_continued(name: &str, case_path: &Path, ranks: usize, sets: &[&st
 
 /// Wall-clock columns and keys, which no two runs share.
 const TIMING_COLUMNS: [&str; 4] = ["step_seconds", "residual_seconds", "jacobian_seconds", "solve_seconds"];
-const TIMING_KEYS: [&str; 3] = [
+const TIMING_KEYS: [&str; 4] = [
     "wall_time",
     "peak_memory_mib_per_rank",
+    "peak_memory_mib_by_rank",
     "step_seconds_median_second_half",
 ];
 

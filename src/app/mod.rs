@@ -7,8 +7,9 @@ use crate::fem::{DofLayout, FieldSpec};
 use crate::info;
 use crate::io::run_dir::Mode;
 use crate::mesh::generator::{self, Axis, BlockSpec, BoxRegion};
-use crate::mesh::partition::partition_cells;
+use crate::mesh::partition::{partition_here, scatter};
 use crate::mesh::{gmsh, LocalMesh, Mesh};
+use crate::parallel::{Pack, Unpack};
 use mpi::collective::SystemOperation;
 use mpi::topology::SimpleCommunicator;
 use mpi::traits::*;
@@ -40,9 +41,10 @@ fn setup_bytes_per_cell(dim: usize) -> f64 {
     }
 }
 
-/// Refuse a box mesh whose set-up would not fit into this node's memory,
-/// before allocating any of it.
-fn check_box_mesh_memory(lc: &LoadedCase, world: &SimpleCommunicator) -> Result<()> {
+/// Refuse a box mesh whose set-up would not fit into this node's memory
+/// (`ranks_here` ranks on the node each holding the whole mesh), before
+/// allocating any of it.
+fn check_box_mesh_memory(lc: &LoadedCase, ranks_here: usize) -> Result<()> {
     let m = &lc.case.mesh;
     if m.kind != MeshKind::Box {
         return Ok(()); // a mesh file's size bounds what reading it allocates
@@ -53,8 +55,7 @@ fn check_box_mesh_memory(lc: &LoadedCase, world: &SimpleCommunicator) -> Result<
         .filter_map(|a| a.as_ref())
         .map(|a| a.cells.iter().map(|&c| c as f64).sum::<f64>() * f64::from(1u32 << m.refine.min(20)))
         .product();
-    let ranks_here = world.split_shared(0).size() as f64;
-    let need = cells * setup_bytes_per_cell(lc.dim()) * ranks_here;
+    let need = cells * setup_bytes_per_cell(lc.dim()) * ranks_here as f64;
     let available = available_memory_bytes();
     if need > available {
         return Err(Error::input(format!(
@@ -80,9 +81,10 @@ fn available_memory_bytes() -> f64 {
         .map_or(f64::MAX, |kib| kib * 1024.0)
 }
 
-/// Build the whole mesh the case describes.
-pub fn build_mesh(lc: &LoadedCase, world: &SimpleCommunicator) -> Result<Mesh> {
-    check_box_mesh_memory(lc, world)?;
+/// Build the whole mesh the case describes (`ranks_here`: the ranks on
+/// this node that do the same).
+pub fn build_mesh(lc: &LoadedCase, ranks_here: usize) -> Result<Mesh> {
+    check_box_mesh_memory(lc, ranks_here)?;
     let m = &lc.case.mesh;
     let mesh = match m.kind {
         MeshKind::Gmsh => gmsh::read(&lc.mesh_file().expect("validated"))?,
@@ -152,34 +154,122 @@ pub struct Setup {
     pub boundary_faces: Vec<(String, usize)>,
     /// The case and the mesh as built, for checkpoints.
     pub fingerprint: crate::io::checkpoint::Fingerprint,
+    /// Mesh data held: the whole mesh on the reader, each rank's part.
+    pub mesh_memory: summary::MeshMemory,
 }
 
+/// What only the reader knows of the whole mesh, for every rank.
+struct WholeMesh {
+    cells: usize,
+    nodes: usize,
+    region_cells: Vec<(String, usize)>,
+    boundary_faces: Vec<(String, usize)>,
+    fingerprint: String,
+    bytes: usize,
+}
+
+impl WholeMesh {
+    fn of(mesh: &Mesh) -> WholeMesh {
+        WholeMesh {
+            cells: mesh.n_cells(),
+            nodes: mesh.n_nodes(),
+            region_cells: mesh.region_cell_counts(),
+            boundary_faces: mesh.boundary_face_counts(),
+            fingerprint: mesh.fingerprint(),
+            bytes: mesh.bytes(),
+        }
+    }
+
+    /// Rank 0's description on every rank.
+    fn broadcast(mine: Option<WholeMesh>, world: &SimpleCommunicator) -> WholeMesh {
+        let mut p = Pack::default();
+        if let Some(w) = &mine {
+            let (mut names, mut counts): (Vec<String>, Vec<usize>) = w.region_cells.iter().cloned().unzip();
+            let (bn, bc): (Vec<String>, Vec<usize>) = w.boundary_faces.iter().cloned().unzip();
+            names.extend(bn);
+            counts.extend(bc);
+            p.usizes(&[w.cells, w.nodes, w.bytes, w.region_cells.len()]);
+            p.strings(&names);
+            p.usizes(&counts);
+            p.strings(std::slice::from_ref(&w.fingerprint));
+        }
+        crate::parallel::broadcast_bytes(world, &mut p.0);
+        let mut u = Unpack::new(&p.0);
+        let (sizes, names, counts) = (u.usizes(), u.strings(), u.usizes());
+        let pairs = |r: std::ops::Range<usize>| {
+            names[r.clone()]
+                .iter()
+                .cloned()
+                .zip(counts[r].iter().copied())
+                .collect()
+        };
+        WholeMesh {
+            cells: sizes[0],
+            nodes: sizes[1],
+            bytes: sizes[2],
+            region_cells: pairs(0..sizes[3]),
+            boundary_faces: pairs(sizes[3]..names.len()),
+            fingerprint: u.strings().remove(0),
+        }
+    }
+}
+
+/// On the reader (rank 0): the whole mesh and its partition; checked
+/// there, with the outcome on every rank.
+fn read_and_partition(lc: &LoadedCase, world: &SimpleCommunicator) -> Result<Option<(Mesh, Vec<usize>)>> {
+    let mine = (world.rank() == 0).then(|| {
+        let mesh = build_mesh(lc, 1)?;
+        let part = partition_here(&mesh, world.size() as usize, None).map_err(Error::input)?;
+        Ok((mesh, part))
+    });
+    let outcome = match &mine {
+        Some(Err(e)) => Err(Error::clone(e)),
+        _ => Ok(()),
+    };
+    crate::parallel::root_outcome(world, outcome)?;
+    Ok(mine.map(|r| r.expect("checked above")))
+}
+
+/// Rank 0 reads or generates the mesh, checks and partitions it and sends
+/// each rank its part; the dofs are then numbered from the parts alone,
+/// so no other rank ever holds the whole mesh, and rank 0 drops it here.
 pub fn setup(lc: &LoadedCase, world: &SimpleCommunicator) -> Result<Setup> {
-    let mesh = build_mesh(lc, world)?;
-    let part = partition_cells(&mesh, world).map_err(Error::input)?;
-    let local = LocalMesh::distribute(&mesh, &part, world.rank() as usize, world.size() as usize);
+    let whole = read_and_partition(lc, world)?;
+    let facts = WholeMesh::broadcast(whole.as_ref().map(|(m, _)| WholeMesh::of(m)), world);
+    let local = scatter(
+        whole.as_ref().map(|(m, _)| m),
+        whole.as_ref().map_or(&[][..], |(_, p)| p),
+        world,
+    );
+    if whole.is_some() {
+        drop(whole);
+        // Give the whole mesh's pages back: the reader then holds what the others do.
+        unsafe { libc::malloc_trim(0) };
+    }
     // The solid carries a displacement vector, the scalar problems one field.
     let field = |name: &str, ncomp: usize| FieldSpec {
         name: name.into(),
         ncomp,
         regions: vec![],
     };
+    let dim = local.dim;
     let specs = match lc.case.problem.kind {
-        ProblemKind::Solid | ProblemKind::Mesh => vec![field("displacement", mesh.dim)],
-        ProblemKind::Fluid => vec![field("velocity", mesh.dim), field("pressure", 1)],
-        ProblemKind::Fsi => crate::coupling::fsi::field_specs(lc, &mesh),
+        ProblemKind::Solid | ProblemKind::Mesh => vec![field("displacement", dim)],
+        ProblemKind::Fluid => vec![field("velocity", dim), field("pressure", 1)],
+        ProblemKind::Fsi => crate::coupling::fsi::field_specs(lc, dim, &local.regions),
         ProblemKind::Diffusion | ProblemKind::Transport | ProblemKind::Growth => vec![field("u", 1)],
     };
-    let layout = DofLayout::build(&mesh, &part, &local, &specs).map_err(Error::input)?;
+    let layout = DofLayout::distributed(&local, &specs, world).map_err(Error::input)?;
     Ok(Setup {
         fingerprint: crate::io::checkpoint::Fingerprint {
             case: case::case_fingerprint(&lc.case),
-            mesh: mesh.fingerprint(),
+            mesh: facts.fingerprint,
         },
-        global_cells: mesh.n_cells(),
-        global_nodes: mesh.n_nodes(),
-        region_cells: mesh.region_cell_counts(),
-        boundary_faces: mesh.boundary_face_counts(),
+        mesh_memory: summary::MeshMemory::of(facts.bytes, &local, world),
+        global_cells: facts.cells,
+        global_nodes: facts.nodes,
+        region_cells: facts.region_cells,
+        boundary_faces: facts.boundary_faces,
         mesh: local,
         layout,
     })
@@ -212,6 +302,8 @@ pub fn check(path: &Path, overrides: &[String], petsc_options: &[String], world:
     let mut max_owned = 0u64;
     world.all_reduce_into(&owned, &mut min_owned, SystemOperation::min());
     world.all_reduce_into(&owned, &mut max_owned, SystemOperation::max());
+    let peak = summary::peak_memory_mib_by_rank(world);
+    let now = summary::resident_memory_mib_by_rank(world);
     if world.rank() == 0 {
         println!("case      {}", lc.file());
         println!("problem   {} ({}D)", lc.case.problem.kind, s.mesh.dim);
@@ -236,6 +328,17 @@ pub fn check(path: &Path, overrides: &[String], petsc_options: &[String], world:
             "ranks     {} (owned dofs per rank {min_owned}..{max_owned})",
             world.size()
         );
+        let m = &s.mesh_memory;
+        println!(
+            "mesh data {} B whole (on rank 0 during set-up only)",
+            m.whole_mesh_bytes
+        );
+        for (r, (part, halo)) in m.part_bytes_by_rank.iter().zip(&m.halo_bytes_by_rank).enumerate() {
+            println!(
+                "  rank {r:<4} part {part} B (halo {halo} B), peak RSS {:.1} MiB, RSS after set-up {:.1} MiB",
+                peak[r], now[r]
+            );
+        }
         println!("ok");
     }
     Ok(())
@@ -365,7 +468,8 @@ fn unused_user_options(lc: &LoadedCase, command_line: &[String]) -> Vec<String> 
 
 fn run_growth(lc: &LoadedCase, out: &mut Output, restart: Option<&Path>, world: &SimpleCommunicator) -> Result<()> {
     let t_start = Instant::now();
-    let mesh = build_mesh(lc, world)?;
+    // The growth loop keeps the whole mesh on every rank.
+    let mesh = build_mesh(lc, world.split_shared(0).size() as usize)?;
     let setup_seconds = t_start.elapsed().as_secs_f64();
     let size = format!("{} cells, {} nodes", mesh.n_cells(), mesh.n_nodes());
     info!(
@@ -399,6 +503,8 @@ fn run_growth(lc: &LoadedCase, out: &mut Output, restart: Option<&Path>, world: 
         results: summary::Results::from(report.results),
         wall_time,
         peak_memory_mib_per_rank: peak_memory_mib(world),
+        peak_memory_mib_by_rank: summary::peak_memory_mib_by_rank(world),
+        mesh_memory: None,
     };
     summary.write(&out.open(lc)?, world.rank() as usize)
 }
@@ -513,14 +619,5 @@ fn report_jacobian_blocks(results: &mut summary::Results, errors: &[crate::petsc
 
 /// Largest peak resident memory of a rank (MiB), over all ranks.
 pub(crate) fn peak_memory_mib(world: &SimpleCommunicator) -> f64 {
-    let mut usage: libc::rusage = unsafe { std::mem::zeroed() };
-    // ru_maxrss is in KiB on Linux.
-    let mine = if unsafe { libc::getrusage(libc::RUSAGE_SELF, &mut usage) } == 0 {
-        usage.ru_maxrss as f64 / 1024.0
-    } else {
-        0.0
-    };
-    let mut most = 0.0f64;
-    world.all_reduce_into(&mine, &mut most, SystemOperation::max());
-    most
+    summary::peak_memory_mib_by_rank(world).into_iter().fold(0.0, f64::max)
 }

@@ -207,6 +207,8 @@ pub(super) fn header(cx: &Inputs, solver: String, work: Work, results: Results, 
         results,
         wall_time,
         peak_memory_mib_per_rank: super::peak_memory_mib(cx.world),
+        peak_memory_mib_by_rank: super::summary::peak_memory_mib_by_rank(cx.world),
+        mesh_memory: Some(s.mesh_memory.clone()),
     }
 }
 

@@ -7,6 +7,8 @@ use crate::case::ProblemKind;
 use crate::error::{Context, Error, Result};
 use crate::io::write_atomic;
 use crate::physics::StepReport;
+use mpi::topology::SimpleCommunicator;
+use mpi::traits::*;
 use serde::Serialize;
 use serde_json::Value;
 use std::collections::BTreeMap;
@@ -39,6 +41,62 @@ pub struct Summary {
     pub wall_time: WallTime,
     /// Largest peak resident memory of any rank.
     pub peak_memory_mib_per_rank: f64,
+    /// Peak resident memory of each rank.
+    pub peak_memory_mib_by_rank: Vec<f64>,
+    /// Mesh data held (none for growth, whose meshes change).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub mesh_memory: Option<MeshMemory>,
+}
+
+/// Bytes of mesh data: the whole mesh, which only the reader (rank 0)
+/// holds and only during set-up, and each rank's part after it.
+#[derive(Serialize, Clone, Debug, Default)]
+pub struct MeshMemory {
+    pub whole_mesh_bytes: usize,
+    /// Each rank's part, and the share of it in ghost nodes and halo cells.
+    pub part_bytes_by_rank: Vec<usize>,
+    pub halo_bytes_by_rank: Vec<usize>,
+}
+
+impl MeshMemory {
+    /// Collective: every rank's part of `local`.
+    pub fn of(whole_mesh_bytes: usize, local: &crate::mesh::LocalMesh, world: &SimpleCommunicator) -> MeshMemory {
+        let (part, halo) = local.bytes();
+        let mut all = vec![0u64; 2 * world.size() as usize];
+        world.all_gather_into(&[part as u64, halo as u64][..], &mut all[..]);
+        MeshMemory {
+            whole_mesh_bytes,
+            part_bytes_by_rank: all.iter().step_by(2).map(|&b| b as usize).collect(),
+            halo_bytes_by_rank: all.iter().skip(1).step_by(2).map(|&b| b as usize).collect(),
+        }
+    }
+}
+
+/// Resident memory of each rank now (MiB; collective).
+pub fn resident_memory_mib_by_rank(world: &SimpleCommunicator) -> Vec<f64> {
+    // The second field of /proc/self/statm: resident pages.
+    let pages = std::fs::read_to_string("/proc/self/statm")
+        .ok()
+        .and_then(|t| t.split_whitespace().nth(1).and_then(|v| v.parse::<f64>().ok()))
+        .unwrap_or(0.0);
+    let page = unsafe { libc::sysconf(libc::_SC_PAGESIZE) } as f64;
+    let mut all = vec![0.0f64; world.size() as usize];
+    world.all_gather_into(&(pages * page / (1024.0 * 1024.0)), &mut all[..]);
+    all
+}
+
+/// Peak resident memory of each rank (MiB; collective).
+pub fn peak_memory_mib_by_rank(world: &SimpleCommunicator) -> Vec<f64> {
+    let mut usage: libc::rusage = unsafe { std::mem::zeroed() };
+    // ru_maxrss is in KiB on Linux.
+    let mine = if unsafe { libc::getrusage(libc::RUSAGE_SELF, &mut usage) } == 0 {
+        usage.ru_maxrss as f64 / 1024.0
+    } else {
+        0.0
+    };
+    let mut all = vec![0.0f64; world.size() as usize];
+    world.all_gather_into(&mine, &mut all[..]);
+    all
 }
 
 impl Summary {

@@ -22,7 +22,7 @@ pub struct FieldSpec {
 }
 
 /// One field's numbering on this rank.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct FieldDofs {
     /// As in its [`FieldSpec`].
     pub name: String,
@@ -52,7 +52,7 @@ impl FieldDofs {
     }
 }
 
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct DofLayout {
     /// One per field, in numbering order.
     pub fields: Vec<FieldDofs>,
@@ -65,21 +65,30 @@ pub struct DofLayout {
     pub ghosts: Vec<Index>,
 }
 
-/// The region mask of each field and which nodes it lives on.
-fn memberships(mesh: &Mesh, specs: &[FieldSpec]) -> Result<Vec<(u64, Vec<bool>)>, String> {
-    let mut out = Vec::new();
+/// The region mask of each field over the region names `regions`.
+pub(crate) fn region_masks(regions: &[String], specs: &[FieldSpec]) -> Result<Vec<u64>, String> {
+    let mut masks = Vec::new();
     for s in specs {
         let mut mask = if s.regions.is_empty() { u64::MAX } else { 0 };
         for r in &s.regions {
-            let id = mesh.region_id(r).ok_or_else(|| {
+            let id = regions.iter().position(|x| x == r).ok_or_else(|| {
                 format!(
                     "field `{}` lives on region `{r}`, which the mesh does not have (regions: {})",
                     s.name,
-                    mesh.regions.join(", ")
+                    regions.join(", ")
                 )
             })?;
             mask |= 1u64 << id;
         }
+        masks.push(mask);
+    }
+    Ok(masks)
+}
+
+/// The region mask of each field and which nodes it lives on.
+fn memberships(mesh: &Mesh, specs: &[FieldSpec]) -> Result<Vec<(u64, Vec<bool>)>, String> {
+    let mut out = Vec::new();
+    for mask in region_masks(&mesh.regions, specs)? {
         let mut is = vec![false; mesh.n_nodes()];
         for c in (0..mesh.n_cells()).filter(|&c| mask & (1u64 << mesh.cell_region[c]) != 0) {
             for &n in mesh.cell(c) {
@@ -231,7 +240,7 @@ impl DofLayout {
             if d < 0 {
                 return -1;
             }
-            let o = mesh.node_owner[l];
+            let o = mesh.node_owner(l);
             (d as usize - field_starts[o] + block_starts[o]) as Index
         };
         let node_dof: Vec<Index> = (0..mesh.n_nodes()).map(renumber).collect();
@@ -329,7 +338,7 @@ mod tests {
                         assert_eq!(prev, d);
                     }
                     // Owned dofs sit in the owner's range, local positions agree.
-                    let owned = local.node_owner[l] == rank;
+                    let owned = local.node_owner(l) == rank;
                     let in_range =
                         (d as usize) >= layout.rank_start && (d as usize) < layout.rank_start + layout.n_owned;
                     assert_eq!(owned, in_range);

@@ -6,6 +6,7 @@ pub mod csr;
 pub mod dofmap;
 pub mod dual;
 pub mod element;
+pub mod numbering;
 pub mod quadrature;
 pub mod sparsity;
 pub mod transfer;

@@ -70,7 +70,7 @@ pub fn preallocate(mesh: &LocalMesh, layout: &DofLayout, couples: impl Fn(usize,
                             continue;
                         }
                         mark[key] = stamp;
-                        if mesh.node_owner[m] == mesh.rank {
+                        if m < mesh.n_owned_nodes {
                             d += gd.ncomp as Index;
                         } else {
                             o += gd.ncomp as Index;

@@ -107,6 +107,21 @@ impl Mesh {
         self.coords.len() / self.dim
     }
 
+    /// Bytes of mesh data held (coordinates, cells, faces, names).
+    pub fn bytes(&self) -> usize {
+        let u = std::mem::size_of::<usize>();
+        let names = |v: &[String]| v.iter().map(|s| s.len() + u).sum::<usize>();
+        self.coords.len() * 8
+            + self.cells.len() * u
+            + self.cell_region.len() * 4
+            + self.faces.len() * u
+            + self.face_tag.len() * 4
+            + self.face_cell.len() * u
+            + self.cell_label.len() * 8
+            + names(&self.regions)
+            + names(&self.boundaries)
+    }
+
     /// Cells per region name, in region order.
     pub fn region_cell_counts(&self) -> Vec<(String, usize)> {
         let mut counts = vec![0usize; self.regions.len()];

@@ -705,9 +705,8 @@ fn monolithic_solver(
 
 /// The monolithic system's fields: displacement everywhere, velocity and
 /// pressure on the fluid regions (those whose material has no law).
-pub fn field_specs(case: &LoadedCase, mesh: &crate::mesh::Mesh) -> Vec<crate::fem::FieldSpec> {
-    let fluid: Vec<String> = mesh
-        .regions
+pub fn field_specs(case: &LoadedCase, dim: usize, regions: &[String]) -> Vec<crate::fem::FieldSpec> {
+    let fluid: Vec<String> = regions
         .iter()
         .filter(|r| case.case.materials.get(*r).is_some_and(|m| m.law.is_none()))
         .cloned()
@@ -718,8 +717,8 @@ pub fn field_specs(case: &LoadedCase, mesh: &crate::mesh::Mesh) -> Vec<crate::fe
         regions,
     };
     vec![
-        spec("displacement", mesh.dim, vec![]),
-        spec("velocity", mesh.dim, fluid.clone()),
+        spec("displacement", dim, vec![]),
+        spec("velocity", dim, fluid.clone()),
         spec("pressure", 1, fluid),
     ]
 }

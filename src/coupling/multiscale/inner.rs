@@ -151,8 +151,13 @@ pub(super) fn inner_solvers<'m>(
     }];
     let scalar_layout = DofLayout::build(&st.mesh, &st.part, local, &scalar).map_err(Error::input)?;
     let mut fsi = if flow {
-        let layout =
-            DofLayout::build(&st.mesh, &st.part, local, &fsi::field_specs(lc, &st.mesh)).map_err(Error::input)?;
+        let layout = DofLayout::build(
+            &st.mesh,
+            &st.part,
+            local,
+            &fsi::field_specs(lc, st.mesh.dim, &st.mesh.regions),
+        )
+        .map_err(Error::input)?;
         let mut f = Fsi::new(
             lc,
             Discrete {
