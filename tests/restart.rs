@@ -82,6 +82,11 @@ const TIMING_KEYS: [&str; 4] = [
 /// Largest difference of the two time series (timing columns aside),
 /// relative to the largest magnitude of its column.
 fn series_difference(a: &Path, b: &Path) -> f64 {
+    series_difference_without(a, b, &[])
+}
+
+/// As [`series_difference`], without the columns `skip` as well.
+fn series_difference_without(a: &Path, b: &Path, skip: &[&str]) -> f64 {
     let read = |p: &Path| -> (Vec<String>, Vec<Vec<f64>>) {
         let text = std::fs::read_to_string(p.join("timeseries.csv")).unwrap();
         let mut lines = text.lines();
@@ -96,7 +101,7 @@ fn series_difference(a: &Path, b: &Path) -> f64 {
     assert_eq!(ra.len(), rb.len(), "same number of rows");
     let mut worst = 0.0f64;
     for (c, name) in ha.iter().enumerate() {
-        if TIMING_COLUMNS.contains(&name.as_str()) {
+        if TIMING_COLUMNS.contains(&name.as_str()) || skip.contains(&name.as_str()) {
             continue;
         }
         let scale = ra.iter().fold(0.0f64, |m, r| m.max(r[c].abs())).max(1e-300);
@@ -205,6 +210,74 @@ fn a_moving_mesh_fluid_continues_bit_for_bit() {
         &["velocity", "pressure"],
         2,
     );
+}
+
+/// A checkpoint written on 2 ranks continues on 1 and on 4 ranks (another
+/// partition): the time series and every field written after it agree with
+/// the uninterrupted 2-rank run to the solver tolerance, and the field
+/// file keeps its node order (rows compared one for one).
+#[test]
+fn a_two_rank_checkpoint_continues_on_one_and_on_four_ranks() {
+    let sets = [
+        "time.dt=0.004",
+        "time.t_end=0.2",
+        "output.every=10",
+        "output.checkpoint_every=20",
+    ];
+    let fluid = case("mms-fluid-ale.toml");
+    let full = out_dir("ranks-restart-full");
+    assert_success(&run_cmd(&fluid, 2, &full, &sets).output().unwrap(), "2-rank run");
+    let checkpoint = full.join("checkpoint-s0000020.h5");
+    assert!(checkpoint.exists(), "the checkpoint after step 20");
+    // Iteration counts depend on the partition (block preconditioners).
+    let counts = ["newton_iterations", "ksp_iterations"];
+    for ranks in [1, 4] {
+        let dir = out_dir(&format!("ranks-restart-on-{ranks}"));
+        std::fs::create_dir_all(&dir).unwrap();
+        for f in [
+            "fields.h5",
+            "fields.xdmf",
+            "timeseries.csv",
+            "case.resolved.toml",
+            "checkpoint-s0000020.h5",
+        ] {
+            std::fs::copy(full.join(f), dir.join(f)).unwrap();
+        }
+        let o = run_cmd(&fluid, ranks, &dir, &sets)
+            .arg("--restart")
+            .arg(dir.join("checkpoint-s0000020.h5"))
+            .output()
+            .unwrap();
+        assert_success(&o, &format!("continued on {ranks} ranks"));
+        let series = series_difference_without(&full, &dir, &counts);
+        let (a, b) = (
+            H5File::open(&full.join("fields.h5")).unwrap(),
+            H5File::open(&dir.join("fields.h5")).unwrap(),
+        );
+        let mut fields = 0.0f64;
+        for name in ["fields/velocity", "fields/pressure", "mesh/geometry"] {
+            for step in 0..=5 {
+                let (x, y) = (
+                    a.read_f64(&format!("/{name}/{step}")),
+                    b.read_f64(&format!("/{name}/{step}")),
+                );
+                if let (Ok((dx, x)), Ok((dy, y))) = (x, y) {
+                    assert_eq!(dx, dy, "{name}/{step}: the same rows");
+                    fields = fields.max(rel_diff(&x, &y));
+                }
+            }
+        }
+        assert_eq!(
+            a.read_i64("/mesh/original_node_id").unwrap(),
+            b.read_i64("/mesh/original_node_id").unwrap()
+        );
+        eprintln!("2 -> {ranks} ranks: time series differ by {series:.2e}, fields by {fields:.2e}");
+        assert!(
+            series < 1e-8 && fields < 1e-8,
+            "continued on {ranks} ranks: series {series:e}, fields {fields:e}"
+        );
+        assert!(b.read_f64("/fields/velocity/5").is_ok(), "the last output step written");
+    }
 }
 
 #[test]

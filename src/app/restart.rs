@@ -121,7 +121,7 @@ fn resume_loop_of(r: &Record, series: &mut TimeSeries, n_steps: usize) -> std::r
 }
 
 /// The field output of a run: created anew, or continued after the steps
-/// a checkpoint names (on the rank count that wrote it).
+/// a checkpoint names (on any rank count).
 pub fn field_writer(
     out_dir: &Path,
     mesh: &LocalMesh,
@@ -132,14 +132,10 @@ pub fn field_writer(
         return Ok(FieldWriter::create(out_dir, mesh, world)?);
     };
     let state = res.record.text("fields").map_err(|e| res.damaged(e))?;
+    // The same rank count partitions the same mesh the same way (METIS is
+    // deterministic); another count writes into the file's node order.
     let ranks = res.record.count("loop/ranks").map_err(|e| res.damaged(e))?;
-    if ranks != world.size() as usize {
-        return Err(Error::input(format!(
-            "{}: written on {ranks} ranks; a run with field output continues on the same number of ranks",
-            res.path.display()
-        )));
-    }
-    FieldWriter::resume(out_dir, mesh, world, state).map_err(|e| Error::input(e.0))
+    FieldWriter::resume(out_dir, mesh, world, state, ranks == world.size() as usize).map_err(|e| Error::input(e.0))
 }
 
 /// Named running totals of a runner (sums, maxima), saved and restored

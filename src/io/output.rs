@@ -37,6 +37,83 @@ pub struct FieldWriter {
     geometry_version: usize,
     current_geometry: String,
     rank: usize,
+    /// Rows of a file begun under another partition (a run continued on
+    /// another rank count): where this rank's owned nodes go.
+    rows: Option<Rows>,
+    comm: SimpleCommunicator,
+}
+
+/// The rows of a field file written under another partition, so that a run
+/// continued on another rank count keeps the file's node order (its
+/// topology and `original_node_id` stay valid): each rank writes one
+/// contiguous block of rows and receives the values of those rows from
+/// the ranks that own their nodes.
+struct Rows {
+    /// Per rank: this rank's owned nodes whose rows that rank writes.
+    send: Vec<Vec<usize>>,
+    /// This rank's block of rows: the first, the count, and the row (less
+    /// the first) of each value received, in the order of arrival.
+    first: usize,
+    len: usize,
+    slot: Vec<usize>,
+}
+
+impl Rows {
+    /// The plan from the file's `original_node_id` (row → node of the mesh
+    /// as built). Collective.
+    fn new(file_ids: &[i64], mesh: &LocalMesh, comm: &SimpleCommunicator) -> Result<Rows, String> {
+        let n = mesh.n_global_nodes();
+        let mut row_of = vec![usize::MAX; n];
+        for (row, &id) in file_ids.iter().enumerate() {
+            match usize::try_from(id).ok().filter(|&i| i < n && file_ids.len() == n) {
+                Some(i) if row_of[i] == usize::MAX => row_of[i] = row,
+                _ => {
+                    return Err(format!(
+                        "its /mesh/original_node_id is not a numbering of the mesh's {n} nodes"
+                    ))
+                }
+            }
+        }
+        let (size, rank) = (comm.size() as usize, comm.rank() as usize);
+        let chunk = n.div_ceil(size).max(1);
+        let (mut send, mut rows) = (vec![Vec::new(); size], vec![Vec::new(); size]);
+        for l in 0..mesh.n_owned_nodes {
+            let row = row_of[mesh.node_original[l]];
+            send[row / chunk].push(l);
+            rows[row / chunk].push(row as u64);
+        }
+        let first = (rank * chunk).min(n);
+        let len = ((rank + 1) * chunk).min(n) - first;
+        let slot = crate::parallel::exchange(comm, &rows)
+            .concat()
+            .into_iter()
+            .map(|r| r as usize - first)
+            .collect();
+        Ok(Rows { send, first, len, slot })
+    }
+
+    /// This rank's block of `values` (owned-node-major, `ncomp` per node).
+    /// Collective.
+    fn block(&self, values: &[f64], ncomp: usize, comm: &SimpleCommunicator) -> Vec<f64> {
+        let out: Vec<Vec<u64>> = self
+            .send
+            .iter()
+            .map(|nodes| {
+                nodes
+                    .iter()
+                    .flat_map(|&l| values[l * ncomp..(l + 1) * ncomp].iter().map(|x| x.to_bits()))
+                    .collect()
+            })
+            .collect();
+        let got = crate::parallel::exchange(comm, &out).concat();
+        let mut block = vec![0.0; self.len * ncomp];
+        for (k, &s) in self.slot.iter().enumerate() {
+            for c in 0..ncomp {
+                block[s * ncomp + c] = f64::from_bits(got[k * ncomp + c]);
+            }
+        }
+        block
+    }
 }
 
 impl FieldWriter {
@@ -76,6 +153,8 @@ impl FieldWriter {
             geometry_version: 0,
             current_geometry: String::new(),
             rank,
+            rows: None,
+            comm: comm.duplicate(),
         };
         w.write_geometry(&mesh.coords[..mesh.n_owned_nodes * mesh.dim])?;
         Ok(w)
@@ -97,11 +176,14 @@ impl FieldWriter {
 
     /// Continue writing into `<dir>/fields.h5` after the steps of `state`
     /// (from [`FieldWriter::state`]); steps written later are replaced.
+    /// `same_partition`: the file was begun on this rank count (the same
+    /// partition); otherwise values go to the file's rows of their nodes.
     pub fn resume(
         dir: &Path,
         mesh: &LocalMesh,
         comm: &SimpleCommunicator,
         state: &str,
+        same_partition: bool,
     ) -> Result<FieldWriter, H5Error> {
         let bad = || H5Error(format!("{}: the checkpoint's output state is damaged", dir.display()));
         let h5 = H5File::reopen(&dir.join("fields.h5"), comm)?;
@@ -132,7 +214,18 @@ impl FieldWriter {
                 fields,
             });
         }
+        let rows = match same_partition {
+            true => None,
+            false => {
+                let (_, ids) = h5.read_i64("/mesh/original_node_id")?;
+                let plan = Rows::new(&ids, mesh, comm);
+                // Every rank reads the same ids: the same verdict.
+                Some(plan.map_err(|e| H5Error(format!("{}: {e}", dir.join("fields.h5").display())))?)
+            }
+        };
         Ok(FieldWriter {
+            rows,
+            comm: comm.duplicate(),
             h5,
             h5_name: "fields.h5".into(),
             xdmf: dir.join("fields.xdmf"),
@@ -152,8 +245,7 @@ impl FieldWriter {
     pub fn write_geometry(&mut self, owned_coords: &[f64]) -> Result<(), H5Error> {
         let name = format!("/mesh/geometry/{}", self.geometry_version);
         debug_assert_eq!(owned_coords.len(), self.n_owned_nodes * self.dim);
-        self.h5
-            .write_rows_f64(&name, self.n_nodes, self.dim, self.node_offset, owned_coords)?;
+        self.write_rows(&name, self.dim, owned_coords)?;
         self.geometry_version += 1;
         self.current_geometry = name;
         Ok(())
@@ -170,8 +262,7 @@ impl FieldWriter {
         };
         for (name, ncomp, values) in fields {
             let path = format!("/fields/{name}/{idx}");
-            self.h5
-                .write_rows_f64(&path, self.n_nodes, *ncomp, self.node_offset, values)?;
+            self.write_rows(&path, *ncomp, values)?;
             entry.fields.push((name.to_string(), *ncomp, path));
         }
         self.h5.flush()?;
@@ -181,6 +272,20 @@ impl FieldWriter {
                 .map_err(|e| H5Error(format!("writing {}: {e}", self.xdmf.display())))?;
         }
         Ok(())
+    }
+
+    /// Owned-node values into dataset `name`: this rank's rows, or under
+    /// another partition's order the block of rows it writes.
+    fn write_rows(&self, name: &str, ncomp: usize, values: &[f64]) -> Result<(), H5Error> {
+        match &self.rows {
+            None => self
+                .h5
+                .write_rows_f64(name, self.n_nodes, ncomp, self.node_offset, values),
+            Some(rows) => {
+                let block = rows.block(values, ncomp, &self.comm);
+                self.h5.write_rows_f64(name, self.n_nodes, ncomp, rows.first, &block)
+            }
+        }
     }
 
     fn xdmf_text(&self) -> String {
