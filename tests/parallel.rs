@@ -122,3 +122,37 @@ fn each_rank_holds_only_its_part_of_the_mesh() {
         assert!(*halo < 0.25 * part, "rank {r}: halo {halo} B of {part} B");
     }
 }
+
+/// The cells partitioned in parallel by PT-Scotch (on runs of the mesh,
+/// each rank's part then built from the runs) give the answer of the
+/// METIS path to the solver tolerance: steady FSI1 on a Gmsh mesh, 2 ranks.
+#[test]
+fn ptscotch_partition_gives_the_metis_answer() {
+    let mesh = "mesh.file=\"meshes/turek-hron-fsi-H16.msh\"";
+    let run = |name: &str, p: &str| {
+        let sets = [mesh, p];
+        run_fresh(name, "turek-hron-fsi1.toml", 2, &sets)
+    };
+    let (a, sa) = run("partition-metis", "mesh.partitioner=\"metis\"");
+    let (b, sb) = run("partition-ptscotch", "mesh.partitioner=\"ptscotch\"");
+    // Newton stops at 1e-8 of the first residual: the answers agree far closer.
+    assert_same_values(
+        &sa,
+        &sb,
+        &["drag", "lift", "ux_A", "uy_A"],
+        1e-8,
+        "PT-Scotch against METIS",
+    );
+    let d = rel_diff(&read_field(&a, "velocity").values, &read_field(&b, "velocity").values);
+    eprintln!("PT-Scotch against METIS: velocity fields differ by {d:.2e}");
+    assert!(d < 1e-8, "velocity differs by {d}");
+    let parts = numbers(&sb["mesh_memory"], "part_bytes_by_rank");
+    assert!(parts
+        .iter()
+        .all(|&p| p < 0.8 * num(&sb["mesh_memory"], "whole_mesh_bytes")));
+    assert_ne!(
+        numbers(&sa["mesh_memory"], "part_bytes_by_rank"),
+        parts,
+        "the two cut differently"
+    );
+}

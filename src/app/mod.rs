@@ -1,11 +1,12 @@
 //! What the commands do: set up a case (mesh, partition, dofs), check it,
 //! or run it and write the results.
 
-use crate::case::{self, KineticsKind, LoadedCase, MeshKind, ProblemKind};
+use crate::case::{self, KineticsKind, LoadedCase, MeshKind, Partitioner, ProblemKind};
 use crate::error::{Error, Result};
 use crate::fem::{DofLayout, FieldSpec};
 use crate::info;
 use crate::io::run_dir::Mode;
+use crate::mesh::distributed::{self, dual_graph, Slice};
 use crate::mesh::generator::{self, Axis, BlockSpec, BoxRegion};
 use crate::mesh::partition::{partition_here, scatter};
 use crate::mesh::{gmsh, LocalMesh, Mesh};
@@ -214,14 +215,10 @@ impl WholeMesh {
     }
 }
 
-/// On the reader (rank 0): the whole mesh and its partition; checked
-/// there, with the outcome on every rank.
-fn read_and_partition(lc: &LoadedCase, world: &SimpleCommunicator) -> Result<Option<(Mesh, Vec<usize>)>> {
-    let mine = (world.rank() == 0).then(|| {
-        let mesh = build_mesh(lc, 1)?;
-        let part = partition_here(&mesh, world.size() as usize, None).map_err(Error::input)?;
-        Ok((mesh, part))
-    });
+/// On the reader (rank 0): the whole mesh, checked there, with the
+/// verdict on every rank.
+fn read_on_root(lc: &LoadedCase, world: &SimpleCommunicator) -> Result<Option<Mesh>> {
+    let mine = (world.rank() == 0).then(|| build_mesh(lc, 1));
     let outcome = match &mine {
         Some(Err(e)) => Err(Error::clone(e)),
         _ => Ok(()),
@@ -230,22 +227,62 @@ fn read_and_partition(lc: &LoadedCase, world: &SimpleCommunicator) -> Result<Opt
     Ok(mine.map(|r| r.expect("checked above")))
 }
 
-/// Rank 0 reads or generates the mesh, checks and partitions it and sends
-/// each rank its part; the dofs are then numbered from the parts alone,
-/// so no other rank ever holds the whole mesh, and rank 0 drops it here.
-pub fn setup(lc: &LoadedCase, world: &SimpleCommunicator) -> Result<Setup> {
-    let whole = read_and_partition(lc, world)?;
-    let facts = WholeMesh::broadcast(whole.as_ref().map(|(m, _)| WholeMesh::of(m)), world);
-    let local = scatter(
-        whole.as_ref().map(|(m, _)| m),
-        whole.as_ref().map_or(&[][..], |(_, p)| p),
-        world,
-    );
-    if whole.is_some() {
-        drop(whole);
-        // Give the whole mesh's pages back: the reader then holds what the others do.
-        unsafe { libc::malloc_trim(0) };
+/// Each rank's part of the mesh that rank 0 holds, partitioned as the
+/// case says: METIS on rank 0, which sends each rank its part; or PT-Scotch
+/// in parallel on runs of the mesh that rank 0 sends, the parts then built
+/// from the runs. Rank 0 drops the whole mesh here.
+fn distribute(lc: &LoadedCase, whole: Option<Mesh>, world: &SimpleCommunicator) -> Result<LocalMesh> {
+    let size = world.size() as usize;
+    let local = match lc.case.mesh.partitioner {
+        Partitioner::Metis => {
+            let part = whole.as_ref().map(|m| partition_here(m, size, None));
+            let outcome = match &part {
+                Some(Err(e)) => Err(Error::input(format!("{}: mesh: {e}", lc.file()))),
+                _ => Ok(()),
+            };
+            crate::parallel::root_outcome(world, outcome)?;
+            let part = part.map(|p| p.expect("checked above")).unwrap_or_default();
+            scatter(whole.as_ref(), &part, world)
+        }
+        Partitioner::Ptscotch => {
+            let slice = Slice::scatter(whole.as_ref(), world);
+            drop(whole);
+            let graph = dual_graph(&slice, world);
+            let ints = |v: &[usize]| v.iter().map(|&x| x as crate::petsc::Int).collect::<Vec<_>>();
+            let part = crate::petsc::partitioning::partition_graph(
+                world,
+                graph.n_global,
+                &ints(&graph.xadj),
+                &ints(&graph.adjncy),
+                None,
+                size,
+            )
+            .map_err(|e| Error::runtime(format!("PT-Scotch: {e}")))?;
+            distributed::build(&slice, &part, world)
+        }
+    };
+    let mut fewest = 0u64;
+    world.all_reduce_into(&(local.n_cells() as u64), &mut fewest, SystemOperation::min());
+    if fewest == 0 {
+        return Err(Error::input(format!(
+            "{}: mesh: {} cells are too few for {size} ranks (a rank got none); use fewer ranks or a finer mesh",
+            lc.file(),
+            local.n_global_cells()
+        )));
     }
+    Ok(local)
+}
+
+/// Rank 0 reads or generates the mesh and checks it; the cells are
+/// partitioned and each rank gets its part ([`distribute`]); the dofs are
+/// then numbered from the parts alone, so no other rank ever holds the
+/// whole mesh.
+pub fn setup(lc: &LoadedCase, world: &SimpleCommunicator) -> Result<Setup> {
+    let whole = read_on_root(lc, world)?;
+    let facts = WholeMesh::broadcast(whole.as_ref().map(WholeMesh::of), world);
+    let local = distribute(lc, whole, world)?;
+    // Give the whole mesh's pages back: the reader then holds what the others do.
+    unsafe { libc::malloc_trim(0) };
     // The solid carries a displacement vector, the scalar problems one field.
     let field = |name: &str, ncomp: usize| FieldSpec {
         name: name.into(),

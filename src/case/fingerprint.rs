@@ -6,8 +6,9 @@
 use super::Case;
 
 /// Keys (dotted prefixes) that do not enter the solution.
-const FREE_KEYS: [&str; 6] = [
+const FREE_KEYS: [&str; 7] = [
     "output",
+    "mesh.partitioner",
     "problem.description",
     "time.t_end",
     "growth.steps",

@@ -88,6 +88,17 @@ named!(
 );
 
 named!(
+    /// How the cells are divided among the ranks (`mesh.partitioner`).
+    Partitioner, "mesh.partitioner" {
+        /// METIS on rank 0, which reads the mesh and sends each rank its part.
+        Metis = "metis",
+        /// PT-Scotch in parallel (through PETSc) on slices of the mesh;
+        /// each rank's part is then built from the slices.
+        Ptscotch = "ptscotch",
+    }
+);
+
+named!(
     /// The linear solver preset of the FSI system (`fsi.solver`).
     FsiSolver, "fsi.solver" {
         /// MUMPS LU.

@@ -434,6 +434,13 @@ pub struct MeshSection {
     /// Box mesh: boxes of removed cells; their faces get the hole's name.
     #[serde(default)]
     pub hole: Vec<BoxSection>,
+    /// How the cells are divided among the ranks.
+    #[serde(default = "metis")]
+    pub partitioner: Partitioner,
+}
+
+fn metis() -> Partitioner {
+    Partitioner::Metis
 }
 
 fn default_region() -> String {

@@ -40,6 +40,7 @@ macro_rules! flat_mesh_accessors {
     };
 }
 
+pub mod distributed;
 pub mod generator;
 pub mod gmsh;
 pub mod partition;

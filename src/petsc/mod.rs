@@ -23,6 +23,7 @@ pub mod jacobian_check;
 pub mod ksp;
 pub mod mat;
 pub mod options;
+pub mod partitioning;
 pub mod shell;
 pub mod snes;
 pub mod sys;
