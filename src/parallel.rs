@@ -187,3 +187,23 @@ impl<'a> Unpack<'a> {
             .collect()
     }
 }
+
+/// The error of the lowest rank that has one, on every rank (`Ok` when no
+/// rank has): for work in which each rank checks its own share.
+pub fn first_error(comm: &SimpleCommunicator, mine: Result<(), Error>) -> Result<(), Error> {
+    let mut failed = vec![0u8; comm.size() as usize];
+    comm.all_gather_into(&u8::from(mine.is_err()), &mut failed[..]);
+    let Some(first) = failed.iter().position(|&f| f != 0) else {
+        return Ok(());
+    };
+    let mut wire = match &mine {
+        Err(Error(msg, _)) if comm.rank() as usize == first => msg.clone().into_bytes(),
+        _ => Vec::new(),
+    };
+    let root = comm.process_at_rank(first as i32);
+    let mut len = wire.len() as u64;
+    root.broadcast_into(&mut len);
+    wire.resize(len as usize, 0);
+    root.broadcast_into(&mut wire[..]);
+    Err(Error::input(String::from_utf8_lossy(&wire).into_owned()))
+}

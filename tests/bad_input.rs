@@ -404,3 +404,54 @@ fn restart_of_a_case_that_does_not_grow() {
     assert!(err.contains("--restart") && err.contains("growth"), "{err}");
     assert!(!dir.join("results").join("summary.json").exists());
 }
+
+/// `biofilm check` on 2 ranks reading the mesh in runs (PT-Scotch): exit
+/// 2, one error line (mpirun's own report aside) naming the mesh file.
+fn fails_in_runs(dir: &Path) -> String {
+    let text = GOOD.replace(
+        "kind = \"box\"",
+        "kind = \"gmsh\"\nfile = \"mesh.msh\"\npartitioner = \"ptscotch\"",
+    );
+    let case_path = write(dir, "case.toml", &text);
+    let o = biofilm(2).arg("check").arg(&case_path).output().unwrap();
+    let err = String::from_utf8_lossy(&o.stderr).to_string();
+    assert_eq!(o.status.code(), Some(2), "input errors exit with 2: {err}");
+    assert!(!err.contains("panicked") && !err.contains("backtrace"), "{err}");
+    let ours: Vec<&str> = err.lines().filter(|l| l.starts_with("error:")).collect();
+    assert_eq!(ours.len(), 1, "one error line expected, got:\n{err}");
+    assert!(ours[0].contains("mesh.msh"), "names the mesh file: {}", ours[0]);
+    ours[0].to_string()
+}
+
+#[test]
+fn damaged_msh_read_in_runs_on_two_ranks() {
+    let dir = out_dir("bad-runs");
+    let full = std::fs::read_to_string(root().join("cases/meshes/unit-square.msh")).unwrap();
+    write(&dir, "mesh.msh", &full[..full.len() * 2 / 3]);
+    assert!(fails_in_runs(&dir).contains("truncated"));
+    std::fs::write(dir.join("mesh.msh"), [0u8, 159, 146, 150, 255, 1, 2]).unwrap();
+    assert!(fails_in_runs(&dir).contains("ASCII MSH 4.1"));
+    write(&dir, "mesh.msh", "this is not a mesh\n");
+    assert!(fails_in_runs(&dir).contains("not a Gmsh MSH file"));
+    // An element naming a node that does not exist.
+    write(&dir, "mesh.msh", &full.replacen("\n2 5 6 \n", "\n2 5 999 \n", 1));
+    assert!(fails_in_runs(&dir).contains("not in $Nodes"));
+    // A node tag given twice.
+    write(&dir, "mesh.msh", &full.replacen("\n2\n1 0 0\n", "\n1\n1 0 0\n", 1));
+    assert!(fails_in_runs(&dir).contains("appears twice"));
+    // A boundary line that is no cell's face.
+    write(&dir, "mesh.msh", &full.replacen("\n1 1 5 \n", "\n1 1 7 \n", 1));
+    assert!(fails_in_runs(&dir).contains("not a face of any cell"));
+    // The good file passes.
+    write(&dir, "mesh.msh", &full);
+    let text = GOOD.replace(
+        "kind = \"box\"",
+        "kind = \"gmsh\"\nfile = \"mesh.msh\"\npartitioner = \"ptscotch\"",
+    );
+    let o = biofilm(2)
+        .arg("check")
+        .arg(write(&dir, "case.toml", &text))
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+}

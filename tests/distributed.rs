@@ -128,3 +128,30 @@ fn inner_ptscotch_partitions_the_slices() {
 fn ptscotch_partitions_the_slices() {
     on_ranks("inner_ptscotch_partitions_the_slices", 2);
 }
+
+#[test]
+#[ignore = "runs under mpirun (runs_of_a_gmsh_file_build_what_the_reader_sends)"]
+fn inner_runs_of_a_gmsh_file_build_what_the_reader_sends() {
+    let universe = mpi::initialize().expect("MPI");
+    let world = universe.world();
+    let (rank, size) = (world.rank() as usize, world.size() as usize);
+    for name in ["turek-hron-fsi-H16.msh", "unit-cube.msh", "dfg-2d-N8.msh"] {
+        let path = common::root().join("cases/meshes").join(name);
+        // The whole file read here only to compare with.
+        let mesh = biofilm::mesh::gmsh::read(&path).unwrap();
+        let part = partition_here(&mesh, size, None).unwrap();
+        let slice = biofilm::mesh::gmsh_runs::read_runs(&path, &world).unwrap();
+        assert_eq!(slice.fingerprint(&world), mesh.fingerprint(), "{name}: fingerprint");
+        let (c0, c1) = (slice.first_cell, slice.first_cell + slice.n_cells());
+        let built = build(&slice, &part[c0..c1], &world);
+        let sent = Parts::new(&mesh, &part, size).local(rank);
+        assert!(built == sent, "{name}, rank {rank}: the part built from the file's runs differs");
+    }
+}
+
+#[test]
+fn runs_of_a_gmsh_file_build_what_the_reader_sends() {
+    for ranks in [2, 3] {
+        on_ranks("inner_runs_of_a_gmsh_file_build_what_the_reader_sends", ranks);
+    }
+}

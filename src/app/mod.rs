@@ -9,7 +9,7 @@ use crate::io::run_dir::Mode;
 use crate::mesh::distributed::{self, dual_graph, Slice};
 use crate::mesh::generator::{self, Axis, BlockSpec, BoxRegion};
 use crate::mesh::partition::{partition_here, scatter};
-use crate::mesh::{gmsh, LocalMesh, Mesh};
+use crate::mesh::{gmsh, gmsh_runs, LocalMesh, Mesh};
 use crate::parallel::{Pack, Unpack};
 use mpi::collective::SystemOperation;
 use mpi::topology::SimpleCommunicator;
@@ -141,7 +141,7 @@ pub fn build_mesh(lc: &LoadedCase, ranks_here: usize) -> Result<Mesh> {
     }
     // Boundaries that no face carries (e.g. an unused side) are still valid tags.
     case::validate_against_mesh(lc, mesh.dim, &mesh.regions, &mesh.boundaries)?;
-    case::check_expressions_on_mesh(lc, &mesh)?;
+    case::check_expressions_on_mesh(lc, &mesh.view())?;
     Ok(mesh)
 }
 
@@ -178,6 +178,36 @@ impl WholeMesh {
             boundary_faces: mesh.boundary_face_counts(),
             fingerprint: mesh.fingerprint(),
             bytes: mesh.bytes(),
+        }
+    }
+
+    /// The description of the whole mesh of the runs (collective).
+    fn of_runs(s: &Slice, world: &SimpleCommunicator) -> WholeMesh {
+        let sum = |v: Vec<u64>| -> Vec<usize> {
+            let mut all = vec![0u64; v.len()];
+            world.all_reduce_into(&v[..], &mut all[..], SystemOperation::sum());
+            all.into_iter().map(|x| x as usize).collect()
+        };
+        let per = |ids: &[u32], n: usize| -> Vec<u64> {
+            let mut c = vec![0u64; n];
+            ids.iter().for_each(|&i| c[i as usize] += 1);
+            c
+        };
+        let (npc, npf) = (crate::mesh::nodes_per_cell(s.dim), crate::mesh::nodes_per_face(s.dim));
+        let n_faces = s.face_tag.len();
+        // As the whole mesh would hold them (with the file's element tags).
+        let bytes = s.coords.len() * 8 + s.n_cells() * (npc * 8 + 4 + 8) + n_faces * (npf * 8 + 4 + 8);
+        let totals = sum(vec![(s.coords.len() / s.dim) as u64, s.n_cells() as u64, bytes as u64]);
+        let (nodes, cells, bytes) = (totals[0], totals[1], totals[2]);
+        let names: usize = s.regions.iter().chain(&s.boundaries).map(|n| n.len() + 8).sum();
+        let pairs = |names: &[String], counts: Vec<usize>| names.iter().cloned().zip(counts).collect();
+        WholeMesh {
+            cells,
+            nodes,
+            region_cells: pairs(&s.regions, sum(per(&s.cell_region, s.regions.len()))),
+            boundary_faces: pairs(&s.boundaries, sum(per(&s.face_tag, s.boundaries.len()))),
+            fingerprint: s.fingerprint(world),
+            bytes: bytes + names,
         }
     }
 
@@ -247,18 +277,7 @@ fn distribute(lc: &LoadedCase, whole: Option<Mesh>, world: &SimpleCommunicator) 
         Partitioner::Ptscotch => {
             let slice = Slice::scatter(whole.as_ref(), world);
             drop(whole);
-            let graph = dual_graph(&slice, world);
-            let ints = |v: &[usize]| v.iter().map(|&x| x as crate::petsc::Int).collect::<Vec<_>>();
-            let part = crate::petsc::partitioning::partition_graph(
-                world,
-                graph.n_global,
-                &ints(&graph.xadj),
-                &ints(&graph.adjncy),
-                None,
-                size,
-            )
-            .map_err(|e| Error::runtime(format!("PT-Scotch: {e}")))?;
-            distributed::build(&slice, &part, world)
+            partition_in_parallel(&slice, world)?
         }
     };
     let mut fewest = 0u64;
@@ -273,14 +292,57 @@ fn distribute(lc: &LoadedCase, whole: Option<Mesh>, world: &SimpleCommunicator) 
     Ok(local)
 }
 
+/// The ranks' parts of the mesh of the runs `slice`: the cells' face
+/// adjacency partitioned by PT-Scotch, the parts built from the runs.
+fn partition_in_parallel(slice: &Slice, world: &SimpleCommunicator) -> Result<LocalMesh> {
+    let graph = dual_graph(slice, world);
+    let ints = |v: &[usize]| v.iter().map(|&x| x as crate::petsc::Int).collect::<Vec<_>>();
+    let part = crate::petsc::partitioning::partition_graph(
+        world,
+        graph.n_global,
+        &ints(&graph.xadj),
+        &ints(&graph.adjncy),
+        None,
+        world.size() as usize,
+    )
+    .map_err(|e| Error::runtime(format!("PT-Scotch: {e}")))?;
+    Ok(distributed::build(slice, &part, world))
+}
+
+/// Every rank reads its runs of the Gmsh file, checks them with the
+/// others, and the parts are built from the runs: no rank reads or holds
+/// the whole mesh.
+fn read_in_runs(lc: &LoadedCase, world: &SimpleCommunicator) -> Result<(LocalMesh, WholeMesh)> {
+    let path = lc.mesh_file().expect("validated");
+    let slice = gmsh_runs::read_runs(&path, world).map_err(|e| Error::input(e.0))?;
+    if slice.regions.len() > 64 {
+        return Err(Error::input(format!(
+            "{}: the mesh has {} regions; at most 64 are supported",
+            lc.file(),
+            slice.regions.len()
+        )));
+    }
+    case::validate_against_mesh(lc, slice.dim, &slice.regions, &slice.boundaries)?;
+    let facts = WholeMesh::of_runs(&slice, world);
+    let local = partition_in_parallel(&slice, world)?;
+    let check = case::check_expressions_on_mesh(lc, &local.view()).map_err(Error::from);
+    crate::parallel::first_error(world, check)?;
+    Ok((local, facts))
+}
+
 /// Rank 0 reads or generates the mesh and checks it; the cells are
 /// partitioned and each rank gets its part ([`distribute`]); the dofs are
 /// then numbered from the parts alone, so no other rank ever holds the
 /// whole mesh.
 pub fn setup(lc: &LoadedCase, world: &SimpleCommunicator) -> Result<Setup> {
-    let whole = read_on_root(lc, world)?;
-    let facts = WholeMesh::broadcast(whole.as_ref().map(WholeMesh::of), world);
-    let local = distribute(lc, whole, world)?;
+    let in_runs = lc.case.mesh.partitioner == Partitioner::Ptscotch && lc.case.mesh.kind == MeshKind::Gmsh;
+    let (local, facts) = if in_runs {
+        read_in_runs(lc, world)?
+    } else {
+        let whole = read_on_root(lc, world)?;
+        let facts = WholeMesh::broadcast(whole.as_ref().map(WholeMesh::of), world);
+        (distribute(lc, whole, world)?, facts)
+    };
     // Give the whole mesh's pages back: the reader then holds what the others do.
     unsafe { libc::malloc_trim(0) };
     // The solid carries a displacement vector, the scalar problems one field.

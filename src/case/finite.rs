@@ -4,7 +4,7 @@
 
 use super::{CaseError, LoadedCase};
 use crate::error::clip;
-use crate::mesh::{nodes_per_face, Mesh};
+use crate::mesh::{nodes_per_face, MeshView};
 
 /// Every float of the (overridden) case table must be finite.
 pub(super) fn check_table(file: &str, table: &toml::Table) -> Result<(), CaseError> {
@@ -77,7 +77,7 @@ fn solve_expressions(lc: &LoadedCase) -> Vec<(String, &str, Support)> {
 }
 
 /// Nodes on which `support` is evaluated (a mask over the mesh's nodes).
-fn support_mask(mesh: &Mesh, support: &Support) -> Vec<bool> {
+fn support_mask(mesh: &MeshView, support: &Support) -> Vec<bool> {
     let mut mask = vec![false; mesh.n_nodes()];
     match support {
         Support::All => mask.iter_mut().for_each(|m| *m = true),
@@ -99,8 +99,9 @@ fn support_mask(mesh: &Mesh, support: &Support) -> Vec<bool> {
     mask
 }
 
-/// Every solve expression is finite where it is used, at t = 0.
-pub fn check_expressions_on_mesh(lc: &LoadedCase, mesh: &Mesh) -> Result<(), CaseError> {
+/// Every solve expression is finite where it is used, at t = 0 (on the
+/// whole mesh, or on a rank's part).
+pub fn check_expressions_on_mesh(lc: &LoadedCase, mesh: &MeshView) -> Result<(), CaseError> {
     for (key, source, support) in solve_expressions(lc) {
         let e = lc.expr(&key, source)?;
         let mask = support_mask(mesh, &support);

@@ -122,6 +122,44 @@ impl Slice {
     pub fn n_cells(&self) -> usize {
         self.cell_region.len()
     }
+
+    /// The fingerprint of the whole mesh of the runs, equal to
+    /// [`Mesh::fingerprint`] of that mesh: rank 0 digests the runs' arrays
+    /// in order as they arrive, one run at a time. Collective.
+    pub fn fingerprint(&self, world: &SimpleCommunicator) -> String {
+        let le64 = |v: &mut dyn Iterator<Item = u64>| v.flat_map(u64::to_le_bytes).collect::<Vec<u8>>();
+        let arrays: [Vec<u8>; 5] = [
+            le64(&mut self.coords.iter().map(|x| x.to_bits())),
+            le64(&mut self.cells.iter().map(|&n| n as u64)),
+            self.cell_region.iter().flat_map(|r| r.to_le_bytes()).collect(),
+            le64(&mut self.faces.iter().map(|&n| n as u64)),
+            self.face_tag.iter().flat_map(|t| t.to_le_bytes()).collect(),
+        ];
+        let mut totals = [0u64; 2];
+        world.all_reduce_into(
+            &[self.n_nodes() as u64, self.n_cells() as u64][..],
+            &mut totals[..],
+            mpi::collective::SystemOperation::sum(),
+        );
+        let mut text = String::new();
+        if world.rank() == 0 {
+            let mut h = super::Fnv::default();
+            for a in &arrays {
+                h.write(a);
+                (1..world.size() as usize).for_each(|r| h.write(&receive_bytes(world, r)));
+            }
+            self.regions
+                .iter()
+                .chain(&self.boundaries)
+                .for_each(|n| h.write(n.as_bytes()));
+            text = super::fingerprint_text(self.dim, totals[0] as usize, totals[1] as usize, h.0);
+        } else {
+            arrays.iter().for_each(|a| send_bytes(world, 0, a));
+        }
+        let mut bytes = text.into_bytes();
+        crate::parallel::broadcast_bytes(world, &mut bytes);
+        String::from_utf8_lossy(&bytes).into_owned()
+    }
     fn n_nodes(&self) -> usize {
         self.coords.len() / self.dim
     }

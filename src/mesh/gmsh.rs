@@ -305,18 +305,23 @@ fn read_elements(lines: &mut Lines, s: &mut Sections) -> Result<(), MshError> {
 }
 
 fn nodes_per_element(lines: &Lines, etype: i64) -> Result<usize, MshError> {
+    element_nodes(etype).map_err(|e| lines.err(e))
+}
+
+/// Nodes of a first-order element of Gmsh type `etype`, or why it is refused.
+pub(crate) fn element_nodes(etype: i64) -> Result<usize, String> {
     match etype {
         1 => Ok(2),  // line
         3 => Ok(4),  // quad
         5 => Ok(8),  // hex
         15 => Ok(1), // point
-        2 | 4 | 6 | 7 => Err(lines.err(format!(
+        2 | 4 | 6 | 7 => Err(format!(
             "element type {etype} (triangle/tetrahedron/prism/pyramid) is not supported; \
              mesh with quadrilaterals or hexahedra (Mesh.RecombineAll = 1, transfinite volumes)"
-        ))),
-        _ => Err(lines.err(format!(
+        )),
+        _ => Err(format!(
             "element type {etype} is not supported; use first-order quadrilaterals or hexahedra"
-        ))),
+        )),
     }
 }
 

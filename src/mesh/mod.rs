@@ -36,13 +36,48 @@ macro_rules! flat_mesh_accessors {
             pub fn boundary_id(&self, name: &str) -> Option<u32> {
                 self.boundaries.iter().position(|r| r == name).map(|i| i as u32)
             }
+            /// The arrays as a [`MeshView`](crate::mesh::MeshView).
+            pub fn view(&self) -> $crate::mesh::MeshView<'_> {
+                $crate::mesh::MeshView {
+                    dim: self.dim,
+                    coords: &self.coords,
+                    cells: &self.cells,
+                    cell_region: &self.cell_region,
+                    regions: &self.regions,
+                    faces: &self.faces,
+                    face_tag: &self.face_tag,
+                    boundaries: &self.boundaries,
+                }
+            }
         }
     };
+}
+
+/// The cells, tagged faces and coordinates of a [`Mesh`] or of a rank's
+/// part, for code that reads either.
+pub struct MeshView<'a> {
+    pub dim: usize,
+    pub coords: &'a [f64],
+    pub cells: &'a [usize],
+    pub cell_region: &'a [u32],
+    pub regions: &'a [String],
+    pub faces: &'a [usize],
+    pub face_tag: &'a [u32],
+    pub boundaries: &'a [String],
+}
+
+flat_mesh_accessors!(MeshView<'_>);
+
+impl MeshView<'_> {
+    pub fn n_nodes(&self) -> usize {
+        self.coords.len() / self.dim
+    }
 }
 
 pub mod distributed;
 pub mod generator;
 pub mod gmsh;
+pub mod gmsh_runs;
 pub mod partition;
 pub mod remesh;
 
@@ -183,13 +218,7 @@ impl Mesh {
         for name in self.regions.iter().chain(&self.boundaries) {
             h.write(name.as_bytes());
         }
-        format!(
-            "{}D, {} nodes, {} cells, digest {:016x}",
-            self.dim,
-            self.n_nodes(),
-            self.n_cells(),
-            h.0
-        )
+        fingerprint_text(self.dim, self.n_nodes(), self.n_cells(), h.0)
     }
 
     /// How a message names cell `c`: the file's element tag when known.
@@ -203,8 +232,13 @@ impl Mesh {
 
 flat_mesh_accessors!(Mesh);
 
+/// How a mesh's fingerprint reads.
+pub(crate) fn fingerprint_text(dim: usize, nodes: usize, cells: usize, digest: u64) -> String {
+    format!("{dim}D, {nodes} nodes, {cells} cells, digest {digest:016x}")
+}
+
 /// 64-bit FNV-1a: a stable digest (not a defence against forgery).
-struct Fnv(u64);
+pub(crate) struct Fnv(pub(crate) u64);
 
 impl Default for Fnv {
     fn default() -> Self {
@@ -213,7 +247,7 @@ impl Default for Fnv {
 }
 
 impl Fnv {
-    fn write(&mut self, bytes: &[u8]) {
+    pub(crate) fn write(&mut self, bytes: &[u8]) {
         for &b in bytes {
             self.0 = (self.0 ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3);
         }
