@@ -145,7 +145,10 @@ fn inner_runs_of_a_gmsh_file_build_what_the_reader_sends() {
         let (c0, c1) = (slice.first_cell, slice.first_cell + slice.n_cells());
         let built = build(&slice, &part[c0..c1], &world);
         let sent = Parts::new(&mesh, &part, size).local(rank);
-        assert!(built == sent, "{name}, rank {rank}: the part built from the file's runs differs");
+        assert!(
+            built == sent,
+            "{name}, rank {rank}: the part built from the file's runs differs"
+        );
     }
 }
 

@@ -4,7 +4,8 @@
 //! truncations, swapped lines, extreme numbers, keywords of its format),
 //! with fixed seeds, so a failure is reproducible from the seed it prints.
 //! Every input must be accepted or refused with a message, quickly, and
-//! never panic. `BIOFILM_FUZZ_SECONDS=600 scripts/fuzz` runs each reader
+//! never panic (the Gmsh reader in runs also on 2 ranks, which must agree).
+//! `BIOFILM_FUZZ_SECONDS=600 scripts/fuzz` runs each reader
 //! for that long instead of the fixed count.
 
 mod common;
@@ -334,4 +335,82 @@ fn the_checkpoint_reader_survives_damaged_contents_behind_a_valid_seal() {
         "fuzz sealed checkpoint contents: {i} inputs ({refused} refused) in {:.1} s, no crash",
         start.elapsed().as_secs_f64()
     );
+}
+
+/// The reader of a Gmsh file in runs, on 2 ranks: every rank mutates the
+/// same way (same seed), rank 0 writes the file, both read their runs.
+/// Every input is accepted or refused on both ranks with the same message,
+/// and nothing panics or hangs (the outer test bounds the time).
+#[test]
+#[ignore = "runs under mpirun (the_runs_reader_survives_mutated_meshes_on_two_ranks)"]
+fn inner_the_runs_reader_survives_mutated_meshes() {
+    use mpi::traits::*;
+    let universe = mpi::initialize().expect("MPI");
+    let world = universe.world();
+    let seeds = committed(&["meshes/unit-square.msh", "meshes/unit-cube.msh"]);
+    let words = [
+        "$Nodes\n",
+        "$Elements\n",
+        "$EndNodes\n",
+        "\n",
+        " ",
+        "-1 ",
+        "nan ",
+        "5 ",
+        "1e308 ",
+    ];
+    let dir = out_dir("fuzz-runs");
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("fuzzed.msh");
+    let mut rng = Rng(0x5eed_0f_2a);
+    let (mut tried, mut refused) = (0, 0);
+    while tried < 400 {
+        let input = mutate(&seeds[rng.below(seeds.len())], &mut rng, &words);
+        if world.rank() == 0 {
+            std::fs::write(&path, &input).unwrap();
+        }
+        world.barrier();
+        let outcome = biofilm::mesh::gmsh_runs::read_runs(&path, &world);
+        // Both ranks end the same way: compare the messages' lengths.
+        let mine = outcome.as_ref().err().map_or(0u64, |e| e.0.len() as u64 + 1);
+        let mut both = [0u64; 2];
+        world.all_gather_into(&mine, &mut both[..]);
+        assert_eq!(both[0], both[1], "input {tried}: the ranks disagree: {outcome:?}");
+        refused += usize::from(mine > 0);
+        tried += 1;
+        world.barrier();
+    }
+    eprintln!("fuzz msh in runs: {tried} inputs ({refused} refused) on 2 ranks, no crash");
+}
+
+#[test]
+fn the_runs_reader_survives_mutated_meshes_on_two_ranks() {
+    let me = std::env::current_exe().unwrap();
+    let o = std::process::Command::new("timeout")
+        .args(["600", "mpirun", "--oversubscribe", "--bind-to", "none", "-n", "2"])
+        .arg(me)
+        .args([
+            "--ignored",
+            "--exact",
+            "inner_the_runs_reader_survives_mutated_meshes",
+            "--nocapture",
+        ])
+        .env("OMPI_ALLOW_RUN_AS_ROOT", "1")
+        .env("OMPI_ALLOW_RUN_AS_ROOT_CONFIRM", "1")
+        .env("OMPI_MCA_btl_vader_single_copy_mechanism", "none")
+        .output()
+        .unwrap();
+    let text = format!(
+        "{}{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    );
+    eprintln!(
+        "{}",
+        text.lines()
+            .filter(|l| l.contains("fuzz") || l.contains("panicked"))
+            .collect::<Vec<_>>()
+            .join("\n")
+    );
+    assert!(o.status.success() && text.contains("1 passed"), "{text}");
 }

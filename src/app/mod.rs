@@ -280,13 +280,19 @@ fn distribute(lc: &LoadedCase, whole: Option<Mesh>, world: &SimpleCommunicator) 
             partition_in_parallel(&slice, world)?
         }
     };
+    every_rank_has_cells(lc, local, world)
+}
+
+/// `local`, unless some rank got no cell (collective).
+fn every_rank_has_cells(lc: &LoadedCase, local: LocalMesh, world: &SimpleCommunicator) -> Result<LocalMesh> {
     let mut fewest = 0u64;
     world.all_reduce_into(&(local.n_cells() as u64), &mut fewest, SystemOperation::min());
     if fewest == 0 {
         return Err(Error::input(format!(
-            "{}: mesh: {} cells are too few for {size} ranks (a rank got none); use fewer ranks or a finer mesh",
+            "{}: mesh: {} cells are too few for {} ranks (a rank got none); use fewer ranks or a finer mesh",
             lc.file(),
-            local.n_global_cells()
+            local.n_global_cells(),
+            world.size()
         )));
     }
     Ok(local)
@@ -324,7 +330,7 @@ fn read_in_runs(lc: &LoadedCase, world: &SimpleCommunicator) -> Result<(LocalMes
     }
     case::validate_against_mesh(lc, slice.dim, &slice.regions, &slice.boundaries)?;
     let facts = WholeMesh::of_runs(&slice, world);
-    let local = partition_in_parallel(&slice, world)?;
+    let local = every_rank_has_cells(lc, partition_in_parallel(&slice, world)?, world)?;
     let check = case::check_expressions_on_mesh(lc, &local.view()).map_err(Error::from);
     crate::parallel::first_error(world, check)?;
     Ok((local, facts))
