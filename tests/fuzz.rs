@@ -362,7 +362,7 @@ fn inner_the_runs_reader_survives_mutated_meshes() {
     let dir = out_dir("fuzz-runs");
     std::fs::create_dir_all(&dir).unwrap();
     let path = dir.join("fuzzed.msh");
-    let mut rng = Rng(0x5eed_0f_2a);
+    let mut rng = Rng(0x5eed_0f2a);
     let (mut tried, mut refused) = (0, 0);
     while tried < 400 {
         let input = mutate(&seeds[rng.below(seeds.len())], &mut rng, &words);
