@@ -112,14 +112,17 @@ impl<'a> FsiRun<'a> {
             let y: Vec<f64> = rows.iter().map(|r| r[c]).collect();
             let analysis = crate::coupling::periodic::analyse(&t, &y, self.cx.lc.case.fsi.periods);
             // Reported when the periods agree to 5 % (a settled oscillation).
+            // Mean and amplitude as Turek & Hron define them: (max ± min)/2
+            // over the last period; the time average beside them.
             if let Some(p) = analysis.filter(|p| p.is_settled(0.05)) {
-                results.set(format!("{name}_mean"), p.mean);
-                results.set(format!("{name}_amplitude"), p.amplitude);
+                results.set(format!("{name}_mean"), p.last_mid);
+                results.set(format!("{name}_amplitude"), p.last_half_range);
                 results.set(format!("{name}_frequency"), p.frequency);
+                results.set(format!("{name}_time_mean"), p.mean);
                 results.set(format!("{name}_period_variation"), p.variation);
                 info!(
-                    "{name}: mean {:.6e}, amplitude {:.6e}, frequency {:.4} Hz over {} periods (variation {:.2e})",
-                    p.mean, p.amplitude, p.frequency, p.periods, p.variation
+                    "{name}: mean {:.6e}, amplitude {:.6e} (last period), frequency {:.4} Hz over {} periods (variation {:.2e}), time mean {:.6e}",
+                    p.last_mid, p.last_half_range, p.frequency, p.periods, p.variation, p.mean
                 );
             }
         }

@@ -4,9 +4,14 @@
 /// What the last periods of a signal look like.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Periodic {
+    /// The time average over the periods used.
     pub mean: f64,
-    /// Half the peak-to-peak range.
+    /// Half the peak-to-peak range, averaged over the periods used.
     pub amplitude: f64,
+    /// The last period's (max + min)/2 and (max - min)/2: the mean and
+    /// amplitude as the Turek–Hron benchmark defines them.
+    pub last_mid: f64,
+    pub last_half_range: f64,
     pub frequency: f64,
     /// Periods used.
     pub periods: usize,
@@ -95,7 +100,13 @@ pub fn analyse(t: &[f64], y: &[f64], periods: usize) -> Option<Periodic> {
         }
     };
     let period = (used[used.len() - 1].1 - used[0].1) / periods as f64;
+    let last = &y[used[used.len() - 2].0..=used[used.len() - 1].0];
+    let (lo, hi) = last
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &v| (a.min(v), b.max(v)));
     Some(Periodic {
+        last_mid: 0.5 * (hi + lo),
+        last_half_range: 0.5 * (hi - lo),
         mean: sum / weight,
         amplitude: amplitudes.iter().sum::<f64>() / amplitudes.len() as f64,
         frequency: 1.0 / period,
@@ -108,6 +119,25 @@ pub fn analyse(t: &[f64], y: &[f64], periods: usize) -> Option<Periodic> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A skewed wave (|sin|-like humps): Turek & Hron's mean, the middle of
+    /// the range, is not the time average.
+    #[test]
+    fn the_benchmark_mean_is_the_middle_of_the_last_periods_range() {
+        let t: Vec<f64> = (0..20000).map(|k| k as f64 * 1e-3).collect();
+        let w = 2.0 * std::f64::consts::PI * 1.5;
+        let y: Vec<f64> = t.iter().map(|&t| (w * t).sin() + 0.4 * (2.0 * w * t).cos()).collect();
+        let p = analyse(&t, &y, 3).expect("periodic");
+        let (lo, hi) = (0..100000)
+            .map(|k| {
+                let s = k as f64 / 100000.0 * 2.0 * std::f64::consts::PI;
+                s.sin() + 0.4 * (2.0 * s).cos()
+            })
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| (a.min(v), b.max(v)));
+        assert!((p.last_mid - 0.5 * (hi + lo)).abs() < 1e-3, "{p:?}");
+        assert!((p.last_half_range - 0.5 * (hi - lo)).abs() < 1e-3, "{p:?}");
+        assert!(p.mean.abs() < 1e-3 && (p.last_mid - p.mean).abs() > 0.1, "{p:?}");
+    }
 
     #[test]
     fn a_settled_sine_is_recognised() {
@@ -135,6 +165,9 @@ mod tests {
         assert!((p.amplitude - amp * peak).abs() < 1e-3 * amp, "{p:?}");
         assert!(p.variation < 1e-3, "{p:?}");
         assert!(p.is_settled(1e-2));
+        // sin + 0.2 sin(2·) is symmetric in range: (max + min)/2 is the mean
+        // and (max - min)/2 the amplitude of the last period too.
+        assert!((p.last_mid - mean).abs() < 1e-3 && (p.last_half_range - amp * peak).abs() < 1e-3 * amp);
         // The window spans 5 periods at the end of the signal.
         let span = t[p.window.1] - t[p.window.0];
         assert!(
