@@ -442,6 +442,12 @@ fn damaged_msh_read_in_runs_on_two_ranks() {
     // A boundary line that is no cell's face.
     write(&dir, "mesh.msh", &full.replacen("\n1 1 5 \n", "\n1 1 7 \n", 1));
     assert!(fails_in_runs(&dir).contains("not a face of any cell"));
+    // Two $Nodes sections: refused by both readers.
+    let nodes = &full[full.find("$Nodes").unwrap()..full.find("$EndNodes").unwrap() + "$EndNodes\n".len()];
+    let twice = full.replacen(nodes, &format!("{nodes}{nodes}"), 1);
+    write(&dir, "mesh.msh", &twice);
+    assert!(fails_in_runs(&dir).contains("second $Nodes"));
+    assert!(fails("check", &gmsh_case(&dir), None).contains("second $Nodes"));
     // The good file passes.
     write(&dir, "mesh.msh", &full);
     let text = GOOD.replace(

@@ -277,6 +277,23 @@ fn a_two_rank_checkpoint_continues_on_one_and_on_four_ranks() {
             "continued on {ranks} ranks: series {series:e}, fields {fields:e}"
         );
         assert!(b.read_f64("/fields/velocity/5").is_ok(), "the last output step written");
+        if ranks == 4 {
+            // Again from the 4-rank run's own checkpoint on 4 ranks: the
+            // file's rows are still the 2-rank run's.
+            drop(b);
+            let o = run_cmd(&fluid, 4, &dir, &sets)
+                .arg("--restart")
+                .arg(dir.join("checkpoint-s0000040.h5"))
+                .output()
+                .unwrap();
+            assert_success(&o, "continued again on 4 ranks");
+            let b = H5File::open(&dir.join("fields.h5")).unwrap();
+            let (_, x) = a.read_f64("/fields/velocity/5").unwrap();
+            let (_, y) = b.read_f64("/fields/velocity/5").unwrap();
+            let d = rel_diff(&x, &y);
+            eprintln!("2 -> 4 -> 4 ranks: last velocity differs by {d:.2e}");
+            assert!(d < 1e-8, "continued twice: fields differ by {d:e}");
+        }
     }
 }
 

@@ -311,8 +311,15 @@ fn partition_in_parallel(slice: &Slice, world: &SimpleCommunicator) -> Result<Lo
         None,
         world.size() as usize,
     )
-    .map_err(|e| Error::runtime(format!("PT-Scotch: {e}")))?;
-    Ok(distributed::build(slice, &part, world))
+    .map_err(|e| Error::runtime(format!("PT-Scotch: {e}")))
+    .and_then(|p| match p.iter().all(|&r| r < world.size() as usize) {
+        true => Ok(p),
+        false => Err(Error::runtime("PT-Scotch gave a part outside 0..ranks")),
+    });
+    // A failure on one rank stops every rank before the parts are built.
+    let outcome = part.as_ref().map(|_| ()).map_err(Error::clone);
+    crate::parallel::first_error(world, outcome)?;
+    Ok(distributed::build(slice, &part?, world))
 }
 
 /// Every rank reads its runs of the Gmsh file, checks them with the

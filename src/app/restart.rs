@@ -132,10 +132,7 @@ pub fn field_writer(
         return Ok(FieldWriter::create(out_dir, mesh, world)?);
     };
     let state = res.record.text("fields").map_err(|e| res.damaged(e))?;
-    // The same rank count partitions the same mesh the same way (METIS is
-    // deterministic); another count writes into the file's node order.
-    let ranks = res.record.count("loop/ranks").map_err(|e| res.damaged(e))?;
-    FieldWriter::resume(out_dir, mesh, world, state, ranks == world.size() as usize).map_err(|e| Error::input(e.0))
+    FieldWriter::resume(out_dir, mesh, world, state).map_err(|e| Error::input(e.0))
 }
 
 /// Named running totals of a runner (sums, maxima), saved and restored

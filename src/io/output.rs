@@ -59,13 +59,48 @@ struct Rows {
 }
 
 impl Rows {
+    /// The plan for the file `h5`, or `None` where its node order is this
+    /// partition's (every rank's owned nodes in its rows). Collective;
+    /// every rank gets the same verdict.
+    fn if_needed(h5: &H5File, mesh: &LocalMesh, comm: &SimpleCommunicator) -> Result<Option<Rows>, String> {
+        let ids = h5.read_i64("/mesh/original_node_id").map(|(_, v)| v).map_err(|e| e.0);
+        let first = mesh.node_offsets[comm.rank() as usize];
+        let mine = match &ids {
+            Ok(ids) => {
+                let owned = ids.get(first..first + mesh.n_owned_nodes);
+                let same = owned.is_some_and(|o| o.iter().zip(&mesh.node_original).all(|(&a, &b)| a == b as i64));
+                u8::from(same && ids.len() == mesh.n_global_nodes())
+            }
+            Err(_) => 2,
+        };
+        let mut verdicts = vec![0u8; comm.size() as usize];
+        comm.all_gather_into(&mine, &mut verdicts[..]);
+        if verdicts.contains(&2) {
+            return Err(ids
+                .err()
+                .unwrap_or_else(|| "another rank could not read /mesh/original_node_id".into()));
+        }
+        let ids = ids?;
+        if verdicts.iter().all(|&v| v == 1) {
+            return Ok(None);
+        }
+        // Every rank read the same ids: the same verdict on them.
+        Rows::new(&ids, mesh, comm).map(Some)
+    }
+
     /// The plan from the file's `original_node_id` (row → node of the mesh
     /// as built). Collective.
     fn new(file_ids: &[i64], mesh: &LocalMesh, comm: &SimpleCommunicator) -> Result<Rows, String> {
         let n = mesh.n_global_nodes();
+        if file_ids.len() != n {
+            return Err(format!(
+                "its /mesh/original_node_id has {} rows for the mesh's {n} nodes",
+                file_ids.len()
+            ));
+        }
         let mut row_of = vec![usize::MAX; n];
         for (row, &id) in file_ids.iter().enumerate() {
-            match usize::try_from(id).ok().filter(|&i| i < n && file_ids.len() == n) {
+            match usize::try_from(id).ok().filter(|&i| i < n) {
                 Some(i) if row_of[i] == usize::MAX => row_of[i] = row,
                 _ => {
                     return Err(format!(
@@ -176,14 +211,14 @@ impl FieldWriter {
 
     /// Continue writing into `<dir>/fields.h5` after the steps of `state`
     /// (from [`FieldWriter::state`]); steps written later are replaced.
-    /// `same_partition`: the file was begun on this rank count (the same
-    /// partition); otherwise values go to the file's rows of their nodes.
+    /// Where the file's node order is not this partition's (another rank
+    /// count or partitioner began it), values go to the file's rows of
+    /// their nodes. Collective.
     pub fn resume(
         dir: &Path,
         mesh: &LocalMesh,
         comm: &SimpleCommunicator,
         state: &str,
-        same_partition: bool,
     ) -> Result<FieldWriter, H5Error> {
         let bad = || H5Error(format!("{}: the checkpoint's output state is damaged", dir.display()));
         let h5 = H5File::reopen(&dir.join("fields.h5"), comm)?;
@@ -214,15 +249,8 @@ impl FieldWriter {
                 fields,
             });
         }
-        let rows = match same_partition {
-            true => None,
-            false => {
-                let (_, ids) = h5.read_i64("/mesh/original_node_id")?;
-                let plan = Rows::new(&ids, mesh, comm);
-                // Every rank reads the same ids: the same verdict.
-                Some(plan.map_err(|e| H5Error(format!("{}: {e}", dir.join("fields.h5").display())))?)
-            }
-        };
+        let rows = Rows::if_needed(&h5, mesh, comm)
+            .map_err(|e| H5Error(format!("{}: {e}", dir.join("fields.h5").display())))?;
         Ok(FieldWriter {
             rows,
             comm: comm.duplicate(),

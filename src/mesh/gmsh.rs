@@ -120,6 +120,10 @@ impl Lines<'_> {
     }
 }
 
+/// The message for a second `$Nodes` or `$Elements` section.
+pub(crate) const ONE_SECTION: &str =
+    "a second $Nodes or $Elements section; write the mesh again with gmsh (one section of each)";
+
 /// Parse MSH 4.1 text; `file` is used in messages.
 pub fn parse(text: &str, file: &str) -> Result<Mesh, MshError> {
     let mut lines = Lines {
@@ -135,6 +139,8 @@ pub fn parse(text: &str, file: &str) -> Result<Mesh, MshError> {
             "$MeshFormat" => read_format(&mut lines, &mut s)?,
             "$PhysicalNames" => read_physical_names(&mut lines, &mut s)?,
             "$Entities" => read_entities(&mut lines, &mut s)?,
+            "$Nodes" if !s.node_tag.is_empty() => return Err(lines.err(ONE_SECTION)),
+            "$Elements" if s.seen_elements => return Err(lines.err(ONE_SECTION)),
             "$Nodes" => read_nodes(&mut lines, &mut s)?,
             "$Elements" => read_elements(&mut lines, &mut s)?,
             _ => {}

@@ -8,7 +8,7 @@
 //! the whole-file reader builds, cut into runs.
 
 use super::distributed::Slice;
-use super::gmsh::{element_nodes, MshError};
+use super::gmsh::{element_nodes, MshError, ONE_SECTION};
 use super::{cell_faces, corner_jacobian_min, nodes_per_cell, nodes_per_face};
 use crate::parallel::{exchange, first_error};
 use mpi::topology::SimpleCommunicator;
@@ -238,9 +238,11 @@ fn read_file(path: &Path, rank: usize, size: usize) -> Result<Read, MshError> {
         left,
     };
     let mut r = Read::default();
+    let mut seen = std::collections::BTreeSet::new();
     while let Some(l) = st.next()? {
         let section = l.to_owned();
         match section.as_str() {
+            "$Nodes" | "$Elements" if !seen.insert(section.clone()) => return Err(st.err(ONE_SECTION)),
             "$Nodes" => read_node_run(&mut st, &mut r, rank, size)?,
             "$Elements" => read_element_run(&mut st, &mut r, rank, size)?,
             s => read_header_sections(&mut st, &mut r, s)?,
