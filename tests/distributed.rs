@@ -11,31 +11,12 @@ use biofilm::mesh::distributed::{build, dual_graph, Slice};
 use biofilm::mesh::generator::{self, Axis, BlockSpec, BoxRegion};
 use biofilm::mesh::partition::{partition_here, Parts};
 use biofilm::mesh::Mesh;
+use common::run_inner_on_ranks;
 use mpi::traits::*;
-use std::process::Command;
 
 /// Run the ignored test `name` of this binary on `ranks` ranks.
 fn on_ranks(name: &str, ranks: usize) {
-    let me = std::env::current_exe().unwrap();
-    let o = Command::new("mpirun")
-        .args(["--oversubscribe", "--bind-to", "none", "-n", &ranks.to_string()])
-        .arg(me)
-        .args(["--ignored", "--exact", name, "--test-threads=1", "--nocapture"])
-        .env("OMPI_ALLOW_RUN_AS_ROOT", "1")
-        .env("OMPI_ALLOW_RUN_AS_ROOT_CONFIRM", "1")
-        .env("OMPI_MCA_btl_vader_single_copy_mechanism", "none")
-        .output()
-        .unwrap();
-    let text = format!(
-        "{}{}",
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr)
-    );
-    eprintln!("{text}");
-    assert!(
-        o.status.success() && text.contains("1 passed"),
-        "{name} on {ranks} ranks failed"
-    );
+    eprintln!("{}", run_inner_on_ranks(name, ranks, 300));
 }
 
 /// A 3D channel with a biofilm block on its floor and a hole, its faces

@@ -326,3 +326,37 @@ pub const COARSE_FINGER: &[&str] = &[
     "growth.inner_steps=6",
     "constants.T_RAMP=0.05",
 ];
+
+/// Run the ignored test `name` of the calling test binary on `ranks` MPI
+/// ranks (for checks that need several ranks in one process group),
+/// within `seconds`; fails unless it passed on every rank. Its output.
+pub fn run_inner_on_ranks(name: &str, ranks: usize, seconds: u64) -> String {
+    let me = std::env::current_exe().unwrap();
+    let o = Command::new("timeout")
+        .arg(seconds.to_string())
+        .args([
+            "mpirun",
+            "--oversubscribe",
+            "--bind-to",
+            "none",
+            "-n",
+            &ranks.to_string(),
+        ])
+        .arg(me)
+        .args(["--ignored", "--exact", name, "--test-threads=1", "--nocapture"])
+        .env("OMPI_ALLOW_RUN_AS_ROOT", "1")
+        .env("OMPI_ALLOW_RUN_AS_ROOT_CONFIRM", "1")
+        .env("OMPI_MCA_btl_vader_single_copy_mechanism", "none")
+        .output()
+        .unwrap();
+    let text = format!(
+        "{}{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    );
+    assert!(
+        o.status.success() && text.contains("1 passed"),
+        "{name} on {ranks} ranks failed:\n{text}"
+    );
+    text
+}
