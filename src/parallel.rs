@@ -82,8 +82,43 @@ pub fn root_outcome(comm: &SimpleCommunicator, mine: Result<(), Error>) -> Resul
 }
 
 /// All-to-all of variable-length lists: `outgoing[r]` goes to rank `r`;
-/// returns what each rank sent here.
+/// returns what each rank sent here. Lists too long for MPI's 32-bit
+/// counts go in several rounds.
 pub fn exchange(comm: &SimpleCommunicator, outgoing: &[Vec<u64>]) -> Vec<Vec<u64>> {
+    // Per round at most this many words from each rank to each: every
+    // count and displacement of a round fits in an i32.
+    exchange_in_rounds(comm, outgoing, i32::MAX as usize / comm.size().max(1) as usize)
+}
+
+/// [`exchange`] in rounds of at most `round` words from each rank to each.
+pub fn exchange_in_rounds(comm: &SimpleCommunicator, outgoing: &[Vec<u64>], round: usize) -> Vec<Vec<u64>> {
+    let size = comm.size() as usize;
+    let round = round.max(1);
+    let longest = outgoing.iter().map(Vec::len).max().unwrap_or(0);
+    let mut rounds = 0u64;
+    comm.all_reduce_into(
+        &(longest.div_ceil(round) as u64),
+        &mut rounds,
+        mpi::collective::SystemOperation::max(),
+    );
+    if rounds <= 1 {
+        return exchange_once(comm, outgoing);
+    }
+    let mut got = vec![Vec::new(); size];
+    for k in 0..rounds as usize {
+        let part: Vec<Vec<u64>> = outgoing
+            .iter()
+            .map(|v| v[(k * round).min(v.len())..((k + 1) * round).min(v.len())].to_vec())
+            .collect();
+        for (g, p) in got.iter_mut().zip(exchange_once(comm, &part)) {
+            g.extend(p);
+        }
+    }
+    got
+}
+
+/// One all-to-all whose counts fit MPI's.
+fn exchange_once(comm: &SimpleCommunicator, outgoing: &[Vec<u64>]) -> Vec<Vec<u64>> {
     let size = comm.size() as usize;
     let send_counts: Vec<i32> = outgoing.iter().map(|v| v.len() as i32).collect();
     let mut recv_counts = vec![0i32; size];

@@ -53,6 +53,13 @@ fn inner_slices_build_what_the_reader_sends() {
         built == sent,
         "rank {rank}: the part built from slices differs from the part sent"
     );
+    // Long lists go in rounds: the same lists arrive.
+    let lists: Vec<Vec<u64>> = (0..size)
+        .map(|r| (0..(7 * r + 3 * rank + 5) as u64).collect())
+        .collect();
+    let once = biofilm::parallel::exchange(&world, &lists);
+    assert_eq!(biofilm::parallel::exchange_in_rounds(&world, &lists, 3), once);
+    assert_eq!(once[(rank + 1) % size].len(), 7 * rank + 3 * ((rank + 1) % size) + 5);
     // The dual graph's rows: the face neighbours of each slice cell.
     let graph = dual_graph(&slice, &world);
     for (i, c) in (c0..c1).enumerate() {
