@@ -15,7 +15,7 @@
 //! cell).
 
 use super::partition::LocalMesh;
-use super::{cell_faces, nodes_per_cell, nodes_per_face, Mesh};
+use super::{cell_faces, holder, nodes_per_cell, nodes_per_face, Mesh};
 use crate::parallel::{exchange, receive_bytes, send_bytes, Pack, Unpack};
 use mpi::topology::SimpleCommunicator;
 use mpi::traits::*;
@@ -197,9 +197,8 @@ impl Starts {
             cells: prefix(1),
         }
     }
-    /// The rank whose run holds item `i` of the runs `starts`.
     fn holder(starts: &[usize], i: usize) -> usize {
-        starts.partition_point(|&s| s <= i) - 1
+        holder(starts, i)
     }
 }
 

@@ -9,7 +9,7 @@
 
 use super::distributed::Slice;
 use super::gmsh::{element_nodes, MshError, ONE_SECTION};
-use super::{cell_faces, corner_jacobian_min, nodes_per_cell, nodes_per_face};
+use super::{cell_faces, corner_jacobian_min, holder, nodes_per_cell, nodes_per_face};
 use crate::parallel::{exchange, first_error};
 use mpi::topology::SimpleCommunicator;
 use mpi::traits::*;
@@ -551,7 +551,7 @@ fn match_faces(s: &Slice, faces: &[Vec<usize>], world: &SimpleCommunicator) -> V
     world.all_gather_into(&(s.first_face as u64), &mut firsts[..]);
     let mut replies = vec![Vec::new(); size];
     for r in got.iter().flat_map(|v| v.chunks(rec)).filter(|r| r[0] == 1) {
-        let holder = firsts.partition_point(|&f| f <= r[1 + npf]) - 1;
+        let holder = holder(&firsts, r[1 + npf]);
         let to = &mut replies[holder];
         to.push(r[1 + npf]);
         match lowest.get(&r[1..1 + npf]) {
@@ -575,7 +575,7 @@ fn orient(s: &mut Slice, world: &SimpleCommunicator) -> Option<usize> {
     let (size, d, npc) = (world.size() as usize, s.dim, nodes_per_cell(s.dim));
     let mut starts = vec![0u64; size];
     world.all_gather_into(&(s.first_node as u64), &mut starts[..]);
-    let holder = |n: usize| starts.partition_point(|&f| f <= n as u64) - 1;
+    let holder = |n: usize| holder(&starts, n as u64);
     let mut asked = vec![Vec::new(); size];
     let mut wanted: Vec<usize> = s.cells.clone();
     wanted.sort_unstable();

@@ -232,6 +232,12 @@ impl Mesh {
 
 flat_mesh_accessors!(Mesh);
 
+/// The rank whose run holds item `i`, from the runs' first items `starts`
+/// (ascending, the first 0; an empty run shares its start with the next).
+pub(crate) fn holder<T: PartialOrd + Copy>(starts: &[T], i: T) -> usize {
+    starts.partition_point(|&s| s <= i) - 1
+}
+
 /// How a mesh's fingerprint reads.
 pub(crate) fn fingerprint_text(dim: usize, nodes: usize, cells: usize, digest: u64) -> String {
     format!("{dim}D, {nodes} nodes, {cells} cells, digest {digest:016x}")

@@ -300,7 +300,7 @@ impl LocalMesh {
             return self.rank;
         }
         let g = self.node_global[l];
-        self.node_offsets.partition_point(|&start| start <= g) - 1
+        super::holder(&self.node_offsets, g)
     }
 
     /// Bytes of mesh data held: the whole part, and the share of it that
