@@ -251,6 +251,35 @@ fn a_one_layer_3d_slab_with_slip_faces_runs_on_two_ranks_and_matches_the_plane_p
     }
 }
 
+/// The 3D fieldsplit preset (one V-cycle or Schur sweep per block inside
+/// FGMRES) on the coarse block, three steps on 2 ranks: the LU answer, and
+/// the preconditioner kept over Newton iterations and steps gives the
+/// answer of one built at every iteration. The Newton loop stops with an
+/// error if PETSc rebuilt or kept the preconditioner against its
+/// bookkeeping, so the counts checked here are PETSc's.
+#[test]
+fn the_3d_fieldsplit_solver_keeps_its_preconditioner_and_gives_the_lu_solution() {
+    let (_, lu) = run_fresh("fsi3d-lu", "fsi-block-3d.toml", 2, &[]);
+    let fieldsplit = ["fsi.solver=\"fieldsplit\""];
+    let (_, kept) = run_fresh("fsi3d-fieldsplit", "fsi-block-3d.toml", 2, &fieldsplit);
+    let every = ["fsi.solver=\"fieldsplit\"", "fsi.fieldsplit_reuse_growth=0"];
+    let (_, fresh) = run_fresh("fsi3d-fieldsplit-fresh", "fsi-block-3d.toml", 2, &every);
+    let keys = ["ux_tip", "uy_tip", "drag", "lift"];
+    assert_same_values(&lu, &kept, &keys, 1e-6, "LU vs fieldsplit");
+    assert_same_values(&fresh, &kept, &keys, 1e-6, "built every iteration vs kept");
+    let (jacobians, built) = (num(&kept, "jacobians"), num(&kept, "factorisations"));
+    eprintln!(
+        "kept: {built} preconditioners for {jacobians} Jacobians, outer iterations {:?}",
+        numbers(&kept, "ksp_iterations")
+    );
+    assert!(
+        built < jacobians,
+        "the preconditioner is kept ({built} built, {jacobians} Jacobians)"
+    );
+    assert_eq!(num(&fresh, "factorisations"), num(&fresh, "jacobians"));
+    assert!(numbers(&kept, "ksp_iterations").iter().all(|&i| i <= 60.0));
+}
+
 #[test]
 fn the_fieldsplit_solver_gives_the_lu_solution_on_two_ranks() {
     let mesh = "mesh.file=\"meshes/turek-hron-fsi-H16.msh\"";

@@ -1,13 +1,15 @@
 //! What a checkpoint remembers of the case that wrote it: every value that
 //! shapes the solution, so that a restart with a different case is refused
 //! naming the first key that differs. Keys that a continued run may change
-//! (how long it runs, what it writes) are left out.
+//! (how long it runs, what it writes, when a preconditioner is rebuilt) are
+//! left out.
 
 use super::Case;
 
 /// Keys (dotted prefixes) that do not enter the solution.
-const FREE_KEYS: [&str; 7] = [
+const FREE_KEYS: [&str; 8] = [
     "output",
+    "fsi.fieldsplit_reuse_growth",
     "mesh.partitioner",
     "problem.description",
     "time.t_end",

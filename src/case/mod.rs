@@ -231,6 +231,13 @@ pub struct FsiSection {
     /// preconditioner for the current Jacobian) while solves take at most
     /// this many iterations; 0 factors at every Newton iteration.
     pub lu_reuse_iterations: usize,
+    /// Transient runs with "fieldsplit": keep the preconditioner (the
+    /// splits' blocks, AMG hierarchies and PCD operators) for the next
+    /// Newton iterations and steps while a solve takes at most this factor
+    /// times the outer iterations of the solve right after it was built (a
+    /// solve that needs more stops there and is redone with a new one); 0
+    /// builds it at every iteration.
+    pub fieldsplit_reuse_growth: f64,
     /// Transient runs with "lu": keep the Jacobian itself with its
     /// factorisation (a Newton iteration is then one residual and one
     /// triangular solve) while the iterations since it was assembled reduce
@@ -274,6 +281,7 @@ impl Default for FsiSection {
             periods: default_periods(),
             solver: lu(),
             lu_reuse_iterations: default_lu_reuse(),
+            fieldsplit_reuse_growth: 1.5,
             jacobian_reuse_contraction: default_jacobian_reuse(),
             anderson_depth: default_anderson_depth(),
             corotate: true,

@@ -100,6 +100,13 @@ fn fsi_and_ale(lc: &LoadedCase) -> Result<(), CaseError> {
             "the residual contraction that keeps the Jacobian must lie in [0, 1) (0: a fresh Jacobian every iteration)",
         );
     }
+    let growth = c.fsi.fieldsplit_reuse_growth;
+    if !(growth == 0.0 || (growth >= 1.0 && growth.is_finite())) {
+        return lc.bad(
+            "fsi.fieldsplit_reuse_growth",
+            "the allowed growth of the outer iterations must be 0 (a new preconditioner every iteration) or a finite factor >= 1 (1.5 is the default)",
+        );
+    }
     if c.fsi.anderson_depth > 20 {
         return lc.bad(
             "fsi.anderson_depth",

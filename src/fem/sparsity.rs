@@ -13,7 +13,71 @@ pub struct Preallocation {
 /// Count the nonzeros of a system where field `f` couples to field `g`
 /// through every cell on which `couples(f, g, region)` holds.
 pub fn preallocate(mesh: &LocalMesh, layout: &DofLayout, couples: impl Fn(usize, usize, u32) -> bool) -> Preallocation {
-    let npc = mesh.nodes_per_cell();
+    preallocate_by_node(mesh, layout, |f, g, region, _| couples(f, g, region))
+}
+
+/// As [`preallocate`], with a coupling that may depend on the row's
+/// (owned, local) node too: `couples(f, g, region, node)`.
+pub fn preallocate_by_node(
+    mesh: &LocalMesh,
+    layout: &DofLayout,
+    couples: impl Fn(usize, usize, u32, usize) -> bool,
+) -> Preallocation {
+    let mut diag = vec![0 as Index; layout.n_owned];
+    let mut offdiag = vec![0 as Index; layout.n_owned];
+    for_each_row_block(mesh, layout, couples, |n, f, coupled| {
+        let (mut d, mut o) = (0 as Index, 0 as Index);
+        for &(m, g) in coupled {
+            let ncomp = layout.fields[g].ncomp as Index;
+            if m < mesh.n_owned_nodes {
+                d += ncomp;
+            } else {
+                o += ncomp;
+            }
+        }
+        let fd = &layout.fields[f];
+        let row0 = fd.node_dof[n] as usize - layout.rank_start;
+        for c in 0..fd.ncomp {
+            diag[row0 + c] = d;
+            offdiag[row0 + c] = o;
+        }
+    });
+    Preallocation { diag, offdiag }
+}
+
+/// The nonzero pattern of [`preallocate_by_node`], by row block: for each
+/// owned node and field, its rows (global dofs) and their columns (global
+/// dofs, sorted). Inserting it once before the first assembly puts every
+/// entry in place, so that assembling values never moves a row's entries.
+pub fn for_each_row_pattern(
+    mesh: &LocalMesh,
+    layout: &DofLayout,
+    couples: impl Fn(usize, usize, u32, usize) -> bool,
+    mut visit: impl FnMut(&[Index], &[Index]),
+) {
+    let (mut rows, mut cols) = (Vec::new(), Vec::new());
+    for_each_row_block(mesh, layout, couples, |n, f, coupled| {
+        cols.clear();
+        for &(m, g) in coupled {
+            let gd = &layout.fields[g];
+            cols.extend((0..gd.ncomp).map(|c| gd.node_dof[m] + c as Index));
+        }
+        cols.sort_unstable();
+        let fd = &layout.fields[f];
+        rows.clear();
+        rows.extend((0..fd.ncomp).map(|c| fd.node_dof[n] + c as Index));
+        visit(&rows, &cols);
+    });
+}
+
+/// For each owned node `n` and field `f` with dofs there: the (node, field)
+/// pairs its rows couple to, each once.
+fn for_each_row_block(
+    mesh: &LocalMesh,
+    layout: &DofLayout,
+    couples: impl Fn(usize, usize, u32, usize) -> bool,
+    mut visit: impl FnMut(usize, usize, &[(usize, usize)]),
+) {
     let n_owned_nodes = mesh.n_owned_nodes;
     // Owned node -> cells (owned and halo) around it.
     let mut start = vec![0usize; n_owned_nodes + 1];
@@ -46,22 +110,20 @@ pub fn preallocate(mesh: &LocalMesh, layout: &DofLayout, couples: impl Fn(usize,
             }
         }
     }
-    let mut diag = vec![0 as Index; layout.n_owned];
-    let mut offdiag = vec![0 as Index; layout.n_owned];
     let nf = layout.fields.len();
     let mut mark = vec![usize::MAX; mesh.n_nodes() * nf.max(1)];
-    let _ = npc;
+    let mut coupled = Vec::new();
     for n in 0..n_owned_nodes {
         for (f, fd) in layout.fields.iter().enumerate() {
             if fd.node_dof[n] < 0 {
                 continue;
             }
-            let (mut d, mut o) = (0 as Index, 0 as Index);
+            coupled.clear();
             let stamp = n * nf + f;
             for &ci in &adj[start[n]..start[n + 1]] {
                 let (nodes, region) = all_cells(ci);
                 for (g, gd) in layout.fields.iter().enumerate() {
-                    if !gd.lives_on(region) || !fd.lives_on(region) || !couples(f, g, region) {
+                    if !gd.lives_on(region) || !fd.lives_on(region) || !couples(f, g, region, n) {
                         continue;
                     }
                     for &m in nodes {
@@ -70,20 +132,11 @@ pub fn preallocate(mesh: &LocalMesh, layout: &DofLayout, couples: impl Fn(usize,
                             continue;
                         }
                         mark[key] = stamp;
-                        if m < mesh.n_owned_nodes {
-                            d += gd.ncomp as Index;
-                        } else {
-                            o += gd.ncomp as Index;
-                        }
+                        coupled.push((m, g));
                     }
                 }
             }
-            let row0 = fd.node_dof[n] as usize - layout.rank_start;
-            for c in 0..fd.ncomp {
-                diag[row0 + c] = d;
-                offdiag[row0 + c] = o;
-            }
+            visit(n, f, &coupled);
         }
     }
-    Preallocation { diag, offdiag }
 }

@@ -1,4 +1,4 @@
-use super::{chk, raw_comm, sys, Int, Matrix, PetscError, Vector};
+use super::{chk, raw_comm, sys, Int, Matrix, NullSpace, PetscError, Vector};
 use mpi::topology::SimpleCommunicator;
 use std::ffi::CString;
 
@@ -103,6 +103,14 @@ impl Ksp {
         chk(unsafe { sys::KSPSetInitialGuessNonzero(self.raw, flag) })
     }
 
+    /// The most iterations a solve may take (`-<prefix>ksp_max_it`).
+    #[track_caller]
+    pub fn max_iterations(&self) -> Result<usize, PetscError> {
+        let (mut rtol, mut abstol, mut dtol, mut maxits) = (0.0, 0.0, 0.0, 0 as Int);
+        chk(unsafe { sys::KSPGetTolerances(self.raw, &mut rtol, &mut abstol, &mut dtol, &mut maxits) })?;
+        Ok(maxits.max(0) as usize)
+    }
+
     /// Keep the preconditioner (e.g. an LU factorisation) built for an
     /// earlier operator when the operator changes: the Krylov method then
     /// solves with the new operator, preconditioned by the old one.
@@ -150,7 +158,22 @@ impl Ksp {
     pub fn field_split(&mut self, split: Split, comm: &SimpleCommunicator) -> Result<(), PetscError> {
         let mut pc: sys::PC = std::ptr::null_mut();
         chk(unsafe { sys::KSPGetPC(self.raw, &mut pc) })?;
-        pc_field_split(pc, split, comm)
+        pc_field_split(pc, split, None, comm)
+    }
+
+    /// A split whose block has the near-null space `near_null` (rigid-body
+    /// modes for an elasticity block): PCFIELDSPLIT hands it to the block's
+    /// matrix, where GAMG builds its coarse spaces from it.
+    #[track_caller]
+    pub fn field_split_with_near_null_space(
+        &mut self,
+        split: Split,
+        near_null: &NullSpace,
+        comm: &SimpleCommunicator,
+    ) -> Result<(), PetscError> {
+        let mut pc: sys::PC = std::ptr::null_mut();
+        chk(unsafe { sys::KSPGetPC(self.raw, &mut pc) })?;
+        pc_field_split(pc, split, Some(near_null), comm)
     }
 
     /// Splits of the `index`-th split's own PCFIELDSPLIT (a nested field
@@ -175,7 +198,7 @@ impl Ksp {
                 return Ok(false);
             }
             for &split in splits {
-                pc_field_split(inner, split, comm)?;
+                pc_field_split(inner, split, None, comm)?;
             }
         }
         Ok(true)
@@ -288,6 +311,7 @@ pub type Split<'a> = (&'a str, &'a [Int], usize);
 fn pc_field_split(
     pc: sys::PC,
     (name, global_indices, block_size): Split,
+    near_null: Option<&NullSpace>,
     comm: &SimpleCommunicator,
 ) -> Result<(), PetscError> {
     let mut is: sys::IS = std::ptr::null_mut();
@@ -300,7 +324,17 @@ fn pc_field_split(
             sys::PETSC_COPY_VALUES,
             &mut is,
         ))?;
+        let key = c"nearnullspace";
         let r = chk(sys::ISSetBlockSize(is, block_size as Int))
+            .and_then(|_| match near_null {
+                // The IS keeps a reference; PCFIELDSPLIT looks it up by this name.
+                Some(nsp) => chk(sys::PetscObjectCompose(
+                    is as sys::PetscObject,
+                    key.as_ptr(),
+                    nsp.raw as sys::PetscObject,
+                )),
+                None => Ok(()),
+            })
             .and_then(|_| chk(sys::PCFieldSplitSetIS(pc, n.as_ptr(), is)));
         sys::ISDestroy(&mut is);
         r

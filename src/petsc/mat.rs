@@ -420,7 +420,7 @@ fn restore_seq_arrays(m: sys::Mat, mut v: *mut f64) -> Result<(), PetscError> {
 
 /// A (near-)null space spanned by the given vectors (e.g. rigid-body modes).
 pub struct NullSpace {
-    raw: sys::MatNullSpace,
+    pub(crate) raw: sys::MatNullSpace,
 }
 
 destroy_on_drop!(NullSpace, MatNullSpaceDestroy);

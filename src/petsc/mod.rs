@@ -34,7 +34,7 @@ pub use ksp::{check_solver_options, ConvergedReason, Ksp, SolveStats};
 pub use mat::{Matrix, NullSpace};
 pub use options::Options;
 pub use shell::ShellPreconditioner;
-pub use snes::{Eval, NonlinearProblem, Snes, SnesOutcome, Tolerances};
+pub use snes::{Eval, LinearOutcome, NonlinearProblem, Snes, SnesOutcome, Tolerances};
 pub use vector::{GhostedVector, Vector};
 
 use mpi::traits::AsRaw;

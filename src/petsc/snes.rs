@@ -42,7 +42,8 @@ pub trait NonlinearProblem {
     /// The problem's own line search (`-<prefix>snes_linesearch_type
     /// shell`): from `x` with residual `f` (norm `fnorm`) and the Newton
     /// direction `y` (the full step is x − y; `linear`: whether its linear
-    /// solve converged, and its iterations), put the new state into `x` and
+    /// solve converged, its iterations, and whether it kept the last
+    /// preconditioner), put the new state into `x` and
     /// its residual into `f` and return the new |F|, or `None` if no step is
     /// acceptable.
     fn line_search(
@@ -51,7 +52,7 @@ pub trait NonlinearProblem {
         _f: &mut Vector,
         _y: &Vector,
         _fnorm: f64,
-        _linear: (bool, usize),
+        _linear: LinearOutcome,
     ) -> Result<Option<f64>, String> {
         Err("this problem has no line search of its own; choose another -snes_linesearch_type".into())
     }
@@ -63,11 +64,26 @@ pub trait NonlinearProblem {
     fn reuse_preconditioner(&self) -> Option<bool> {
         None
     }
+    /// The most Krylov iterations of the next linear solve (asked after
+    /// every Jacobian; `None`: leave the limit as it is).
+    fn linear_iteration_limit(&self) -> Option<usize> {
+        None
+    }
     /// Convergence besides |F| ≤ max(atol, rtol |F0|) (tested after it):
     /// a residual that has reached the round-off floor of its terms.
     fn converged_at_floor(&mut self, _iteration: usize, _fnorm: f64) -> bool {
         false
     }
+}
+
+/// The linear solve of a Newton iteration, as PETSc did it.
+#[derive(Debug, Clone, Copy)]
+pub struct LinearOutcome {
+    pub converged: bool,
+    pub iterations: usize,
+    /// The solve kept the preconditioner of the last one (the KSP's reuse
+    /// flag as SNES left it).
+    pub kept_preconditioner: bool,
 }
 
 /// What to try after a nonlinear solve failed for `reason`.
@@ -191,10 +207,17 @@ unsafe extern "C" fn snes_jacobian(
                 set_atol(snes, atol).map_err(|e| e.to_string())?;
             }
             if let Some(reuse) = p.reuse_preconditioner() {
+                // SNES sets the KSP's reuse flag from its preconditioner lag
+                // after this callback returns (a flag set here would be
+                // overwritten): -1 keeps the preconditioner, 1 rebuilds it.
+                let lag = if reuse { -1 } else { 1 };
+                chk(sys::SNESSetLagPreconditioner(snes, lag)).map_err(|e| e.to_string())?;
+            }
+            if let Some(limit) = p.linear_iteration_limit() {
                 let mut ksp: sys::KSP = std::ptr::null_mut();
                 chk(sys::SNESGetKSP(snes, &mut ksp)).map_err(|e| e.to_string())?;
-                let flag = if reuse { sys::PETSC_TRUE } else { sys::PETSC_FALSE };
-                chk(sys::KSPSetReusePreconditioner(ksp, flag)).map_err(|e| e.to_string())?;
+                let d = sys::PETSC_DEFAULT as f64;
+                chk(sys::KSPSetTolerances(ksp, d, d, d, limit as Int)).map_err(|e| e.to_string())?;
             }
             match eval {
                 Eval::Ok => Ok(()),
@@ -228,8 +251,15 @@ unsafe extern "C" fn snes_line_search(ls: sys::SNESLineSearch, ctx: *mut c_void)
             chk(sys::KSPGetConvergedReason(ksp, &mut reason)).map_err(|e| e.to_string())?;
             let mut its: Int = 0;
             chk(sys::KSPGetIterationNumber(ksp, &mut its)).map_err(|e| e.to_string())?;
+            let mut reused = sys::PETSC_FALSE;
+            chk(sys::KSPGetReusePreconditioner(ksp, &mut reused)).map_err(|e| e.to_string())?;
+            let linear = LinearOutcome {
+                converged: reason > 0,
+                iterations: its.max(0) as usize,
+                kept_preconditioner: reused == sys::PETSC_TRUE,
+            };
             let (mut xv, mut fv, yv) = (Vector::borrowed(x), Vector::borrowed(f), Vector::borrowed(y));
-            match p.line_search(&mut xv, &mut fv, &yv, fnorm, (reason > 0, its.max(0) as usize))? {
+            match p.line_search(&mut xv, &mut fv, &yv, fnorm, linear)? {
                 Some(new_fnorm) => {
                     let (xn, yn) = (
                         xv.norm2().map_err(|e| e.to_string())?,

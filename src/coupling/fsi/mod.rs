@@ -31,10 +31,10 @@ use crate::case::{AleModel, BoundaryField, BoundaryKind, FsiSolver, LoadedCase, 
 use crate::error::{Error, Result};
 use crate::expr::Expr;
 use crate::fem::dual::{Dual, Scalar};
-use crate::fem::sparsity::preallocate;
+use crate::fem::sparsity::{for_each_row_pattern, preallocate, preallocate_by_node};
 use crate::fem::{DofLayout, Q1};
 use crate::mesh::LocalMesh;
-use crate::petsc::{GhostedVector, Int, Ksp, Matrix, Options, Snes, Vector};
+use crate::petsc::{GhostedVector, Int, Ksp, Matrix, NullSpace, Options, Snes, Vector};
 use crate::physics::by_dim;
 use crate::physics::fluid::kernels::{self as fluid_kernels, CellData, Coefficients, MAX_POINTS};
 use crate::physics::fluid::pcd::{split_layout, Pcd, PcdSetup, PcdState};
@@ -68,6 +68,48 @@ fn chord_contraction(c: &crate::case::Case) -> f64 {
         c.fsi.jacobian_reuse_contraction
     } else {
         0.0
+    }
+}
+
+/// When a Newton iteration keeps the last iteration's preconditioner for
+/// its fresh Jacobian.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(super) enum Reuse {
+    /// A new preconditioner at every iteration.
+    Never,
+    /// LU: while a solve with the kept factors takes at most this many
+    /// GMRES iterations.
+    Iterations(usize),
+    /// Fieldsplit: while a solve takes at most this factor times the
+    /// iterations of the solve right after the preconditioner was built.
+    Growth(f64),
+}
+
+impl Reuse {
+    fn of_case(c: &crate::case::Case) -> Reuse {
+        match c.fsi.solver {
+            FsiSolver::Lu if !c.time.steady && c.fsi.lu_reuse_iterations > 0 => {
+                Reuse::Iterations(c.fsi.lu_reuse_iterations)
+            }
+            FsiSolver::Fieldsplit if !c.time.steady && c.fsi.fieldsplit_reuse_growth > 0.0 => {
+                Reuse::Growth(c.fsi.fieldsplit_reuse_growth)
+            }
+            _ => Reuse::Never,
+        }
+    }
+
+    pub(super) fn enabled(self) -> bool {
+        self != Reuse::Never
+    }
+
+    /// Whether a solve of `iterations` calls for a new preconditioner; the
+    /// first solve after a rebuild took `fresh`.
+    pub(super) fn exceeded(self, iterations: usize, fresh: usize) -> bool {
+        match self {
+            Reuse::Never => true,
+            Reuse::Iterations(limit) => iterations > limit,
+            Reuse::Growth(factor) => iterations as f64 > factor * fresh.max(1) as f64,
+        }
     }
 }
 
@@ -121,11 +163,18 @@ pub const FIELDSPLIT_OPTIONS: &str = "-fsi_ksp_type fgmres -fsi_ksp_gmres_restar
 -fsi_pcd_laplace_pc_hypre_boomeramg_coarsen_type HMIS -fsi_pcd_laplace_pc_hypre_boomeramg_interp_type ext+i \
 -fsi_pcd_laplace_pc_hypre_boomeramg_strong_threshold 0.5 -fsi_pcd_mass_ksp_type preonly -fsi_pcd_mass_pc_type hypre";
 
-/// Added to [`FIELDSPLIT_OPTIONS`] on 3D meshes: aggressive coarsening,
-/// which cuts the cost of the 27-point vector stencils' V-cycles (3D FSI
-/// block, 1.4e5 unknowns, 1 rank: 62 s per step instead of 101 s; MUMPS
-/// LU 65 s). In 2D (FSI1 H4, H2) it gained nothing measurable.
-pub const FIELDSPLIT_OPTIONS_3D: &str = "-fsi_fieldsplit_displacement_pc_hypre_boomeramg_agg_nl 1 \
+/// Added to [`FIELDSPLIT_OPTIONS`] on 3D meshes. Each block is applied as
+/// one AMG V-cycle (the velocity block) or one Schur-complement sweep (the
+/// fluid block), with FGMRES absorbing the inexactness: on `fsi-block-3d`
+/// the outer iterations per Newton step grow from 20 to 29 between 1.1e4
+/// and 5.4e5 unknowns, and a step costs less than half of what inner
+/// GMRES solves to 1e-6 cost. Aggressive coarsening cuts the cost of the
+/// 27-point vector stencils' V-cycles (1.4e5 unknowns, 1 rank: 62 s per
+/// step instead of 101 s with the inner solves); in 2D (FSI1 H4, H2) it
+/// gained nothing measurable.
+pub const FIELDSPLIT_OPTIONS_3D: &str = "-fsi_fieldsplit_displacement_ksp_type preonly \
+-fsi_fieldsplit_fluid_ksp_type preonly \
+-fsi_fieldsplit_displacement_pc_hypre_boomeramg_agg_nl 1 \
 -fsi_fieldsplit_displacement_pc_hypre_boomeramg_P_max 4 \
 -fsi_fieldsplit_fluid_fieldsplit_velocity_pc_hypre_boomeramg_agg_nl 1 \
 -fsi_fieldsplit_fluid_fieldsplit_velocity_pc_hypre_boomeramg_P_max 4";
@@ -262,9 +311,14 @@ pub struct Fsi<'m> {
     pub(super) dirichlet_rows: Vec<Int>,
     pub(super) newton_rtol: f64,
     pub(super) newton_max: usize,
-    /// Keep the LU factorisation while the solves it preconditions take at
-    /// most this many GMRES iterations (0: factor every Newton iteration).
-    pub(super) lu_reuse_iterations: usize,
+    /// When the preconditioner (LU factors, or the splits' blocks and AMG
+    /// hierarchies) is kept for the next Newton iteration.
+    pub(super) reuse: Reuse,
+    /// Iterations of the last solve with a freshly built preconditioner.
+    pub(super) fresh_iterations: usize,
+    /// The linear solver's configured iteration limit (read once its
+    /// options are set; a kept block preconditioner is held to less).
+    pub(super) linear_max_iterations: Option<usize>,
     /// Keep the Jacobian with its factorisation while Newton contracts |R|
     /// by at least this factor per iteration (0: never; see
     /// `fsi.jacobian_reuse_contraction`).
@@ -349,7 +403,7 @@ impl<'m> Fsi<'m> {
             laws.push((!fluid).then(|| Law::of_material(m)));
         }
         let bcs = flow_conditions(case, mesh)?;
-        let (jac, snes) = monolithic_solver(c, mesh, comm, &layout)?;
+        let (jac, snes) = monolithic_solver(c, mesh, comm, &layout, &is_fluid)?;
         let n = layout.n_owned;
         let state = GhostedVector::new(comm, n, &layout.ghosts)?;
         let ale_lame = ale_coefficients(mesh, comm, &is_fluid, c.ale.poisson, c.ale.stiffening);
@@ -381,11 +435,9 @@ impl<'m> Fsi<'m> {
             dirichlet_rows: Vec::new(),
             newton_rtol: c.solver.newton_rtol,
             newton_max: c.solver.newton_max_iterations,
-            lu_reuse_iterations: if c.fsi.solver == FsiSolver::Lu && !c.time.steady {
-                c.fsi.lu_reuse_iterations
-            } else {
-                0
-            },
+            reuse: Reuse::of_case(c),
+            fresh_iterations: 0,
+            linear_max_iterations: None,
             jacobian_reuse_contraction: chord_contraction(c),
             anderson_depth: c.fsi.anderson_depth,
             corotate: c.fsi.corotate,
@@ -671,6 +723,7 @@ fn monolithic_solver(
     mesh: &LocalMesh,
     comm: &SimpleCommunicator,
     layout: &DofLayout,
+    is_fluid: &[bool],
 ) -> Result<(Matrix, Snes)> {
     let dim = mesh.dim;
     Options::insert_defaults(&c.solver.options)?;
@@ -688,8 +741,27 @@ fn monolithic_solver(
         DEFAULT_OPTIONS
     })?;
     let n = layout.n_owned;
-    let pre = preallocate(mesh, layout, |_, _, _| true);
-    let jac = Matrix::aij(comm, n, n, &pre.diag, &pre.offdiag)?;
+    // Displacement rows couple to velocity and pressure only on Γ (the
+    // fluid's momentum rows join the structure's there); the fluid mesh's
+    // rows hold the mesh-motion block alone.
+    let on_structure = nodes_of_structure_cells(mesh, is_fluid);
+    let couples =
+        |f: usize, g: usize, _: u32, node: usize| f != DISPLACEMENT || g == DISPLACEMENT || on_structure[node];
+    let pre = preallocate_by_node(mesh, layout, couples);
+    let mut jac = Matrix::aij(comm, n, n, &pre.diag, &pre.offdiag)?;
+    // The pattern in place, row by row in column order: the first
+    // assembly of values then moves no entries (it costs 1.7 times a later
+    // one otherwise).
+    let mut zeros = Vec::new();
+    let mut inserted = Ok(());
+    for_each_row_pattern(mesh, layout, couples, |rows, cols| {
+        zeros.resize(rows.len() * cols.len(), 0.0);
+        if inserted.is_ok() {
+            inserted = jac.add_values(rows, cols, &zeros);
+        }
+    });
+    inserted?;
+    jac.assemble()?;
     // The problem's own line search (Anderson acceleration, halving on
     // inverted cells; see `fsi_newton`) unless the options name another.
     Options::insert_defaults("-fsi_snes_linesearch_type shell")?;
@@ -701,6 +773,22 @@ fn monolithic_solver(
     snes.set_max_linear_solve_failures(c.solver.newton_max_iterations)?;
     snes.set_from_options()?;
     Ok((jac, snes))
+}
+
+/// The local nodes of a structure cell, owned or halo: for an owned node
+/// that covers every cell around it.
+fn nodes_of_structure_cells(mesh: &LocalMesh, is_fluid: &[bool]) -> Vec<bool> {
+    let mut on = vec![false; mesh.n_nodes()];
+    let owned = (0..mesh.n_cells()).map(|c| (mesh.cell(c), mesh.cell_region[c]));
+    let halo = (0..mesh.halo_region.len()).map(|h| (mesh.halo_cell(h), mesh.halo_region[h]));
+    for (nodes, region) in owned.chain(halo) {
+        if !is_fluid[region as usize] {
+            for &n in nodes {
+                on[n] = true;
+            }
+        }
+    }
+    on
 }
 
 /// The monolithic system's fields: displacement everywhere, velocity and

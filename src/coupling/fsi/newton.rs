@@ -19,9 +19,9 @@
 //! the frame it was assembled in (`fsi.corotate`, see [`Corotation`]).
 
 use super::corotation::Corotation;
-use super::{chord_keeps_pace, Fsi, JacobianInputs, Rows};
+use super::{chord_keeps_pace, Fsi, JacobianInputs, Reuse, Rows};
 use crate::error::{Error, Result};
-use crate::petsc::{Eval, Matrix, NonlinearProblem, Vector};
+use crate::petsc::{Eval, LinearOutcome, Matrix, NonlinearProblem, Vector};
 use crate::physics::StepReport;
 use std::time::Instant;
 
@@ -223,8 +223,14 @@ impl<'a, 'm> FsiStep<'a, 'm> {
             self.load(x)?;
             let local = self.local.clone();
             let clock = Instant::now();
+            if self.fsi.jacobian_reuse_contraction > 0.0 {
+                // A fresh Jacobian of the chord mode is always factored.
+                self.fsi.refactor = true;
+            }
+            // A kept preconditioner keeps its PCD operators too.
+            let keeps_preconditioner = self.keeps_preconditioner();
             if !std::mem::take(&mut self.fsi.jacobian_at_state) {
-                self.fsi.assemble_jacobian(&local)?;
+                self.fsi.assemble_jacobian(&local, !keeps_preconditioner)?;
             }
             self.report.jacobian_seconds += clock.elapsed().as_secs_f64();
             self.report.jacobians += 1;
@@ -234,19 +240,21 @@ impl<'a, 'm> FsiStep<'a, 'm> {
                 old: self.fsi.transient.as_ref().map_or(Vec::new(), |t| t.old.clone()),
                 dt: self.dt,
             });
-            if self.fsi.jacobian_reuse_contraction > 0.0 {
-                self.fsi.refactor = true;
-            }
         }
         // A new matrix is factored unless its last factorisation is kept as
         // the preconditioner (GMRES mode).
-        self.reused = self.fsi.lu_reuse_iterations > 0 && !self.fsi.refactor && self.dt == self.fsi.factored_dt;
+        self.reused = self.keeps_preconditioner();
         if !self.kept && !self.reused {
             self.report.factorisations += 1;
             self.fsi.factored_at = self.fsi.assembled_at.clone();
         }
         self.iteration += 1;
         Ok(())
+    }
+
+    /// Whether this iteration's linear solve keeps the last preconditioner.
+    fn keeps_preconditioner(&self) -> bool {
+        self.fsi.reuse.enabled() && !self.fsi.refactor && self.dt == self.fsi.factored_dt
     }
 
     /// With `--verbose`: |R| by rows (structure and fluid-mesh displacement,
@@ -340,7 +348,10 @@ impl<'a, 'm> FsiStep<'a, 'm> {
         iterations: usize,
     ) -> Result<Option<f64>> {
         self.fsi.factored_dt = self.dt;
-        self.fsi.refactor = iterations > self.fsi.lu_reuse_iterations;
+        if !self.reused {
+            self.fsi.fresh_iterations = iterations;
+        }
+        self.fsi.refactor = self.fsi.reuse.exceeded(iterations, self.fsi.fresh_iterations);
         let y = if self.corotation.is_identity() {
             y
         } else {
@@ -419,6 +430,19 @@ impl NonlinearProblem for FsiStep<'_, '_> {
         Some(self.reused)
     }
 
+    fn linear_iteration_limit(&self) -> Option<usize> {
+        let configured = self.fsi.linear_max_iterations?;
+        match self.fsi.reuse {
+            // A kept block preconditioner that needs more than the allowed
+            // growth is rebuilt at once (the solve counts as unconverged).
+            Reuse::Growth(factor) if self.reused => {
+                let allowed = (factor * self.fsi.fresh_iterations.max(1) as f64).ceil() as usize;
+                Some(allowed.min(configured))
+            }
+            _ => Some(configured),
+        }
+    }
+
     fn absolute_tolerance(&self) -> Option<f64> {
         Some((ROUND_OFF * self.fsi.residual_scale).max(f64::MIN_POSITIVE))
     }
@@ -429,9 +453,17 @@ impl NonlinearProblem for FsiStep<'_, '_> {
         f: &mut Vector,
         y: &Vector,
         fnorm: f64,
-        linear: (bool, usize),
+        linear: LinearOutcome,
     ) -> std::result::Result<Option<f64>, String> {
-        let (converged, iterations) = linear;
+        if !self.kept && linear.kept_preconditioner != self.reused {
+            // The counts in the summary (factorisations) follow `reused`.
+            return Err(format!(
+                "fsi: the linear solve {} the preconditioner, the Newton loop expected it {}",
+                if linear.kept_preconditioner { "kept" } else { "rebuilt" },
+                if self.reused { "kept" } else { "rebuilt" }
+            ));
+        }
+        let (converged, iterations) = (linear.converged, linear.iterations);
         if !converged {
             let retry = self.after_unconverged_solve(fnorm);
             if retry.is_some() {
@@ -514,8 +546,8 @@ impl Fsi<'_> {
     }
 
     /// A fresh Jacobian at `local` (identity rows and columns for Dirichlet
-    /// dofs), with the PCD operators when the solver uses them.
-    pub(super) fn assemble_jacobian(&mut self, local: &[f64]) -> Result<()> {
+    /// dofs), and with `with_pcd` the PCD operators when the solver uses them.
+    pub(super) fn assemble_jacobian(&mut self, local: &[f64], with_pcd: bool) -> Result<()> {
         self.jac.as_mut().expect("Jacobian present").zero_entries()?;
         self.assemble_rows(local, Rows::Coupled, true)?;
         let n = self.layout.n_owned;
@@ -523,6 +555,9 @@ impl Fsi<'_> {
         let jac = self.jac.as_mut().expect("Jacobian present");
         jac.assemble()?;
         jac.zero_rows_columns(&self.dirichlet_rows, 1.0, &zero, &mut b)?;
-        self.update_pcd(local)
+        if with_pcd {
+            self.update_pcd(local)?;
+        }
+        Ok(())
     }
 }

@@ -115,7 +115,8 @@ impl<'m> Fsi<'m> {
         let mut fluid = f[VELOCITY].owned_indices();
         fluid.extend(f[PRESSURE].owned_indices());
         let (nv, np) = (f[VELOCITY].owned_len, f[PRESSURE].owned_len);
-        ksp.field_split(("displacement", &disp, d), self.comm)?;
+        let rigid = displacement_rigid_body_modes(self.mesh, &self.layout, self.comm)?;
+        ksp.field_split_with_near_null_space(("displacement", &disp, d), &rigid, self.comm)?;
         ksp.field_split(("fluid", &fluid, 1), self.comm)?;
         // The fluid split's rows: this rank's velocity then pressure rows,
         // after those of the lower ranks.
@@ -249,13 +250,14 @@ impl<'m> Fsi<'m> {
         }
         let mut local = Vec::new();
         self.state.read_local_into(&mut local)?;
-        self.assemble_jacobian(&local)?;
+        self.assemble_jacobian(&local, true)?;
         let ksp = snes.ksp();
         ksp.set_operators(
             self.jac.as_ref().expect("Jacobian present"),
             self.jac.as_ref().expect("Jacobian present"),
         )?;
         ksp.set_from_options()?;
+        self.linear_max_iterations = Some(ksp.max_iterations()?);
         self.define_splits(ksp)?;
         // The PCD preconditioner the splits may have created is built from
         // the same state as the Jacobian.
@@ -282,7 +284,7 @@ impl<'m> Fsi<'m> {
     }
 
     pub(super) fn assemble_and_factor(&mut self, iterate: &[f64]) -> Result<()> {
-        self.assemble_jacobian(iterate)?;
+        self.assemble_jacobian(iterate, true)?;
         let mut snes = self.snes.take().expect("the FSI solver's SNES");
         let result = (|| -> Result<()> {
             let ksp = snes.ksp();
@@ -298,4 +300,21 @@ impl<'m> Fsi<'m> {
         self.configured = true;
         result
     }
+}
+
+/// Rigid-body modes of the displacement split (structure and fluid mesh,
+/// in the split's row order) from the owned nodes' reference coordinates:
+/// the near-null space with which GAMG coarsens the elasticity block well.
+fn displacement_rigid_body_modes(mesh: &LocalMesh, layout: &DofLayout, comm: &SimpleCommunicator) -> Result<NullSpace> {
+    let disp = &layout.fields[DISPLACEMENT];
+    let d = mesh.dim;
+    let mut coords = Vector::new(comm, disp.owned_len)?;
+    coords.write(|v| {
+        for n in (0..mesh.n_owned_nodes).filter(|&n| disp.node_dof[n] >= 0) {
+            let row = disp.node_dof[n] as usize - disp.owned_start;
+            v[row..row + d].copy_from_slice(mesh.node(n));
+        }
+    })?;
+    coords.set_block_size(d)?;
+    Ok(NullSpace::rigid_body(&coords)?)
 }

@@ -25,6 +25,7 @@
 //! Re_h = ρ|c|h/(2μ) (Tezduyar's LSIC), h = cell volume^(1/D).
 
 use crate::fem::dual::Scalar;
+use crate::fem::element::invert;
 use crate::fem::Q1;
 
 /// Most quadrature points a cell has here (2 per direction in 3D).
@@ -67,10 +68,16 @@ struct Point<T, const D: usize> {
     ug: [T; D],
 }
 
+/// The unknowns and known data at quadrature point `q`, from the shape
+/// values, the reference gradients and the mapping's inverse `inv`
+/// (∂ξ_k/∂x_j = inv[k][j]). Gradients are taken in reference coordinates
+/// and mapped once per point: with dual numbers that is D³ products of
+/// two duals instead of N·D² (the shape gradients themselves are never
+/// formed).
 #[inline(always)]
 fn interpolate<T: Scalar, const D: usize, const N: usize>(
-    shape: &[f64; N],
-    g: &[[T; D]; N],
+    (shape, rg): (&[f64; N], &[[f64; D]; N]),
+    inv: &[[T; D]; D],
     cell: &CellData<T, D>,
     up: &[T],
 ) -> Point<T, D> {
@@ -85,6 +92,10 @@ fn interpolate<T: Scalar, const D: usize, const N: usize>(
         guo: [[zero; D]; D],
         ug: [zero; D],
     };
+    // Reference gradients ∂(·)/∂ξ_k.
+    let mut ru = [[zero; D]; D];
+    let mut ruo = [[0.0; D]; D];
+    let mut rp = [zero; D];
     for a in 0..N {
         let na = shape[a];
         for i in 0..D {
@@ -93,15 +104,25 @@ fn interpolate<T: Scalar, const D: usize, const N: usize>(
             pt.u[i] += ua * na;
             pt.uo[i] += uoa * na;
             pt.ug[i] += cell.grid_velocity[a * D + i] * na;
-            for j in 0..D {
-                pt.gu[i][j] += ua * g[a][j];
-                pt.guo[i][j] += g[a][j] * uoa;
+            for k in 0..D {
+                ru[i][k] += ua * rg[a][k];
+                ruo[i][k] += uoa * rg[a][k];
             }
         }
         let pa = up[a * nv + D];
         pt.p += pa * na;
-        for j in 0..D {
-            pt.gp[j] += pa * g[a][j];
+        for k in 0..D {
+            rp[k] += pa * rg[a][k];
+        }
+    }
+    for j in 0..D {
+        for k in 0..D {
+            let ikj = inv[k][j];
+            for i in 0..D {
+                pt.gu[i][j] += ru[i][k] * ikj;
+                pt.guo[i][j] += ikj * ruo[i][k];
+            }
+            pt.gp[j] += rp[k] * ikj;
         }
     }
     pt
@@ -145,17 +166,28 @@ fn viscous_flux<T: Scalar, const D: usize>(pt: &Point<T, D>, mu: f64, theta: f64
     flux
 }
 
-/// The cell's volume, its quadrature weights and shape gradients.
+/// The cell's volume, and at each quadrature point the weight det J · w_q
+/// and the inverse of the mapping's Jacobian J = ∂x/∂ξ.
 #[inline(always)]
-fn geometry<T: Scalar, const D: usize, const N: usize>(
+fn mapping<T: Scalar, const D: usize, const N: usize>(
     e: &Q1<D, N>,
     x: &[T],
-    grads: &mut [[[T; D]; N]; N],
+    inverses: &mut [[[T; D]; D]; N],
     weights: &mut [T; N],
 ) -> T {
     let mut volume = T::from_f64(0.0);
     for q in 0..e.rule.len() {
-        let det = e.gradients(q, x, &mut grads[q]);
+        let rg = &e.ref_grads[q];
+        let mut jac = [[T::from_f64(0.0); D]; D];
+        for a in 0..N {
+            for i in 0..D {
+                for j in 0..D {
+                    jac[i][j] += x[a * D + i] * rg[a][j];
+                }
+            }
+        }
+        let (det, inv) = invert(&jac);
+        inverses[q] = inv;
         weights[q] = det * e.rule.weights[q];
         volume += weights[q];
     }
@@ -177,9 +209,9 @@ pub fn cell_residual<T: Scalar, const D: usize, const N: usize>(
     // buffers of that size (not MAX_POINTS) keep the zeroing of the dual
     // numbers' derivative arrays to what is used.
     assert!(e.rule.len() <= N, "the fluid kernel uses the 2-point Gauss rule");
-    let mut grads = [[[zero; D]; N]; N];
+    let mut inverses = [[[zero; D]; D]; N];
     let mut weights = [zero; N];
-    let volume = geometry(e, cell.x, &mut grads, &mut weights);
+    let volume = mapping(e, cell.x, &mut inverses, &mut weights);
     // Callers reject inverted cells; the sign guard only keeps h finite.
     let h = if volume.value() > 0.0 { volume } else { -volume }.powf(1.0 / D as f64);
     let h2 = h * h;
@@ -198,10 +230,9 @@ pub fn cell_residual<T: Scalar, const D: usize, const N: usize>(
         tau_conv: T::from_f64(4.0 * rho * rho) / h2,
     };
     for q in 0..e.rule.len() {
-        let g = &grads[q];
-        let w = weights[q];
-        let shape = &e.values[q];
-        let pt = interpolate(shape, g, cell, up);
+        let (inv, w) = (&inverses[q], weights[q]);
+        let (shape, rg) = (&e.values[q], &e.ref_grads[q]);
+        let pt = interpolate((shape, rg), inv, cell, up);
         let mut c = [zero; D];
         let mut cc = zero;
         for j in 0..D {
@@ -228,31 +259,68 @@ pub fn cell_residual<T: Scalar, const D: usize, const N: usize>(
             strong[i] = inertia[i] + pt.gp[i];
         }
         let (tau_m, tau_c) = stabilisation(cc, scale, rho, mu);
-        let graddiv = tau_c * div;
         let supg = tau_m * rho;
+        // Row i of the momentum equation is Σ_q w [inertia_i N_a + G_ij ∂N_a/∂x_j]
+        // (Galerkin, SUPG, LSIC and the pressure); the continuity row is
+        // Σ_q w [div N_a + τ_M R_M,j ∂N_a/∂x_j] (PSPG).
         let flux = viscous_flux(&pt, mu, theta, k.laplacian);
-        let mut tau_strong = [zero; D];
+        let diagonal = tau_c * div - pt.p;
+        let mut g = [[zero; D]; 4];
         for i in 0..D {
-            tau_strong[i] = strong[i] * supg;
+            let tau_strong = strong[i] * supg;
+            for j in 0..D {
+                g[i][j] = flux[i][j] + c[j] * tau_strong;
+            }
+            g[i][i] += diagonal;
+            g[D][i] = tau_m * strong[i];
         }
-        for a in 0..N {
-            let na = shape[a];
-            let mut c_grad_w = zero;
+        mass_and_gradient_terms::<T, D, N>((shape, rg), (inv, w), (&g, inertia, div), r);
+    }
+}
+
+/// Add to `r` one quadrature point's Σ_a [m_row N_a + g_row,j ∂N_a/∂x_j]
+/// for the rows' mass coefficients `m` (inertia, then div) and gradient
+/// coefficients `g`, weighted by `w`. As ∂N_a/∂x_j = Σ_k ∂N_a/∂ξ_k inv[k][j],
+/// the coefficients are mapped to reference gradients once; the node loop
+/// is then sums of coefficients times constants.
+#[inline(always)]
+fn mass_and_gradient_terms<T: Scalar, const D: usize, const N: usize>(
+    (shape, rg): (&[f64; N], &[[f64; D]; N]),
+    (inv, w): (&[[T; D]; D], T),
+    (g, inertia, div): (&[[T; D]; 4], [T; D], T),
+    r: &mut [T],
+) {
+    let nv = D + 1;
+    let zero = T::from_f64(0.0);
+    let mut winv = [[zero; D]; D];
+    for kk in 0..D {
+        for j in 0..D {
+            winv[kk][j] = w * inv[kk][j];
+        }
+    }
+    let mut reference = [[zero; D]; 4];
+    for (row, gr) in reference.iter_mut().zip(g).take(nv) {
+        for kk in 0..D {
+            let mut s = zero;
             for j in 0..D {
-                c_grad_w += c[j] * g[a][j];
+                s += winv[kk][j] * gr[j];
             }
-            for i in 0..D {
-                let mut v = inertia[i] * na - pt.p * g[a][i] + graddiv * g[a][i] + c_grad_w * tau_strong[i];
-                for j in 0..D {
-                    v += flux[i][j] * g[a][j];
-                }
-                r[a * nv + i] += v * w;
+            row[kk] = s;
+        }
+    }
+    let mut mass = [zero; 4];
+    for i in 0..D {
+        mass[i] = inertia[i] * w;
+    }
+    mass[D] = div * w;
+    for a in 0..N {
+        let na = shape[a];
+        for row in 0..nv {
+            let mut v = mass[row] * na;
+            for kk in 0..D {
+                v += reference[row][kk] * rg[a][kk];
             }
-            let mut v = div * na;
-            for j in 0..D {
-                v += tau_m * strong[j] * g[a][j];
-            }
-            r[a * nv + D] += v * w;
+            r[a * nv + row] += v;
         }
     }
 }
