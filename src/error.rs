@@ -12,6 +12,9 @@ pub enum ErrorKind {
     Runtime,
     /// Stopped on a signal after writing a checkpoint (all ranks agree).
     Interrupted,
+    /// The program contradicted itself (a bookkeeping check failed): a
+    /// solver failure that no smaller step can cure, reported as one.
+    Internal,
 }
 
 #[derive(Debug, Clone)]
@@ -26,6 +29,9 @@ impl Error {
     }
     pub fn interrupted(msg: impl Into<String>) -> Error {
         Error(msg.into(), ErrorKind::Interrupted)
+    }
+    pub fn internal(msg: impl Into<String>) -> Error {
+        Error(msg.into(), ErrorKind::Internal)
     }
 
     /// The same error, said to have happened in `place` ("step 12").

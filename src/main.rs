@@ -182,7 +182,7 @@ fn main() {
                 drop(petsc);
                 std::process::exit(biofilm::signals::EXIT_CHECKPOINTED);
             }
-            ErrorKind::Runtime => {
+            ErrorKind::Runtime | ErrorKind::Internal => {
                 eprintln!(
                     "error{}: {msg}",
                     if world.size() > 1 {
@@ -235,7 +235,7 @@ fn run_sweep(command: &Command) {
         let code = match kind {
             ErrorKind::Input => 2,
             ErrorKind::Interrupted => biofilm::signals::EXIT_CHECKPOINTED,
-            ErrorKind::Runtime => 3,
+            ErrorKind::Runtime | ErrorKind::Internal => 3,
         };
         let label = if kind == ErrorKind::Interrupted {
             "stopped"

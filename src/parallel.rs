@@ -67,6 +67,7 @@ pub fn root_outcome(comm: &SimpleCommunicator, mine: Result<(), Error>) -> Resul
                 ErrorKind::Input => 1u8,
                 ErrorKind::Runtime => 2,
                 ErrorKind::Interrupted => 3,
+                ErrorKind::Internal => 4,
             };
             std::iter::once(code).chain(msg.bytes()).collect()
         }
@@ -76,6 +77,7 @@ pub fn root_outcome(comm: &SimpleCommunicator, mine: Result<(), Error>) -> Resul
         0 => return Ok(()),
         1 => ErrorKind::Input,
         2 => ErrorKind::Runtime,
+        4 => ErrorKind::Internal,
         _ => ErrorKind::Interrupted,
     };
     Err(Error(String::from_utf8_lossy(&wire[1..]).into_owned(), kind))

@@ -319,6 +319,25 @@ fn fsi2_continues_bit_for_bit_with_its_kept_jacobian() {
     );
 }
 
+/// The same with the fieldsplit solver, whose preconditioner is kept over
+/// Newton iterations and steps: rebuilt on restart from the inputs it was
+/// built from, with the iteration count it is judged against.
+#[test]
+fn fsi2_continues_bit_for_bit_with_its_kept_fieldsplit_preconditioner() {
+    let sets = [
+        "mesh.file=meshes/turek-hron-fsi-H16.msh",
+        "time.t_end=0.15",
+        "fsi.solver=\"fieldsplit\"",
+    ];
+    bit_identical(
+        "restart-fsi2-fieldsplit",
+        "turek-hron-fsi2.toml",
+        &sets,
+        &["displacement", "velocity", "pressure"],
+        6,
+    );
+}
+
 #[test]
 fn a_signal_during_start_up_stops_the_run_after_its_first_step() {
     let out = out_dir("restart-early");

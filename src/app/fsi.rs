@@ -145,6 +145,7 @@ impl FsiRun<'_> {
             time: t,
             refactor: true,
             factored_dt: 0.0,
+            fresh_iterations: 0,
             factored_at: None,
         })
     }
@@ -223,6 +224,7 @@ impl Problem for FsiRun<'_> {
         }
         r.put_ints("refactor", vec![i64::from(snap.refactor)]);
         r.put_scalar("factored_dt", snap.factored_dt);
+        r.put_ints("fresh_iterations", vec![snap.fresh_iterations as i64]);
         if let Some(j) = &snap.factored_at {
             restart::put_layout(r, "jacobian/iterate", s, world, &j.iterate);
             restart::put_layout(r, "jacobian/old", s, world, &j.old);
@@ -250,6 +252,11 @@ impl Problem for FsiRun<'_> {
         let mut snap = self.saved_state(res, t)?;
         snap.refactor = r.count("refactor").map_err(bad)? != 0;
         snap.factored_dt = r.scalar("factored_dt").map_err(bad)?;
+        // Checkpoints of builds that did not keep fieldsplit preconditioners lack it.
+        snap.fresh_iterations = match r.ints("fresh_iterations") {
+            Ok(_) => r.count("fresh_iterations").map_err(bad)?,
+            Err(_) => 0,
+        };
         snap.factored_at = factored_at;
         self.fsi.resume(snap)?;
         let v = |name| restart::total(r, name).map_err(bad);

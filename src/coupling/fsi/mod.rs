@@ -163,15 +163,16 @@ pub const FIELDSPLIT_OPTIONS: &str = "-fsi_ksp_type fgmres -fsi_ksp_gmres_restar
 -fsi_pcd_laplace_pc_hypre_boomeramg_coarsen_type HMIS -fsi_pcd_laplace_pc_hypre_boomeramg_interp_type ext+i \
 -fsi_pcd_laplace_pc_hypre_boomeramg_strong_threshold 0.5 -fsi_pcd_mass_ksp_type preonly -fsi_pcd_mass_pc_type hypre";
 
-/// Added to [`FIELDSPLIT_OPTIONS`] on 3D meshes. Each block is applied as
-/// one AMG V-cycle (the velocity block) or one Schur-complement sweep (the
-/// fluid block), with FGMRES absorbing the inexactness: on `fsi-block-3d`
-/// the outer iterations per Newton step grow from 20 to 29 between 1.1e4
-/// and 5.4e5 unknowns, and a step costs less than half of what inner
-/// GMRES solves to 1e-6 cost. Aggressive coarsening cuts the cost of the
-/// 27-point vector stencils' V-cycles (1.4e5 unknowns, 1 rank: 62 s per
-/// step instead of 101 s with the inner solves); in 2D (FSI1 H4, H2) it
-/// gained nothing measurable.
+/// Added to [`FIELDSPLIT_OPTIONS`] on 3D meshes. Each block is applied
+/// once per outer iteration (one AMG V-cycle on the displacement block, one
+/// Schur-complement sweep on the fluid block) and FGMRES absorbs the
+/// inexactness: on `fsi-block-3d` the outer iterations per Newton step grow
+/// from about 20 to 29 between 1.1e4 and 5.4e5 unknowns, and a step costs
+/// less than half of what inner GMRES solves to 1e-6 cost
+/// (`scripts/bench-fsi-3d`). Aggressive coarsening cuts the cost of the
+/// 27-point vector stencils' V-cycles (measured with the inner solves, 1.4e5
+/// unknowns, 1 rank: 62 s per step instead of 101 s without it); in 2D
+/// (FSI1 H4, H2) it gained nothing measurable.
 pub const FIELDSPLIT_OPTIONS_3D: &str = "-fsi_fieldsplit_displacement_ksp_type preonly \
 -fsi_fieldsplit_fluid_ksp_type preonly \
 -fsi_fieldsplit_displacement_pc_hypre_boomeramg_agg_nl 1 \
@@ -361,6 +362,8 @@ pub struct FsiSnapshot {
     pub time: f64,
     pub refactor: bool,
     pub factored_dt: f64,
+    /// Outer iterations of the first solve with the kept preconditioner.
+    pub fresh_iterations: usize,
     /// The inputs of the kept factorisation (when one is kept).
     pub factored_at: Option<JacobianInputs>,
 }

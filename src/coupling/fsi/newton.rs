@@ -68,6 +68,9 @@ pub(super) struct FsiStep<'a, 'm> {
     decided: bool,
     own_search: bool,
     pub report: StepReport,
+    /// Set when PETSc kept or rebuilt the preconditioner against the
+    /// loop's count (a defect, reported as such).
+    pub mismatch: Option<String>,
 }
 
 /// The vectors an update works with (the size of the iterate).
@@ -122,6 +125,7 @@ impl<'a, 'm> FsiStep<'a, 'm> {
             decided: false,
             own_search,
             report: StepReport::default(),
+            mismatch: None,
         }
     }
 
@@ -247,6 +251,8 @@ impl<'a, 'm> FsiStep<'a, 'm> {
         if !self.kept && !self.reused {
             self.report.factorisations += 1;
             self.fsi.factored_at = self.fsi.assembled_at.clone();
+            // Built for this Δt, whether or not its solve converges.
+            self.fsi.factored_dt = self.dt;
         }
         self.iteration += 1;
         Ok(())
@@ -457,11 +463,13 @@ impl NonlinearProblem for FsiStep<'_, '_> {
     ) -> std::result::Result<Option<f64>, String> {
         if !self.kept && linear.kept_preconditioner != self.reused {
             // The counts in the summary (factorisations) follow `reused`.
-            return Err(format!(
-                "fsi: the linear solve {} the preconditioner, the Newton loop expected it {}",
+            let why = format!(
+                "fsi: the linear solve {} the preconditioner, the Newton loop expected it {} (a defect: please report it)",
                 if linear.kept_preconditioner { "kept" } else { "rebuilt" },
                 if self.reused { "kept" } else { "rebuilt" }
-            ));
+            );
+            self.mismatch = Some(why.clone());
+            return Err(why);
         }
         let (converged, iterations) = (linear.converged, linear.iterations);
         if !converged {

@@ -218,14 +218,20 @@ impl<'m> Fsi<'m> {
         let clock = Instant::now();
         // The old level, Δt and θ stay fixed while SNES iterates.
         self.prepare_structure_step();
+        let mut internal = None;
         let solved = configured.map_err(|e| e.0).and_then(|_| {
             let own_search = snes.line_search_is_shell().map_err(|e| e.to_string())?;
             let mut step = newton::FsiStep::new(self, t_new, own_search);
             let outcome = snes.solve(&mut step, &mut x);
+            internal = step.mismatch.take();
             outcome.map(|o| (o, std::mem::take(&mut step.report)))
         });
         self.forget_structure_step();
         self.snes = Some(snes);
+        if let Some(why) = internal {
+            // Not a failure a smaller step could cure: no cuts.
+            return Err(Error::internal(why));
+        }
         let (outcome, mut report) = solved.map_err(Error::runtime)?;
         self.jacobian_at_state = false;
         self.state.vector_mut().copy_from(&x)?;
@@ -291,7 +297,14 @@ impl<'m> Fsi<'m> {
             let jac = self.jac.as_ref().expect("Jacobian present");
             ksp.set_operators(jac, jac)?;
             ksp.set_from_options()?;
+            self.linear_max_iterations = Some(ksp.max_iterations()?);
+            let had_pcd = self.pcd.is_some();
             self.define_splits(ksp)?;
+            if !had_pcd {
+                // A PCD the splits have just created is built from this
+                // iterate too (a kept preconditioner keeps it unchanged).
+                self.update_pcd(iterate)?;
+            }
             ksp.set_reuse_preconditioner(false)?;
             ksp.set_up()?;
             Ok(())

@@ -108,6 +108,7 @@ impl<'m> Fsi<'m> {
             time: self.time,
             refactor: self.refactor,
             factored_dt: self.factored_dt,
+            fresh_iterations: self.fresh_iterations,
             factored_at: if self.refactor { None } else { self.factored_at.clone() },
         })
     }
@@ -127,6 +128,7 @@ impl<'m> Fsi<'m> {
         tr.previous = snap.previous;
         self.refactor = snap.refactor;
         self.factored_dt = snap.factored_dt;
+        self.fresh_iterations = snap.fresh_iterations;
         if let (false, Some(inputs)) = (snap.refactor, snap.factored_at) {
             self.refactor_at(&inputs)?;
         }
