@@ -167,7 +167,7 @@ pub const FIELDSPLIT_OPTIONS: &str = "-fsi_ksp_type fgmres -fsi_ksp_gmres_restar
 /// once per outer iteration (one AMG V-cycle on the displacement block, one
 /// Schur-complement sweep on the fluid block) and FGMRES absorbs the
 /// inexactness: on `fsi-block-3d` the outer iterations per Newton step grow
-/// from about 20 to 29 between 1.1e4 and 5.4e5 unknowns, and a step costs
+/// from 20 to 31 between 1.1e4 and 5.4e5 unknowns, and a step costs
 /// less than half of what inner GMRES solves to 1e-6 cost
 /// (`scripts/bench-fsi-3d`). Aggressive coarsening cuts the cost of the
 /// 27-point vector stencils' V-cycles (measured with the inner solves, 1.4e5
