@@ -264,14 +264,15 @@ pub fn cell_residual<T: Scalar, const D: usize, const N: usize>(
         // (Galerkin, SUPG, LSIC and the pressure); the continuity row is
         // Σ_q w [div N_a + τ_M R_M,j ∂N_a/∂x_j] (PSPG).
         let flux = viscous_flux(&pt, mu, theta, k.laplacian);
-        let diagonal = tau_c * div - pt.p;
+        // LSIC (grad-div) and the pressure act on ∂w_i/∂x_i.
+        let graddiv = tau_c * div;
         let mut g = [[zero; D]; 4];
         for i in 0..D {
             let tau_strong = strong[i] * supg;
             for j in 0..D {
                 g[i][j] = flux[i][j] + c[j] * tau_strong;
             }
-            g[i][i] += diagonal;
+            g[i][i] += graddiv - pt.p;
             g[D][i] = tau_m * strong[i];
         }
         mass_and_gradient_terms::<T, D, N>((shape, rg), (inv, w), (&g, inertia, div), r);
