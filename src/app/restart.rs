@@ -43,12 +43,14 @@ pub fn loop_record(
     kind: &str,
     fingerprint: &Fingerprint,
     world: &SimpleCommunicator,
-    step: usize,
+    (step, series_start): (usize, usize),
     t: f64,
     series: &TimeSeries,
 ) -> Record {
     let mut r = Record::new(kind, fingerprint.clone());
     r.put_ints("loop/step", vec![step as i64]);
+    // A run started from another run's state has rows from that step on.
+    r.put_ints("loop/series_start", vec![series_start as i64]);
     r.put_ints("loop/ranks", vec![i64::from(world.size())]);
     r.put_scalar("loop/time", t);
     let cols = series.columns().len();
@@ -90,13 +92,18 @@ pub fn write_periodic(
     Ok(())
 }
 
-/// The loop position of a checkpoint: (steps done, time reached), with the
-/// time series' rows put back into `series`.
-pub fn resume_loop(res: &Resume, series: &mut TimeSeries, n_steps: usize) -> Result<(usize, f64)> {
+/// The loop position of a checkpoint: (steps done, the step its time
+/// series starts after, time reached), with the time series' rows put back
+/// into `series`.
+pub fn resume_loop(res: &Resume, series: &mut TimeSeries, n_steps: usize) -> Result<(usize, usize, f64)> {
     resume_loop_of(&res.record, series, n_steps).map_err(|e| res.damaged(e))
 }
 
-fn resume_loop_of(r: &Record, series: &mut TimeSeries, n_steps: usize) -> std::result::Result<(usize, f64), String> {
+fn resume_loop_of(
+    r: &Record,
+    series: &mut TimeSeries,
+    n_steps: usize,
+) -> std::result::Result<(usize, usize, f64), String> {
     let step = r.count("loop/step")?;
     if step == 0 || step >= n_steps {
         return Err(format!(
@@ -109,15 +116,35 @@ fn resume_loop_of(r: &Record, series: &mut TimeSeries, n_steps: usize) -> std::r
     }
     let cols = series.columns().len();
     let flat = r.reals_any("series")?;
-    if flat.len() != step * cols {
+    // Checkpoints written before the key existed: the rows end at `step`.
+    let series_start = match r.ints("loop/series_start") {
+        Ok(_) => r.count("loop/series_start")?,
+        Err(_) => step.saturating_sub(flat.len() / cols.max(1)),
+    };
+    if series_start > step {
         return Err(format!(
-            "its time series has {} values, expected {}",
-            flat.len(),
-            step * cols
+            "its time series starts after step {series_start}, beyond its step {step}"
         ));
     }
+    let expected = (step - series_start) * cols;
+    if flat.len() != expected {
+        return Err(format!(
+            "its time series has {} values, expected {expected}",
+            flat.len()
+        ));
+    }
+    // The rows' own step column must run from series_start + 1 to step.
+    if columns.starts_with("step,") && expected > 0 {
+        let (first, last) = (flat[0], flat[expected - cols]);
+        if first != (series_start + 1) as f64 || last != step as f64 {
+            return Err(format!(
+                "its time series runs from step {first} to {last}, expected {} to {step}",
+                series_start + 1
+            ));
+        }
+    }
     series.restore_rows(flat.chunks(cols).map(<[f64]>::to_vec).collect());
-    Ok((step, r.scalar("loop/time")?))
+    Ok((step, series_start, r.scalar("loop/time")?))
 }
 
 /// The field output of a run: created anew, or continued after the steps
@@ -194,4 +221,51 @@ pub fn get_layout(res: &Resume, name: &str, s: &Setup) -> Result<Vec<f64>> {
         .collect::<std::result::Result<_, _>>()
         .map_err(|e| res.damaged(e))?;
     Ok(dense::scatter_layout(&s.mesh, &s.layout, &dense))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::io::checkpoint::{Fingerprint, Record};
+
+    /// A checkpoint after `step` whose series holds the rows of steps
+    /// `rows` (columns step, time), with or without `loop/series_start`.
+    fn record(step: usize, rows: std::ops::RangeInclusive<usize>, start: Option<usize>) -> Record {
+        let fp = Fingerprint {
+            case: String::new(),
+            mesh: String::new(),
+        };
+        let mut r = Record::new("fsi", fp);
+        r.put_ints("loop/step", vec![step as i64]);
+        if let Some(s) = start {
+            r.put_ints("loop/series_start", vec![s as i64]);
+        }
+        r.put_scalar("loop/time", step as f64);
+        r.put("series", 2, rows.flat_map(|k| [k as f64, k as f64]).collect());
+        r.put_text("series/columns", "step,time".into());
+        r
+    }
+
+    #[test]
+    fn a_run_started_from_another_state_continues_from_its_own_rows() {
+        let series = || TimeSeries::new("timeseries.csv".into(), &["step", "time"], 0);
+        let mut s = series();
+        assert_eq!(resume_loop_of(&record(10, 1..=10, Some(0)), &mut s, 20).unwrap().1, 0);
+        assert_eq!(s.rows().len(), 10);
+        // Started from the state at step 7: rows 8 to 10.
+        assert_eq!(
+            resume_loop_of(&record(10, 8..=10, Some(7)), &mut series(), 20)
+                .unwrap()
+                .1,
+            7
+        );
+        // Written before the key existed: the start follows from the rows.
+        assert_eq!(
+            resume_loop_of(&record(10, 8..=10, None), &mut series(), 20).unwrap().1,
+            7
+        );
+        // Rows that do not end at the checkpoint's step, or too few for the start: refused.
+        assert!(resume_loop_of(&record(10, 7..=9, None), &mut series(), 20).is_err());
+        assert!(resume_loop_of(&record(10, 9..=10, Some(7)), &mut series(), 20).is_err());
+    }
 }

@@ -219,6 +219,9 @@ struct Run<'c, 'a> {
     writer: Option<FieldWriter>,
     work: Work,
     first: usize,
+    /// The step the time series' first row follows (0, or the step a run
+    /// started from another run's state began at).
+    series_start: usize,
     n_steps: usize,
     solve_seconds: f64,
     output_seconds: f64,
@@ -235,6 +238,7 @@ impl<'c, 'a> Run<'c, 'a> {
             writer: None,
             work: Work::default(),
             first: 0,
+            series_start: 0,
             n_steps: problem.plan().n_steps,
             solve_seconds: 0.0,
             output_seconds: 0.0,
@@ -242,7 +246,8 @@ impl<'c, 'a> Run<'c, 'a> {
     }
 
     fn resume<P: Problem>(&mut self, problem: &mut P, res: &Resume) -> Result<()> {
-        let (step, t) = restart::resume_loop(res, &mut self.series, self.n_steps)?;
+        let (step, series_start, t) = restart::resume_loop(res, &mut self.series, self.n_steps)?;
+        self.series_start = series_start;
         let r = &res.record;
         let residuals = r.reals_any("work/residuals").map_err(|e| res.damaged(e))?.to_vec();
         let ksp = r.ints("work/ksp").map_err(|e| res.damaged(e))?;
@@ -271,6 +276,7 @@ impl<'c, 'a> Run<'c, 'a> {
         }
         problem.start_from(res, t)?;
         self.first = step as usize;
+        self.series_start = self.first;
         info!("start from the state in {} (t = {t:.6e})", res.path.display());
         Ok(())
     }
@@ -349,7 +355,14 @@ impl<'c, 'a> Run<'c, 'a> {
     fn checkpoint<P: Problem>(&self, problem: &P, step: usize) -> Result<Record> {
         let cx = self.cx;
         let t = problem.time();
-        let mut r = restart::loop_record(problem.plan().kind, &cx.s.fingerprint, cx.world, step, t, &self.series);
+        let mut r = restart::loop_record(
+            problem.plan().kind,
+            &cx.s.fingerprint,
+            cx.world,
+            (step, self.series_start),
+            t,
+            &self.series,
+        );
         restart::put_totals(&mut r, &self.work.named());
         r.put("work/residuals", 1, self.work.newton_residuals.clone());
         r.put_ints("work/ksp", self.work.ksp_iterations.iter().map(|&k| k as i64).collect());
