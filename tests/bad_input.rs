@@ -461,3 +461,34 @@ fn damaged_msh_read_in_runs_on_two_ranks() {
         .unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
 }
+
+/// The FSI Jacobian's matrix options: a value the solver cannot use is
+/// named, with where to fix it, and the run writes nothing.
+#[test]
+fn fsi_matrix_options_with_values_the_solver_cannot_use() {
+    for (options, hint) in [
+        ("-fsi_mat_type foo", "`aij` or `nest`"),
+        ("-fsi_mat_nest_hypre maybe", "true or false"),
+    ] {
+        let out = out_dir("bad-fsi-mat-options");
+        std::fs::remove_dir_all(&out).ok();
+        let o = biofilm(1)
+            .args(["run", "-q"])
+            .arg(case("fsi-tiny.toml"))
+            .arg("-o")
+            .arg(&out)
+            .args(["--set", "fsi.solver=\"fieldsplit\""])
+            .args(["--set", &format!("solver.options=\"{options}\"")])
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{err}");
+        let name = options.split(' ').next().unwrap();
+        assert!(
+            err.contains(name) && err.contains(hint) && err.contains("fsi-tiny.toml"),
+            "{err}"
+        );
+        assert_eq!(err.trim().lines().count(), 1, "one line: {err}");
+        assert!(!out.exists(), "nothing written for {options}");
+    }
+}

@@ -54,6 +54,24 @@ fn monolithic_jacobian_matches_finite_differences() {
     at_most(&s, FD_ERROR, 1e-6, "with a Neo-Hooke fluid mesh");
 }
 
+/// The fieldsplit solver's Jacobian is assembled in blocks (a MATNEST:
+/// displacement, and velocity and pressure nested in the fluid block), on
+/// 2 ranks: central differences of the residual find every block, and the
+/// constrained rows and columns of both ranks, where the one-matrix
+/// assembly puts them (also with `-fsi_mat_nest_hypre`).
+#[test]
+fn the_jacobian_assembled_in_blocks_matches_finite_differences_on_two_ranks() {
+    let (_, s) = run_fresh("fsi-tiny-blocks", "fsi-tiny.toml", 2, &["fsi.solver=\"fieldsplit\""]);
+    assert_eq!(s["jacobian_matrix"], "nest");
+    at_most(&s, FD_ERROR, 1e-6, "the Jacobian in blocks vs central differences");
+    assert!(num(&s, "ux_tip") > 0.05);
+    // The same with the AMG blocks as hypre's own matrices.
+    let hypre = ["fsi.solver=\"fieldsplit\"", "solver.options=\"-fsi_mat_nest_hypre\""];
+    let (_, h) = run_fresh("fsi-tiny-blocks-hypre", "fsi-tiny.toml", 2, &hypre);
+    at_most(&h, FD_ERROR, 1e-6, "with MATHYPRE blocks");
+    assert_same_values(&s, &h, &["ux_tip", "drag"], 1e-8, "AIJ vs MATHYPRE blocks");
+}
+
 const FSI3_COARSE: [&str; 4] = [
     "mesh.file=\"meshes/turek-hron-fsi-H16.msh\"",
     "constants.KICK=0.5",
@@ -265,6 +283,11 @@ fn the_3d_fieldsplit_solver_keeps_its_preconditioner_and_gives_the_lu_solution()
     let every = ["fsi.solver=\"fieldsplit\"", "fsi.fieldsplit_reuse_growth=0"];
     let (_, fresh) = run_fresh("fsi3d-fieldsplit-fresh", "fsi-block-3d.toml", 2, &every);
     let keys = ["ux_tip", "uy_tip", "drag", "lift"];
+    // LU factors one matrix; the field split takes the blocks of a MATNEST.
+    assert_eq!(
+        (&lu["jacobian_matrix"], &kept["jacobian_matrix"]),
+        (&"aij".into(), &"nest".into())
+    );
     assert_same_values(&lu, &kept, &keys, 1e-6, "LU vs fieldsplit");
     assert_same_values(&fresh, &kept, &keys, 1e-6, "built every iteration vs kept");
     let (jacobians, built) = (num(&kept, "jacobians"), num(&kept, "factorisations"));

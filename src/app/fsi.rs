@@ -277,6 +277,9 @@ impl Problem for FsiRun<'_> {
             results.set("jacobians", self.jacobians);
             self.periodic_into(series, results);
         }
+        let (kind, nonzeros) = self.fsi.jacobian_storage()?;
+        results.set("jacobian_matrix", kind);
+        results.set("jacobian_nonzeros_by_rank", nonzeros);
         if self.cx.lc.case.verification.as_ref().is_some_and(|v| v.check_jacobian) {
             let errors = self.fsi.jacobian_blocks(&self.cx.lc.case)?;
             super::report_jacobian_blocks(results, &errors);

@@ -45,6 +45,47 @@ pub fn preallocate_by_node(
     Preallocation { diag, offdiag }
 }
 
+/// As [`preallocate_by_node`], split by field pair, for a matrix assembled
+/// in blocks: entry `f * F + g` (F fields) counts, for each owned row of
+/// field `f` in that field's owned order, the columns of field `g` in this
+/// rank's part of `g` and outside it.
+pub fn preallocate_blocks(
+    mesh: &LocalMesh,
+    layout: &DofLayout,
+    couples: impl Fn(usize, usize, u32, usize) -> bool,
+) -> Vec<Preallocation> {
+    let nf = layout.fields.len();
+    let mut blocks: Vec<Preallocation> = (0..nf * nf)
+        .map(|k| {
+            let rows = layout.fields[k / nf].owned_len;
+            Preallocation {
+                diag: vec![0; rows],
+                offdiag: vec![0; rows],
+            }
+        })
+        .collect();
+    let (mut d, mut o) = (vec![0 as Index; nf], vec![0 as Index; nf]);
+    for_each_row_block(mesh, layout, couples, |n, f, coupled| {
+        d.iter_mut().chain(o.iter_mut()).for_each(|c| *c = 0);
+        for &(m, g) in coupled {
+            let ncomp = layout.fields[g].ncomp as Index;
+            if m < mesh.n_owned_nodes {
+                d[g] += ncomp;
+            } else {
+                o[g] += ncomp;
+            }
+        }
+        let fd = &layout.fields[f];
+        let row0 = fd.node_dof[n] as usize - fd.owned_start;
+        for g in 0..nf {
+            let block = &mut blocks[f * nf + g];
+            block.diag[row0..row0 + fd.ncomp].fill(d[g]);
+            block.offdiag[row0..row0 + fd.ncomp].fill(o[g]);
+        }
+    });
+    blocks
+}
+
 /// The nonzero pattern of [`preallocate_by_node`], by row block: for each
 /// owned node and field, its rows (global dofs) and their columns (global
 /// dofs, sorted). Inserting it once before the first assembly puts every

@@ -33,6 +33,20 @@ impl Matrix {
         diag_nnz: &[Int],
         offdiag_nnz: &[Int],
     ) -> Result<Matrix, PetscError> {
+        Matrix::preallocated(comm, (n_local_rows, n_local_cols), None, false, diag_nnz, offdiag_nnz)
+    }
+
+    /// [`Matrix::aij`] with (row, column) block sizes `bs`, and with
+    /// `hypre` a MATHYPRE (hypre's own parallel CSR, which BoomerAMG takes
+    /// without a copy; MatGetInfo does not know it).
+    pub(crate) fn preallocated(
+        comm: &SimpleCommunicator,
+        (n_local_rows, n_local_cols): (usize, usize),
+        bs: Option<(usize, usize)>,
+        hypre: bool,
+        diag_nnz: &[Int],
+        offdiag_nnz: &[Int],
+    ) -> Result<Matrix, PetscError> {
         let mut raw: sys::Mat = std::ptr::null_mut();
         unsafe {
             chk(sys::MatCreate(raw_comm(comm), &mut raw))?;
@@ -44,6 +58,20 @@ impl Matrix {
                 sys::PETSC_DETERMINE,
                 sys::PETSC_DETERMINE,
             ))?;
+            if let Some((rbs, cbs)) = bs {
+                chk(sys::MatSetBlockSizes(m.raw, rbs as Int, cbs as Int))?;
+            }
+            if hypre {
+                chk(sys::MatSetType(m.raw, c"hypre".as_ptr()))?;
+                chk(sys::MatHYPRESetPreallocation(
+                    m.raw,
+                    0,
+                    diag_nnz.as_ptr(),
+                    0,
+                    offdiag_nnz.as_ptr(),
+                ))?;
+                return Ok(m);
+            }
             chk(sys::MatSetType(m.raw, c"aij".as_ptr()))?;
             chk(sys::MatSeqAIJSetPreallocation(m.raw, 0, diag_nnz.as_ptr()))?;
             chk(sys::MatMPIAIJSetPreallocation(
@@ -362,12 +390,13 @@ impl Matrix {
         chk(unsafe { sys::MatSetNearNullSpace(self.raw, nsp.raw) })
     }
 
-    /// Bytes PETSc allocated for this matrix (MatGetInfo, local).
+    /// Nonzeros allocated on this rank (MatGetInfo; PETSc no longer counts
+    /// the bytes, each AIJ nonzero takes a value and a column index).
     #[track_caller]
-    pub fn memory_bytes(&self) -> Result<f64, PetscError> {
+    pub fn nonzeros(&self) -> Result<f64, PetscError> {
         let mut info = sys::MatInfo::default();
         chk(unsafe { sys::MatGetInfo(self.raw, sys::MAT_LOCAL, &mut info) })?;
-        Ok(info.memory)
+        Ok(info.nz_allocated)
     }
 }
 

@@ -18,6 +18,7 @@ macro_rules! destroy_on_drop {
     };
 }
 
+pub mod block;
 pub mod error;
 pub mod jacobian_check;
 pub mod ksp;
@@ -29,6 +30,7 @@ pub mod snes;
 pub mod sys;
 pub mod vector;
 
+pub use block::{BlockMatrix, FieldNumbering, SystemMatrix};
 pub use error::{chk, PetscError};
 pub use ksp::{check_solver_options, ConvergedReason, Ksp, SolveStats};
 pub use mat::{Matrix, NullSpace};

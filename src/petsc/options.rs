@@ -40,6 +40,77 @@ impl Options {
 }
 
 impl Options {
+    /// The value of option `name`, if given (a flag without a value gives
+    /// an empty string).
+    #[track_caller]
+    pub fn value(name: &str) -> Result<Option<String>, PetscError> {
+        let n = CString::new(name).map_err(|_| PetscError::other("NUL in option name"))?;
+        let mut buf = vec![0 as std::os::raw::c_char; 256];
+        let mut set = sys::PETSC_FALSE;
+        chk(unsafe {
+            sys::PetscOptionsGetString(
+                std::ptr::null_mut(),
+                std::ptr::null(),
+                n.as_ptr(),
+                buf.as_mut_ptr(),
+                buf.len(),
+                &mut set,
+            )
+        })?;
+        if set != sys::PETSC_TRUE {
+            return Ok(None);
+        }
+        let value = unsafe { std::ffi::CStr::from_ptr(buf.as_ptr()) };
+        Ok(Some(value.to_string_lossy().into_owned()))
+    }
+
+    /// A boolean option: `default` when not given, true when given
+    /// without a value; `true`/`false`, `yes`/`no`, `1`/`0` otherwise.
+    #[track_caller]
+    pub fn flag(name: &str, default: bool) -> Result<bool, PetscError> {
+        match Self::value(name)?.as_deref() {
+            None => Ok(default),
+            Some("" | "true" | "yes" | "1") => Ok(true),
+            Some("false" | "no" | "0") => Ok(false),
+            Some(other) => Err(PetscError::other(format!("{name} {other}: the value is true or false"))),
+        }
+    }
+
+    /// Whether every option of `names` is set to `value`.
+    #[track_caller]
+    pub fn all_set_to(names: &[&str], value: &str) -> Result<bool, PetscError> {
+        for name in names {
+            if Self::value(name)?.as_deref() != Some(value) {
+                return Ok(false);
+            }
+        }
+        Ok(true)
+    }
+
+    /// Whether the operator of the solver under `prefix` is assembled in
+    /// blocks ([`super::BlockMatrix`]): with `-<prefix>mat_type nest`, and by
+    /// default when its preconditioner is PCFIELDSPLIT, which then takes
+    /// the blocks as they are instead of copying them out of one matrix.
+    /// `-<prefix>mat_type aij` keeps one matrix (e.g. for
+    /// `-<prefix>snes_test_jacobian`).
+    #[track_caller]
+    pub fn uses_block_matrix(prefix: &str) -> Result<bool, PetscError> {
+        let fieldsplit = Self::value(&format!("-{prefix}pc_type"))?.as_deref() == Some("fieldsplit");
+        match Self::value(&format!("-{prefix}mat_type"))?.as_deref() {
+            None => Ok(fieldsplit),
+            Some("aij") => Ok(false),
+            Some("nest") if fieldsplit => Ok(true),
+            Some("nest") => Err(PetscError::other(format!(
+                "-{prefix}mat_type nest needs -{prefix}pc_type fieldsplit (a MATNEST cannot be factored); use -{prefix}mat_type aij"
+            ))),
+            Some(other) => Err(PetscError::other(format!(
+                "-{prefix}mat_type {other}: the operator is `aij` or `nest`"
+            ))),
+        }
+    }
+}
+
+impl Options {
     /// Options of the database that nothing has read, restricted to names
     /// starting with one of `prefixes` (without the leading `-`), as
     /// `-options_left` would list them.

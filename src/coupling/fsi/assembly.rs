@@ -294,7 +294,7 @@ impl<'a, 'm, const D: usize, const N: usize, const M: usize> Assembly<'a, 'm, D,
 
     /// Residual (local vector) and smallest element Jacobian; with `jac`,
     /// the exact tangent.
-    fn run(mut self, mut jac: Option<&mut Matrix>) -> Result<(Vec<f64>, f64)> {
+    fn run(mut self, mut jac: Option<&mut SystemMatrix>) -> Result<(Vec<f64>, f64)> {
         for c in 0..self.s.mesh.n_cells() {
             let fluid = self.s.is_fluid[self.s.mesh.cell_region[c] as usize];
             if !fluid && self.rows == Rows::FluidForces {
@@ -346,7 +346,7 @@ impl<'a, 'm, const D: usize, const N: usize, const M: usize> Assembly<'a, 'm, D,
 
     /// Structure–structure block: the hyperelastic rows, with
     /// M (d − dⁿ)/(θΔt²) − M vⁿ/(θΔt) + θ f(d) + (1 − θ) f(dⁿ) in time.
-    fn structure_structure(&mut self, c: usize, jac: Option<&mut Matrix>) -> Result<()> {
+    fn structure_structure(&mut self, c: usize, jac: Option<&mut SystemMatrix>) -> Result<()> {
         let s = self.s;
         let reg = s.mesh.cell_region[c] as usize;
         let law = s.laws[reg].as_ref().expect("structure regions have a law");
@@ -396,7 +396,7 @@ impl<'a, 'm, const D: usize, const N: usize, const M: usize> Assembly<'a, 'm, D,
     }
 
     /// Scatter the structure cell's rows, and its block with `jac`.
-    fn finish_structure(&mut self, c: usize, jac: Option<&mut Matrix>) -> Result<()> {
+    fn finish_structure(&mut self, c: usize, jac: Option<&mut SystemMatrix>) -> Result<()> {
         self.scatter_displacement(c);
         if let Some(j) = jac {
             j.add_values(&self.w.ddofs, &self.w.ddofs, &self.w.ke)?;
@@ -444,7 +444,7 @@ impl<'a, 'm, const D: usize, const N: usize, const M: usize> Assembly<'a, 'm, D,
     /// Fluid–fluid block and the fluid–mesh ALE shape derivative: the
     /// stabilised Navier–Stokes rows of cell `c` on the moved cell,
     /// differentiated (with dual numbers) in u, p and d at once.
-    fn fluid_fluid_and_shape(&mut self, c: usize, jac: Option<&mut Matrix>) -> Result<()> {
+    fn fluid_fluid_and_shape(&mut self, c: usize, jac: Option<&mut SystemMatrix>) -> Result<()> {
         let s = self.s;
         let reg = s.mesh.cell_region[c] as usize;
         let (dt, theta) = s.transient.as_ref().map_or((None, 1.0), |t| (Some(t.dt), t.theta));
@@ -488,7 +488,7 @@ impl<'a, 'm, const D: usize, const N: usize, const M: usize> Assembly<'a, 'm, D,
     /// The fluid momentum rows of Γ went to the displacement rows; the Γ
     /// velocity rows get their own equation (identity when steady, the
     /// kinematic row in time), so their diagonal must exist.
-    fn interface_velocity_diagonal(&self, c: usize, j: &mut Matrix) -> Result<()> {
+    fn interface_velocity_diagonal(&self, c: usize, j: &mut SystemMatrix) -> Result<()> {
         if self.rows != Rows::Coupled {
             return Ok(());
         }
@@ -507,7 +507,7 @@ impl<'a, 'm, const D: usize, const N: usize, const M: usize> Assembly<'a, 'm, D,
     /// Mesh–mesh block on the displacement rows of fluid-only nodes: linear
     /// pseudo-elasticity K d, or a Neo-Hooke pseudo-solid (its energy grows
     /// without bound as a cell collapses).
-    fn mesh_mesh(&mut self, c: usize, mut jac: Option<&mut Matrix>) -> Result<()> {
+    fn mesh_mesh(&mut self, c: usize, mut jac: Option<&mut SystemMatrix>) -> Result<()> {
         let s = self.s;
         let (lambda, mu) = s.ale_lame[c];
         let nd = N * D;
@@ -544,7 +544,7 @@ impl<'a, 'm, const D: usize, const N: usize, const M: usize> Assembly<'a, 'm, D,
 
     /// Interface rows in time: on Γ, u − v_S(d) = 0 with
     /// v_S = (d − dⁿ)/(θΔt) − (1 − θ)/θ vⁿ (the kinematic condition).
-    fn interface_kinematics(&mut self, mut jac: Option<&mut Matrix>) -> Result<()> {
+    fn interface_kinematics(&mut self, mut jac: Option<&mut SystemMatrix>) -> Result<()> {
         let (s, local) = (self.s, self.local);
         let Some(tr) = &s.transient else {
             return Ok(()); // steady: u = 0 on Γ, a Dirichlet row

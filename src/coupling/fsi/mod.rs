@@ -31,10 +31,12 @@ use crate::case::{AleModel, BoundaryField, BoundaryKind, FsiSolver, LoadedCase, 
 use crate::error::{Error, Result};
 use crate::expr::Expr;
 use crate::fem::dual::{Dual, Scalar};
-use crate::fem::sparsity::{for_each_row_pattern, preallocate, preallocate_by_node};
+use crate::fem::sparsity::{for_each_row_pattern, preallocate, preallocate_blocks, preallocate_by_node};
 use crate::fem::{DofLayout, Q1};
 use crate::mesh::LocalMesh;
-use crate::petsc::{GhostedVector, Int, Ksp, Matrix, NullSpace, Options, Snes, Vector};
+use crate::petsc::{
+    BlockMatrix, FieldNumbering, GhostedVector, Int, Ksp, NullSpace, Options, Snes, SystemMatrix, Vector,
+};
 use crate::physics::by_dim;
 use crate::physics::fluid::kernels::{self as fluid_kernels, CellData, Coefficients, MAX_POINTS};
 use crate::physics::fluid::pcd::{split_layout, Pcd, PcdSetup, PcdState};
@@ -180,6 +182,18 @@ pub const FIELDSPLIT_OPTIONS_3D: &str = "-fsi_fieldsplit_displacement_ksp_type p
 -fsi_fieldsplit_fluid_fieldsplit_velocity_pc_hypre_boomeramg_agg_nl 1 \
 -fsi_fieldsplit_fluid_fieldsplit_velocity_pc_hypre_boomeramg_P_max 4";
 
+/// The inner solvers of the fieldsplit preset. When each of them is
+/// `preonly` (the 3D preset), the outer Krylov method sees a fixed
+/// preconditioner.
+const APPLIED_ONCE: [&str; 6] = [
+    "-fsi_fieldsplit_displacement_ksp_type",
+    "-fsi_fieldsplit_fluid_ksp_type",
+    "-fsi_fieldsplit_fluid_fieldsplit_velocity_ksp_type",
+    "-fsi_fieldsplit_fluid_fieldsplit_pressure_ksp_type",
+    "-fsi_pcd_laplace_ksp_type",
+    "-fsi_pcd_mass_ksp_type",
+];
+
 /// Field indices in the layout.
 pub(super) const DISPLACEMENT: usize = 0;
 pub(super) const VELOCITY: usize = 1;
@@ -290,7 +304,7 @@ pub struct Fsi<'m> {
     /// The structure is held in place (a rigid body in the flow).
     rigid: bool,
     /// In an Option so that assembly can fill it while reading the solver.
-    pub(super) jac: Option<Matrix>,
+    pub(super) jac: Option<SystemMatrix>,
     /// Newton (SNES, prefix `-fsi_`) with its linear solver; taken out of
     /// the solver while it solves.
     snes: Option<Snes>,
@@ -406,7 +420,7 @@ impl<'m> Fsi<'m> {
             laws.push((!fluid).then(|| Law::of_material(m)));
         }
         let bcs = flow_conditions(case, mesh)?;
-        let (jac, snes) = monolithic_solver(c, mesh, comm, &layout, &is_fluid)?;
+        let (jac, snes) = monolithic_solver(case, mesh, comm, &layout, &is_fluid)?;
         let n = layout.n_owned;
         let state = GhostedVector::new(comm, n, &layout.ghosts)?;
         let ale_lame = ale_coefficients(mesh, comm, &is_fluid, c.ale.poisson, c.ale.stiffening);
@@ -464,6 +478,9 @@ impl<'m> Fsi<'m> {
         }
         let (idx, _) = f.dirichlet_entries(0.0);
         f.dirichlet_rows = crate::physics::owned_rows_among(comm, &f.layout, &idx)?;
+        if let Some(SystemMatrix::Blocks(blocks)) = f.jac.as_mut() {
+            blocks.constrain(comm, &f.layout, &f.dirichlet_rows)?;
+        }
         Ok(f)
     }
 
@@ -611,10 +628,19 @@ impl<'m> Fsi<'m> {
         x.copy_from(self.state.vector())?;
         self.refactor = true;
         let comm = self.comm;
-        let mut j = self.jac.as_ref().expect("Jacobian present").alias();
+        let mut j = self.jac.as_ref().expect("Jacobian present").matrix().alias();
         let mut step = newton::FsiStep::new(self, self.time, false);
         crate::petsc::jacobian_check::check_blocks(comm, &mut step, &x, &mut j, &blocks, perturb)
             .map_err(Error::runtime)
+    }
+
+    /// The Jacobian's PETSc type and its nonzeros on each rank (collective).
+    pub fn jacobian_storage(&self) -> Result<(&'static str, Vec<f64>)> {
+        let jac = self.jac.as_ref().expect("Jacobian present");
+        let mine = jac.nonzeros()?;
+        let mut all = vec![0.0; self.comm.size() as usize];
+        self.comm.all_gather_into(&mine, &mut all[..]);
+        Ok((jac.kind(), all))
     }
 
     /// Smallest corner Jacobian over all cells (all ranks) for the local
@@ -722,14 +748,15 @@ fn flow_conditions(case: &LoadedCase, mesh: &LocalMesh) -> Result<FlowConditions
 /// The Jacobian matrix and the SNES of the monolithic system under
 /// `-fsi_`, with the defaults of the case's solver preset.
 fn monolithic_solver(
-    c: &crate::case::Case,
+    case: &LoadedCase,
     mesh: &LocalMesh,
     comm: &SimpleCommunicator,
     layout: &DofLayout,
     is_fluid: &[bool],
-) -> Result<(Matrix, Snes)> {
-    let dim = mesh.dim;
+) -> Result<(SystemMatrix, Snes)> {
+    let (c, dim) = (&case.case, mesh.dim);
     Options::insert_defaults(&c.solver.options)?;
+    let outer_given = Options::has("-fsi_ksp_type")?;
     if c.fsi.solver == FsiSolver::Fieldsplit && dim == 3 {
         Options::insert_defaults(FIELDSPLIT_OPTIONS_3D)?;
     }
@@ -743,39 +770,91 @@ fn monolithic_solver(
     } else {
         DEFAULT_OPTIONS
     })?;
+    if c.fsi.solver == FsiSolver::Fieldsplit
+        && dim == 3
+        && !outer_given
+        && Options::all_set_to(&APPLIED_ONCE, "preonly")?
+    {
+        // Every block applied once: the preconditioner is one fixed linear
+        // map, for which right-preconditioned GMRES is FGMRES with half the
+        // vectors.
+        Options::set("-fsi_ksp_type", Some("gmres"))?;
+        Options::set("-fsi_ksp_pc_side", Some("right"))?;
+    }
     let n = layout.n_owned;
+    let jac = jacobian_matrix(mesh, comm, layout, is_fluid, &case.file())?;
+    // The problem's own line search (Anderson acceleration, halving on
+    // inverted cells; see `fsi_newton`) unless the options name another.
+    Options::insert_defaults("-fsi_snes_linesearch_type shell")?;
+    let tolerances = crate::physics::newton_tolerances(&c.solver, f64::MIN_POSITIVE);
+    let mut snes = Snes::new(comm, "fsi_", n, tolerances)?;
+    snes.set_jacobian(jac.matrix())?;
+    // A kept factorisation that fails as a preconditioner is refactored
+    // by the next iteration, not the end of the solve.
+    snes.set_max_linear_solve_failures(c.solver.newton_max_iterations)?;
+    snes.set_from_options()?;
+    Ok((jac, snes))
+}
+
+/// The Jacobian with its nonzero pattern in place: in blocks (the
+/// displacement, and the fluid's velocity and pressure nested) when the
+/// preconditioner is a field split, else one AIJ matrix.
+fn jacobian_matrix(
+    mesh: &LocalMesh,
+    comm: &SimpleCommunicator,
+    layout: &DofLayout,
+    is_fluid: &[bool],
+    file: &str,
+) -> Result<SystemMatrix> {
+    let bad_option = |e| bad_option(file, e);
     // Displacement rows couple to velocity and pressure only on Γ (the
     // fluid's momentum rows join the structure's there); the fluid mesh's
     // rows hold the mesh-motion block alone.
     let on_structure = nodes_of_structure_cells(mesh, is_fluid);
     let couples =
         |f: usize, g: usize, _: u32, node: usize| f != DISPLACEMENT || g == DISPLACEMENT || on_structure[node];
-    let pre = preallocate_by_node(mesh, layout, couples);
-    let mut jac = Matrix::aij(comm, n, n, &pre.diag, &pre.offdiag)?;
+    let mut jac = if Options::uses_block_matrix("fsi_").map_err(bad_option)? {
+        let blocks = preallocate_blocks(mesh, layout, couples);
+        let ncomp: Vec<usize> = layout.fields.iter().map(|f| f.ncomp).collect();
+        let groups = [vec![DISPLACEMENT], vec![VELOCITY, PRESSURE]];
+        let numbering = FieldNumbering::gather(comm, layout);
+        // With -fsi_mat_nest_hypre, BoomerAMG's blocks are hypre's own
+        // matrices: no copy of them (4 % less memory on the 3D block), but
+        // hypre adds element matrices more slowly (30 % longer steps on 2
+        // ranks; docs/fsi.md).
+        let hypre = Options::flag("-fsi_mat_nest_hypre", false).map_err(bad_option)?;
+        let amg = [
+            hypre && Options::all_set_to(&["-fsi_fieldsplit_displacement_pc_type"], "hypre")?,
+            hypre && Options::all_set_to(&["-fsi_fieldsplit_fluid_fieldsplit_velocity_pc_type"], "hypre")?,
+            false,
+        ];
+        let blocks = BlockMatrix::new(comm, numbering, &blocks, (&ncomp, &amg), &groups)?;
+        SystemMatrix::Blocks(Box::new(blocks))
+    } else {
+        let pre = preallocate_by_node(mesh, layout, couples);
+        let n = layout.n_owned;
+        SystemMatrix::Aij(crate::petsc::Matrix::aij(comm, n, n, &pre.diag, &pre.offdiag)?)
+    };
     // The pattern in place, row by row in column order: the first
     // assembly of values then moves no entries (it costs 1.7 times a later
     // one otherwise).
-    let mut zeros = Vec::new();
     let mut inserted = Ok(());
     for_each_row_pattern(mesh, layout, couples, |rows, cols| {
-        zeros.resize(rows.len() * cols.len(), 0.0);
         if inserted.is_ok() {
-            inserted = jac.add_values(rows, cols, &zeros);
+            inserted = jac.insert_pattern(rows, cols);
         }
     });
     inserted?;
     jac.assemble()?;
-    // The problem's own line search (Anderson acceleration, halving on
-    // inverted cells; see `fsi_newton`) unless the options name another.
-    Options::insert_defaults("-fsi_snes_linesearch_type shell")?;
-    let tolerances = crate::physics::newton_tolerances(&c.solver, f64::MIN_POSITIVE);
-    let mut snes = Snes::new(comm, "fsi_", n, tolerances)?;
-    snes.set_jacobian(&jac)?;
-    // A kept factorisation that fails as a preconditioner is refactored
-    // by the next iteration, not the end of the solve.
-    snes.set_max_linear_solve_failures(c.solver.newton_max_iterations)?;
-    snes.set_from_options()?;
-    Ok((jac, snes))
+    Ok(jac)
+}
+
+/// A PETSc option with a value the solver cannot use: bad input.
+fn bad_option(file: &str, e: crate::petsc::PetscError) -> Error {
+    Error::input(format!(
+        "{file}: PETSc options: {}; fix it where it is given (after `--` on the command line, or [solver] options)",
+        e.message
+    ))
 }
 
 /// The local nodes of a structure cell, owned or halo: for an owned node

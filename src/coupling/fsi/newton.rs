@@ -558,11 +558,8 @@ impl Fsi<'_> {
     pub(super) fn assemble_jacobian(&mut self, local: &[f64], with_pcd: bool) -> Result<()> {
         self.jac.as_mut().expect("Jacobian present").zero_entries()?;
         self.assemble_rows(local, Rows::Coupled, true)?;
-        let n = self.layout.n_owned;
-        let (zero, mut b) = (Vector::new(self.comm, n)?, Vector::new(self.comm, n)?);
         let jac = self.jac.as_mut().expect("Jacobian present");
-        jac.assemble()?;
-        jac.zero_rows_columns(&self.dirichlet_rows, 1.0, &zero, &mut b)?;
+        jac.assemble_constrained(&self.dirichlet_rows, self.comm)?;
         if with_pcd {
             self.update_pcd(local)?;
         }

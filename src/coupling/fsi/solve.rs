@@ -258,10 +258,8 @@ impl<'m> Fsi<'m> {
         self.state.read_local_into(&mut local)?;
         self.assemble_jacobian(&local, true)?;
         let ksp = snes.ksp();
-        ksp.set_operators(
-            self.jac.as_ref().expect("Jacobian present"),
-            self.jac.as_ref().expect("Jacobian present"),
-        )?;
+        let jac = self.jac.as_ref().expect("Jacobian present").matrix();
+        ksp.set_operators(jac, jac)?;
         ksp.set_from_options()?;
         self.linear_max_iterations = Some(ksp.max_iterations()?);
         self.define_splits(ksp)?;
@@ -294,7 +292,7 @@ impl<'m> Fsi<'m> {
         let mut snes = self.snes.take().expect("the FSI solver's SNES");
         let result = (|| -> Result<()> {
             let ksp = snes.ksp();
-            let jac = self.jac.as_ref().expect("Jacobian present");
+            let jac = self.jac.as_ref().expect("Jacobian present").matrix();
             ksp.set_operators(jac, jac)?;
             ksp.set_from_options()?;
             self.linear_max_iterations = Some(ksp.max_iterations()?);
