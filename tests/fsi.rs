@@ -303,6 +303,36 @@ fn the_3d_fieldsplit_solver_keeps_its_preconditioner_and_gives_the_lu_solution()
     assert!(numbers(&kept, "ksp_iterations").iter().all(|&i| i <= 60.0));
 }
 
+/// PETSc's own account of the kept fieldsplit preconditioner (`-info`):
+/// with the Jacobian in blocks, the inner preconditioners are kept as well
+/// (they would rebuild whenever their block changes, at every fresh
+/// Jacobian), so each is set up once for the whole run.
+#[test]
+fn petsc_sets_up_each_kept_fieldsplit_preconditioner_once() {
+    let out = out_dir("fsi3d-fieldsplit-info");
+    let o = run_command(
+        &case("fsi-block-3d.toml"),
+        1,
+        &out,
+        true,
+        &["fsi.solver=\"fieldsplit\""],
+    )
+    .args(["--", "-info", ":pc"])
+    .output()
+    .expect("cannot start biofilm");
+    assert_success(&o, "the 3D block with -info");
+    let log = String::from_utf8_lossy(&o.stdout);
+    let first = log.matches("Setting up PC for first time").count();
+    let again = log.matches("Setting up PC with same nonzero pattern").count();
+    let kept = log.matches("since reuse preconditioner is set").count();
+    eprintln!("PC set-ups: {first} first, {again} again; kept {kept} times");
+    assert!(
+        first >= 5 && kept > 0,
+        "the splits' preconditioners were set up ({first}) and kept ({kept})"
+    );
+    assert_eq!(again, 0, "a kept preconditioner was set up again");
+}
+
 #[test]
 fn the_fieldsplit_solver_gives_the_lu_solution_on_two_ranks() {
     let mesh = "mesh.file=\"meshes/turek-hron-fsi-H16.msh\"";

@@ -398,9 +398,18 @@ pub fn check(path: &Path, overrides: &[String], petsc_options: &[String], world:
     let unused: Vec<String> = unused_user_options(&lc, petsc_options)
         .into_iter()
         .filter(|n| {
-            !["fieldsplit_", "mg_levels_", "mg_coarse_", "sub_", "pcd_", "redundant_"]
-                .iter()
-                .any(|p| n.contains(p))
+            // (and the FSI Jacobian its matrix options when it is made)
+            ![
+                "fieldsplit_",
+                "mg_levels_",
+                "mg_coarse_",
+                "sub_",
+                "pcd_",
+                "redundant_",
+                "fsi_mat_",
+            ]
+            .iter()
+            .any(|p| n.contains(p))
         })
         .collect();
     if let Some(first) = unused.first() {

@@ -1,6 +1,6 @@
 use super::{chk, raw_comm, sys, Int, Matrix, NullSpace, PetscError, Vector};
 use mpi::topology::SimpleCommunicator;
-use std::ffi::CString;
+use std::ffi::{CStr, CString};
 
 /// A Krylov solver with its own options prefix (e.g. `transport_`), so every
 /// option reads `-transport_ksp_type`, `-transport_pc_type`, ...
@@ -117,7 +117,16 @@ impl Ksp {
     #[track_caller]
     pub fn set_reuse_preconditioner(&mut self, yes: bool) -> Result<(), PetscError> {
         let flag = if yes { sys::PETSC_TRUE } else { sys::PETSC_FALSE };
-        chk(unsafe { sys::KSPSetReusePreconditioner(self.raw, flag) })
+        chk(unsafe { sys::KSPSetReusePreconditioner(self.raw, flag) })?;
+        set_reuse_inside(self.raw, yes)
+    }
+
+    /// Set up the solver and, inside its field splits, every inner solver
+    /// from the operators now.
+    #[track_caller]
+    pub fn set_up_everything(&mut self) -> Result<(), PetscError> {
+        self.set_up()?;
+        set_up_inside(self.raw)
     }
 
     /// Solve; a diverged solve is reported as an error naming the prefix.
@@ -276,30 +285,77 @@ impl Ksp {
 /// The `index`-th split's KSP of the (set-up) PCFIELDSPLIT of `ksp`.
 #[track_caller]
 pub(crate) fn sub_ksp_of(ksp: sys::KSP, index: usize, prefix: &str) -> Result<sys::KSP, PetscError> {
+    let subs = sub_ksps(ksp)?;
+    subs.get(index)
+        .copied()
+        .ok_or_else(|| PetscError::other(format!("no split {index} in -{prefix}pc_fieldsplit")))
+}
+
+/// The solvers of `ksp`'s PCFIELDSPLIT (an error when it is not set up).
+fn sub_ksps(ksp: sys::KSP) -> Result<Vec<sys::KSP>, PetscError> {
     let mut pc: sys::PC = std::ptr::null_mut();
     let mut n: Int = 0;
     let mut subs: *mut sys::KSP = std::ptr::null_mut();
     unsafe {
         chk(sys::KSPGetPC(ksp, &mut pc))?;
         chk(sys::PCFieldSplitGetSubKSP(pc, &mut n, &mut subs))?;
-        let sub = if (index as Int) < n {
-            Some(*subs.add(index))
-        } else {
-            None
-        };
+        let out = (0..n.max(0) as usize)
+            .map(|i| *subs.add(i))
+            .filter(|k| !k.is_null())
+            .collect();
         // The array (not the KSPs) is ours to free. PetscFree(a) is a
         // macro for PetscFreeA(1, …, &a): it takes the pointer's address.
         let mut p = subs;
         let addr: *mut *mut sys::KSP = &mut p;
-        sys::PetscFreeA(
-            1,
-            line!() as i32,
-            c"sub_ksp_of".as_ptr(),
-            c"ksp.rs".as_ptr(),
-            addr.cast(),
-        );
-        sub.ok_or_else(|| PetscError::other(format!("no split {index} in -{prefix}pc_fieldsplit")))
+        sys::PetscFreeA(1, line!() as i32, c"sub_ksps".as_ptr(), c"ksp.rs".as_ptr(), addr.cast());
+        Ok(out)
     }
+}
+
+/// The solvers inside `ksp`'s field split, when its preconditioner is a
+/// PCFIELDSPLIT that is set up; none otherwise.
+fn set_up_splits(ksp: sys::KSP) -> Vec<sys::KSP> {
+    let mut pc: sys::PC = std::ptr::null_mut();
+    let mut t: sys::PCType = std::ptr::null();
+    let fieldsplit = unsafe {
+        sys::KSPGetPC(ksp, &mut pc) == 0
+            && sys::PCGetType(pc, &mut t) == 0
+            && !t.is_null()
+            && CStr::from_ptr(t).to_bytes() == b"fieldsplit"
+    };
+    // A Schur split has its solvers only once set up (PETSc says so with an error).
+    if fieldsplit {
+        sub_ksps(ksp).unwrap_or_default()
+    } else {
+        Vec::new()
+    }
+}
+
+/// The reuse flag of every preconditioner inside the field splits of
+/// `ksp`, recursively. SNES sets it on the outermost one only, and an inner
+/// one rebuilds whenever its matrix has changed: with the Jacobian in
+/// blocks its matrix is a block of the Jacobian, which every assembly
+/// changes.
+pub(crate) fn set_reuse_inside(ksp: sys::KSP, reuse: bool) -> Result<(), PetscError> {
+    let flag = if reuse { sys::PETSC_TRUE } else { sys::PETSC_FALSE };
+    for sub in set_up_splits(ksp) {
+        let mut pc: sys::PC = std::ptr::null_mut();
+        chk(unsafe { sys::KSPGetPC(sub, &mut pc) })?;
+        chk(unsafe { sys::PCSetReusePreconditioner(pc, flag) })?;
+        set_reuse_inside(sub, reuse)?;
+    }
+    Ok(())
+}
+
+/// Set up every solver inside the field splits of the set-up `ksp`,
+/// recursively, from their operators now (PETSc would do it at their
+/// first use).
+fn set_up_inside(ksp: sys::KSP) -> Result<(), PetscError> {
+    for sub in set_up_splits(ksp) {
+        chk(unsafe { sys::KSPSetUp(sub) })?;
+        set_up_inside(sub)?;
+    }
+    Ok(())
 }
 
 /// One split of a PCFIELDSPLIT: its name (options read

@@ -79,8 +79,14 @@ impl Options {
     /// Whether every option of `names` is set to `value`.
     #[track_caller]
     pub fn all_set_to(names: &[&str], value: &str) -> Result<bool, PetscError> {
-        for name in names {
-            if Self::value(name)?.as_deref() != Some(value) {
+        Self::all_set(&names.iter().map(|n| (*n, value)).collect::<Vec<_>>())
+    }
+
+    /// Whether every (option, value) of `pairs` is set so.
+    #[track_caller]
+    pub fn all_set(pairs: &[(&str, &str)]) -> Result<bool, PetscError> {
+        for (name, value) in pairs {
+            if Self::value(name)?.as_deref() != Some(*value) {
                 return Ok(false);
             }
         }
@@ -89,19 +95,27 @@ impl Options {
 
     /// Whether the operator of the solver under `prefix` is assembled in
     /// blocks ([`super::BlockMatrix`]): with `-<prefix>mat_type nest`, and by
-    /// default when its preconditioner is PCFIELDSPLIT, which then takes
-    /// the blocks as they are instead of copying them out of one matrix.
-    /// `-<prefix>mat_type aij` keeps one matrix (e.g. for
-    /// `-<prefix>snes_test_jacobian`).
+    /// default when its preconditioner is PCFIELDSPLIT and each split of
+    /// `nested` (e.g. `fieldsplit_fluid_`, a split of several fields) is a
+    /// field split again: PCFIELDSPLIT then takes the blocks as they are
+    /// instead of copying them out of one matrix. `-<prefix>mat_type aij`,
+    /// and `-<prefix>snes_test_jacobian`, keep one matrix.
     #[track_caller]
-    pub fn uses_block_matrix(prefix: &str) -> Result<bool, PetscError> {
-        let fieldsplit = Self::value(&format!("-{prefix}pc_type"))?.as_deref() == Some("fieldsplit");
+    pub fn uses_block_matrix(prefix: &str, nested: &[&str]) -> Result<bool, PetscError> {
+        let is_fieldsplit = |p: &str| -> Result<bool, PetscError> {
+            Ok(Self::value(&format!("-{prefix}{p}pc_type"))?.as_deref() == Some("fieldsplit"))
+        };
+        let mut fieldsplit = is_fieldsplit("")?;
+        for split in nested {
+            fieldsplit &= is_fieldsplit(split)?;
+        }
+        let tested = Self::has(&format!("-{prefix}snes_test_jacobian"))?;
         match Self::value(&format!("-{prefix}mat_type"))?.as_deref() {
-            None => Ok(fieldsplit),
+            None => Ok(fieldsplit && !tested),
             Some("aij") => Ok(false),
             Some("nest") if fieldsplit => Ok(true),
             Some("nest") => Err(PetscError::other(format!(
-                "-{prefix}mat_type nest needs -{prefix}pc_type fieldsplit (a MATNEST cannot be factored); use -{prefix}mat_type aij"
+                "-{prefix}mat_type nest needs -{prefix}pc_type fieldsplit with field splits inside (a MATNEST cannot be factored); use -{prefix}mat_type aij"
             ))),
             Some(other) => Err(PetscError::other(format!(
                 "-{prefix}mat_type {other}: the operator is `aij` or `nest`"

@@ -212,6 +212,10 @@ unsafe extern "C" fn snes_jacobian(
                 // overwritten): -1 keeps the preconditioner, 1 rebuilds it.
                 let lag = if reuse { -1 } else { 1 };
                 chk(sys::SNESSetLagPreconditioner(snes, lag)).map_err(|e| e.to_string())?;
+                // The lag reaches the outermost preconditioner only.
+                let mut ksp: sys::KSP = std::ptr::null_mut();
+                chk(sys::SNESGetKSP(snes, &mut ksp)).map_err(|e| e.to_string())?;
+                super::ksp::set_reuse_inside(ksp, reuse).map_err(|e| e.to_string())?;
             }
             if let Some(limit) = p.linear_iteration_limit() {
                 let mut ksp: sys::KSP = std::ptr::null_mut();

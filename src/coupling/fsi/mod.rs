@@ -182,16 +182,21 @@ pub const FIELDSPLIT_OPTIONS_3D: &str = "-fsi_fieldsplit_displacement_ksp_type p
 -fsi_fieldsplit_fluid_fieldsplit_velocity_pc_hypre_boomeramg_agg_nl 1 \
 -fsi_fieldsplit_fluid_fieldsplit_velocity_pc_hypre_boomeramg_P_max 4";
 
-/// The inner solvers of the fieldsplit preset. When each of them is
-/// `preonly` (the 3D preset), the outer Krylov method sees a fixed
-/// preconditioner.
-const APPLIED_ONCE: [&str; 6] = [
-    "-fsi_fieldsplit_displacement_ksp_type",
-    "-fsi_fieldsplit_fluid_ksp_type",
-    "-fsi_fieldsplit_fluid_fieldsplit_velocity_ksp_type",
-    "-fsi_fieldsplit_fluid_fieldsplit_pressure_ksp_type",
-    "-fsi_pcd_laplace_ksp_type",
-    "-fsi_pcd_mass_ksp_type",
+/// The solver tree of the 3D fieldsplit preset, in which every inner
+/// solver is applied once (BoomerAMG V-cycles, the PCD shell): with
+/// exactly these the outer Krylov method sees a fixed preconditioner.
+const APPLIED_ONCE: [(&str, &str); 11] = [
+    ("-fsi_pc_type", "fieldsplit"),
+    ("-fsi_fieldsplit_displacement_ksp_type", "preonly"),
+    ("-fsi_fieldsplit_displacement_pc_type", "hypre"),
+    ("-fsi_fieldsplit_fluid_ksp_type", "preonly"),
+    ("-fsi_fieldsplit_fluid_pc_type", "fieldsplit"),
+    ("-fsi_fieldsplit_fluid_fieldsplit_velocity_ksp_type", "preonly"),
+    ("-fsi_fieldsplit_fluid_fieldsplit_velocity_pc_type", "hypre"),
+    ("-fsi_fieldsplit_fluid_fieldsplit_pressure_ksp_type", "preonly"),
+    ("-fsi_fieldsplit_fluid_fieldsplit_pressure_pc_type", "shell"),
+    ("-fsi_pcd_laplace_ksp_type", "preonly"),
+    ("-fsi_pcd_mass_ksp_type", "preonly"),
 ];
 
 /// Field indices in the layout.
@@ -756,7 +761,7 @@ fn monolithic_solver(
 ) -> Result<(SystemMatrix, Snes)> {
     let (c, dim) = (&case.case, mesh.dim);
     Options::insert_defaults(&c.solver.options)?;
-    let outer_given = Options::has("-fsi_ksp_type")?;
+    let outer_given = Options::has("-fsi_ksp_type")? || Options::has("-fsi_ksp_pc_side")?;
     if c.fsi.solver == FsiSolver::Fieldsplit && dim == 3 {
         Options::insert_defaults(FIELDSPLIT_OPTIONS_3D)?;
     }
@@ -770,11 +775,7 @@ fn monolithic_solver(
     } else {
         DEFAULT_OPTIONS
     })?;
-    if c.fsi.solver == FsiSolver::Fieldsplit
-        && dim == 3
-        && !outer_given
-        && Options::all_set_to(&APPLIED_ONCE, "preonly")?
-    {
+    if c.fsi.solver == FsiSolver::Fieldsplit && dim == 3 && !outer_given && Options::all_set(&APPLIED_ONCE)? {
         // Every block applied once: the preconditioner is one fixed linear
         // map, for which right-preconditioned GMRES is FGMRES with half the
         // vectors.
@@ -813,7 +814,7 @@ fn jacobian_matrix(
     let on_structure = nodes_of_structure_cells(mesh, is_fluid);
     let couples =
         |f: usize, g: usize, _: u32, node: usize| f != DISPLACEMENT || g == DISPLACEMENT || on_structure[node];
-    let mut jac = if Options::uses_block_matrix("fsi_").map_err(bad_option)? {
+    let mut jac = if Options::uses_block_matrix("fsi_", &["fieldsplit_fluid_"]).map_err(bad_option)? {
         let blocks = preallocate_blocks(mesh, layout, couples);
         let ncomp: Vec<usize> = layout.fields.iter().map(|f| f.ncomp).collect();
         let groups = [vec![DISPLACEMENT], vec![VELOCITY, PRESSURE]];

@@ -304,7 +304,9 @@ impl<'m> Fsi<'m> {
                 self.update_pcd(iterate)?;
             }
             ksp.set_reuse_preconditioner(false)?;
-            ksp.set_up()?;
+            // The inner preconditioners too are built from this Jacobian,
+            // as in the run that kept them.
+            ksp.set_up_everything()?;
             Ok(())
         })();
         self.snes = Some(snes);
