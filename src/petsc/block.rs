@@ -252,13 +252,13 @@ impl BlockMatrix {
         self.scatter(cols.len(), values)
     }
 
-    /// Put entries (rows × cols) in the pattern, constrained dofs included.
-    pub fn insert_pattern(&mut self, rows: &[Int], cols: &[Int]) -> Result<(), PetscError> {
+    /// Put entries (rows × cols) in the pattern, constrained dofs included;
+    /// `zeros` holds rows × cols zeros.
+    pub fn insert_pattern(&mut self, rows: &[Int], cols: &[Int], zeros: &[f64]) -> Result<(), PetscError> {
         let (numbering, nf) = (&self.numbering, self.numbering.n_fields());
         self.rows.fill(nf, rows, |g| numbering.route(g));
         self.cols.fill(nf, cols, |g| numbering.route(g));
-        let zeros = vec![0.0; rows.len() * cols.len()];
-        self.scatter(cols.len(), &zeros)
+        self.scatter(cols.len(), zeros)
     }
 
     /// Add the routed rows × cols of `values` (row length `n_cols`) to their blocks.
@@ -336,11 +336,11 @@ impl SystemMatrix {
         }
     }
 
-    /// Put rows × cols in the nonzero pattern (zeros).
-    pub fn insert_pattern(&mut self, rows: &[Int], cols: &[Int]) -> Result<(), PetscError> {
+    /// Put rows × cols in the nonzero pattern (`zeros`: rows × cols zeros).
+    pub fn insert_pattern(&mut self, rows: &[Int], cols: &[Int], zeros: &[f64]) -> Result<(), PetscError> {
         match self {
-            SystemMatrix::Aij(m) => m.add_values(rows, cols, &vec![0.0; rows.len() * cols.len()]),
-            SystemMatrix::Blocks(b) => b.insert_pattern(rows, cols),
+            SystemMatrix::Aij(m) => m.add_values(rows, cols, zeros),
+            SystemMatrix::Blocks(b) => b.insert_pattern(rows, cols, zeros),
         }
     }
 

@@ -76,12 +76,6 @@ impl Options {
         }
     }
 
-    /// Whether every option of `names` is set to `value`.
-    #[track_caller]
-    pub fn all_set_to(names: &[&str], value: &str) -> Result<bool, PetscError> {
-        Self::all_set(&names.iter().map(|n| (*n, value)).collect::<Vec<_>>())
-    }
-
     /// Whether every (option, value) of `pairs` is set so.
     #[track_caller]
     pub fn all_set(pairs: &[(&str, &str)]) -> Result<bool, PetscError> {

@@ -825,8 +825,8 @@ fn jacobian_matrix(
         // ranks; docs/fsi.md).
         let hypre = Options::flag("-fsi_mat_nest_hypre", false).map_err(bad_option)?;
         let amg = [
-            hypre && Options::all_set_to(&["-fsi_fieldsplit_displacement_pc_type"], "hypre")?,
-            hypre && Options::all_set_to(&["-fsi_fieldsplit_fluid_fieldsplit_velocity_pc_type"], "hypre")?,
+            hypre && Options::all_set(&[("-fsi_fieldsplit_displacement_pc_type", "hypre")])?,
+            hypre && Options::all_set(&[("-fsi_fieldsplit_fluid_fieldsplit_velocity_pc_type", "hypre")])?,
             false,
         ];
         let blocks = BlockMatrix::new(comm, numbering, &blocks, (&ncomp, &amg), &groups)?;
@@ -839,10 +839,11 @@ fn jacobian_matrix(
     // The pattern in place, row by row in column order: the first
     // assembly of values then moves no entries (it costs 1.7 times a later
     // one otherwise).
-    let mut inserted = Ok(());
+    let (mut inserted, mut zeros) = (Ok(()), Vec::new());
     for_each_row_pattern(mesh, layout, couples, |rows, cols| {
+        zeros.resize(rows.len() * cols.len(), 0.0);
         if inserted.is_ok() {
-            inserted = jac.insert_pattern(rows, cols);
+            inserted = jac.insert_pattern(rows, cols, &zeros);
         }
     });
     inserted?;
