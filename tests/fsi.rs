@@ -258,8 +258,18 @@ fn a_one_layer_3d_slab_with_slip_faces_runs_on_two_ranks_and_matches_the_plane_p
     assert!(num(&s2, "uz_tip").abs() <= 1e-14, "no out-of-plane motion");
     // Per unit depth against the plane problem on the same x-y mesh; the
     // stabilisation's element length (volume^(1/D)) differs between them.
+    // The interface stresses too: on the slip faces the fluid's nodal
+    // force includes the reaction of the wall, which is no load on Γ.
     let depth = 0.1;
-    for (k, scale) in [("ux_tip", 1.0), ("uy_tip", 1.0), ("drag", depth), ("lift", depth)] {
+    let keys = [
+        ("ux_tip", 1.0),
+        ("uy_tip", 1.0),
+        ("drag", depth),
+        ("lift", depth),
+        ("interface_max_abs_normal_stress", 1.0),
+        ("interface_max_shear_stress", 1.0),
+    ];
+    for (k, scale) in keys {
         let (slab, flat) = (num(&s2, k) / scale, num(&p, k));
         eprintln!(
             "{k}: slab {slab:.6e}, plane {flat:.6e} ({:+.2} %)",

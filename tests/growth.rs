@@ -404,6 +404,41 @@ fn rigid_and_deformable_fingers_end_differently_and_grow_more_in_width() {
     assert!(diff > 0.02 * moved, "deformation changes the growth");
 }
 
+/// The finger as the paper solved it, a slab of hexahedra with symmetry
+/// faces front and back (cases/finger-3d.toml, one layer of cubes), and as
+/// the plane problem: the same continuum problem, and on cubes the same
+/// element length, so both grow alike; every node of the slab's two faces
+/// ends where the plane finger's node at its place does, to 3 % of how far
+/// growth moved the interface (0.75 % measured).
+#[test]
+fn the_finger_as_a_slab_grows_like_the_plane_finger() {
+    let sets = with(COARSE_FINGER, &["growth.steps=3"]);
+    let plane = out_dir("growth-finger-plane");
+    run_case(&case("finger-deformable.toml"), 2, &plane, &sets);
+    let slab = out_dir("growth-finger-slab");
+    run_case(&case("finger-3d.toml"), 2, &slab, &with(&sets, &["mesh.z.cells=[1]"]));
+    let (p, s) = (shapes(&plane), shapes(&slab));
+    let place = |n: &Node| ((n.x * 1e9).round() as i64, (n.y * 1e9).round() as i64);
+    let start: BTreeMap<(i64, i64), usize> = p[&0].iter().map(|n| (place(n), n.id)).collect();
+    let end = |sh: &BTreeMap<usize, Vec<Node>>, id: usize| {
+        let n = sh[&3].iter().find(|n| n.id == id).unwrap();
+        (n.x, n.y)
+    };
+    let moved = shape_difference(&p[&0], &p[&3]);
+    assert_eq!(
+        s[&0].len(),
+        2 * p[&0].len(),
+        "the slab's Γ: the plane one's nodes, front and back"
+    );
+    let mut largest = 0.0f64;
+    for n in &s[&0] {
+        let ((xs, ys), (xp, yp)) = (end(&s, n.id), end(&p, start[&place(n)]));
+        largest = largest.max((xs - xp).abs().max((ys - yp).abs()));
+    }
+    eprintln!("slab vs plane after 3 growth steps: {largest:.3e} m apart (growth moved Γ {moved:.3e} m)");
+    assert!(largest <= 0.03 * moved);
+}
+
 #[test]
 fn mass_is_conserved_at_the_end_of_every_inner_loop_in_3d() {
     let out = out_dir("growth-mass-conservation");

@@ -275,10 +275,16 @@ pub struct GrowthTags {
 }
 
 /// Growth speeds at the nodes of Γ_g (faces tagged `tag`), smoothed by
-/// `passes` sweeps of v_a ← ½ v_a + ½ mean of its neighbours on Γ_g. The
-/// nodal stresses of a convex corner are singular (the corner node's
-/// force over its lumped area grows as the mesh is refined); a few sweeps
-/// spread that over the neighbouring nodes so the mesh can follow.
+/// `passes` sweeps of v_a ← v_a + w_a Σ_b (v_b − v_a) over the nodes b
+/// joined to a by a face edge of Γ_g, with w_a = ¼ (1/k for a node with
+/// k > 4 neighbours, so that each sweep stays a convex combination). In
+/// 2D that is v_a ← ½ v_a + ½ mean of its two neighbours; in 3D the edge
+/// weight is the same, so data that do not vary through a slab's depth
+/// are smoothed exactly as in the plane problem, however many layers the
+/// slab has. The nodal stresses of a convex corner are singular (the
+/// corner node's force over its lumped area grows as the mesh is
+/// refined); a few sweeps spread that over the neighbouring nodes so the
+/// mesh can follow.
 pub fn speeds(mesh: &Mesh, tag: u32, law: &GrowthLaw, data: &InterfaceData, passes: usize) -> BTreeMap<usize, f64> {
     let mut neighbours: BTreeMap<usize, Vec<usize>> = BTreeMap::new();
     for f in (0..mesh.n_faces()).filter(|&f| mesh.face_tag[f] == tag) {
@@ -301,8 +307,9 @@ pub fn speeds(mesh: &Mesh, tag: u32, law: &GrowthLaw, data: &InterfaceData, pass
         v = neighbours
             .iter()
             .map(|(&n, nb)| {
-                let mean = nb.iter().map(|m| v[m]).sum::<f64>() / nb.len() as f64;
-                (n, 0.5 * v[&n] + 0.5 * mean)
+                let w = if nb.len() > 4 { 1.0 / nb.len() as f64 } else { 0.25 };
+                let own = 1.0 - w * nb.len() as f64;
+                (n, own * v[&n] + w * nb.iter().map(|m| v[m]).sum::<f64>())
             })
             .collect();
     }
@@ -553,6 +560,58 @@ mod tests {
             holes: vec![],
             interface_name: "interface".into(),
         })
+    }
+
+    /// The 3D block of [`block_mesh`] as a slab of `layers` cells through
+    /// its depth 0.1.
+    fn slab_mesh(layers: usize) -> Mesh {
+        let axis = |points: Vec<f64>, cells: Vec<usize>| Axis {
+            grading: vec![1.0; cells.len()],
+            points,
+            cells,
+        };
+        build(&BlockSpec {
+            axes: vec![
+                axis(vec![0.0, 0.4, 0.6, 1.0], vec![2, 2, 2]),
+                axis(vec![0.0, 0.2, 1.0], vec![2, 3]),
+                axis(vec![0.0, 0.1], vec![layers]),
+            ],
+            refine: 0,
+            default_region: "fluid".into(),
+            regions: vec![BoxRegion {
+                name: "biofilm".into(),
+                min: vec![0.4, 0.0, 0.0],
+                max: vec![0.6, 0.2, 0.1],
+            }],
+            holes: vec![],
+            interface_name: "interface".into(),
+        })
+    }
+
+    #[test]
+    fn a_slab_smooths_depth_independent_speeds_as_the_plane_problem() {
+        let plane = block_mesh(2);
+        let spike = |x: &[f64]| 2.0 + if x[0] == 0.4 && x[1] == 0.2 { -50.0 } else { 3.0 * x[1] };
+        let smoothed = |mesh: &Mesh| {
+            let tag = mesh.boundary_id("interface").unwrap();
+            let mut data = InterfaceData::zeros(mesh.n_nodes());
+            for n in 0..mesh.n_nodes() {
+                data.flux[n] = spike(mesh.node(n)) / 2.0;
+            }
+            let v = speeds(mesh, tag, &law(), &data, 3);
+            v.into_iter()
+                .map(|(n, s)| ((mesh.node(n)[0].to_bits(), mesh.node(n)[1].to_bits()), s))
+                .collect::<Vec<_>>()
+        };
+        let by_xy: BTreeMap<(u64, u64), f64> = smoothed(&plane).into_iter().collect();
+        for layers in [1, 2, 3] {
+            let slab = smoothed(&slab_mesh(layers));
+            assert_eq!(slab.len(), by_xy.len() * (layers + 1));
+            for (xy, s) in slab {
+                let want = by_xy[&xy];
+                assert!((s - want).abs() <= 1e-14 * want.abs(), "{layers} layers: {s} vs {want}");
+            }
+        }
     }
 
     fn biofilm_flags(mesh: &Mesh) -> Vec<bool> {

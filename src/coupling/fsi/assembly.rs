@@ -542,8 +542,9 @@ impl<'a, 'm, const D: usize, const N: usize, const M: usize> Assembly<'a, 'm, D,
         Ok(())
     }
 
-    /// Interface rows in time: on Γ, u − v_S(d) = 0 with
-    /// v_S = (d − dⁿ)/(θΔt) − (1 − θ)/θ vⁿ (the kinematic condition).
+    /// Interface rows in time: on Γ, w (u − v_S(d)) = 0 with
+    /// v_S = (d − dⁿ)/(θΔt) − (1 − θ)/θ vⁿ (the kinematic condition) and
+    /// w the size of the momentum row it replaces (`kinematic_weights`).
     fn interface_kinematics(&mut self, mut jac: Option<&mut SystemMatrix>) -> Result<()> {
         let (s, local) = (self.s, self.local);
         let Some(tr) = &s.transient else {
@@ -552,13 +553,15 @@ impl<'a, 'm, const D: usize, const N: usize, const M: usize> Assembly<'a, 'm, D,
         let (vel, disp) = (&s.layout.fields[VELOCITY], &s.layout.fields[DISPLACEMENT]);
         let c = 1.0 / (tr.theta * tr.dt);
         for n in (0..s.mesh.n_owned_nodes).filter(|&n| s.on_structure[n] && vel.node_dof[n] >= 0) {
+            let [mass, stiffness] = s.kinematic_weights[n];
+            let w = mass * c + stiffness;
             for i in 0..D {
                 let (ku, kd) = (vel.node_local[n] as usize + i, disp.node_local[n] as usize + i);
                 let v_s = (local[kd] - tr.old[kd]) * c - (1.0 - tr.theta) / tr.theta * tr.velocity[kd];
-                self.r[ku] += local[ku] - v_s;
+                self.r[ku] += w * (local[ku] - v_s);
                 if let Some(j) = jac.as_deref_mut() {
                     let (du, dd) = (vel.node_dof[n] + i as Int, disp.node_dof[n] + i as Int);
-                    j.add_values(&[du], &[du, dd], &[1.0, -c])?;
+                    j.add_values(&[du], &[du, dd], &[w, -w * c])?;
                 }
             }
         }

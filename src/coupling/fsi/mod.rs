@@ -302,6 +302,12 @@ pub struct Fsi<'m> {
     ale_neo_hooke: bool,
     /// Per local node: belongs to a structure cell (on some rank).
     pub(super) on_structure: Vec<bool>,
+    /// Per owned node of Γ: the fluid's lumped mass Σ ρ V_c / n and
+    /// viscous stiffness Σ μ V_c / (n h_c²) around it (zero elsewhere).
+    /// A kinematic row is scaled by mass/(θΔt) + stiffness, the size of
+    /// the momentum row it replaces, so that its residual is a force like
+    /// the rows around it and |R| weighs all rows alike.
+    pub(super) kinematic_weights: Vec<[f64; 2]>,
     velocity_bcs: Vec<VelocityBc>,
     /// Slip faces and the velocity component each holds at zero.
     slip_faces: Vec<(usize, usize)>,
@@ -441,6 +447,7 @@ impl<'m> Fsi<'m> {
             ale_lame,
             ale_neo_hooke: c.ale.model == AleModel::NeoHooke,
             on_structure: Vec::new(),
+            kinematic_weights: Vec::new(),
             velocity_bcs: bcs.velocity,
             slip_faces: bcs.slip_faces,
             fixed_tags: bcs.fixed_tags,
@@ -471,6 +478,7 @@ impl<'m> Fsi<'m> {
             time: 0.0,
         };
         f.on_structure = f.structure_nodes()?;
+        f.kinematic_weights = f.interface_fluid_weights()?;
         if !c.time.steady {
             f.transient = Some(Transient {
                 dt: c.time.dt,
@@ -508,6 +516,53 @@ impl<'m> Fsi<'m> {
         marker.read_local_into(&mut local)?;
         Ok((0..self.mesh.n_nodes())
             .map(|n| local[disp.node_local[n] as usize] > 0.0)
+            .collect())
+    }
+
+    /// [`Fsi::kinematic_weights`]: the fluid cells of every rank around
+    /// each owned node of Γ, summed in a layout vector (mass in the first
+    /// velocity slot, stiffness in the second).
+    fn interface_fluid_weights(&self) -> Result<Vec<[f64; 2]>> {
+        let (d, vel) = (self.mesh.dim, &self.layout.fields[VELOCITY]);
+        let npc = self.mesh.nodes_per_cell();
+        let mut x = vec![0.0; npc * d];
+        let (mut idx, mut val) = (Vec::new(), Vec::new());
+        for c in 0..self.mesh.n_cells() {
+            let region = self.mesh.cell_region[c] as usize;
+            if !self.is_fluid[region] {
+                continue;
+            }
+            self.mesh.cell_coords_into(c, &mut x);
+            let volume = if d == 2 {
+                cell_volume::<2, 4>(&x)
+            } else {
+                cell_volume::<3, 8>(&x)
+            };
+            let h2 = volume.powf(2.0 / d as f64);
+            let share = volume / npc as f64;
+            for &n in self
+                .mesh
+                .cell(c)
+                .iter()
+                .filter(|&&n| self.on_structure[n] && vel.node_dof[n] >= 0)
+            {
+                idx.extend([vel.node_dof[n], vel.node_dof[n] + 1]);
+                val.extend([share * self.density[region], share * self.viscosity[region] / h2]);
+            }
+        }
+        let mut acc = Vector::new(self.comm, self.layout.n_owned)?;
+        acc.set_all(0.0)?;
+        acc.add_values(&idx, &val)?;
+        acc.assemble()?;
+        let sums = acc.read(|v| v.to_vec())?;
+        Ok((0..self.mesh.n_owned_nodes)
+            .map(|n| match vel.node_dof[n] {
+                k if k >= 0 && self.on_structure[n] => {
+                    let slot = k as usize - self.layout.rank_start;
+                    [sums[slot], sums[slot + 1]]
+                }
+                _ => [0.0; 2],
+            })
             .collect())
     }
 

@@ -413,6 +413,7 @@ impl NonlinearProblem for FsiStep<'_, '_> {
                 // computes the others.
                 if self.iteration == 0 {
                     self.norm = norm;
+                    self.log_rows(f).map_err(|e| e.0)?;
                     self.decide(f).map_err(|e| e.0)?;
                 }
                 Ok(Eval::Ok)

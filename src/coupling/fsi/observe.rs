@@ -55,6 +55,7 @@ impl<'m> Fsi<'m> {
         let (r, _) = by_dim!(d, assemble_residual(self, &local, Rows::FluidForces); 20; 56)?;
         let residual = crate::physics::local_to_global(self.comm, &self.layout, &r)?.read(|v| v.to_vec())?;
         let p_ref = self.reference_pressure(&measure.reference, &local, &weights)?;
+        let slip_axes = self.slip_axes_of_owned_nodes();
         let mut out = InterfaceStress::zeros(self.mesh.n_owned_nodes, d);
         for n in 0..self.mesh.n_owned_nodes {
             let Some((area_normal, area)) = self.node_area_normal(n, &weights) else {
@@ -63,7 +64,18 @@ impl<'m> Fsi<'m> {
             let len = area_normal.iter().map(|x| x * x).sum::<f64>().sqrt();
             let normal: Vec<f64> = area_normal.iter().map(|x| x / len).collect();
             let slot = self.layout.fields[VELOCITY].node_dof[n] as usize - self.layout.rank_start;
-            let force: Vec<f64> = (0..d).map(|i| -residual[slot + i]).collect();
+            // Along the normal of a slip face the residual is that wall's
+            // reaction (on a symmetry plane of a slab, the pressure on it),
+            // not a load on Γ.
+            let force: Vec<f64> = (0..d)
+                .map(|i| {
+                    if slip_axes[n] >> i & 1 == 1 {
+                        0.0
+                    } else {
+                        -residual[slot + i]
+                    }
+                })
+                .collect();
             let measured: Vec<f64> = (0..d)
                 .map(|i| {
                     let relative = force[i] + p_ref * area_normal[i];
@@ -75,6 +87,18 @@ impl<'m> Fsi<'m> {
         }
         out.reduce(self.comm);
         Ok(out)
+    }
+
+    /// Per owned node, the bit of each axis normal to a slip face it lies on.
+    fn slip_axes_of_owned_nodes(&self) -> Vec<u8> {
+        let owned = self.mesh.n_owned_nodes;
+        let mut axes = vec![0u8; owned];
+        for &(f, axis) in &self.slip_faces {
+            for &n in self.mesh.face(f).iter().filter(|&&n| n < owned) {
+                axes[n] |= 1 << axis;
+            }
+        }
+        axes
     }
 
     /// Area-weighted normals (in the displacement slots) and lumped areas
