@@ -439,6 +439,63 @@ fn the_finger_as_a_slab_grows_like_the_plane_finger() {
     assert!(largest <= 0.03 * moved);
 }
 
+/// |sum| of a growth record's substrate balance (end of its inner loop)
+/// and its largest term, printed.
+fn balance_of(r: &serde_json::Value) -> (f64, f64) {
+    let b = &r["balance"];
+    let terms = ["mass_change", "inflow", "reaction"].map(|k| b[k].as_f64().unwrap().abs());
+    let largest = terms.iter().cloned().fold(0.0, f64::max);
+    let sum = b["sum"].as_f64().unwrap().abs();
+    eprintln!(
+        "growth step {}: change {:.3e}, inflow {:.3e}, reaction {:.3e}, sum {sum:.2e} ({:.2e} of the largest)",
+        r["step"],
+        terms[0],
+        terms[1],
+        terms[2],
+        sum / largest
+    );
+    (sum, largest)
+}
+
+/// cases/colony-3d.toml on a coarse mesh (40 µm cells, short inner loops):
+/// FSI, transport and growth of a 3D colony on 1 and 2 ranks. The substrate
+/// balance closes at the end of every inner loop, the colony grows, and
+/// the two runs give the same interface; `scripts/plot-growth` draws it.
+#[test]
+fn a_3d_colony_grows_in_flow_with_its_mass_balance_on_one_and_two_ranks() {
+    let sets = [
+        "mesh.x.cells=[5, 2, 6]",
+        "mesh.y.cells=[3, 3]",
+        "mesh.z.cells=[2, 2]",
+        "growth.inner_steps_first=24",
+        "growth.inner_steps=6",
+        "constants.T_RAMP=0.05",
+        "growth.steps=3",
+        "output.fields=false",
+    ];
+    let (one, results) = (out_dir("growth-colony-1"), out_dir("growth-colony-2"));
+    let two = results.join("colony-3d");
+    run_case(&case("colony-3d.toml"), 1, &one, &sets);
+    let s2 = run_case(&case("colony-3d.toml"), 2, &two, &sets);
+    let steps = s2["growth_records"].as_array().unwrap();
+    assert_eq!(steps.len(), 3);
+    for r in steps {
+        let (sum, largest) = balance_of(r);
+        assert!(largest > 0.0 && sum <= 1e-8 * largest);
+        assert!(r["fsi_newton_max"].as_f64().unwrap() >= 1.0, "the flow was solved");
+    }
+    let (a, b) = (shapes(&one), shapes(&two));
+    let moved = shape_difference(&a[&0], &a[&3]);
+    let diff = shape_difference(&a[&3], &b[&3]);
+    eprintln!("colony after 3 growth steps: 1 vs 2 ranks {diff:.2e} m (growth moved Γ {moved:.2e} m)");
+    assert!(moved > 0.0 && diff <= 1e-8 * moved);
+    assert!(num(&s2, "interface_height_max") > 1e-4, "the colony grows");
+    // Its figure: the interface per growth step in three sections.
+    let figure = plot_growth(&results).join("colony-3d.png");
+    let meta = std::fs::metadata(&figure).expect("colony-3d.png drawn");
+    assert!(meta.len() > 10_000, "colony-3d.png is suspiciously small");
+}
+
 #[test]
 fn mass_is_conserved_at_the_end_of_every_inner_loop_in_3d() {
     let out = out_dir("growth-mass-conservation");
@@ -446,18 +503,7 @@ fn mass_is_conserved_at_the_end_of_every_inner_loop_in_3d() {
     let steps = s["growth_records"].as_array().unwrap();
     assert_eq!(steps.len(), 3);
     for r in steps {
-        let b = &r["balance"];
-        let terms = ["mass_change", "inflow", "reaction"].map(|k| b[k].as_f64().unwrap().abs());
-        let largest = terms.iter().cloned().fold(0.0, f64::max);
-        let sum = b["sum"].as_f64().unwrap().abs();
-        eprintln!(
-            "growth step {}: change {:.3e}, inflow {:.3e}, reaction {:.3e}, sum {sum:.2e} ({:.2e} of the largest)",
-            r["step"],
-            terms[0],
-            terms[1],
-            terms[2],
-            sum / largest
-        );
+        let (sum, largest) = balance_of(r);
         assert!(sum <= 1e-8 * largest);
     }
     // The layer rises and stays flat (3D hexahedra, 2 ranks).
