@@ -12,6 +12,8 @@ struct Node {
     id: usize,
     x: f64,
     y: f64,
+    /// 0 in 2D.
+    z: f64,
     flux: f64,
     sigma: f64,
     tau: f64,
@@ -28,6 +30,7 @@ fn shapes(out: &Path) -> BTreeMap<usize, Vec<Node>> {
     let col = |name: &str| header.iter().position(|h| *h == name).unwrap();
     let (cs, cn, cx, cy, cj, cv) = (col("step"), col("node"), col("x"), col("y"), col("flux"), col("speed"));
     let (csig, ctau, cdx) = (col("normal_stress"), col("shear_stress"), col("dx"));
+    let cz = header.iter().position(|h| *h == "z");
     let mut out: BTreeMap<usize, Vec<Node>> = BTreeMap::new();
     for l in lines {
         let f: Vec<&str> = l.split(',').collect();
@@ -36,6 +39,7 @@ fn shapes(out: &Path) -> BTreeMap<usize, Vec<Node>> {
             id: f[cn].parse().unwrap(),
             x: num(cx),
             y: num(cy),
+            z: cz.map_or(0.0, num),
             flux: num(cj),
             sigma: num(csig),
             tau: num(ctau),
@@ -59,7 +63,7 @@ fn shape_difference(a: &[Node], b: &[Node]) -> f64 {
     a.iter()
         .map(|n| {
             let m = by_id[&n.id];
-            (n.x - m.x).abs().max((n.y - m.y).abs())
+            (n.x - m.x).abs().max((n.y - m.y).abs()).max((n.z - m.z).abs())
         })
         .fold(0.0, f64::max)
 }

@@ -278,10 +278,12 @@ pub struct GrowthTags {
 /// `passes` sweeps of v_a ← v_a + w_a Σ_b (v_b − v_a) over the nodes b
 /// joined to a by a face edge of Γ_g, with w_a = ¼ (1/k for a node with
 /// k > 4 neighbours, so that each sweep stays a convex combination). In
-/// 2D that is v_a ← ½ v_a + ½ mean of its two neighbours; in 3D the edge
-/// weight is the same, so data that do not vary through a slab's depth
-/// are smoothed exactly as in the plane problem, however many layers the
-/// slab has. The nodal stresses of a convex corner are singular (the
+/// 2D that is v_a ← ½ v_a + ½ mean of its two neighbours (¾ v_a + ¼ v_b
+/// at an end of Γ_g); in 3D the edge weight is the same, so data that do
+/// not vary through a slab's depth are smoothed exactly as in the plane
+/// problem, however many layers the slab has. A node of a 3D surface with
+/// four neighbours keeps none of its own value, so a sweep does not damp
+/// a checkerboard of values (it flips it). The nodal stresses of a convex corner are singular (the
 /// corner node's force over its lumped area grows as the mesh is
 /// refined); a few sweeps spread that over the neighbouring nodes so the
 /// mesh can follow.

@@ -55,7 +55,7 @@ impl<'m> Fsi<'m> {
         let (r, _) = by_dim!(d, assemble_residual(self, &local, Rows::FluidForces); 20; 56)?;
         let residual = crate::physics::local_to_global(self.comm, &self.layout, &r)?.read(|v| v.to_vec())?;
         let p_ref = self.reference_pressure(&measure.reference, &local, &weights)?;
-        let slip_axes = self.slip_axes_of_owned_nodes();
+        let slip_axes = self.slip_axes_of_owned_nodes()?;
         let mut out = InterfaceStress::zeros(self.mesh.n_owned_nodes, d);
         for n in 0..self.mesh.n_owned_nodes {
             let Some((area_normal, area)) = self.node_area_normal(n, &weights) else {
@@ -67,18 +67,17 @@ impl<'m> Fsi<'m> {
             // Along the normal of a slip face the residual is that wall's
             // reaction (on a symmetry plane of a slab, the pressure on it),
             // not a load on Γ.
+            let load = |i: usize| slip_axes[slot + i] == 0.0;
             let force: Vec<f64> = (0..d)
-                .map(|i| {
-                    if slip_axes[n] >> i & 1 == 1 {
-                        0.0
-                    } else {
-                        -residual[slot + i]
-                    }
-                })
+                .map(|i| if load(i) { -residual[slot + i] } else { 0.0 })
                 .collect();
             let measured: Vec<f64> = (0..d)
                 .map(|i| {
-                    let relative = force[i] + p_ref * area_normal[i];
+                    let relative = if load(i) {
+                        force[i] + p_ref * area_normal[i]
+                    } else {
+                        0.0
+                    };
                     measure.nodal_force_scale.map_or(relative / area, |s| relative * s)
                 })
                 .collect();
@@ -89,16 +88,22 @@ impl<'m> Fsi<'m> {
         Ok(out)
     }
 
-    /// Per owned node, the bit of each axis normal to a slip face it lies on.
-    fn slip_axes_of_owned_nodes(&self) -> Vec<u8> {
-        let owned = self.mesh.n_owned_nodes;
-        let mut axes = vec![0u8; owned];
+    /// The owned part of a layout vector that is nonzero in the velocity
+    /// slot of each axis normal to a slip face the node lies on. Summed
+    /// over ranks: a face belongs to the rank of its cell, which need not
+    /// own the node.
+    fn slip_axes_of_owned_nodes(&self) -> Result<Vec<f64>> {
+        let vel = &self.layout.fields[VELOCITY];
+        let mut idx = Vec::new();
         for &(f, axis) in &self.slip_faces {
-            for &n in self.mesh.face(f).iter().filter(|&&n| n < owned) {
-                axes[n] |= 1 << axis;
-            }
+            let nodes = self.mesh.face(f).iter().filter(|&&n| vel.node_dof[n] >= 0);
+            idx.extend(nodes.map(|&n| vel.node_dof[n] + axis as Int));
         }
-        axes
+        let mut acc = Vector::new(self.comm, self.layout.n_owned)?;
+        acc.set_all(0.0)?;
+        acc.add_values(&idx, &vec![1.0; idx.len()])?;
+        acc.assemble()?;
+        Ok(acc.read(|v| v.to_vec())?)
     }
 
     /// Area-weighted normals (in the displacement slots) and lumped areas
