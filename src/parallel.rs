@@ -56,6 +56,40 @@ pub fn broadcast_bytes(comm: &SimpleCommunicator, bytes: &mut Vec<u8>) {
     }
 }
 
+/// Every rank's `bytes` at rank 0 (`Some`, in rank order; `None`
+/// elsewhere). For small gathers: one message of at most 2^31 bytes per rank.
+pub fn gather_bytes(comm: &SimpleCommunicator, bytes: &[u8]) -> Option<Vec<Vec<u8>>> {
+    let root = comm.process_at_rank(0);
+    let n = i32::try_from(bytes.len()).expect("a gather of less than 2 GiB per rank");
+    if comm.rank() != 0 {
+        root.gather_into(&n);
+        root.gather_varcount_into(bytes);
+        return None;
+    }
+    let mut counts = vec![0i32; comm.size() as usize];
+    root.gather_into_root(&n, &mut counts[..]);
+    let displs: Vec<i32> = counts
+        .iter()
+        .scan(0, |acc, &c| {
+            let d = *acc;
+            *acc += c;
+            Some(d)
+        })
+        .collect();
+    let mut all = vec![0u8; counts.iter().sum::<i32>() as usize];
+    {
+        let mut partition = mpi::datatype::PartitionMut::new(&mut all[..], &counts[..], &displs[..]);
+        root.gather_varcount_into_root(bytes, &mut partition);
+    }
+    Some(
+        counts
+            .iter()
+            .zip(&displs)
+            .map(|(&c, &d)| all[d as usize..(d + c) as usize].to_vec())
+            .collect(),
+    )
+}
+
 /// Rank 0's outcome on every rank: `Ok` or rank 0's error, with its kind
 /// and message. For work that only rank 0 does (reading the mesh), so
 /// that every rank stops the same way on bad input.

@@ -500,6 +500,57 @@ fn a_3d_colony_grows_in_flow_with_its_mass_balance_on_one_and_two_ranks() {
     assert!(meta.len() > 10_000, "colony-3d.png is suspiciously small");
 }
 
+/// Per growth record of `s`: Γ's node count, the bytes gathered at rank 0
+/// for the interface and the bytes each rank received for the whole-mesh
+/// state.
+fn gathered(s: &serde_json::Value) -> Vec<(f64, f64, f64)> {
+    s["growth_records"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|r| {
+            let g = &r["gathered"];
+            (
+                num(g, "interface_nodes"),
+                num(g, "interface_bytes_gathered_at_rank_0"),
+                num(g, "whole_mesh_bytes_per_rank"),
+            )
+        })
+        .collect()
+}
+
+#[test]
+fn the_growth_step_gathers_only_the_interface_at_rank_0() {
+    // The coarse colony, then with the fluid away from the colony refined
+    // (the cells up- and downstream and above it): Γ is the same.
+    let base = [
+        "mesh.z.cells=[2, 2]",
+        "growth.inner_steps_first=6",
+        "growth.inner_steps=3",
+        "constants.T_RAMP=0.05",
+        "growth.steps=2",
+        "output.fields=false",
+    ];
+    let run = |name: &str, x: &'static str, y: &'static str| {
+        let sets: Vec<&str> = base.iter().copied().chain([x, y]).collect();
+        gathered(&run_case(&case("colony-3d.toml"), 2, &out_dir(name), &sets))
+    };
+    let coarse = run("growth-gather-coarse", "mesh.x.cells=[5, 2, 6]", "mesh.y.cells=[3, 3]");
+    let fine = run("growth-gather-fine", "mesh.x.cells=[15, 2, 18]", "mesh.y.cells=[3, 9]");
+    for (c, f) in coarse.iter().zip(&fine) {
+        eprintln!(
+            "growth step: Γ {} nodes, {} bytes gathered at rank 0 (whole-mesh state {} bytes per rank) / refined away from Γ: {} nodes, {} bytes ({} bytes per rank)",
+            c.0, c.1, c.2, f.0, f.1, f.2
+        );
+        assert!(c.0 > 0.0 && c.0 == f.0, "the same interface");
+        // Faces, node data and answers of both rounds: a few hundred bytes
+        // per Γ node, whatever the mesh around it.
+        assert!(c.1 > 0.0 && c.1 <= 400.0 * c.0, "{} bytes for {} nodes", c.1, c.0);
+        assert_eq!(c.1, f.1, "the interface's bytes do not grow with the mesh");
+        assert!(f.2 > 3.0 * c.2, "the whole-mesh state grows with the mesh");
+    }
+}
+
 #[test]
 fn mass_is_conserved_at_the_end_of_every_inner_loop_in_3d() {
     let out = out_dir("growth-mass-conservation");

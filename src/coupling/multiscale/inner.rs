@@ -43,9 +43,16 @@ pub(super) fn previous_level(
     Ok(Some((dense::scatter_layout(local, layout, &dense), dt)))
 }
 
-/// The original ids of the interface nodes of all ranks, sorted (collective).
-pub(super) fn interface_ids(world: &SimpleCommunicator, local: &LocalMesh, on_interface: &[usize]) -> Vec<usize> {
-    let mine: Vec<u64> = on_interface.iter().map(|&n| local.node_original[n] as u64).collect();
+/// The original ids of the interface nodes, sorted (collective): the nodes
+/// of the Γ faces every rank holds.
+pub(super) fn interface_ids(world: &SimpleCommunicator, local: &LocalMesh, interface: &str) -> Vec<usize> {
+    let mine: Vec<u64> = match local.boundary_id(interface) {
+        Some(tag) => (0..local.n_faces())
+            .filter(|&f| local.face_tag[f] == tag)
+            .flat_map(|f| local.face(f).iter().map(|&n| local.node_original[n] as u64))
+            .collect(),
+        None => Vec::new(),
+    };
     let (counts, displs) = crate::parallel::gathered_counts(world, mine.len());
     let mut all = vec![0u64; counts.iter().sum::<i32>() as usize];
     let mut partition = mpi::datatype::PartitionMut::new(&mut all[..], &counts[..], &displs[..]);
@@ -227,20 +234,12 @@ pub(super) fn inner_solvers<'m>(
     Ok((fsi, tr))
 }
 
-/// The owned nodes on the interface Γ (sorted).
-pub(super) fn owned_interface_nodes(lc: &LoadedCase, local: &LocalMesh) -> Vec<usize> {
-    let Some(tag) = local.boundary_id(&lc.case.mesh.interface) else {
-        return Vec::new();
-    };
-    let no = local.n_owned_nodes;
-    let mut v: Vec<usize> = (0..local.n_faces())
-        .filter(|&f| local.face_tag[f] == tag)
-        .flat_map(|f| local.face(f).to_vec())
-        .filter(|&n| n < no)
-        .collect();
-    v.sort_unstable();
-    v.dedup();
-    v
+/// The owned nodes on the interface Γ (sorted), from Γ's node ids: a face
+/// belongs to its cell's rank, which need not own the face's nodes.
+pub(super) fn owned_interface_nodes(local: &LocalMesh, ids: &[usize]) -> Vec<usize> {
+    (0..local.n_owned_nodes)
+        .filter(|&l| ids.binary_search(&local.node_original[l]).is_ok())
+        .collect()
 }
 
 /// What an inner loop carries from step to step (all of it goes into a
@@ -613,7 +612,8 @@ pub(super) fn inner_loop(
     let t0 = Instant::now();
     let (fsi, tr) = inner_solvers(lc, g, st, local, world)?;
     timers.setup += t0.elapsed().as_secs_f64();
-    let on_interface = owned_interface_nodes(lc, local);
+    let interface_ids = interface_ids(world, local, &lc.case.mesh.interface);
+    let on_interface = owned_interface_nodes(local, &interface_ids);
     let mut lp = InnerLoop {
         lc,
         g,
@@ -622,7 +622,7 @@ pub(super) fn inner_loop(
         world,
         fsi,
         tr,
-        interface_ids: interface_ids(world, local, &on_interface),
+        interface_ids,
         on_interface,
         by_periods: g.average == GrowthAverage::Periods,
         stress_measure: StressMeasure::of_case(g, local.dim),
@@ -649,8 +649,9 @@ pub(super) fn inner_loop(
     finish_inner_loop(&lp, p, out_dir, timers)
 }
 
-/// The end of an inner loop: its balance, the driving J, σ, τ and the
-/// fields, gathered on every rank (the growth step runs on the whole mesh).
+/// The end of an inner loop: its balance, the driving J, σ, τ (owned
+/// nodes) and the fields, the velocity, pressure and concentration
+/// gathered on every rank (the state between growth steps).
 pub(super) fn finish_inner_loop(
     lp: &InnerLoop,
     p: InnerProgress,
@@ -688,21 +689,26 @@ pub(super) fn finish_inner_loop(
     let last = p.last.clone();
     let (data, averaging) = lp.driving_data(p);
     let gather = |v: &[f64], nc: usize| dense::gather_nodes(world, local, v, nc, n_nodes);
-    let gather_data = |d: &InterfaceData| InterfaceData {
-        flux: gather(&d.flux, 1),
-        normal_stress: gather(&d.normal_stress, 1),
-        shear_stress: gather(&d.shear_stress, 1),
-    };
+    let detaches = lp
+        .lc
+        .case
+        .detachment
+        .as_ref()
+        .is_some_and(|d| d.attachment_strength.is_some());
+    let displacement_whole = detaches.then(|| gather(&displacement, dim));
+    let whole_mesh_bytes = 8 * n_nodes * (dim + 2 + if detaches { dim } else { 0 });
     Ok(Inner {
         steps,
         t_end,
-        data: gather_data(&data),
-        last: gather_data(&last),
+        data,
+        last,
         averaging,
         velocity: gather(&velocity, dim),
         pressure: gather(&pressure, 1),
         phi: gather(&phi, 1),
-        displacement: gather(&displacement, dim),
+        displacement,
+        displacement_whole,
+        whole_mesh_bytes,
         balance_rel,
         balance,
         fsi_newton_max,

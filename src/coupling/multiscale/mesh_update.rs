@@ -9,10 +9,14 @@ pub(super) struct Moved {
     pub(super) sub_steps: usize,
     pub(super) jacobian_ratio: f64,
     pub(super) aspect: f64,
+    /// Bytes each rank received to build the moved mesh's coordinates.
+    pub(super) whole_mesh_bytes: usize,
 }
 
 /// Pseudo-elastic motion of the whole mesh with the prescribed components
-/// `constraints` (by mesh node × D + component). When a cell would shrink
+/// `constraints` (by mesh node × D + component; where the first map, Γ's,
+/// and the second, this rank's zeros on the other boundaries, both have a
+/// component, the first holds). When a cell would shrink
 /// below `min_jacobian_ratio` of its Jacobian, the step is split into 2, 4,
 /// … sub-steps, each solved on the mesh the previous one left.
 #[allow(clippy::too_many_arguments)]
@@ -21,7 +25,7 @@ pub(super) fn move_mesh(
     g: &GrowthSection,
     mesh: &Mesh,
     part: &[usize],
-    constraints: &BTreeMap<usize, f64>,
+    constraints: [&BTreeMap<usize, f64>; 2],
     step: usize,
     out_dir: &Path,
     world: &SimpleCommunicator,
@@ -34,6 +38,7 @@ pub(super) fn move_mesh(
         regions: vec![],
     }];
     let mut worst_seen = f64::INFINITY;
+    let mut whole_mesh_bytes = 0;
     for splits in 0..=g.max_splits {
         let n_sub = 1usize << splits;
         let mut cur = mesh.clone();
@@ -47,7 +52,8 @@ pub(super) fn move_mesh(
             for l in 0..local.n_nodes() {
                 let m = local.node_original[l];
                 for i in 0..d {
-                    if let Some(v) = constraints.get(&(m * d + i)) {
+                    let k = m * d + i;
+                    if let Some(v) = constraints[0].get(&k).or_else(|| constraints[1].get(&k)) {
                         idx.push(field.node_dof[l] + i as crate::petsc::Int);
                         val.push(v / n_sub as f64);
                     }
@@ -55,6 +61,7 @@ pub(super) fn move_mesh(
             }
             let disp = motion.solve(&idx, &val)?;
             let dense = dense::gather_nodes(world, &local, &disp, d, cur.n_nodes());
+            whole_mesh_bytes += 8 * dense.len();
             let moved: Vec<f64> = cur.coords.iter().zip(&dense).map(|(x, u)| x + u).collect();
             let (ratio, asp) = growth::quality_after_move(&cur, &moved);
             worst = worst.min(ratio);
@@ -72,6 +79,7 @@ pub(super) fn move_mesh(
                 sub_steps: n_sub,
                 jacobian_ratio: worst,
                 aspect,
+                whole_mesh_bytes,
             });
         }
         if splits < g.max_splits {

@@ -8,7 +8,10 @@
 //! The next inner loop starts from the last velocity, pressure and
 //! concentration. Between the steps the state lives in whole-mesh arrays
 //! (by node of the mesh as built), which is also what the checkpoint holds
-//! and what lets the mesh be repartitioned between growth steps.
+//! and what lets the mesh be repartitioned between growth steps. The
+//! growth law itself sees only Γ: its faces and nodal data are gathered at
+//! rank 0 ([`Surface`]), and each growth step's record in the summary
+//! says how many bytes that and the whole-mesh arrays took.
 
 use crate::case::{GrowthAverage, GrowthFlow, GrowthSection, LoadedCase, Repartition, TransportForm};
 use crate::coupling::fsi::{self, Fsi};
@@ -23,7 +26,8 @@ use crate::log::Progress;
 use crate::mesh::partition::{imbalance, partition_cells_weighted};
 use crate::mesh::{LocalMesh, Mesh};
 use crate::physics::ale::MeshMotion;
-use crate::physics::growth::{self, GrowthLaw, GrowthTags, InterfaceData, StressMeasure};
+use crate::physics::growth::surface::OwnedData;
+use crate::physics::growth::{self, GrowthLaw, GrowthTags, InterfaceData, StressMeasure, Surface};
 use crate::physics::transport::Transport;
 use mpi::collective::SystemOperation;
 use mpi::topology::SimpleCommunicator;
@@ -38,9 +42,11 @@ mod detachment;
 mod inner;
 mod mesh_update;
 mod remeshing;
+mod surface;
 
 use inner::inner_loop;
 use mesh_update::{move_mesh, Moved};
+use surface::gather_surface;
 
 /// Wall seconds of rank 0 in each phase of a growth run.
 #[derive(Debug, Default, Clone, Copy)]
@@ -88,11 +94,11 @@ struct State {
     totals: Totals,
     /// The checkpoint restarted from inside an inner loop (its solver state).
     resume_extra: Option<Record>,
-    /// Γ's nodes in interface order (the rows of interface.csv).
-    order: Vec<usize>,
+    /// The number of Γ's nodes.
+    interface_nodes: usize,
     /// The repartition weight of each cell.
     weights: Vec<i32>,
-    /// What `order` and `weights` are made from: Γ's tag and the weight
+    /// What `interface_nodes` and `weights` are made from: Γ's tag and the weight
     /// of each region.
     interface_tag: u32,
     region_weights: Vec<i32>,
@@ -188,17 +194,22 @@ impl Totals {
 struct Inner {
     steps: usize,
     t_end: f64,
-    /// J, σ, τ that drive growth, the last step's, and what the first are
-    /// averaged over.
+    /// J, σ, τ that drive growth, the last step's (owned nodes), and what
+    /// the first are averaged over.
     data: InterfaceData,
     last: InterfaceData,
     averaging: inner::Averaging,
+    /// Whole-mesh arrays (every rank).
     velocity: Vec<f64>,
     pressure: Vec<f64>,
     phi: Vec<f64>,
     /// The structure's displacement at the end of the loop (zero when
-    /// rigid or without flow): the deformed configuration.
+    /// rigid or without flow), owned nodes; and on the whole mesh when
+    /// detachment needs the deformed configuration.
     displacement: Vec<f64>,
+    displacement_whole: Option<Vec<f64>>,
+    /// Bytes each rank received to build the whole-mesh arrays.
+    whole_mesh_bytes: usize,
     /// The last step's mass balance: |sum| / largest term, and the terms.
     balance_rel: f64,
     balance: crate::physics::transport::Balance,
@@ -316,7 +327,25 @@ pub fn run(
             )));
         }
     }
-    Ok(growth_report(g, &run.law, &st, timers))
+    let shape = final_shape(&st, &run.tags, &run.is_biofilm, world);
+    Ok(growth_report(g, &run.law, &st, shape, timers))
+}
+
+/// Γ's node count, largest height, height span and width at the end (on
+/// every rank).
+fn final_shape(st: &State, tags: &GrowthTags, is_biofilm: &[bool], world: &SimpleCommunicator) -> [f64; 4] {
+    let mut shape = [0.0; 4];
+    if let Some(s) = final_surface(st, tags, is_biofilm, world) {
+        let order: Vec<usize> = s.node_order(tags.interface);
+        let coord =
+            |k: usize| -> Vec<f64> { order.iter().map(|&n| s.node(s.index_of(n).expect("on Γ"))[k]).collect() };
+        let (ys, xs) = (coord(1), coord(0));
+        let largest = |v: &[f64]| v.iter().cloned().fold(f64::NEG_INFINITY, f64::max);
+        let span = |v: &[f64]| largest(v) - v.iter().cloned().fold(f64::INFINITY, f64::min);
+        shape = [order.len() as f64, largest(&ys), span(&ys), span(&xs)];
+    }
+    world.process_at_rank(0).broadcast_into(&mut shape[..]);
+    shape
 }
 
 impl State {
@@ -344,7 +373,7 @@ impl State {
             fingerprint,
             totals: Totals::new(),
             resume_extra: None,
-            order: Vec::new(),
+            interface_nodes: 0,
             weights: Vec::new(),
             interface_tag,
             region_weights,
@@ -355,10 +384,16 @@ impl State {
         Ok(st)
     }
 
-    /// Γ's order and the cell weights of the current mesh (after it was
+    /// Γ's node count and the cell weights of the current mesh (after it was
     /// built, restored or remeshed).
     fn mesh_changed(&mut self) {
-        self.order = growth::interface_node_order(&self.mesh, self.interface_tag);
+        let mut nodes: Vec<usize> = (0..self.mesh.n_faces())
+            .filter(|&f| self.mesh.face_tag[f] == self.interface_tag)
+            .flat_map(|f| self.mesh.face(f).to_vec())
+            .collect();
+        nodes.sort_unstable();
+        nodes.dedup();
+        self.interface_nodes = nodes.len();
         self.weights = self
             .mesh
             .cell_region
@@ -433,22 +468,31 @@ impl Growth<'_> {
         st.resume = None;
         // Sloughing is judged on the configuration the inner loop ran on.
         let strength = self.lc.case.detachment.as_ref().and_then(|d| d.attachment_strength);
-        let pieces = match strength {
-            Some(_) => detachment::pieces(self.lc, st, &self.is_biofilm, &self.substratum, &inner.displacement),
-            None => Vec::new(),
+        let pieces = match (strength, &inner.displacement_whole) {
+            (Some(_), Some(u)) => detachment::pieces(self.lc, st, &self.is_biofilm, &self.substratum, u),
+            _ => Vec::new(),
         };
         st.totals.balance_end_max = st.totals.balance_end_max.max(inner.balance_rel);
 
-        // Growth displacement on rank 0, broadcast as mesh-motion constraints.
+        // Γ's data at rank 0, the growth displacement there, broadcast as
+        // mesh-motion constraints; the zeros on the other boundaries from
+        // each rank's own part.
         let tg = Instant::now();
-        let (speeds, constraint_map) =
-            growth_constraints(st, g, &self.tags, &self.law, &inner, &self.is_biofilm, world);
+        let owned = OwnedData {
+            data: &inner.data,
+            last: &inner.last,
+            displacement: &inner.displacement,
+        };
+        let gathered = gather_surface(&local, &self.tags, &self.is_biofilm, Some(&owned), world);
+        let surface = gathered.surface.as_ref();
+        let (speeds, on_interface) = growth_constraints(surface, g, &self.tags, &self.law, st.step, world);
+        let zeros = growth::mesh_motion_zeros(&local, &self.tags, &self.is_biofilm);
         let moved = move_mesh(
             self.lc,
             g,
             &st.mesh,
             &st.part,
-            &constraint_map,
+            [&on_interface, &zeros],
             step,
             self.out_dir,
             world,
@@ -456,14 +500,10 @@ impl Growth<'_> {
         timers.growth += tg.elapsed().as_secs_f64();
 
         // Interface rows of this step: the shape the inner loop ran on.
-        if rank == 0 {
-            csv_rows.extend(interface_rows(
-                st,
-                &st.order,
-                Some((&inner.data, &inner.displacement, &speeds)),
-            ));
+        if let Some(s) = surface {
+            csv_rows.extend(interface_rows(st, s, self.tags.interface, Some(&speeds)));
         }
-        let compared = SpeedComparison::on_rank_0(st, g, &self.tags, &self.law, &inner, &speeds, world);
+        let compared = SpeedComparison::on_rank_0(surface, g, &self.tags, &self.law, &speeds, world);
         let (min_speed, max_speed) = compared.range;
         let finite = |v: f64| if v.is_finite() { v } else { 0.0 };
         st.totals.jacobian_ratio_min = st.totals.jacobian_ratio_min.min(moved.jacobian_ratio);
@@ -481,11 +521,18 @@ impl Growth<'_> {
             moved.sub_steps,
             moved.jacobian_ratio
         );
+        let gathered_record = json!({
+            "interface_nodes": gathered.nodes,
+            "interface_bytes_gathered_at_rank_0": gathered.bytes_received,
+            "interface_bytes_broadcast": gathered.bytes_broadcast + 16 * on_interface.len(),
+            "whole_mesh_bytes_per_rank": inner.whole_mesh_bytes + moved.whole_mesh_bytes,
+        });
         // Φ is kept per node while the mesh moves, so the substrate mass changes.
         let substrate = [&st.mesh.coords, &moved.coords]
             .map(|coords| region_integrals_of_nodal_field(&st.mesh, coords, &inner.phi));
         let regions = &st.mesh.regions;
         let mut record = step_record(step, &inner, &moved, &compared, substrate, regions);
+        record["gathered"] = gathered_record;
         if strength.is_some() {
             record["attachment_traction_max"] = json!(detachment::largest_traction(&pieces));
         }
@@ -513,9 +560,11 @@ impl Growth<'_> {
     /// checkpoint's path.
     fn save(&self, st: &State, csv_rows: &mut Vec<String>, csv_path: &Path) -> Result<std::path::PathBuf> {
         let rank = self.world.rank();
-        if rank == 0 && st.step == self.g.steps {
+        if st.step == self.g.steps {
             // The final shape (no inner loop ran on it).
-            csv_rows.extend(interface_rows(st, &st.order, None));
+            if let Some(s) = final_surface(st, &self.tags, &self.is_biofilm, self.world) {
+                csv_rows.extend(interface_rows(st, &s, self.tags.interface, None));
+            }
         }
         let ck_path = save_growth_step(st, self.g, self.out_dir, self.world)?;
         if rank == 0 {
@@ -631,27 +680,31 @@ fn restore(
         .unwrap_or_default())
 }
 
-/// The growth speeds on Γ_g (rank 0) and the mesh-motion constraints of
-/// the growth displacement (every rank: broadcast from rank 0).
+/// The surface of the current mesh without nodal data (rank 0; collective).
+fn final_surface(st: &State, tags: &GrowthTags, is_biofilm: &[bool], world: &SimpleCommunicator) -> Option<Surface> {
+    let local = LocalMesh::distribute(&st.mesh, &st.part, world.rank() as usize, world.size() as usize);
+    gather_surface(&local, tags, is_biofilm, None, world).surface
+}
+
+/// The growth speeds on Γ_g (rank 0, by mesh node) and the mesh-motion
+/// constraints on Γ and Γ_g (every rank: broadcast from rank 0).
 fn growth_constraints(
-    st: &State,
+    surface: Option<&Surface>,
     g: &GrowthSection,
     tags: &GrowthTags,
     law: &GrowthLaw,
-    inner: &Inner,
-    is_biofilm: &[bool],
+    step: usize,
     world: &SimpleCommunicator,
 ) -> (BTreeMap<usize, f64>, BTreeMap<usize, f64>) {
     let mut dofs: Vec<u64> = Vec::new();
     let mut values: Vec<f64> = Vec::new();
     let mut speeds = BTreeMap::new();
-    if world.rank() == 0 {
-        speeds = growth::speeds(&st.mesh, tags.grow, law, &inner.data, g.smoothing);
-        let d_growth = growth::growth_displacement(&st.mesh, &speeds, g.dt_bio, tags, is_biofilm);
-        let c = growth::mesh_motion_constraints(&st.mesh, tags, is_biofilm, &d_growth);
+    if let Some(s) = surface {
+        speeds = s.speeds(tags.grow, law, &s.data, g.smoothing);
+        let c = s.constraints(&s.growth_displacement(&speeds, g.dt_bio, tags));
         dofs = c.keys().map(|&k| k as u64).collect();
         values = c.values().copied().collect();
-        log_largest_speed(st, inner, &speeds);
+        log_largest_speed(s, step, &speeds);
     }
     let mut count = dofs.len() as u64;
     world.process_at_rank(0).broadcast_into(&mut count);
@@ -663,44 +716,44 @@ fn growth_constraints(
     (speeds, constraints)
 }
 
-fn log_largest_speed(st: &State, inner: &Inner, speeds: &BTreeMap<usize, f64>) {
+fn log_largest_speed(s: &Surface, step: usize, speeds: &BTreeMap<usize, f64>) {
     if !crate::log::enabled() {
         return;
     }
     if let Some((&n, &v)) = speeds.iter().max_by(|a, b| a.1.abs().total_cmp(&b.1.abs())) {
+        let i = s.index_of(n).expect("speeds are on the surface");
         crate::log::debug(&format!(
             "growth step {}: largest |speed| {v:.3e} m/s at {:?} (J {:.3e}, σ {:.3e}, τ {:.3e})",
-            st.step + 1,
-            st.mesh.node(n),
-            inner.data.flux[n],
-            inner.data.normal_stress[n],
-            inner.data.shear_stress[n]
+            step + 1,
+            s.node(i),
+            s.data.flux[i],
+            s.data.normal_stress[i],
+            s.data.shear_stress[i]
         ));
     }
 }
 
-/// Rows of interface.csv for the interface nodes `order` of `st` (with the
-/// inner loop's J, σ, τ, the growth speed and the structure's displacement
-/// at the end of the loop, or empty columns for the final shape).
-fn interface_rows(
-    st: &State,
-    order: &[usize],
-    data: Option<(&InterfaceData, &[f64], &BTreeMap<usize, f64>)>,
-) -> Vec<String> {
-    let dim = st.mesh.dim;
-    order
-        .iter()
-        .map(|&n| {
+/// Rows of interface.csv for the nodes of Γ (faces tagged `tag`) in order
+/// along it: with the inner loop's J, σ, τ, the growth speed and the
+/// structure's displacement at the end of the loop when `speeds` are
+/// given, empty columns for the final shape.
+fn interface_rows(st: &State, s: &Surface, tag: u32, speeds: Option<&BTreeMap<usize, f64>>) -> Vec<String> {
+    let dim = s.dim;
+    s.node_order(tag)
+        .into_iter()
+        .map(|n| {
+            let i = s.index_of(n).expect("ordered nodes are on the surface");
             let mut row = format!("{},{:.12e},{n}", st.step, st.t_bio);
-            for xi in st.mesh.node(n) {
+            for xi in s.node(i) {
                 write!(row, ",{xi:.15e}").ok();
             }
-            match data {
-                Some((d, displacement, speeds)) => {
+            match speeds {
+                Some(speeds) => {
                     let v = speeds.get(&n).copied().unwrap_or(0.0);
-                    let (j, s, t) = (d.flux[n], d.normal_stress[n], d.shear_stress[n]);
-                    write!(row, ",{j:.12e},{s:.12e},{t:.12e},{v:.12e}").ok();
-                    for di in &displacement[n * dim..(n + 1) * dim] {
+                    let d = &s.data;
+                    let (j, sg, t) = (d.flux[i], d.normal_stress[i], d.shear_stress[i]);
+                    write!(row, ",{j:.12e},{sg:.12e},{t:.12e},{v:.12e}").ok();
+                    for di in &s.displacement[i * dim..(i + 1) * dim] {
                         write!(row, ",{di:.12e}").ok();
                     }
                 }
@@ -712,7 +765,8 @@ fn interface_rows(
 }
 
 /// The growth speeds of a step next to those the last inner step's J, σ,
-/// τ alone would give (computed on rank 0, known on all ranks).
+/// τ alone would give, and the largest |J|, |σ|, |τ| on Γ (computed on
+/// rank 0, known on all ranks).
 struct SpeedComparison {
     /// Smallest and largest growth speed on Γ_g.
     range: (f64, f64),
@@ -720,15 +774,16 @@ struct SpeedComparison {
     last_range: (f64, f64),
     /// Largest difference between the two at a node.
     largest_difference: f64,
+    /// Largest |J|, |σ|, |τ| that drive growth, then the last step's.
+    extremes: [f64; 6],
 }
 
 impl SpeedComparison {
     fn on_rank_0(
-        st: &State,
+        surface: Option<&Surface>,
         g: &GrowthSection,
         tags: &GrowthTags,
         law: &GrowthLaw,
-        inner: &Inner,
         speeds: &BTreeMap<usize, f64>,
         world: &SimpleCommunicator,
     ) -> Self {
@@ -736,21 +791,36 @@ impl SpeedComparison {
             v.values()
                 .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| (a.min(x), b.max(x)))
         };
-        let mut values = [0.0f64; 5];
-        if world.rank() == 0 {
-            let last = growth::speeds(&st.mesh, tags.grow, law, &inner.last, g.smoothing);
+        let largest = |v: &[f64]| v.iter().fold(0.0f64, |m, x| m.max(x.abs()));
+        let mut values = [0.0f64; 11];
+        if let Some(s) = surface {
+            let last = s.speeds(tags.grow, law, &s.last, g.smoothing);
             let difference = speeds
                 .iter()
                 .map(|(n, v)| (v - last.get(n).copied().unwrap_or(0.0)).abs())
                 .fold(0.0, f64::max);
             let ((a, b), (c, d)) = (range(speeds), range(&last));
-            values = [a, b, c, d, difference];
+            let (x, y) = (&s.data, &s.last);
+            values = [
+                a,
+                b,
+                c,
+                d,
+                difference,
+                largest(&x.flux),
+                largest(&x.normal_stress),
+                largest(&x.shear_stress),
+                largest(&y.flux),
+                largest(&y.normal_stress),
+                largest(&y.shear_stress),
+            ];
         }
         world.process_at_rank(0).broadcast_into(&mut values[..]);
         SpeedComparison {
             range: (values[0], values[1]),
             last_range: (values[2], values[3]),
             largest_difference: values[4],
+            extremes: values[5..].try_into().expect("six values"),
         }
     }
 }
@@ -774,16 +844,15 @@ fn averaging_record(a: &inner::Averaging) -> serde_json::Value {
 
 /// Largest |J|, |σ|, |τ| on Γ: those that drive growth and the last inner
 /// step's.
-fn interface_extremes(inner: &Inner) -> serde_json::Value {
-    let largest = |v: &[f64]| v.iter().fold(0.0f64, |m, x| m.max(x.abs()));
-    let (d, l) = (&inner.data, &inner.last);
+fn interface_extremes(c: &SpeedComparison) -> serde_json::Value {
+    let e = c.extremes;
     json!({
-        "flux": largest(&d.flux),
-        "flux_last_step": largest(&l.flux),
-        "normal_stress": largest(&d.normal_stress),
-        "normal_stress_last_step": largest(&l.normal_stress),
-        "shear_stress": largest(&d.shear_stress),
-        "shear_stress_last_step": largest(&l.shear_stress),
+        "flux": e[0],
+        "flux_last_step": e[3],
+        "normal_stress": e[1],
+        "normal_stress_last_step": e[4],
+        "shear_stress": e[2],
+        "shear_stress_last_step": e[5],
     })
 }
 
@@ -817,7 +886,7 @@ fn step_record(
         "speed_max": max_speed,
         "speed_min": min_speed,
         "averaging": averaging_record(&inner.averaging),
-        "interface_largest": interface_extremes(inner),
+        "interface_largest": interface_extremes(speeds),
         "speed_last_step_max": max_last,
         "speed_last_step_min": min_last,
         "speed_difference_to_last_step": speeds.largest_difference,
@@ -887,23 +956,19 @@ fn save_growth_step(
 }
 
 /// The report of a finished growth run.
-fn growth_report(g: &GrowthSection, law: &GrowthLaw, st: &State, timers: Timers) -> GrowthReport {
-    let (m, order) = (&st.mesh, &st.order);
-    let ys: Vec<f64> = order.iter().map(|&n| m.node(n)[1]).collect();
-    let xs: Vec<f64> = order.iter().map(|&n| m.node(n)[0]).collect();
-    let span = |v: &[f64]| {
-        v.iter().cloned().fold(f64::NEG_INFINITY, f64::max) - v.iter().cloned().fold(f64::INFINITY, f64::min)
-    };
+fn growth_report(g: &GrowthSection, law: &GrowthLaw, st: &State, shape: [f64; 4], timers: Timers) -> GrowthReport {
+    let m = &st.mesh;
+    let [nodes, height_max, height_span, width] = shape;
     let results = json!({
         "growth_steps": st.step,
         "t_bio": st.t_bio,
         "flow": g.flow,
         "rigid": g.rigid,
         "growth_law": { "k1": law.k1, "k2_tension": law.k2_tension, "k2_compression": law.k2_compression, "k3": law.k3 },
-        "interface_nodes": order.len(),
-        "interface_height_max": ys.iter().cloned().fold(f64::NEG_INFINITY, f64::max),
-        "interface_height_span": span(&ys),
-        "interface_width": span(&xs),
+        "interface_nodes": nodes as usize,
+        "interface_height_max": height_max,
+        "interface_height_span": height_span,
+        "interface_width": width,
         "balance_rel_end_of_inner_loops_max": st.totals.balance_end_max,
         "jacobian_ratio_min": st.totals.jacobian_ratio_min,
         "aspect_ratio_max": st.totals.aspect_max,
@@ -913,7 +978,7 @@ fn growth_report(g: &GrowthSection, law: &GrowthLaw, st: &State, timers: Timers)
         "remesh_records": st.totals.remeshes,
         "detachments": st.totals.detachments.len(),
         "detachment_records": st.totals.detachments,
-        "all_detached": order.is_empty(),
+        "all_detached": nodes == 0.0,
         "growth_records": st.totals.records,
     });
     GrowthReport {

@@ -93,7 +93,7 @@ fn carry_over(st: &mut State, new: Mesh, world: &SimpleCommunicator) -> Result<C
     let record = CarriedOver {
         quality_after: new.min_scaled_jacobian(),
         cells: (old.n_cells(), new.n_cells()),
-        interface_nodes: (st.order.len(), 0),
+        interface_nodes: (st.interface_nodes, 0),
         mass: (before, after),
         mass_change,
         correction,
@@ -102,7 +102,7 @@ fn carry_over(st: &mut State, new: Mesh, world: &SimpleCommunicator) -> Result<C
     st.mesh = new;
     st.mesh_changed();
     Ok(CarriedOver {
-        interface_nodes: (record.interface_nodes.0, st.order.len()),
+        interface_nodes: (record.interface_nodes.0, st.interface_nodes),
         ..record
     })
 }

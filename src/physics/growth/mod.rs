@@ -1,14 +1,19 @@
 //! The slow time scale: the growth law (19) on the interface and the data
 //! of the growth step (20)–(22).
 //!
-//! Everything here works on the whole mesh ([`Mesh`], the same on every
-//! rank) by node index of that mesh: the growth step is computed on rank 0
-//! from gathered interface data, and the mesh-motion solve that follows is
-//! distributed (see `coupling::multiscale`).
+//! The growth law works on a [`Surface`]: Γ and Γ_g with their nodal data,
+//! put together on rank 0 from the distributed mesh, by node id of the mesh
+//! as built. The mesh-motion solve that follows is distributed: each rank
+//! finds the zeros it prescribes on the other boundaries in its own part
+//! ([`mesh_motion_zeros`]; see `coupling::multiscale`).
 
 use crate::case::{GrowthSection, ReferencePressure, StressMeasureKind};
-use crate::mesh::{corner_jacobian_min, Mesh};
-use std::collections::BTreeMap;
+use crate::mesh::{cell_faces, corner_jacobian_min, face_key, nodes_per_face, LocalMesh, Mesh};
+use std::collections::{BTreeMap, HashSet};
+
+pub mod surface;
+
+pub use surface::Surface;
 
 /// v_g = K1 J − K2 |σ| − K3 |τ| along the outward normal of the biofilm.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -173,97 +178,6 @@ fn face_area_vector(dim: usize, x: &[&[f64]], inside: &[f64]) -> [f64; 3] {
     n
 }
 
-fn cell_centroid(mesh: &Mesh, c: usize) -> Vec<f64> {
-    let nodes = mesh.cell(c);
-    (0..mesh.dim)
-        .map(|i| nodes.iter().map(|&n| mesh.node(n)[i]).sum::<f64>() / nodes.len() as f64)
-        .collect()
-}
-
-/// Which cell of the mesh lies on the biofilm side of each face: the
-/// face's cell, or its neighbour across the face.
-fn biofilm_cell_of_faces(mesh: &Mesh, is_biofilm: &[bool]) -> Vec<Option<usize>> {
-    let npf = crate::mesh::nodes_per_face(mesh.dim);
-    // Cells by sorted face key, for the neighbour lookup.
-    let mut by_key: BTreeMap<[usize; 4], Vec<usize>> = BTreeMap::new();
-    let wanted: std::collections::BTreeSet<[usize; 4]> = (0..mesh.n_faces())
-        .map(|f| crate::mesh::face_key(mesh.face(f)))
-        .collect();
-    for c in 0..mesh.n_cells() {
-        let cell = mesh.cell(c);
-        for lf in crate::mesh::cell_faces(mesh.dim) {
-            let nodes: Vec<usize> = lf.iter().map(|&a| cell[a]).collect();
-            let key = crate::mesh::face_key(&nodes[..npf]);
-            if wanted.contains(&key) {
-                by_key.entry(key).or_default().push(c);
-            }
-        }
-    }
-    (0..mesh.n_faces())
-        .map(|f| {
-            by_key[&crate::mesh::face_key(mesh.face(f))]
-                .iter()
-                .copied()
-                .find(|&c| is_biofilm[mesh.cell_region[c] as usize])
-        })
-        .collect()
-}
-
-/// Area-weighted unit normals, pointing out of the biofilm, at the nodes of
-/// the faces tagged `tag` that border a biofilm cell; by mesh node.
-pub fn biofilm_normals(mesh: &Mesh, tag: u32, is_biofilm: &[bool]) -> BTreeMap<usize, Vec<f64>> {
-    let d = mesh.dim;
-    let owner = biofilm_cell_of_faces(mesh, is_biofilm);
-    let mut acc: BTreeMap<usize, Vec<f64>> = BTreeMap::new();
-    for f in (0..mesh.n_faces()).filter(|&f| mesh.face_tag[f] == tag) {
-        let Some(c) = owner[f] else { continue };
-        let nodes = mesh.face(f);
-        let x: Vec<&[f64]> = nodes.iter().map(|&n| mesh.node(n)).collect();
-        let n = face_area_vector(d, &x, &cell_centroid(mesh, c));
-        for &node in nodes {
-            let a = acc.entry(node).or_insert_with(|| vec![0.0; d]);
-            for i in 0..d {
-                a[i] += n[i] / nodes.len() as f64;
-            }
-        }
-    }
-    for v in acc.values_mut() {
-        let len = v.iter().map(|x| x * x).sum::<f64>().sqrt();
-        v.iter_mut().for_each(|x| *x /= len);
-    }
-    acc
-}
-
-/// The coordinate axes normal to the slip faces each node lies on.
-fn slip_axes(mesh: &Mesh, slip_tags: &[u32]) -> BTreeMap<usize, Vec<usize>> {
-    let mut out: BTreeMap<usize, Vec<usize>> = BTreeMap::new();
-    for f in (0..mesh.n_faces()).filter(|&f| slip_tags.contains(&mesh.face_tag[f])) {
-        let nodes = mesh.face(f);
-        let x0 = mesh.node(nodes[0]);
-        let axis = (0..mesh.dim).find(|&i| {
-            nodes
-                .iter()
-                .all(|&n| (mesh.node(n)[i] - x0[i]).abs() <= 1e-10 * (1.0 + x0[i].abs()))
-        });
-        if let Some(i) = axis {
-            for &n in nodes {
-                let a = out.entry(n).or_default();
-                if !a.contains(&i) {
-                    a.push(i);
-                }
-            }
-        }
-    }
-    out
-}
-
-fn nodes_of_tags(mesh: &Mesh, tags: &[u32]) -> std::collections::BTreeSet<usize> {
-    (0..mesh.n_faces())
-        .filter(|&f| tags.contains(&mesh.face_tag[f]))
-        .flat_map(|f| mesh.face(f).to_vec())
-        .collect()
-}
-
 /// Tags of the growth step, as boundary ids of the mesh.
 #[derive(Debug, Clone)]
 pub struct GrowthTags {
@@ -274,120 +188,51 @@ pub struct GrowthTags {
     pub slip: Vec<u32>,
 }
 
-/// Growth speeds at the nodes of Γ_g (faces tagged `tag`), smoothed by
-/// `passes` sweeps of v_a ← v_a + w_a Σ_b (v_b − v_a) over the nodes b
-/// joined to a by a face edge of Γ_g, with w_a = ¼ (1/k for a node with
-/// k > 4 neighbours, so that each sweep stays a convex combination). In
-/// 2D that is v_a ← ½ v_a + ½ mean of its two neighbours (¾ v_a + ¼ v_b
-/// at an end of Γ_g); in 3D the edge weight is the same, so data that do
-/// not vary through a slab's depth are smoothed exactly as in the plane
-/// problem, however many layers the slab has. A node of a 3D surface with
-/// four neighbours keeps none of its own value, so a sweep does not damp
-/// a checkerboard of values (it flips it). The nodal stresses of a convex corner are singular (the
-/// corner node's force over its lumped area grows as the mesh is
-/// refined); a few sweeps spread that over the neighbouring nodes so the
-/// mesh can follow.
-pub fn speeds(mesh: &Mesh, tag: u32, law: &GrowthLaw, data: &InterfaceData, passes: usize) -> BTreeMap<usize, f64> {
-    let mut neighbours: BTreeMap<usize, Vec<usize>> = BTreeMap::new();
-    for f in (0..mesh.n_faces()).filter(|&f| mesh.face_tag[f] == tag) {
-        let nodes = mesh.face(f);
-        for (i, &a) in nodes.iter().enumerate() {
-            // Face edges: consecutive nodes of the face (a segment in 2D).
-            let nb = neighbours.entry(a).or_default();
-            for b in [nodes[(i + 1) % nodes.len()], nodes[(i + nodes.len() - 1) % nodes.len()]] {
-                if b != a && !nb.contains(&b) {
-                    nb.push(b);
-                }
+/// The zeros each rank prescribes in the growth step's mesh motion on the
+/// boundaries of its part other than Γ and Γ_g, by mesh id × D +
+/// component: every component on the fixed boundaries and on the
+/// biofilm's other boundary faces, the normal component on the slip
+/// faces. With Γ prescribed ([`Surface::constraints`], which take
+/// precedence) the pseudo-elastic problem on the whole mesh splits into
+/// the structure solve (20) and the fluid solve (21). A face borders the
+/// biofilm when its cell, or a cell of this rank's part across it (owned
+/// or halo), is biofilm.
+pub fn mesh_motion_zeros(local: &LocalMesh, tags: &GrowthTags, is_biofilm: &[bool]) -> BTreeMap<usize, f64> {
+    let d = local.dim;
+    let biofilm_faces = biofilm_face_keys(local, is_biofilm);
+    let mut out = BTreeMap::new();
+    for f in 0..local.n_faces() {
+        let (t, face) = (local.face_tag[f], local.face(f));
+        let ids: Vec<usize> = face.iter().map(|&l| local.node_original[l]).collect();
+        let slip = tags.slip.contains(&t);
+        let biofilm_side = t != tags.interface && t != tags.grow && !slip && biofilm_faces.contains(&face_key(&ids));
+        if tags.fixed.contains(&t) || biofilm_side {
+            for &m in &ids {
+                (0..d).for_each(|i| _ = out.insert(m * d + i, 0.0));
             }
         }
-    }
-    let mut v: BTreeMap<usize, f64> = neighbours
-        .keys()
-        .map(|&n| (n, law.speed(data.flux[n], data.normal_stress[n], data.shear_stress[n])))
-        .collect();
-    for _ in 0..passes {
-        v = neighbours
-            .iter()
-            .map(|(&n, nb)| {
-                let w = if nb.len() > 4 { 1.0 / nb.len() as f64 } else { 0.25 };
-                let own = 1.0 - w * nb.len() as f64;
-                (n, own * v[&n] + w * nb.iter().map(|m| v[m]).sum::<f64>())
-            })
-            .collect();
-    }
-    v
-}
-
-/// The growth displacement d̃ = Δt_bio v_g n at the nodes of Γ_g (by mesh
-/// node, D components), with v_g the nodal `speeds`. Nodes on a slip
-/// boundary keep only their tangential part (they slide along it), nodes
-/// on a fixed boundary do not move.
-pub fn growth_displacement(
-    mesh: &Mesh,
-    speeds: &BTreeMap<usize, f64>,
-    dt_bio: f64,
-    tags: &GrowthTags,
-    is_biofilm: &[bool],
-) -> BTreeMap<usize, Vec<f64>> {
-    let normals = biofilm_normals(mesh, tags.grow, is_biofilm);
-    let slip = slip_axes(mesh, &tags.slip);
-    let fixed = nodes_of_tags(mesh, &tags.fixed);
-    normals
-        .into_iter()
-        .map(|(n, normal)| {
-            let v = speeds[&n];
-            let mut d: Vec<f64> = normal.iter().map(|c| dt_bio * v * c).collect();
-            if fixed.contains(&n) {
-                d.iter_mut().for_each(|x| *x = 0.0);
+        if let Some(axis) = slip.then(|| surface::plane_axis(local, face)).flatten() {
+            for &m in &ids {
+                out.insert(m * d + axis, 0.0);
             }
-            for &axis in slip.get(&n).map_or(&[][..], |a| &a[..]) {
-                d[axis] = 0.0;
-            }
-            (n, d)
-        })
-        .collect()
-}
-
-/// Prescribed displacement components of the growth step's mesh motion,
-/// by mesh node × D + component: d̃ on Γ_g, zero on the rest of Γ and on
-/// the biofilm's other boundaries, zero on the fixed boundaries, zero
-/// normal component on the slip boundaries. With Γ prescribed the
-/// pseudo-elastic problem on the whole mesh splits into the structure
-/// solve (20) and the fluid solve (21).
-pub fn mesh_motion_constraints(
-    mesh: &Mesh,
-    tags: &GrowthTags,
-    is_biofilm: &[bool],
-    growth: &BTreeMap<usize, Vec<f64>>,
-) -> BTreeMap<usize, f64> {
-    let d = mesh.dim;
-    let mut out: BTreeMap<usize, f64> = BTreeMap::new();
-    for n in nodes_of_tags(mesh, &[tags.interface, tags.grow]) {
-        for i in 0..d {
-            out.insert(n * d + i, growth.get(&n).map_or(0.0, |g| g[i]));
-        }
-    }
-    let slip = slip_axes(mesh, &tags.slip);
-    // The biofilm's own boundary faces (other than Γ): fixed or sliding.
-    let owner = biofilm_cell_of_faces(mesh, is_biofilm);
-    let mut fixed: std::collections::BTreeSet<usize> = nodes_of_tags(mesh, &tags.fixed);
-    for f in 0..mesh.n_faces() {
-        let t = mesh.face_tag[f];
-        if owner[f].is_some() && t != tags.interface && t != tags.grow && !tags.slip.contains(&t) {
-            fixed.extend(mesh.face(f).iter().copied());
-        }
-    }
-    for n in fixed {
-        for i in 0..d {
-            out.entry(n * d + i).or_insert(0.0);
-        }
-    }
-    for (n, axes) in slip {
-        for a in axes {
-            out.entry(n * d + a).or_insert(0.0);
         }
     }
     out
+}
+
+/// Keys (by mesh id) of the faces of this rank's biofilm cells, owned and halo.
+fn biofilm_face_keys(local: &LocalMesh, is_biofilm: &[bool]) -> HashSet<[usize; 4]> {
+    let npf = nodes_per_face(local.dim);
+    let owned = (0..local.n_cells()).map(|c| (local.cell(c), local.cell_region[c]));
+    let halo = (0..local.halo_region.len()).map(|c| (local.halo_cell(c), local.halo_region[c]));
+    let mut keys = HashSet::new();
+    for (cell, _) in owned.chain(halo).filter(|(_, r)| is_biofilm[*r as usize]) {
+        for lf in cell_faces(local.dim) {
+            let ids: Vec<usize> = lf.iter().map(|&i| local.node_original[cell[i]]).collect();
+            keys.insert(face_key(&ids[..npf]));
+        }
+    }
+    keys
 }
 
 /// Mesh quality: the smallest ratio over cells of the smallest corner
@@ -431,52 +276,6 @@ pub fn quality_after_move(mesh: &Mesh, moved: &[f64]) -> (f64, f64) {
         aspect = aspect.max(hi / lo);
     }
     (ratio, aspect)
-}
-
-/// The nodes of the faces tagged `tag` in order along the interface: in
-/// 2D the chain of its segments (from the end with the smallest x); in 3D
-/// sorted by coordinates.
-pub fn interface_node_order(mesh: &Mesh, tag: u32) -> Vec<usize> {
-    let faces: Vec<usize> = (0..mesh.n_faces()).filter(|&f| mesh.face_tag[f] == tag).collect();
-    let mut nodes: Vec<usize> = faces.iter().flat_map(|&f| mesh.face(f).to_vec()).collect();
-    nodes.sort_unstable();
-    nodes.dedup();
-    let by_x = |a: &usize, b: &usize| {
-        let (pa, pb) = (mesh.node(*a), mesh.node(*b));
-        pa.partial_cmp(pb).unwrap_or(std::cmp::Ordering::Equal)
-    };
-    if mesh.dim != 2 {
-        nodes.sort_by(by_x);
-        return nodes;
-    }
-    let mut next: BTreeMap<usize, Vec<usize>> = BTreeMap::new();
-    for &f in &faces {
-        let s = mesh.face(f);
-        next.entry(s[0]).or_default().push(s[1]);
-        next.entry(s[1]).or_default().push(s[0]);
-    }
-    // Start at an end of the chain (one neighbour), else anywhere.
-    let mut ends: Vec<usize> = next.iter().filter(|(_, v)| v.len() == 1).map(|(&k, _)| k).collect();
-    ends.sort_by(by_x);
-    let mut order = Vec::with_capacity(nodes.len());
-    let mut seen = std::collections::BTreeSet::new();
-    let mut starts: Vec<usize> = ends.into_iter().chain(nodes.iter().copied()).collect();
-    starts.dedup();
-    for s in starts {
-        if seen.contains(&s) {
-            continue;
-        }
-        let mut cur = s;
-        loop {
-            seen.insert(cur);
-            order.push(cur);
-            match next[&cur].iter().find(|n| !seen.contains(n)) {
-                Some(&n) => cur = n,
-                None => break,
-            }
-        }
-    }
-    order
 }
 
 #[cfg(test)]
@@ -590,17 +389,113 @@ mod tests {
         })
     }
 
+    /// The whole of `mesh` as a one-rank part.
+    fn whole(mesh: &Mesh) -> LocalMesh {
+        LocalMesh::distribute(mesh, &vec![0; mesh.n_cells()], 0, 1)
+    }
+
+    fn tags_of(mesh: &Mesh, slip: &[&str]) -> GrowthTags {
+        let id = |t: &str| mesh.boundary_id(t).unwrap();
+        GrowthTags {
+            interface: id("interface"),
+            grow: id("interface"),
+            fixed: vec![],
+            slip: slip.iter().map(|t| id(t)).collect(),
+        }
+    }
+
+    fn surface_of(mesh: &Mesh, tags: &GrowthTags) -> Surface {
+        Surface::of_local(&whole(mesh), tags, &biofilm_flags(mesh), None)
+    }
+
+    /// Nodal data f(x) on the surface's nodes.
+    fn data_on(s: &Surface, f: impl Fn(&[f64]) -> [f64; 3]) -> InterfaceData {
+        let mut data = InterfaceData::zeros(s.n_nodes());
+        for i in 0..s.n_nodes() {
+            [data.flux[i], data.normal_stress[i], data.shear_stress[i]] = f(s.node(i));
+        }
+        data
+    }
+
+    #[test]
+    fn a_surface_put_together_from_parts_is_the_whole_mesh_surface() {
+        use surface::{Answers, Faces, OwnedData};
+        let f = |x: &[f64]| [1.0 + x[0], 2.0 * x[1] - x[0], x[0] * x[1]];
+        for dim in [2, 3] {
+            let mesh = block_mesh(dim);
+            let mut tags = tags_of(&mesh, &["bottom"]);
+            tags.fixed = vec![mesh.boundary_id("left").unwrap()];
+            let flags = biofilm_flags(&mesh);
+            let one = surface_of(&mesh, &tags);
+            // Cells dealt to three parts in turn: a face's cells, and its
+            // nodes' owners, differ from part to part.
+            let part: Vec<usize> = (0..mesh.n_cells()).map(|c| (c * 7 / 3) % 3).collect();
+            let locals: Vec<LocalMesh> = (0..3).map(|r| LocalMesh::distribute(&mesh, &part, r, 3)).collect();
+            let faces = Faces::join(locals.iter().map(|l| Faces::of(l, &tags)).collect());
+            let (nodes, keys) = faces.skeleton();
+            let owned: Vec<(InterfaceData, InterfaceData, Vec<f64>)> = locals
+                .iter()
+                .map(|l| {
+                    let mut d = InterfaceData::zeros(l.n_owned_nodes);
+                    for i in 0..l.n_owned_nodes {
+                        [d.flux[i], d.normal_stress[i], d.shear_stress[i]] = f(l.node(i));
+                    }
+                    let u = (0..l.n_owned_nodes * dim).map(|k| l.coords[k] * 0.5).collect();
+                    (d.clone(), d, u)
+                })
+                .collect();
+            let answers = Answers::join(
+                locals
+                    .iter()
+                    .zip(&owned)
+                    .map(|(l, (d, last, u))| {
+                        let o = OwnedData {
+                            data: d,
+                            last,
+                            displacement: u,
+                        };
+                        Answers::of(l, &tags, &flags, (&nodes, &keys), Some(&o))
+                    })
+                    .collect(),
+            );
+            let parts = Surface::assemble(dim, &faces, &answers, true);
+            assert_eq!(
+                (&parts.nodes, &parts.coords, &parts.flags),
+                (&one.nodes, &one.coords, &one.flags)
+            );
+            assert!(
+                parts.flags.iter().any(|&b| b & surface::FIXED == 0 && b != 0),
+                "slip feet seen"
+            );
+            assert_eq!(parts.data, data_on(&one, f));
+            assert_eq!(parts.last, parts.data);
+            let half: Vec<f64> = one.coords.iter().map(|x| x * 0.5).collect();
+            assert_eq!(parts.displacement, half);
+            let grown = |s: &Surface| {
+                s.constraints(&s.growth_displacement(&s.speeds(tags.grow, &law(), &s.data, 2), 0.5, &tags))
+            };
+            let mut whole_data = one.clone();
+            whole_data.data = data_on(&one, f);
+            let (a, b) = (grown(&parts), grown(&whole_data));
+            assert_eq!(a.keys().collect::<Vec<_>>(), b.keys().collect::<Vec<_>>());
+            assert!(a.iter().all(|(k, v)| (v - b[k]).abs() <= 1e-15 * (1.0 + v.abs())));
+            let union: BTreeMap<usize, f64> = locals
+                .iter()
+                .flat_map(|l| mesh_motion_zeros(l, &tags, &flags))
+                .collect();
+            assert_eq!(union, mesh_motion_zeros(&whole(&mesh), &tags, &flags));
+        }
+    }
+
     #[test]
     fn a_slab_smooths_depth_independent_speeds_as_the_plane_problem() {
         let plane = block_mesh(2);
         let spike = |x: &[f64]| 2.0 + if x[0] == 0.4 && x[1] == 0.2 { -50.0 } else { 3.0 * x[1] };
         let smoothed = |mesh: &Mesh| {
-            let tag = mesh.boundary_id("interface").unwrap();
-            let mut data = InterfaceData::zeros(mesh.n_nodes());
-            for n in 0..mesh.n_nodes() {
-                data.flux[n] = spike(mesh.node(n)) / 2.0;
-            }
-            let v = speeds(mesh, tag, &law(), &data, 3);
+            let tags = tags_of(mesh, &[]);
+            let s = surface_of(mesh, &tags);
+            let data = data_on(&s, |x| [spike(x) / 2.0, 0.0, 0.0]);
+            let v = s.speeds(tags.grow, &law(), &data, 3);
             v.into_iter()
                 .map(|(n, s)| ((mesh.node(n)[0].to_bits(), mesh.node(n)[1].to_bits()), s))
                 .collect::<Vec<_>>()
@@ -624,11 +519,13 @@ mod tests {
     fn normals_point_out_of_the_biofilm_in_2d_and_3d() {
         for dim in [2, 3] {
             let mesh = block_mesh(dim);
-            let tag = mesh.boundary_id("interface").unwrap();
-            let normals = biofilm_normals(&mesh, tag, &biofilm_flags(&mesh));
-            assert!(!normals.is_empty());
-            for (n, v) in &normals {
-                let x = mesh.node(*n);
+            let tags = tags_of(&mesh, &[]);
+            let s = surface_of(&mesh, &tags);
+            let normals = s.biofilm_normals(tags.grow);
+            assert_eq!(normals.len(), s.n_nodes());
+            for (i, v) in &normals {
+                let x = s.node(*i);
+                assert_eq!(x, mesh.node(s.nodes[*i]));
                 assert!((v.iter().map(|c| c * c).sum::<f64>() - 1.0).abs() < 1e-12);
                 // Out of the block: away from its centre (0.5, 0.1).
                 let out = v[0] * (x[0] - 0.5) + v[1] * (x[1] - 0.1);
@@ -650,17 +547,12 @@ mod tests {
     #[test]
     fn growth_displacement_follows_the_normal_and_slides_on_slip_walls() {
         let mesh = block_mesh(2);
-        let tags = GrowthTags {
-            interface: mesh.boundary_id("interface").unwrap(),
-            grow: mesh.boundary_id("interface").unwrap(),
-            fixed: vec![],
-            slip: vec![mesh.boundary_id("bottom").unwrap()],
-        };
-        let flags = biofilm_flags(&mesh);
-        let mut data = InterfaceData::zeros(mesh.n_nodes());
-        data.flux.iter_mut().for_each(|j| *j = 1.0);
-        let v = speeds(&mesh, tags.grow, &law(), &data, 0);
-        let g = growth_displacement(&mesh, &v, 0.5, &tags, &flags);
+        let tags = tags_of(&mesh, &["bottom"]);
+        let s = surface_of(&mesh, &tags);
+        let data = data_on(&s, |_| [1.0, 0.0, 0.0]);
+        let v = s.speeds(tags.grow, &law(), &data, 0);
+        let g = s.growth_displacement(&v, 0.5, &tags);
+        assert_eq!(g.len(), s.n_nodes());
         for (n, d) in &g {
             let x = mesh.node(*n);
             let len = d.iter().map(|c| c * c).sum::<f64>().sqrt();
@@ -671,11 +563,15 @@ mod tests {
                 assert!((len - 1.0).abs() < 1e-12, "|d̃| = Δt_bio k1 J = 1 at {x:?}");
             }
         }
-        let c = mesh_motion_constraints(&mesh, &tags, &flags, &g);
-        // Every interface node is prescribed in both components.
-        for n in g.keys() {
-            assert!(c.contains_key(&(n * 2)) && c.contains_key(&(n * 2 + 1)));
+        let c = s.constraints(&g);
+        // Every interface node is prescribed in both components, to d̃.
+        for (n, d) in &g {
+            assert_eq!((c[&(n * 2)], c[&(n * 2 + 1)]), (d[0], d[1]));
         }
+        let mut zeros = mesh_motion_zeros(&whole(&mesh), &tags, &biofilm_flags(&mesh));
+        zeros.retain(|k, _| !c.contains_key(k));
+        assert!(zeros.values().all(|&z| z == 0.0));
+        let c: BTreeMap<usize, f64> = c.into_iter().chain(zeros).collect();
         // Floor nodes: only the vertical component is held.
         let floor: Vec<usize> = (0..mesh.n_nodes())
             .filter(|&n| mesh.node(n)[1] == 0.0 && !g.contains_key(&n))
@@ -690,16 +586,18 @@ mod tests {
     #[test]
     fn smoothing_spreads_a_spike_and_keeps_a_uniform_speed() {
         let mesh = block_mesh(2);
-        let tag = mesh.boundary_id("interface").unwrap();
-        let mut data = InterfaceData::zeros(mesh.n_nodes());
-        data.flux.iter_mut().for_each(|j| *j = 1.0);
-        let uniform = speeds(&mesh, tag, &law(), &data, 3);
+        let tags = tags_of(&mesh, &[]);
+        let s = surface_of(&mesh, &tags);
+        let tag = tags.grow;
+        let mut data = data_on(&s, |_| [1.0, 0.0, 0.0]);
+        let uniform = s.speeds(tag, &law(), &data, 3);
         assert!(uniform.values().all(|v| (v - 2.0).abs() < 1e-14));
         // A shear spike at the corner (0.4, 0.2).
-        let corner = (0..mesh.n_nodes()).find(|&n| mesh.node(n) == [0.4, 0.2]).unwrap();
-        data.shear_stress[corner] = 100.0;
-        let raw = speeds(&mesh, tag, &law(), &data, 0);
-        let smooth = speeds(&mesh, tag, &law(), &data, 2);
+        let at = (0..s.n_nodes()).find(|&i| s.node(i) == [0.4, 0.2]).unwrap();
+        let corner = s.nodes[at];
+        data.shear_stress[at] = 100.0;
+        let raw = s.speeds(tag, &law(), &data, 0);
+        let smooth = s.speeds(tag, &law(), &data, 2);
         assert_eq!(raw[&corner], 2.0 - 10.0);
         assert!(smooth[&corner] > raw[&corner] && smooth[&corner] < 2.0);
         // Each sweep is a convex combination: no new extremes, and the
@@ -741,8 +639,8 @@ mod tests {
     #[test]
     fn interface_order_walks_the_chain() {
         let mesh = block_mesh(2);
-        let tag = mesh.boundary_id("interface").unwrap();
-        let order = interface_node_order(&mesh, tag);
+        let tags = tags_of(&mesh, &[]);
+        let order = surface_of(&mesh, &tags).node_order(tags.interface);
         assert_eq!(order.len(), 2 + 2 + 2 + 1);
         for w in order.windows(2) {
             let (a, b) = (mesh.node(w[0]), mesh.node(w[1]));
