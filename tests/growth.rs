@@ -240,6 +240,39 @@ fn restart_from_a_checkpoint_ends_with_the_same_interface() {
 }
 
 #[test]
+fn a_growth_checkpoint_written_by_rows_continues_on_one_and_on_three_ranks() {
+    let full = out_dir("growth-rows-full");
+    run_case(
+        &case("finger-deformable.toml"),
+        2,
+        &full,
+        &with(COARSE_FINGER, &["growth.steps=3"]),
+    );
+    let part = out_dir("growth-rows-part");
+    run_case(
+        &case("finger-deformable.toml"),
+        2,
+        &part,
+        &with(COARSE_FINGER, &["growth.steps=1"]),
+    );
+    let ck = part.join("checkpoint-g0001.h5");
+    let a = shapes(&full);
+    let moved = shape_difference(&a[&1], &a[&3]);
+    for ranks in [1, 3] {
+        let dir = out_dir(&format!("growth-rows-on-{ranks}"));
+        let o = finger_run(ranks, &dir, &with(COARSE_FINGER, &["growth.steps=3"]), Some(&ck))
+            .arg("-q")
+            .output()
+            .unwrap();
+        assert_success(&o, &format!("the 2-rank checkpoint continued on {ranks} ranks"));
+        let b = shapes(&dir);
+        let diff = shape_difference(&a[&3], &b[&3]);
+        eprintln!("2-rank checkpoint continued on {ranks} ranks: {diff:.2e} m from the uninterrupted run (growth moved Γ {moved:.2e} m after it)");
+        assert!(moved > 1e-7 && diff <= 1e-8 * moved);
+    }
+}
+
+#[test]
 fn one_and_two_ranks_give_the_same_interface_with_repartitioning() {
     let one = out_dir("growth-ranks-1");
     let two = out_dir("growth-ranks-2");
@@ -501,20 +534,21 @@ fn a_3d_colony_grows_in_flow_with_its_mass_balance_on_one_and_two_ranks() {
 }
 
 /// Per growth record of `s`: Γ's node count, the bytes gathered at rank 0
-/// for the interface and the bytes each rank received for the whole-mesh
-/// state.
-fn gathered(s: &serde_json::Value) -> Vec<(f64, f64, f64)> {
+/// for the interface and the bytes each rank received for whole-mesh
+/// arrays.
+fn gathered(s: &serde_json::Value) -> Vec<[f64; 3]> {
     s["growth_records"]
         .as_array()
         .unwrap()
         .iter()
         .map(|r| {
             let g = &r["gathered"];
-            (
-                num(g, "interface_nodes"),
-                num(g, "interface_bytes_gathered_at_rank_0"),
-                num(g, "whole_mesh_bytes_per_rank"),
-            )
+            [
+                "interface_nodes",
+                "interface_bytes_gathered_at_rank_0",
+                "whole_mesh_bytes_per_rank",
+            ]
+            .map(|k| num(g, k))
         })
         .collect()
 }
@@ -539,15 +573,17 @@ fn the_growth_step_gathers_only_the_interface_at_rank_0() {
     let fine = run("growth-gather-fine", "mesh.x.cells=[15, 2, 18]", "mesh.y.cells=[3, 9]");
     for (c, f) in coarse.iter().zip(&fine) {
         eprintln!(
-            "growth step: Γ {} nodes, {} bytes gathered at rank 0 (whole-mesh state {} bytes per rank) / refined away from Γ: {} nodes, {} bytes ({} bytes per rank)",
-            c.0, c.1, c.2, f.0, f.1, f.2
+            "growth step: Γ {} nodes, {} bytes gathered at rank 0 for it, {} per rank for whole-mesh arrays / refined away from Γ: {} nodes, {} bytes, {}",
+            c[0], c[1], c[2], f[0], f[1], f[2]
         );
-        assert!(c.0 > 0.0 && c.0 == f.0, "the same interface");
+        assert!(c[0] > 0.0 && c[0] == f[0], "the same interface");
         // Faces, node data and answers of both rounds: a few hundred bytes
         // per Γ node, whatever the mesh around it.
-        assert!(c.1 > 0.0 && c.1 <= 400.0 * c.0, "{} bytes for {} nodes", c.1, c.0);
-        assert_eq!(c.1, f.1, "the interface's bytes do not grow with the mesh");
-        assert!(f.2 > 3.0 * c.2, "the whole-mesh state grows with the mesh");
+        assert!(c[1] > 0.0 && c[1] <= 400.0 * c[0], "{} bytes for {} nodes", c[1], c[0]);
+        assert_eq!(c[1], f[1], "the interface's bytes do not grow with the mesh");
+        // The state stays distributed, the checkpoint written by rows: no
+        // whole-mesh array is made.
+        assert_eq!((c[2], f[2]), (0.0, 0.0));
     }
 }
 

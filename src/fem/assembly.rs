@@ -3,7 +3,7 @@
 use super::dofmap::FieldDofs;
 use super::Index;
 use super::Q1;
-use crate::mesh::{LocalMesh, Mesh};
+use crate::mesh::{LocalMesh, Mesh, MeshView};
 
 /// Global dof indices of `field` on the nodes of cell `c` (component-
 /// interleaved; -1 where a node does not carry the field, which PETSc skips).
@@ -66,13 +66,19 @@ pub fn outward_sign(mesh: &LocalMesh, f: usize, point: &[f64; 3], normal: &[f64;
 /// `coords` (`n_nodes × dim`; the mesh's own or moved ones). Exact for a
 /// Q1 field on parallelogram cells.
 pub fn region_integrals_of_nodal_field(mesh: &Mesh, coords: &[f64], values: &[f64]) -> Vec<f64> {
-    match mesh.dim {
-        2 => integrals_in::<2, 4>(mesh, coords, values),
-        _ => integrals_in::<3, 8>(mesh, coords, values),
+    region_integrals_in(&mesh.view(), coords, values)
+}
+
+/// [`region_integrals_of_nodal_field`] over the cells of `view` (a rank's
+/// owned cells, by local node, for a sum over ranks).
+pub fn region_integrals_in(view: &MeshView, coords: &[f64], values: &[f64]) -> Vec<f64> {
+    match view.dim {
+        2 => integrals_in::<2, 4>(view, coords, values),
+        _ => integrals_in::<3, 8>(view, coords, values),
     }
 }
 
-fn integrals_in<const D: usize, const N: usize>(mesh: &Mesh, coords: &[f64], values: &[f64]) -> Vec<f64> {
+fn integrals_in<const D: usize, const N: usize>(mesh: &MeshView, coords: &[f64], values: &[f64]) -> Vec<f64> {
     let e = Q1::<D, N>::new(2);
     let (mut x, mut grads) = ([0.0; 24], [[0.0; D]; N]);
     let mut by_region = vec![0.0; mesh.regions.len()];

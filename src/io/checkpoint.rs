@@ -18,6 +18,8 @@ use std::path::{Path, PathBuf};
 
 /// Bump when the layout changes: older files are refused by name.
 const FORMAT: i64 = 2;
+/// The format of a checkpoint with node arrays written by rows.
+const FORMAT_ROWS: i64 = 3;
 
 /// The case and the mesh a checkpoint was written with.
 #[derive(Debug, Clone, Default, PartialEq)]
@@ -38,6 +40,19 @@ pub struct Record {
     pub reals: BTreeMap<String, (usize, Vec<f64>)>,
     pub ints: BTreeMap<String, Vec<i64>>,
     pub texts: BTreeMap<String, String>,
+    /// Node arrays each rank writes by rows (this rank's rows), and which
+    /// rows they are; read back as whole arrays in `reals`.
+    pub node_reals: BTreeMap<String, (usize, Vec<f64>)>,
+    pub node_rows: Option<NodeRows>,
+}
+
+/// The rows of node arrays a rank writes: the mesh ids (as built) of its
+/// owned nodes, from row `at` of `total`.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct NodeRows {
+    pub total: usize,
+    pub at: usize,
+    pub ids: Vec<usize>,
 }
 
 impl Record {
@@ -63,6 +78,14 @@ impl Record {
 
     pub fn put_text(&mut self, name: &str, text: String) {
         self.texts.insert(name.to_owned(), text);
+    }
+
+    /// This rank's rows (`cols` values per owned node of `rows`) of the
+    /// node array `name`: written collectively, each rank its own, and
+    /// read back as the whole array by mesh id.
+    pub fn put_node_rows(&mut self, name: &str, cols: usize, values: Vec<f64>) {
+        self.reals.remove(name);
+        self.node_reals.insert(name.to_owned(), (cols.max(1), values));
     }
 
     /// The real array `name` of exactly `len` values.
@@ -112,27 +135,62 @@ impl Record {
     /// Collective: rank 0 writes its copy under a temporary name, renames
     /// it to `path` and names it in `checkpoint.latest`.
     pub fn write(&self, path: &Path, comm: &SimpleCommunicator) -> Result<(), H5Error> {
-        let result = if comm.rank() == 0 {
-            self.write_file(path).map_err(|e| e.0)
-        } else {
-            Ok(())
-        };
-        let mut ok = u8::from(result.is_ok());
-        comm.process_at_rank(0).broadcast_into(&mut ok);
-        if ok == 0 {
-            return Err(H5Error(result.err().unwrap_or_else(|| {
-                format!("rank 0 could not write the checkpoint {}", path.display())
-            })));
+        if self.node_rows.is_some() {
+            return self.write_by_rows(path, comm);
         }
-        Ok(())
+        on_rank_0(comm, path, || self.write_file(path))
+    }
+
+    /// Collective, for a record with node rows: rank 0 writes the rest
+    /// under a temporary name, every rank then its rows of the node arrays
+    /// (parallel HDF5), and rank 0 seals the file, renames it to `path`
+    /// and names it in `checkpoint.latest`. No rank holds a whole node
+    /// array.
+    fn write_by_rows(&self, path: &Path, comm: &SimpleCommunicator) -> Result<(), H5Error> {
+        let rows = self.node_rows.as_ref().expect("a record with node rows");
+        let mut tmp = super::run_dir::temporary_name(path)
+            .to_string_lossy()
+            .into_owned()
+            .into_bytes();
+        crate::parallel::broadcast_bytes(comm, &mut tmp);
+        let tmp = std::path::PathBuf::from(String::from_utf8_lossy(&tmp).into_owned());
+        on_rank_0(comm, path, || self.write_contents(&tmp))?;
+        let written = (|| {
+            let f = H5File::reopen(&tmp, comm)?;
+            let ids: Vec<i64> = rows.ids.iter().map(|&m| m as i64).collect();
+            f.write_rows_i64("/node_ids", rows.total, 1, rows.at, &ids)?;
+            for (name, (cols, v)) in &self.node_reals {
+                f.write_rows_f64(&format!("/node/{name}"), rows.total, *cols, rows.at, v)?;
+            }
+            // Written last: a file without it was not finished.
+            let me = if comm.rank() == 0 { &[FORMAT_ROWS][..] } else { &[] };
+            f.write_rows_i64("/complete", 1, 1, 0, me)?;
+            f.flush()
+        })();
+        crate::parallel::first_error(comm, written.map_err(|e| crate::error::Error::runtime(e.0)))
+            .map_err(|e| H5Error(e.to_string()))?;
+        on_rank_0(comm, path, || finish(&tmp, path))
     }
 
     /// Write the file by this process alone (what rank 0 does in
     /// [`Record::write`]).
     pub fn write_file(&self, path: &Path) -> Result<(), H5Error> {
         let tmp = super::run_dir::temporary_name(path);
+        self.write_contents(&tmp)?;
         {
-            let f = H5File::create_checksummed(&tmp)?;
+            let f = H5File::reopen_serial(&tmp)?;
+            // Written last: a file without it was not finished.
+            f.write_rows_i64("/complete", 1, 1, 0, &[FORMAT])?;
+            f.flush()?;
+        }
+        finish(&tmp, path)
+    }
+
+    /// Everything but the node rows and `/complete`, into a new file
+    /// `tmp` (by this process alone).
+    fn write_contents(&self, tmp: &Path) -> Result<(), H5Error> {
+        {
+            let f = H5File::create_checksummed(tmp)?;
             f.write_text("/kind", &self.kind, true)?;
             f.write_text("/fingerprint/case", &self.fingerprint.case, true)?;
             f.write_text("/fingerprint/mesh", &self.fingerprint.mesh, true)?;
@@ -149,19 +207,11 @@ impl Record {
                 f.write_text(&format!("/text/{name}"), t, true)?;
                 index.push_str(&format!("text {name}\n"));
             }
+            for name in self.node_reals.keys() {
+                index.push_str(&format!("node {name}\n"));
+            }
             f.write_text("/index", &index, true)?;
-            // Written last: a file without it was not finished.
-            f.write_rows_i64("/complete", 1, 1, 0, &[FORMAT])?;
             f.flush()?;
-        }
-        super::hdf5::seal(&tmp)?;
-        std::fs::rename(&tmp, path)
-            .map_err(|e| H5Error(format!("could not rename {} to {}: {e}", tmp.display(), path.display())))?;
-        // Job scripts restart from the file named here.
-        if let (Some(dir), Some(name)) = (path.parent(), path.file_name()) {
-            let latest = dir.join(LATEST);
-            super::write_atomic(&latest, &format!("{}\n", name.to_string_lossy()))
-                .map_err(|e| H5Error(format!("writing {}: {e}", latest.display())))?;
         }
         Ok(())
     }
@@ -174,7 +224,7 @@ impl Record {
         super::hdf5::verify_seal(path).map_err(damaged)?;
         let f = H5File::open(path).map_err(|e| damaged(e.0))?;
         match f.read_i64("/complete") {
-            Ok((_, v)) if v == [FORMAT] => {}
+            Ok((_, v)) if v == [FORMAT] || v == [FORMAT_ROWS] => {}
             Ok((_, v)) => {
                 return Err(format!(
                     "{name}: written in checkpoint format {v:?}, this biofilm reads format {FORMAT}; restart with the version that wrote it"
@@ -205,6 +255,13 @@ impl Record {
                 }
                 "text" => {
                     r.put_text(key, text(&format!("/text/{key}"))?);
+                }
+                "node" => {
+                    let (dims, rows) = f.read_f64(&format!("/node/{key}")).map_err(|e| damaged(e.0))?;
+                    let (_, ids) = f.read_i64("/node_ids").map_err(|e| damaged(e.0))?;
+                    let whole = by_mesh_id(&ids, dims.get(1).copied().unwrap_or(1), &rows)
+                        .ok_or_else(|| damaged(format!("the rows of {key} do not fit its node ids")))?;
+                    r.put(key, dims.get(1).copied().unwrap_or(1), whole);
                 }
                 _ => return Err(damaged("a damaged index".into())),
             }
@@ -248,6 +305,60 @@ impl Record {
 pub const LATEST: &str = "checkpoint.latest";
 
 /// The checkpoint file after growth step `step`.
+/// File work rank 0 alone does; its error on every rank.
+fn on_rank_0(
+    comm: &SimpleCommunicator,
+    path: &Path,
+    work: impl FnOnce() -> Result<(), H5Error>,
+) -> Result<(), H5Error> {
+    let result = if comm.rank() == 0 {
+        work().map_err(|e| e.0)
+    } else {
+        Ok(())
+    };
+    let mut ok = u8::from(result.is_ok());
+    comm.process_at_rank(0).broadcast_into(&mut ok);
+    if ok == 0 {
+        return Err(H5Error(result.err().unwrap_or_else(|| {
+            format!("rank 0 could not write the checkpoint {}", path.display())
+        })));
+    }
+    Ok(())
+}
+
+/// Seal the written file `tmp`, rename it to `path` and name it in
+/// `checkpoint.latest`.
+fn finish(tmp: &Path, path: &Path) -> Result<(), H5Error> {
+    super::hdf5::seal(tmp)?;
+    std::fs::rename(tmp, path)
+        .map_err(|e| H5Error(format!("could not rename {} to {}: {e}", tmp.display(), path.display())))?;
+    // Job scripts restart from the file named here.
+    if let (Some(dir), Some(name)) = (path.parent(), path.file_name()) {
+        let latest = dir.join(LATEST);
+        super::write_atomic(&latest, &format!("{}\n", name.to_string_lossy()))
+            .map_err(|e| H5Error(format!("writing {}: {e}", latest.display())))?;
+    }
+    Ok(())
+}
+
+/// Rows in file order (`cols` values each) as a whole array by mesh id,
+/// with `ids` the mesh id of each row; `None` unless the ids are each row
+/// of a whole array exactly once.
+fn by_mesh_id(ids: &[i64], cols: usize, rows: &[f64]) -> Option<Vec<f64>> {
+    let n = ids.len();
+    if rows.len() != n * cols {
+        return None;
+    }
+    let mut whole = vec![0.0; n * cols];
+    let mut seen = vec![false; n];
+    for (k, &m) in ids.iter().enumerate() {
+        let m = usize::try_from(m).ok().filter(|&m| m < n && !seen[m])?;
+        seen[m] = true;
+        whole[m * cols..(m + 1) * cols].copy_from_slice(&rows[k * cols..(k + 1) * cols]);
+    }
+    Some(whole)
+}
+
 pub fn path_for(dir: &Path, step: usize) -> PathBuf {
     dir.join(format!("checkpoint-g{step:04}.h5"))
 }
@@ -421,6 +532,18 @@ mod tests {
         let mut r = ck.into_record(Fingerprint::default(), Record::default());
         r.put_ints("growth_step", vec![step]);
         r
+    }
+
+    #[test]
+    fn node_rows_go_back_to_their_mesh_ids_and_rows_that_do_not_fit_are_refused() {
+        // Rows of two ranks, in file order: mesh ids 2, 0 then 3, 1.
+        let rows = [20.0, 21.0, 0.0, 1.0, 30.0, 31.0, 10.0, 11.0];
+        let whole = by_mesh_id(&[2, 0, 3, 1], 2, &rows).unwrap();
+        assert_eq!(whole, [0.0, 1.0, 10.0, 11.0, 20.0, 21.0, 30.0, 31.0]);
+        assert_eq!(by_mesh_id(&[2, 0, 2, 1], 2, &rows), None, "an id twice");
+        assert_eq!(by_mesh_id(&[2, 0, 4, 1], 2, &rows), None, "an id past the end");
+        assert_eq!(by_mesh_id(&[2, 0, -1, 1], 2, &rows), None, "a negative id");
+        assert_eq!(by_mesh_id(&[2, 0, 3], 2, &rows), None, "rows without ids");
     }
 
     #[test]

@@ -216,6 +216,15 @@ impl H5File {
         })
     }
 
+    /// Open a file made by [`H5File::create_checksummed`] for writing by
+    /// this process alone again.
+    pub fn reopen_serial(path: &Path) -> Result<H5File, H5Error> {
+        let what = format!("opening {}", path.display());
+        Self::open_with(path, &what, Mode::Checksummed, |name| unsafe {
+            Ok(h5::H5Fopen(name.as_ptr(), H5F_ACC_RDWR, H5P_DEFAULT))
+        })
+    }
+
     /// Open for serial reading.
     pub fn open(path: &Path) -> Result<H5File, H5Error> {
         let what = format!("opening {} (missing or not an HDF5 file)", path.display());

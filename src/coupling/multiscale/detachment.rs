@@ -94,10 +94,14 @@ pub(super) fn slough(
     if failed.is_empty() {
         return None;
     }
-    let phi = st.phi.clone().expect("set after every inner loop");
+    let phi = st
+        .whole
+        .as_ref()
+        .and_then(|w| w.phi.clone())
+        .expect("gathered for the whole-mesh steps");
     let ones = vec![1.0; st.mesh.n_nodes()];
     let biofilm_total = |m: &Mesh, v: &[f64]| -> f64 {
-        let by_region = region_integrals_of_nodal_field(m, &m.coords, v);
+        let by_region = crate::fem::assembly::region_integrals_of_nodal_field(m, &m.coords, v);
         by_region
             .iter()
             .zip(is_biofilm)

@@ -175,10 +175,7 @@ pub(super) fn inner_solvers<'m>(
         )?;
         f.time = st.t_fast;
         if st.has_flow {
-            f.set_flow_state(
-                &dense::scatter_nodes(local, &st.velocity, dim, false),
-                &dense::scatter_nodes(local, &st.pressure, 1, false),
-            )?;
+            f.set_flow_state(&st.velocity, &st.pressure)?;
         }
         Some(f)
     } else {
@@ -207,13 +204,9 @@ pub(super) fn inner_solvers<'m>(
     match (&st.phi, extra) {
         (Some(phi), Some(rec)) => {
             let hidden = rec.reals("inner/transport_hidden", 3).map_err(Error::input)?;
-            tr.resume(
-                &dense::scatter_nodes(local, phi, 1, false),
-                st.t_fast,
-                [hidden[0], hidden[1], hidden[2]],
-            )?
+            tr.resume(phi, st.t_fast, [hidden[0], hidden[1], hidden[2]])?
         }
-        (Some(phi), None) => tr.set_owned_node_values(&dense::scatter_nodes(local, phi, 1, false), st.t_fast)?,
+        (Some(phi), None) => tr.set_owned_node_values(phi, st.t_fast)?,
         (None, _) => tr.set_initial(&lc.expr("initial.value", &lc.case.initial.value).map_err(Error::input)?)?,
     }
     // Restarted inside this loop: the FSI state and the transport's
@@ -221,8 +214,8 @@ pub(super) fn inner_solvers<'m>(
     if let (Some(r), Some(f)) = (&st.resume, fsi.as_mut()) {
         f.restore(
             &dense::scatter_nodes(local, &r.displacement, dim, false),
-            &dense::scatter_nodes(local, &st.velocity, dim, false),
-            &dense::scatter_nodes(local, &st.pressure, 1, false),
+            &st.velocity,
+            &st.pressure,
             &dense::scatter_nodes(local, &r.structure_velocity, dim, true),
         )?;
         if let Some(rec) = extra {
@@ -437,7 +430,7 @@ impl InnerLoop<'_, '_> {
             t_bio: st.t_bio,
             t_fast: p.t,
             dim,
-            coords: st.mesh.coords.clone(),
+            coords: gather(&local.coords[..no * dim], dim),
             has_flow: self.fsi.is_some(),
             velocity: gather(&u, dim),
             pressure: gather(&pr, 1),
@@ -649,9 +642,9 @@ pub(super) fn inner_loop(
     finish_inner_loop(&lp, p, out_dir, timers)
 }
 
-/// The end of an inner loop: its balance, the driving J, σ, τ (owned
-/// nodes) and the fields, the velocity, pressure and concentration
-/// gathered on every rank (the state between growth steps).
+/// The end of an inner loop: its balance, the driving J, σ, τ and the
+/// fields at the owned nodes (the state between growth steps stays
+/// distributed).
 pub(super) fn finish_inner_loop(
     lp: &InnerLoop,
     p: InnerProgress,
@@ -688,27 +681,27 @@ pub(super) fn finish_inner_loop(
     let (fsi_newton_max, transport_newton_max) = (p.fsi_newton_max, p.transport_newton_max);
     let last = p.last.clone();
     let (data, averaging) = lp.driving_data(p);
-    let gather = |v: &[f64], nc: usize| dense::gather_nodes(world, local, v, nc, n_nodes);
+    // Sloughing works on the whole mesh, in the deformed configuration.
     let detaches = lp
         .lc
         .case
         .detachment
         .as_ref()
         .is_some_and(|d| d.attachment_strength.is_some());
-    let displacement_whole = detaches.then(|| gather(&displacement, dim));
-    let whole_mesh_bytes = 8 * n_nodes * (dim + 2 + if detaches { dim } else { 0 });
+    let displacement_whole = detaches.then(|| dense::gather_nodes(world, local, &displacement, dim, n_nodes));
+    let phi_local = lp.tr.local_node_values()?;
     Ok(Inner {
         steps,
         t_end,
         data,
         last,
         averaging,
-        velocity: gather(&velocity, dim),
-        pressure: gather(&pressure, 1),
-        phi: gather(&phi, 1),
+        velocity,
+        pressure,
+        phi,
+        phi_local,
         displacement,
         displacement_whole,
-        whole_mesh_bytes,
         balance_rel,
         balance,
         fsi_newton_max,

@@ -1,69 +1,67 @@
-//! The growth step's mesh motion: one pseudo-elastic solve, split into
-//! sub-steps while cells would distort too much.
+//! The growth step's mesh motion: one pseudo-elastic solve on the
+//! distributed mesh, split into sub-steps while cells would distort too
+//! much.
 
 use super::*;
+use crate::petsc::GhostedVector;
 
-/// The mesh after a growth step, and how the move went.
+/// The part after a growth step, and how the move went.
 pub(super) struct Moved {
+    /// Coordinates of every local node (owned and ghost) of the part.
     pub(super) coords: Vec<f64>,
     pub(super) sub_steps: usize,
     pub(super) jacobian_ratio: f64,
     pub(super) aspect: f64,
-    /// Bytes each rank received to build the moved mesh's coordinates.
-    pub(super) whole_mesh_bytes: usize,
 }
 
-/// Pseudo-elastic motion of the whole mesh with the prescribed components
-/// `constraints` (by mesh node × D + component; where the first map, Γ's,
-/// and the second, this rank's zeros on the other boundaries, both have a
-/// component, the first holds). When a cell would shrink
-/// below `min_jacobian_ratio` of its Jacobian, the step is split into 2, 4,
-/// … sub-steps, each solved on the mesh the previous one left.
+/// Pseudo-elastic motion of the mesh, solved on the part `local`, with the
+/// prescribed components `constraints` (by mesh node × D + component;
+/// where the first map, Γ's, and the second, this rank's zeros on the
+/// other boundaries, both have a component, the first holds). When a cell
+/// would shrink below `min_jacobian_ratio` of its Jacobian, the step is
+/// split into 2, 4, … sub-steps, each solved on the mesh the previous one
+/// left.
 #[allow(clippy::too_many_arguments)]
 pub(super) fn move_mesh(
     lc: &LoadedCase,
     g: &GrowthSection,
-    mesh: &Mesh,
-    part: &[usize],
+    local: &LocalMesh,
     constraints: [&BTreeMap<usize, f64>; 2],
     step: usize,
     out_dir: &Path,
     world: &SimpleCommunicator,
 ) -> Result<Moved> {
-    let (rank, size) = (world.rank() as usize, world.size() as usize);
-    let d = mesh.dim;
+    let d = local.dim;
     let spec = [FieldSpec {
         name: "displacement".into(),
         ncomp: d,
         regions: vec![],
     }];
+    let layout = DofLayout::distributed(local, &spec, world).map_err(Error::input)?;
+    let field = layout.fields[0].clone();
+    let (mut idx, mut prescribed) = (Vec::new(), Vec::new());
+    for l in 0..local.n_nodes() {
+        let m = local.node_original[l];
+        for i in 0..d {
+            let k = m * d + i;
+            if let Some(v) = constraints[0].get(&k).or_else(|| constraints[1].get(&k)) {
+                idx.push(field.node_dof[l] + i as crate::petsc::Int);
+                prescribed.push(*v);
+            }
+        }
+    }
     let mut worst_seen = f64::INFINITY;
-    let mut whole_mesh_bytes = 0;
     for splits in 0..=g.max_splits {
         let n_sub = 1usize << splits;
-        let mut cur = mesh.clone();
+        let val: Vec<f64> = prescribed.iter().map(|v| v / n_sub as f64).collect();
+        let mut cur = local.clone();
         let (mut ok, mut worst, mut aspect) = (true, f64::INFINITY, 1.0f64);
         for _ in 0..n_sub {
-            let local = LocalMesh::distribute(&cur, part, rank, size);
-            let layout = DofLayout::build(&cur, part, &local, &spec).map_err(Error::input)?;
-            let field = layout.fields[0].clone();
-            let mut motion = MeshMotion::new(&local, layout, world, lc.case.ale.poisson, lc.case.ale.stiffening)?;
-            let (mut idx, mut val) = (Vec::new(), Vec::new());
-            for l in 0..local.n_nodes() {
-                let m = local.node_original[l];
-                for i in 0..d {
-                    let k = m * d + i;
-                    if let Some(v) = constraints[0].get(&k).or_else(|| constraints[1].get(&k)) {
-                        idx.push(field.node_dof[l] + i as crate::petsc::Int);
-                        val.push(v / n_sub as f64);
-                    }
-                }
-            }
+            let mut motion = MeshMotion::new(&cur, layout.clone(), world, lc.case.ale.poisson, lc.case.ale.stiffening)?;
             let disp = motion.solve(&idx, &val)?;
-            let dense = dense::gather_nodes(world, &local, &disp, d, cur.n_nodes());
-            whole_mesh_bytes += 8 * dense.len();
-            let moved: Vec<f64> = cur.coords.iter().zip(&dense).map(|(x, u)| x + u).collect();
-            let (ratio, asp) = growth::quality_after_move(&cur, &moved);
+            let at_nodes = with_ghosts(world, &layout, &disp)?;
+            let moved: Vec<f64> = cur.coords.iter().zip(&at_nodes).map(|(x, u)| x + u).collect();
+            let (ratio, asp) = quality_over_ranks(&cur, &moved, world);
             worst = worst.min(ratio);
             if ratio < g.min_jacobian_ratio {
                 ok = false;
@@ -79,7 +77,6 @@ pub(super) fn move_mesh(
                 sub_steps: n_sub,
                 jacobian_ratio: worst,
                 aspect,
-                whole_mesh_bytes,
             });
         }
         if splits < g.max_splits {
@@ -102,4 +99,36 @@ pub(super) fn move_mesh(
             checkpoint::path_for(out_dir, step).display().to_string()
         }
     )))
+}
+
+/// The smallest Jacobian ratio and largest aspect ratio over every rank's
+/// cells after the move to `moved` (local node coordinates).
+fn quality_over_ranks(local: &LocalMesh, moved: &[f64], world: &SimpleCommunicator) -> (f64, f64) {
+    let (ratio, aspect) = growth::quality_after_move(&local.view(), moved);
+    let (mut r, mut a) = (0.0, 0.0);
+    world.all_reduce_into(&ratio, &mut r, SystemOperation::min());
+    world.all_reduce_into(&aspect, &mut a, SystemOperation::max());
+    (r, a)
+}
+
+/// The nodal values `owned` (by owned node, `ncomp` per node, the one
+/// field of `layout`) at every local node, ghosts included. Collective.
+pub(super) fn with_ghosts(world: &SimpleCommunicator, layout: &DofLayout, owned: &[f64]) -> Result<Vec<f64>> {
+    let f = &layout.fields[0];
+    let nc = f.ncomp;
+    let mut v = GhostedVector::new(world, layout.n_owned, &layout.ghosts)?;
+    let start = layout.rank_start as crate::petsc::Int;
+    v.vector_mut().write(|x| {
+        for (l, values) in owned.chunks(nc).enumerate() {
+            let k = (f.node_dof[l] - start) as usize;
+            x[k..k + nc].copy_from_slice(values);
+        }
+    })?;
+    v.update_ghosts()?;
+    let mut local = Vec::new();
+    v.read_local_into(&mut local)?;
+    Ok(f.node_local
+        .iter()
+        .flat_map(|&k| local[k as usize..k as usize + nc].to_vec())
+        .collect())
 }

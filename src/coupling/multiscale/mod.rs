@@ -6,17 +6,19 @@
 //! mesh by a pseudo-elastic solve with that displacement on Γ_g, and makes
 //! the moved mesh the new reference configuration (no residual stress).
 //! The next inner loop starts from the last velocity, pressure and
-//! concentration. Between the steps the state lives in whole-mesh arrays
-//! (by node of the mesh as built), which is also what the checkpoint holds
-//! and what lets the mesh be repartitioned between growth steps. The
-//! growth law itself sees only Γ: its faces and nodal data are gathered at
-//! rank 0 ([`Surface`]), and each growth step's record in the summary
-//! says how many bytes that and the whole-mesh arrays took.
+//! concentration. Between the steps the state stays distributed: each
+//! rank keeps its part of the mesh, moved in place, and the fields at its
+//! owned nodes. The growth law sees only Γ: its faces and nodal data are
+//! gathered at rank 0 ([`Surface`]). Whole-mesh arrays (by node of the
+//! mesh as built) are made for the checkpoint (at rank 0) and for the
+//! steps that work on the whole mesh: sloughing, remeshing and a new
+//! partition. Each growth step's record in the summary says how many
+//! bytes each of these took.
 
 use crate::case::{GrowthAverage, GrowthFlow, GrowthSection, LoadedCase, Repartition, TransportForm};
 use crate::coupling::fsi::{self, Fsi};
 use crate::error::{Context, Error, Result};
-use crate::fem::assembly::region_integrals_of_nodal_field;
+use crate::fem::assembly::region_integrals_in;
 use crate::fem::{DofLayout, FieldSpec};
 use crate::info;
 use crate::io::checkpoint::{self, Checkpoint, Fingerprint, InnerState, Record};
@@ -73,19 +75,29 @@ pub struct GrowthReport {
     pub timers: Timers,
 }
 
-/// The state between growth steps (whole-mesh arrays, the same on all ranks).
+/// The state between growth steps.
 struct State {
+    /// The whole mesh: its topology, on every rank, and its coordinates as
+    /// of the last step on the whole mesh ([`State::gather_whole`]); the
+    /// part `local` holds the current reference configuration.
     mesh: Mesh,
     part: Vec<usize>,
+    /// This rank's part of the mesh under `part`.
+    local: LocalMesh,
     step: usize,
     t_bio: f64,
     /// Hydrodynamic time, continued from one inner loop to the next (so
     /// that a start-up ramp of the boundary data acts only once).
     t_fast: f64,
     has_flow: bool,
+    /// The warm start at the owned nodes of `local`.
     velocity: Vec<f64>,
     pressure: Vec<f64>,
     phi: Option<Vec<f64>>,
+    /// The fields as whole-mesh arrays, during the steps on the whole mesh.
+    whole: Option<Whole>,
+    /// Bytes each rank received for whole-mesh arrays in this growth step.
+    whole_bytes: usize,
     /// Restarted inside an inner loop: where it stopped.
     resume: Option<InnerState>,
     /// The case and initial mesh, for the checkpoints.
@@ -108,6 +120,13 @@ struct State {
     /// Cells changed region (detachment): the checkpoints carry the
     /// regions and the tagged faces.
     topology_changed: bool,
+}
+
+/// The fields as whole-mesh arrays, by node of the mesh as built.
+struct Whole {
+    velocity: Vec<f64>,
+    pressure: Vec<f64>,
+    phi: Option<Vec<f64>>,
 }
 
 /// The summary's record of the growth steps done, kept in checkpoints so
@@ -199,17 +218,16 @@ struct Inner {
     data: InterfaceData,
     last: InterfaceData,
     averaging: inner::Averaging,
-    /// Whole-mesh arrays (every rank).
+    /// At the owned nodes; Φ also at every local node (ghosts included).
     velocity: Vec<f64>,
     pressure: Vec<f64>,
     phi: Vec<f64>,
+    phi_local: Vec<f64>,
     /// The structure's displacement at the end of the loop (zero when
     /// rigid or without flow), owned nodes; and on the whole mesh when
     /// detachment needs the deformed configuration.
     displacement: Vec<f64>,
     displacement_whole: Option<Vec<f64>>,
-    /// Bytes each rank received to build the whole-mesh arrays.
-    whole_mesh_bytes: usize,
     /// The last step's mass balance: |sum| / largest term, and the terms.
     balance_rel: f64,
     balance: crate::physics::transport::Balance,
@@ -260,7 +278,7 @@ struct Growth<'a> {
     world: &'a SimpleCommunicator,
 }
 
-/// Run the growth case `lc` on the whole mesh `mesh`, from the start or
+/// Run the growth case `lc` on the mesh `mesh` (every rank holds it), from the start or
 /// from the checkpoint `restart`.
 pub fn run(
     lc: &LoadedCase,
@@ -359,16 +377,20 @@ impl State {
         };
         let part = crate::mesh::partition::partition_cells(&mesh, world).map_err(Error::input)?;
         let region_weights = region_weights(lc, &mesh);
+        let local = LocalMesh::distribute(&mesh, &part, world.rank() as usize, world.size() as usize);
         let mut st = State {
             mesh,
             part,
+            local,
             step: 0,
             t_bio: 0.0,
             t_fast: 0.0,
             has_flow: false,
-            velocity: vec![0.0; n_nodes * dim],
-            pressure: vec![0.0; n_nodes],
+            velocity: Vec::new(),
+            pressure: Vec::new(),
             phi: None,
+            whole: None,
+            whole_bytes: 0,
             resume: None,
             fingerprint,
             totals: Totals::new(),
@@ -381,7 +403,49 @@ impl State {
             topology_changed: false,
         };
         st.mesh_changed();
+        let at_rest = Whole {
+            velocity: vec![0.0; n_nodes * dim],
+            pressure: vec![0.0; n_nodes],
+            phi: None,
+        };
+        st.distribute(at_rest, world);
         Ok(st)
+    }
+
+    /// This rank's part under the current mesh and partition, with the
+    /// fields of `whole` at its owned nodes (after set-up, a restart or
+    /// a step on the whole mesh).
+    fn distribute(&mut self, whole: Whole, world: &SimpleCommunicator) {
+        let (rank, size) = (world.rank() as usize, world.size() as usize);
+        self.local = LocalMesh::distribute(&self.mesh, &self.part, rank, size);
+        let d = self.mesh.dim;
+        let own = |v: &[f64], nc: usize| dense::scatter_nodes(&self.local, v, nc, false);
+        self.velocity = own(&whole.velocity, d);
+        self.pressure = own(&whole.pressure, 1);
+        self.phi = whole.phi.as_deref().map(|p| own(p, 1));
+    }
+
+    /// The current coordinates into `mesh` (every rank). Collective.
+    fn sync_coords(&mut self, world: &SimpleCommunicator) {
+        let (d, n) = (self.mesh.dim, self.mesh.n_nodes());
+        let owned = &self.local.coords[..self.local.n_owned_nodes * d];
+        self.mesh.coords = dense::gather_nodes(world, &self.local, owned, d, n);
+        self.whole_bytes += 8 * n * d;
+    }
+
+    /// The current coordinates into `mesh` and the fields as whole-mesh
+    /// arrays, on every rank: for the steps on the whole mesh. Collective.
+    fn gather_whole(&mut self, world: &SimpleCommunicator) -> Whole {
+        self.sync_coords(world);
+        let (d, n) = (self.mesh.dim, self.mesh.n_nodes());
+        let gather = |v: &[f64], nc: usize| dense::gather_nodes(world, &self.local, v, nc, n);
+        let whole = Whole {
+            velocity: gather(&self.velocity, d),
+            pressure: gather(&self.pressure, 1),
+            phi: self.phi.as_deref().map(|p| gather(p, 1)),
+        };
+        self.whole_bytes += 8 * n * (d + 1 + usize::from(self.phi.is_some()));
+        whole
     }
 
     /// Γ's node count and the cell weights of the current mesh (after it was
@@ -455,56 +519,37 @@ impl State {
     }
 }
 
+/// What the growth of one step did.
+struct Grown {
+    moved: mesh_update::Moved,
+    compared: SpeedComparison,
+    /// The `gathered` part of the step's record.
+    gathered: serde_json::Value,
+}
+
 impl Growth<'_> {
     /// One growth step: the inner loop of fast steps on the current mesh,
     /// the growth displacement on rank 0, the mesh motion, and the moved
     /// mesh as the new reference configuration.
     fn step(&self, st: &mut State, csv_rows: &mut Vec<String>, timers: &mut Timers) -> Result<()> {
         let (g, world) = (self.g, self.world);
-        let (rank, size) = (world.rank() as usize, world.size() as usize);
         let step = st.step;
-        let local = LocalMesh::distribute(&st.mesh, &st.part, rank, size);
-        let inner = inner_loop(self.lc, g, st, &local, self.out_dir, world, timers)?;
+        let inner = inner_loop(self.lc, g, st, &st.local, self.out_dir, world, timers)?;
         st.resume = None;
         // Sloughing is judged on the configuration the inner loop ran on.
         let strength = self.lc.case.detachment.as_ref().and_then(|d| d.attachment_strength);
         let pieces = match (strength, &inner.displacement_whole) {
-            (Some(_), Some(u)) => detachment::pieces(self.lc, st, &self.is_biofilm, &self.substratum, u),
+            (Some(_), Some(u)) => {
+                st.sync_coords(world);
+                detachment::pieces(self.lc, st, &self.is_biofilm, &self.substratum, u)
+            }
             _ => Vec::new(),
         };
         st.totals.balance_end_max = st.totals.balance_end_max.max(inner.balance_rel);
-
-        // Γ's data at rank 0, the growth displacement there, broadcast as
-        // mesh-motion constraints; the zeros on the other boundaries from
-        // each rank's own part.
         let tg = Instant::now();
-        let owned = OwnedData {
-            data: &inner.data,
-            last: &inner.last,
-            displacement: &inner.displacement,
-        };
-        let gathered = gather_surface(&local, &self.tags, &self.is_biofilm, Some(&owned), world);
-        let surface = gathered.surface.as_ref();
-        let (speeds, on_interface) = growth_constraints(surface, g, &self.tags, &self.law, st.step, world);
-        let zeros = growth::mesh_motion_zeros(&local, &self.tags, &self.is_biofilm);
-        let moved = move_mesh(
-            self.lc,
-            g,
-            &st.mesh,
-            &st.part,
-            [&on_interface, &zeros],
-            step,
-            self.out_dir,
-            world,
-        )?;
+        let grown = self.grow(st, &inner, csv_rows)?;
         timers.growth += tg.elapsed().as_secs_f64();
-
-        // Interface rows of this step: the shape the inner loop ran on.
-        if let Some(s) = surface {
-            csv_rows.extend(interface_rows(st, s, self.tags.interface, Some(&speeds)));
-        }
-        let compared = SpeedComparison::on_rank_0(surface, g, &self.tags, &self.law, &speeds, world);
-        let (min_speed, max_speed) = compared.range;
+        let (moved, compared) = (&grown.moved, &grown.compared);
         let finite = |v: f64| if v.is_finite() { v } else { 0.0 };
         st.totals.jacobian_ratio_min = st.totals.jacobian_ratio_min.min(moved.jacobian_ratio);
         st.totals.aspect_max = st.totals.aspect_max.max(moved.aspect);
@@ -516,30 +561,23 @@ impl Growth<'_> {
             inner.steps,
             inner.last_change,
             inner.balance_rel,
-            finite(min_speed),
-            finite(max_speed),
+            finite(compared.range.0),
+            finite(compared.range.1),
             moved.sub_steps,
             moved.jacobian_ratio
         );
-        let gathered_record = json!({
-            "interface_nodes": gathered.nodes,
-            "interface_bytes_gathered_at_rank_0": gathered.bytes_received,
-            "interface_bytes_broadcast": gathered.bytes_broadcast + 16 * on_interface.len(),
-            "whole_mesh_bytes_per_rank": inner.whole_mesh_bytes + moved.whole_mesh_bytes,
-        });
         // Φ is kept per node while the mesh moves, so the substrate mass changes.
-        let substrate = [&st.mesh.coords, &moved.coords]
-            .map(|coords| region_integrals_of_nodal_field(&st.mesh, coords, &inner.phi));
-        let regions = &st.mesh.regions;
-        let mut record = step_record(step, &inner, &moved, &compared, substrate, regions);
-        record["gathered"] = gathered_record;
+        let substrate = [&st.local.coords, &moved.coords]
+            .map(|coords| region_integrals_over_ranks(&st.local, coords, &inner.phi_local, world));
+        let mut record = step_record(step, &inner, moved, compared, substrate, &st.mesh.regions);
+        record["gathered"] = grown.gathered;
         if strength.is_some() {
             record["attachment_traction_max"] = json!(detachment::largest_traction(&pieces));
         }
         st.totals.records.push(record);
 
         // The moved mesh is the new reference configuration.
-        st.mesh.coords = moved.coords;
+        st.local.coords = grown.moved.coords;
         st.t_bio += g.dt_bio;
         st.t_fast = inner.t_end;
         st.step += 1;
@@ -547,13 +585,73 @@ impl Growth<'_> {
         st.velocity = inner.velocity;
         st.pressure = inner.pressure;
         st.phi = Some(inner.phi);
+        self.on_the_whole_mesh(st, &pieces, strength)?;
+        let gathered = &mut st.totals.records.last_mut().expect("pushed above")["gathered"];
+        gathered["whole_mesh_bytes_per_rank"] = json!(st.whole_bytes);
+        st.whole_bytes = 0;
+        Ok(())
+    }
+
+    /// The growth law on Γ's data at rank 0, broadcast as mesh-motion
+    /// constraints with the zeros on the other boundaries from each
+    /// rank's own part, and the mesh motion; this step's interface rows.
+    fn grow(&self, st: &State, inner: &Inner, csv_rows: &mut Vec<String>) -> Result<Grown> {
+        let world = self.world;
+        let owned = OwnedData {
+            data: &inner.data,
+            last: &inner.last,
+            displacement: &inner.displacement,
+        };
+        let gathered = gather_surface(&st.local, &self.tags, &self.is_biofilm, Some(&owned), world);
+        let surface = gathered.surface.as_ref();
+        let (speeds, on_interface) = growth_constraints(surface, self.g, &self.tags, &self.law, st.step, world);
+        let zeros = growth::mesh_motion_zeros(&st.local, &self.tags, &self.is_biofilm);
+        let moved = move_mesh(
+            self.lc,
+            self.g,
+            &st.local,
+            [&on_interface, &zeros],
+            st.step,
+            self.out_dir,
+            world,
+        )?;
+        // Interface rows of this step: the shape the inner loop ran on.
+        if let Some(s) = surface {
+            csv_rows.extend(interface_rows(st, s, self.tags.interface, Some(&speeds)));
+        }
+        let compared = SpeedComparison::on_rank_0(surface, self.g, &self.tags, &self.law, &speeds, world);
+        let gathered = json!({
+            "interface_nodes": gathered.nodes,
+            "interface_bytes_gathered_at_rank_0": gathered.bytes_received,
+            "interface_bytes_broadcast": gathered.bytes_broadcast + 16 * on_interface.len(),
+        });
+        Ok(Grown {
+            moved,
+            compared,
+            gathered,
+        })
+    }
+
+    /// The steps after growth that work on the whole mesh: sloughing,
+    /// remeshing and a new partition. The fields are gathered as
+    /// whole-mesh arrays for them, and the parts made again after.
+    fn on_the_whole_mesh(&self, st: &mut State, pieces: &[detachment::Piece], strength: Option<f64>) -> Result<()> {
+        let world = self.world;
+        let wanted = strength.is_some() || self.lc.case.remesh.is_some() || repartition_due(st, self.g, world);
+        if !wanted {
+            return Ok(());
+        }
+        st.whole = Some(st.gather_whole(world));
         if let Some(s) = strength {
-            if let Some(r) = detachment::slough(st, &pieces, s, &self.is_biofilm, self.fluid_region) {
+            if let Some(r) = detachment::slough(st, pieces, s, &self.is_biofilm, self.fluid_region) {
                 st.totals.detachments.push(r);
             }
         }
         remeshing::remesh_if_wanted(self.lc, st, self.out_dir, world)?;
-        repartition_if_unbalanced(st, g, world)
+        repartition_if_unbalanced(st, self.g, world)?;
+        let whole = st.whole.take().expect("gathered above");
+        st.distribute(whole, world);
+        Ok(())
     }
 
     /// The checkpoint after a growth step and interface.csv so far; the
@@ -650,9 +748,11 @@ fn restore(
     st.t_bio = ck.t_bio;
     st.t_fast = ck.t_fast;
     st.has_flow = ck.has_flow;
-    st.velocity = ck.velocity;
-    st.pressure = ck.pressure;
-    st.phi = Some(ck.phi);
+    let whole = Whole {
+        velocity: ck.velocity,
+        pressure: ck.pressure,
+        phi: Some(ck.phi),
+    };
     st.resume = ck.inner;
     st.totals = Totals::restore(&rec).map_err(|e| Error::input(format!("{}: {e}", path.display())))?;
     st.resume_extra = Some(rec);
@@ -661,6 +761,7 @@ fn restore(
         st.part = ck.partition;
     }
     st.mesh_changed();
+    st.distribute(whole, world);
     info!(
         "restart from {} after growth step {} (t_bio = {:.4e} s)",
         path.display(),
@@ -682,8 +783,7 @@ fn restore(
 
 /// The surface of the current mesh without nodal data (rank 0; collective).
 fn final_surface(st: &State, tags: &GrowthTags, is_biofilm: &[bool], world: &SimpleCommunicator) -> Option<Surface> {
-    let local = LocalMesh::distribute(&st.mesh, &st.part, world.rank() as usize, world.size() as usize);
-    gather_surface(&local, tags, is_biofilm, None, world).surface
+    gather_surface(&st.local, tags, is_biofilm, None, world).surface
 }
 
 /// The growth speeds on Γ_g (rank 0, by mesh node) and the mesh-motion
@@ -901,17 +1001,22 @@ fn step_record(
     })
 }
 
-/// A new partition of the moved mesh when `growth.repartition` asks for it.
-fn repartition_if_unbalanced(st: &mut State, g: &GrowthSection, world: &SimpleCommunicator) -> Result<()> {
+/// Whether `growth.repartition` asks for a new partition of the moved mesh.
+fn repartition_due(st: &State, g: &GrowthSection, world: &SimpleCommunicator) -> bool {
     let size = world.size() as usize;
-    let weights = &st.weights;
-    let load = imbalance(&st.part, weights, size);
     let wanted = match g.repartition {
         Repartition::Always => true,
-        Repartition::Auto => load > 1.1,
+        Repartition::Auto => imbalance(&st.part, &st.weights, size) > 1.1,
         Repartition::Never => false,
     };
-    if size > 1 && wanted {
+    size > 1 && wanted
+}
+
+/// A new partition of the moved mesh when `growth.repartition` asks for it.
+fn repartition_if_unbalanced(st: &mut State, g: &GrowthSection, world: &SimpleCommunicator) -> Result<()> {
+    if repartition_due(st, g, world) {
+        let (size, weights) = (world.size() as usize, &st.weights);
+        let load = imbalance(&st.part, weights, size);
         let new_part = partition_cells_weighted(&st.mesh, Some(weights), world).map_err(Error::input)?;
         let moved_cells = new_part.iter().zip(&st.part).filter(|(a, b)| a != b).count();
         info!(
@@ -924,6 +1029,15 @@ fn repartition_if_unbalanced(st: &mut State, g: &GrowthSection, world: &SimpleCo
     Ok(())
 }
 
+/// The substrate mass per region of the nodal Φ `phi` (every local node)
+/// at the local node positions `coords`, summed over ranks.
+fn region_integrals_over_ranks(local: &LocalMesh, coords: &[f64], phi: &[f64], world: &SimpleCommunicator) -> Vec<f64> {
+    let mine = region_integrals_in(&local.view(), coords, phi);
+    let mut all = vec![0.0; mine.len()];
+    world.all_reduce_into(&mine[..], &mut all[..], SystemOperation::sum());
+    all
+}
+
 /// Write the checkpoint after a growth step (and delete the oldest one
 /// beyond `growth.keep_checkpoints`, once the new one is complete).
 fn save_growth_step(
@@ -932,22 +1046,34 @@ fn save_growth_step(
     out_dir: &Path,
     world: &SimpleCommunicator,
 ) -> Result<std::path::PathBuf> {
+    let (local, d) = (&st.local, st.mesh.dim);
     let ck = Checkpoint {
         growth_step: st.step,
         t_bio: st.t_bio,
         t_fast: st.t_fast,
-        dim: st.mesh.dim,
-        coords: st.mesh.coords.clone(),
+        dim: d,
+        coords: Vec::new(),
         has_flow: st.has_flow,
-        velocity: st.velocity.clone(),
-        pressure: st.pressure.clone(),
-        phi: st.phi.clone().expect("set after every inner loop"),
+        velocity: Vec::new(),
+        pressure: Vec::new(),
+        phi: Vec::new(),
         partition: st.part.clone(),
         inner: None,
     };
+    let mut r = ck.into_record(st.fingerprint.clone(), st.extra_record());
+    // The node arrays by rows: each rank writes its owned nodes'.
+    let no = local.n_owned_nodes;
+    r.node_rows = Some(checkpoint::NodeRows {
+        total: local.n_global_nodes(),
+        at: local.node_offsets[local.rank],
+        ids: local.node_original[..no].to_vec(),
+    });
+    r.put_node_rows("coords", d, local.coords[..no * d].to_vec());
+    r.put_node_rows("velocity", d, st.velocity.clone());
+    r.put_node_rows("pressure", 1, st.pressure.clone());
+    r.put_node_rows("phi", 1, st.phi.clone().expect("set after every inner loop"));
     let ck_path = checkpoint::path_for(out_dir, st.step);
-    ck.into_record(st.fingerprint.clone(), st.extra_record())
-        .write(&ck_path, world)
+    r.write(&ck_path, world)
         .map_err(|e| Error::runtime(format!("writing {}: {}", ck_path.display(), e.0)))?;
     if world.rank() == 0 && st.step > g.keep_checkpoints {
         let _ = std::fs::remove_file(checkpoint::path_for(out_dir, st.step - g.keep_checkpoints));

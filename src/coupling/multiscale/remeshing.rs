@@ -78,18 +78,19 @@ fn carry_over(st: &mut State, new: Mesh, world: &SimpleCommunicator) -> Result<C
     let old = &st.mesh;
     let dim = old.dim;
     let t = Transfer::new(old, &new);
-    let phi_old = st.phi.as_ref().expect("set after every inner loop");
+    let whole = st.whole.as_mut().expect("gathered for the whole-mesh steps");
+    let phi_old = whole.phi.as_ref().expect("set after every inner loop");
     let (phi, correction) = t.conserve(old, &new, phi_old);
-    let before = region_integrals_of_nodal_field(old, &old.coords, phi_old);
-    let after = region_integrals_of_nodal_field(&new, &new.coords, &phi);
+    let before = crate::fem::assembly::region_integrals_of_nodal_field(old, &old.coords, phi_old);
+    let after = crate::fem::assembly::region_integrals_of_nodal_field(&new, &new.coords, &phi);
     let mass_change = before
         .iter()
         .zip(&after)
         .map(|(b, a)| if *b == 0.0 { a.abs() } else { ((a - b) / b).abs() })
         .fold(0.0, f64::max);
-    st.velocity = t.interpolate(old, &st.velocity, dim);
-    st.pressure = t.interpolate(old, &st.pressure, 1);
-    st.phi = Some(phi);
+    whole.velocity = t.interpolate(old, &whole.velocity, dim);
+    whole.pressure = t.interpolate(old, &whole.pressure, 1);
+    whole.phi = Some(phi);
     let record = CarriedOver {
         quality_after: new.min_scaled_jacobian(),
         cells: (old.n_cells(), new.n_cells()),

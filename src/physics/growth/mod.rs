@@ -8,7 +8,7 @@
 //! ([`mesh_motion_zeros`]; see `coupling::multiscale`).
 
 use crate::case::{GrowthSection, ReferencePressure, StressMeasureKind};
-use crate::mesh::{cell_faces, corner_jacobian_min, face_key, nodes_per_face, LocalMesh, Mesh};
+use crate::mesh::{cell_faces, corner_jacobian_min, face_key, nodes_per_face, LocalMesh, MeshView};
 use std::collections::{BTreeMap, HashSet};
 
 pub mod surface;
@@ -238,7 +238,7 @@ fn biofilm_face_keys(local: &LocalMesh, is_biofilm: &[bool]) -> HashSet<[usize; 
 /// Mesh quality: the smallest ratio over cells of the smallest corner
 /// Jacobian after and before a move, and the largest cell aspect ratio
 /// (longest over shortest edge) after it.
-pub fn quality_after_move(mesh: &Mesh, moved: &[f64]) -> (f64, f64) {
+pub fn quality_after_move(mesh: &MeshView, moved: &[f64]) -> (f64, f64) {
     let d = mesh.dim;
     let (mut ratio, mut aspect) = (f64::INFINITY, 1.0f64);
     let edges: &[(usize, usize)] = if d == 2 {
@@ -282,6 +282,7 @@ pub fn quality_after_move(mesh: &Mesh, moved: &[f64]) -> (f64, f64) {
 mod tests {
     use super::*;
     use crate::mesh::generator::{build, Axis, BlockSpec, BoxRegion};
+    use crate::mesh::Mesh;
 
     fn law() -> GrowthLaw {
         GrowthLaw {
@@ -625,7 +626,7 @@ mod tests {
     #[test]
     fn quality_sees_inversion_and_stretching() {
         let mesh = block_mesh(2);
-        let (r, a) = quality_after_move(&mesh, &mesh.coords);
+        let (r, a) = quality_after_move(&mesh.view(), &mesh.coords);
         assert!((r - 1.0).abs() < 1e-12);
         // The thin middle column's upper cells: 0.8/3 high, 0.1 wide.
         assert!((a - 8.0 / 3.0).abs() < 1e-12, "aspect {a}");
@@ -633,7 +634,7 @@ mod tests {
         // Push the node at (0.5, 0.1) through its neighbour above.
         let n = (0..mesh.n_nodes()).find(|&n| mesh.node(n) == [0.5, 0.1]).unwrap();
         moved[n * 2 + 1] = 0.5;
-        assert!(quality_after_move(&mesh, &moved).0 < 0.0);
+        assert!(quality_after_move(&mesh.view(), &moved).0 < 0.0);
     }
 
     #[test]

@@ -466,6 +466,16 @@ impl<'m> Transport<'m> {
         Ok(v)
     }
 
+    /// Values at every local node (owned and ghost), by local node.
+    pub fn local_node_values(&self) -> Result<Vec<f64>> {
+        let local = self.local_values()?;
+        let f = self.field();
+        Ok(f.node_local
+            .iter()
+            .map(|&k| if k >= 0 { local[k as usize] } else { 0.0 })
+            .collect())
+    }
+
     /// Values at owned nodes, in the order of the output file.
     pub fn owned_node_values(&self) -> Result<Vec<f64>> {
         let local = self.local_values()?;
