@@ -3,11 +3,14 @@
 //!
 //! A checkpoint is a [`Record`]: named real, integer and text arrays, the
 //! problem kind that wrote it and the fingerprints of its case and mesh. It
-//! is written by rank 0 (which holds every array whole) under a temporary
-//! name and renamed when complete, so a run killed while writing leaves the
-//! previous checkpoint intact. Every dataset carries a Fletcher-32 checksum
-//! and the file's metadata its own, so a damaged file is refused, never
-//! read as data. Reading checks that the file is complete and was written
+//! is written under a temporary name and renamed when complete, so a run
+//! killed while writing leaves the previous checkpoint intact: by rank 0
+//! (which holds every array whole), or, for a record with node rows, by
+//! rank 0 for everything else and by every rank for its rows of the node
+//! arrays (parallel HDF5). The file's first bytes hold a digest of the
+//! rest; every dataset rank 0 writes carries a Fletcher-32 checksum and
+//! the file's metadata its own (the rows written in parallel have only the
+//! digest), so a damaged file is refused, never read as data. Reading checks that the file is complete and was written
 //! by the same case and mesh.
 
 use super::hdf5::{H5Error, H5File};
@@ -155,8 +158,23 @@ impl Record {
         crate::parallel::broadcast_bytes(comm, &mut tmp);
         let tmp = std::path::PathBuf::from(String::from_utf8_lossy(&tmp).into_owned());
         on_rank_0(comm, path, || self.write_contents(&tmp))?;
+        // Every rank has the file open before any starts the collective writes.
+        let opened = H5File::reopen(&tmp, comm);
+        let mine = opened
+            .as_ref()
+            .map(|_| ())
+            .map_err(|e| crate::error::Error::runtime(e.0.clone()));
+        if let Err(e) = crate::parallel::first_error(comm, mine) {
+            // Closing is collective: a rank that did open it keeps it open
+            // rather than wait for ranks that did not.
+            std::mem::forget(opened);
+            if comm.rank() == 0 {
+                let _ = std::fs::remove_file(&tmp);
+            }
+            return Err(H5Error(e.to_string()));
+        }
         let written = (|| {
-            let f = H5File::reopen(&tmp, comm)?;
+            let f = opened?;
             let ids: Vec<i64> = rows.ids.iter().map(|&m| m as i64).collect();
             f.write_rows_i64("/node_ids", rows.total, 1, rows.at, &ids)?;
             for (name, (cols, v)) in &self.node_reals {
@@ -227,7 +245,7 @@ impl Record {
             Ok((_, v)) if v == [FORMAT] || v == [FORMAT_ROWS] => {}
             Ok((_, v)) => {
                 return Err(format!(
-                    "{name}: written in checkpoint format {v:?}, this biofilm reads format {FORMAT}; restart with the version that wrote it"
+                    "{name}: written in checkpoint format {v:?}, this biofilm reads formats {FORMAT} and {FORMAT_ROWS}; restart with the version that wrote it"
                 ))
             }
             Err(_) => return Err(damaged("incomplete, or not a biofilm checkpoint".into())),
@@ -304,7 +322,6 @@ impl Record {
 /// The file (next to the checkpoints) that names the newest one.
 pub const LATEST: &str = "checkpoint.latest";
 
-/// The checkpoint file after growth step `step`.
 /// File work rank 0 alone does; its error on every rank.
 fn on_rank_0(
     comm: &SimpleCommunicator,
@@ -359,6 +376,7 @@ fn by_mesh_id(ids: &[i64], cols: usize, rows: &[f64]) -> Option<Vec<f64>> {
     Some(whole)
 }
 
+/// The checkpoint file after growth step `step`.
 pub fn path_for(dir: &Path, step: usize) -> PathBuf {
     dir.join(format!("checkpoint-g{step:04}.h5"))
 }

@@ -108,6 +108,10 @@ struct State {
     resume_extra: Option<Record>,
     /// The number of Γ's nodes.
     interface_nodes: usize,
+    /// Which regions are biofilm, and the tagged faces whose own cell is
+    /// not but whose cell across is (for the mesh motion's zeros).
+    is_biofilm: Vec<bool>,
+    across: std::collections::HashSet<[usize; 4]>,
     /// The repartition weight of each cell.
     weights: Vec<i32>,
     /// What `interface_nodes` and `weights` are made from: Γ's tag and the weight
@@ -378,6 +382,11 @@ impl State {
         let part = crate::mesh::partition::partition_cells(&mesh, world).map_err(Error::input)?;
         let region_weights = region_weights(lc, &mesh);
         let local = LocalMesh::distribute(&mesh, &part, world.rank() as usize, world.size() as usize);
+        let is_biofilm = mesh
+            .regions
+            .iter()
+            .map(|r| lc.case.materials[r].form == TransportForm::Conservative)
+            .collect();
         let mut st = State {
             mesh,
             part,
@@ -396,6 +405,8 @@ impl State {
             totals: Totals::new(),
             resume_extra: None,
             interface_nodes: 0,
+            is_biofilm,
+            across: Default::default(),
             weights: Vec::new(),
             interface_tag,
             region_weights,
@@ -458,6 +469,7 @@ impl State {
         nodes.sort_unstable();
         nodes.dedup();
         self.interface_nodes = nodes.len();
+        self.across = growth::faces_across_from_biofilm(&self.mesh, &self.is_biofilm);
         self.weights = self
             .mesh
             .cell_region
@@ -605,7 +617,7 @@ impl Growth<'_> {
         let gathered = gather_surface(&st.local, &self.tags, &self.is_biofilm, Some(&owned), world);
         let surface = gathered.surface.as_ref();
         let (speeds, on_interface) = growth_constraints(surface, self.g, &self.tags, &self.law, st.step, world);
-        let zeros = growth::mesh_motion_zeros(&st.local, &self.tags, &self.is_biofilm);
+        let zeros = growth::mesh_motion_zeros(&st.local, &self.tags, &self.is_biofilm, &st.across);
         let moved = move_mesh(
             self.lc,
             self.g,
@@ -637,8 +649,8 @@ impl Growth<'_> {
     /// whole-mesh arrays for them, and the parts made again after.
     fn on_the_whole_mesh(&self, st: &mut State, pieces: &[detachment::Piece], strength: Option<f64>) -> Result<()> {
         let world = self.world;
-        let wanted = strength.is_some() || self.lc.case.remesh.is_some() || repartition_due(st, self.g, world);
-        if !wanted {
+        let remesh = remeshing::remesh_due(self.lc, st, world);
+        if strength.is_none() && remesh.is_none() && !repartition_due(st, self.g, world) {
             return Ok(());
         }
         st.whole = Some(st.gather_whole(world));
@@ -647,7 +659,9 @@ impl Growth<'_> {
                 st.totals.detachments.push(r);
             }
         }
-        remeshing::remesh_if_wanted(self.lc, st, self.out_dir, world)?;
+        if let Some(due) = remesh {
+            remeshing::remesh(self.lc, st, due, self.out_dir, world)?;
+        }
         repartition_if_unbalanced(st, self.g, world)?;
         let whole = st.whole.take().expect("gathered above");
         st.distribute(whole, world);

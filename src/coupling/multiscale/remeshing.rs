@@ -9,23 +9,37 @@ use crate::case::RemeshSection;
 use crate::fem::transfer::Transfer;
 use crate::mesh::remesh::{self, RemeshOptions};
 
-/// Remesh `st` after growth step `st.step` when the case asks for it:
-/// every `remesh.every` steps, or when a cell's scaled Jacobian fell below
-/// `remesh.min_quality`. The record of what it did goes into the totals.
-pub(super) fn remesh_if_wanted(
+/// Why the mesh after growth step `st.step` is to be remeshed, if it is:
+/// every `remesh.every` steps (`true`), or because a cell's scaled
+/// Jacobian fell below `remesh.min_quality`; with that worst Jacobian over
+/// every rank's cells. Collective.
+pub(super) fn remesh_due(lc: &LoadedCase, st: &State, world: &SimpleCommunicator) -> Option<(bool, f64)> {
+    let r = lc.case.remesh.as_ref()?;
+    let local = &st.local;
+    let mine = (0..local.n_cells())
+        .map(|c| {
+            let x: Vec<&[f64]> = local.cell(c).iter().map(|&n| local.node(n)).collect();
+            crate::mesh::scaled_corner_jacobian_min(local.dim, &x)
+        })
+        .fold(f64::INFINITY, f64::min);
+    let mut quality = 0.0;
+    world.all_reduce_into(&mine, &mut quality, SystemOperation::min());
+    let due = r.every > 0 && st.step % r.every == 0;
+    (due || quality < r.min_quality).then_some((due, quality))
+}
+
+/// Remesh `st` (its fields gathered whole) for the reason `due` gives
+/// ([`remesh_due`]). The record of what it did goes into the totals.
+pub(super) fn remesh(
     lc: &LoadedCase,
     st: &mut State,
+    (due, quality): (bool, f64),
     out_dir: &Path,
     world: &SimpleCommunicator,
 ) -> Result<()> {
     let Some(r) = &lc.case.remesh else {
         return Ok(());
     };
-    let quality = st.mesh.min_scaled_jacobian();
-    let due = r.every > 0 && st.step % r.every == 0;
-    if !due && quality >= r.min_quality {
-        return Ok(());
-    }
     let t0 = Instant::now();
     let dir = out_dir.join(format!("remesh-{:04}", st.step));
     // Every rank makes the plan (it says where the outline nodes go); rank 0 runs Gmsh.

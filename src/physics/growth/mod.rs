@@ -8,7 +8,7 @@
 //! ([`mesh_motion_zeros`]; see `coupling::multiscale`).
 
 use crate::case::{GrowthSection, ReferencePressure, StressMeasureKind};
-use crate::mesh::{cell_faces, corner_jacobian_min, face_key, nodes_per_face, LocalMesh, MeshView};
+use crate::mesh::{cell_faces, corner_jacobian_min, face_key, nodes_per_face, LocalMesh, Mesh, MeshView};
 use std::collections::{BTreeMap, HashSet};
 
 pub mod surface;
@@ -195,17 +195,22 @@ pub struct GrowthTags {
 /// faces. With Γ prescribed ([`Surface::constraints`], which take
 /// precedence) the pseudo-elastic problem on the whole mesh splits into
 /// the structure solve (20) and the fluid solve (21). A face borders the
-/// biofilm when its cell, or a cell of this rank's part across it (owned
-/// or halo), is biofilm.
-pub fn mesh_motion_zeros(local: &LocalMesh, tags: &GrowthTags, is_biofilm: &[bool]) -> BTreeMap<usize, f64> {
+/// biofilm when its cell is biofilm or its key is in `across`
+/// ([`faces_across_from_biofilm`]).
+pub fn mesh_motion_zeros(
+    local: &LocalMesh,
+    tags: &GrowthTags,
+    is_biofilm: &[bool],
+    across: &HashSet<[usize; 4]>,
+) -> BTreeMap<usize, f64> {
     let d = local.dim;
-    let biofilm_faces = biofilm_face_keys(local, is_biofilm);
     let mut out = BTreeMap::new();
     for f in 0..local.n_faces() {
         let (t, face) = (local.face_tag[f], local.face(f));
         let ids: Vec<usize> = face.iter().map(|&l| local.node_original[l]).collect();
         let slip = tags.slip.contains(&t);
-        let biofilm_side = t != tags.interface && t != tags.grow && !slip && biofilm_faces.contains(&face_key(&ids));
+        let borders = is_biofilm[local.cell_region[local.face_cell[f]] as usize] || across.contains(&face_key(&ids));
+        let biofilm_side = t != tags.interface && t != tags.grow && !slip && borders;
         if tags.fixed.contains(&t) || biofilm_side {
             for &m in &ids {
                 (0..d).for_each(|i| _ = out.insert(m * d + i, 0.0));
@@ -220,19 +225,27 @@ pub fn mesh_motion_zeros(local: &LocalMesh, tags: &GrowthTags, is_biofilm: &[boo
     out
 }
 
-/// Keys (by mesh id) of the faces of this rank's biofilm cells, owned and halo.
-fn biofilm_face_keys(local: &LocalMesh, is_biofilm: &[bool]) -> HashSet<[usize; 4]> {
-    let npf = nodes_per_face(local.dim);
-    let owned = (0..local.n_cells()).map(|c| (local.cell(c), local.cell_region[c]));
-    let halo = (0..local.halo_region.len()).map(|c| (local.halo_cell(c), local.halo_region[c]));
-    let mut keys = HashSet::new();
-    for (cell, _) in owned.chain(halo).filter(|(_, r)| is_biofilm[*r as usize]) {
-        for lf in cell_faces(local.dim) {
-            let ids: Vec<usize> = lf.iter().map(|&i| local.node_original[cell[i]]).collect();
-            keys.insert(face_key(&ids[..npf]));
+/// Keys (by mesh node) of the tagged faces of `mesh` whose own cell is
+/// not biofilm but whose cell across is: the one thing about a face that
+/// its rank's part need not show.
+pub fn faces_across_from_biofilm(mesh: &Mesh, is_biofilm: &[bool]) -> HashSet<[usize; 4]> {
+    let npf = nodes_per_face(mesh.dim);
+    let wanted: HashSet<[usize; 4]> = (0..mesh.n_faces())
+        .filter(|&f| !is_biofilm[mesh.cell_region[mesh.face_cell[f]] as usize])
+        .map(|f| face_key(mesh.face(f)))
+        .collect();
+    let mut out = HashSet::new();
+    for c in (0..mesh.n_cells()).filter(|&c| is_biofilm[mesh.cell_region[c] as usize]) {
+        let cell = mesh.cell(c);
+        for lf in cell_faces(mesh.dim) {
+            let ids: Vec<usize> = lf.iter().map(|&i| cell[i]).collect();
+            let key = face_key(&ids[..npf]);
+            if wanted.contains(&key) {
+                out.insert(key);
+            }
         }
     }
-    keys
+    out
 }
 
 /// Mesh quality: the smallest ratio over cells of the smallest corner
@@ -480,11 +493,16 @@ mod tests {
             let (a, b) = (grown(&parts), grown(&whole_data));
             assert_eq!(a.keys().collect::<Vec<_>>(), b.keys().collect::<Vec<_>>());
             assert!(a.iter().all(|(k, v)| (v - b[k]).abs() <= 1e-15 * (1.0 + v.abs())));
+            let across = faces_across_from_biofilm(&mesh, &flags);
             let union: BTreeMap<usize, f64> = locals
                 .iter()
-                .flat_map(|l| mesh_motion_zeros(l, &tags, &flags))
+                .flat_map(|l| mesh_motion_zeros(l, &tags, &flags, &across))
                 .collect();
-            assert_eq!(union, mesh_motion_zeros(&whole(&mesh), &tags, &flags));
+            assert_eq!(union, mesh_motion_zeros(&whole(&mesh), &tags, &flags, &across));
+            assert_eq!(
+                (&parts.faces, &parts.face_tag, &parts.inside),
+                (&one.faces, &one.face_tag, &one.inside)
+            );
         }
     }
 
@@ -569,7 +587,8 @@ mod tests {
         for (n, d) in &g {
             assert_eq!((c[&(n * 2)], c[&(n * 2 + 1)]), (d[0], d[1]));
         }
-        let mut zeros = mesh_motion_zeros(&whole(&mesh), &tags, &biofilm_flags(&mesh));
+        let across = faces_across_from_biofilm(&mesh, &biofilm_flags(&mesh));
+        let mut zeros = mesh_motion_zeros(&whole(&mesh), &tags, &biofilm_flags(&mesh), &across);
         zeros.retain(|k, _| !c.contains_key(k));
         assert!(zeros.values().all(|&z| z == 0.0));
         let c: BTreeMap<usize, f64> = c.into_iter().chain(zeros).collect();

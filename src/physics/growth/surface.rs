@@ -39,14 +39,23 @@ impl Faces {
         out
     }
 
-    /// All ranks' faces, in rank order.
+    /// All ranks' faces, in an order that does not depend on the
+    /// partition (by their sorted node ids, then tag), so that sums over
+    /// faces add in the same order on any number of ranks.
     pub fn join(parts: Vec<Faces>) -> Faces {
-        let mut out = Faces::default();
+        let mut all = Faces::default();
         for p in parts {
-            out.nodes.extend(p.nodes);
-            out.tag.extend(p.tag);
+            all.nodes.extend(p.nodes);
+            all.tag.extend(p.tag);
         }
-        out
+        let npf = all.nodes.len().checked_div(all.tag.len()).unwrap_or(1).max(1);
+        let mut order: Vec<usize> = (0..all.tag.len()).collect();
+        let face = |f: usize| &all.nodes[f * npf..(f + 1) * npf];
+        order.sort_by_key(|&f| (face_key(face(f)), all.tag[f], face(f).to_vec()));
+        Faces {
+            nodes: order.iter().flat_map(|&f| face(f).to_vec()).collect(),
+            tag: order.iter().map(|&f| all.tag[f]).collect(),
+        }
     }
 
     /// The surface's nodes (mesh ids, ascending) and the key of each face:
@@ -274,7 +283,7 @@ impl Surface {
 
     /// The surface of a mesh held whole by one process (one-rank part).
     pub fn of_local(local: &LocalMesh, tags: &GrowthTags, is_biofilm: &[bool], owned: Option<&OwnedData>) -> Surface {
-        let faces = Faces::of(local, tags);
+        let faces = Faces::join(vec![Faces::of(local, tags)]);
         let (nodes, keys) = faces.skeleton();
         let answers = Answers::of(local, tags, is_biofilm, (&nodes, &keys), owned);
         Surface::assemble(local.dim, &faces, &answers, owned.is_some())
