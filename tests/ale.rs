@@ -27,3 +27,52 @@ fn stiffening_keeps_small_cells_valid() {
     eprintln!("1 vs 2 ranks displacement {rd:.3e}");
     assert!(rd < 1e-9);
 }
+
+/// A strip held at its two ends: on three ranks the middle part holds
+/// none of the prescribed nodes.
+const STRIP: &str = r#"
+[problem]
+kind = "mesh"
+description = "strip held at its ends"
+
+[mesh]
+kind = "box"
+x = { points = [0.0, 6.0], cells = [36] }
+y = { points = [0.0, 1.0], cells = [2] }
+
+[ale]
+poisson = 0.3
+stiffening = 0.0
+
+[[boundary]]
+tags = ["left", "right"]
+type = "dirichlet"
+values = ["0.01*x", "0.0"]
+"#;
+
+#[test]
+fn a_rank_that_holds_no_prescribed_node_solves_with_the_others() {
+    let case_dir = out_dir("ale-strip-case");
+    let strip = case_dir.join("strip.toml");
+    std::fs::write(&strip, STRIP).unwrap();
+    let (one, three) = (out_dir("ale-strip-1"), out_dir("ale-strip-3"));
+    run_case(&strip, 1, &one, &[]);
+    let mut child = run_command(&strip, 3, &three, true, &[]).spawn().unwrap();
+    let t0 = std::time::Instant::now();
+    let status = loop {
+        if let Some(s) = child.try_wait().unwrap() {
+            break Some(s);
+        }
+        if t0.elapsed().as_secs() > 120 {
+            child.kill().ok();
+            break None;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    };
+    let status = status.expect("the three-rank run ended within 120 s (a rank left out of the solve hangs the others)");
+    assert!(status.success(), "three ranks: {status}");
+    let (a, b) = (read_field(&one, "displacement"), read_field(&three, "displacement"));
+    let rd = rel_diff(&a.values, &b.values);
+    eprintln!("strip held at its ends, 1 vs 3 ranks: displacement {rd:.3e}");
+    assert!(rd < 1e-9);
+}

@@ -120,7 +120,12 @@ impl<'m> MeshMotion<'m> {
         x.set_values(constrained, values)?;
         x.assemble()?;
         let rows = super::owned_rows_among(self.comm, &self.layout, constrained)?;
-        if rows.is_empty() {
+        // Over all ranks: a rank whose part touches no prescribed node has
+        // none of its own, and every rank must reach the solve below.
+        let mut prescribed = 0u64;
+        self.comm
+            .all_reduce_into(&(rows.len() as u64), &mut prescribed, SystemOperation::sum());
+        if prescribed == 0 {
             return Err(Error::input(
                 "mesh motion: no boundary displacement prescribed; add a dirichlet [[boundary]]".to_string(),
             ));
