@@ -58,6 +58,17 @@ pub struct NodeRows {
     pub ids: Vec<usize>,
 }
 
+impl NodeRows {
+    /// The owned nodes of `local`, at their global ids.
+    pub fn of(local: &crate::mesh::LocalMesh) -> NodeRows {
+        NodeRows {
+            total: local.n_global_nodes(),
+            at: local.node_offsets[local.rank],
+            ids: local.node_original[..local.n_owned_nodes].to_vec(),
+        }
+    }
+}
+
 impl Record {
     pub fn new(kind: &str, fingerprint: Fingerprint) -> Record {
         Record {
@@ -433,7 +444,8 @@ pub struct InnerState {
     pub balance: [f64; 4],
 }
 
-const SUM_NAMES: [&str; 3] = ["inner/sum_flux", "inner/sum_normal_stress", "inner/sum_shear_stress"];
+/// The running sums of J, σ, τ in a checkpoint inside an inner loop.
+pub const SUM_NAMES: [&str; 3] = ["inner/sum_flux", "inner/sum_normal_stress", "inner/sum_shear_stress"];
 
 impl Checkpoint {
     /// The growth state as a record (plus whatever `extra` the run adds).

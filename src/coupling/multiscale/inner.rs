@@ -5,19 +5,24 @@ use super::*;
 use crate::physics::Discrete;
 
 /// The FSI predictor's history in a checkpoint: the level before, by
-/// field, and the step that led from it.
+/// field (this rank's rows), and the step that led from it.
 pub(super) fn put_previous_level(
     r: &mut Record,
-    world: &SimpleCommunicator,
     local: &LocalMesh,
     layout: &DofLayout,
     previous: Option<(Vec<f64>, f64)>,
-    n_nodes: usize,
 ) {
     let Some((before, dt)) = previous else { return };
-    let dense = dense::gather_layout(world, local, layout, &before, n_nodes);
-    for (f, values) in layout.fields.iter().zip(dense) {
-        r.put(&format!("inner/previous/{}", f.name), f.ncomp, values);
+    for f in &layout.fields {
+        // This rank's rows (−0.0 where the field does not live).
+        let nc = f.ncomp;
+        let owned: Vec<f64> = (0..local.n_owned_nodes)
+            .flat_map(|l| match f.node_local[l] {
+                k if k >= 0 => before[k as usize..k as usize + nc].to_vec(),
+                _ => vec![-0.0; nc],
+            })
+            .collect();
+        r.put_node_rows(&format!("inner/previous/{}", f.name), nc, owned);
     }
     r.put_scalar("inner/previous_dt", dt);
 }
@@ -409,7 +414,7 @@ impl InnerLoop<'_, '_> {
     fn save_and_stop(&self, p: &InnerProgress, out_dir: &Path, timers: &mut Timers) -> Result<Error> {
         let tio = Instant::now();
         let (st, local, world) = (self.st, self.local, self.world);
-        let (dim, n_nodes, no) = (st.mesh.dim, st.mesh.n_nodes(), local.n_owned_nodes);
+        let (dim, no) = (st.mesh.dim, local.n_owned_nodes);
         let path = checkpoint::inner_path_for(out_dir, st.step, p.steps);
         let (d, u, pr, vs) = match self.fsi.as_ref() {
             Some(f) => {
@@ -424,27 +429,22 @@ impl InnerLoop<'_, '_> {
             ),
         };
         let b = p.report.as_ref().map(|r| r.balance).unwrap_or_default();
-        let gather = |v: &[f64], nc: usize| dense::gather_nodes(world, local, v, nc, n_nodes);
         let ck = Checkpoint {
             growth_step: st.step,
             t_bio: st.t_bio,
             t_fast: p.t,
             dim,
-            coords: gather(&local.coords[..no * dim], dim),
+            coords: Vec::new(),
             has_flow: self.fsi.is_some(),
-            velocity: gather(&u, dim),
-            pressure: gather(&pr, 1),
-            phi: gather(&self.tr.owned_node_values()?, 1),
+            velocity: Vec::new(),
+            pressure: Vec::new(),
+            phi: Vec::new(),
             partition: st.part.clone(),
             inner: Some(InnerState {
                 steps_done: p.steps,
-                displacement: gather(&d, dim),
-                structure_velocity: gather(&vs, dim),
-                sums: [
-                    gather(&p.sum.flux, 1),
-                    gather(&p.sum.normal_stress, 1),
-                    gather(&p.sum.shear_stress, 1),
-                ],
+                displacement: Vec::new(),
+                structure_velocity: Vec::new(),
+                sums: [Vec::new(), Vec::new(), Vec::new()],
                 fsi_newton_max: p.fsi_newton_max,
                 transport_newton_max: p.transport_newton_max,
                 last_change: p.last_change.min(f64::MAX),
@@ -453,9 +453,6 @@ impl InnerLoop<'_, '_> {
         };
         let mut extra = st.extra_record();
         extra.put("inner/transport_hidden", 1, self.tr.hidden_state().to_vec());
-        if let Some(f) = self.fsi.as_ref() {
-            put_previous_level(&mut extra, world, local, &f.layout, f.previous_level(), n_nodes);
-        }
         if self.by_periods {
             save_periods(
                 &mut extra,
@@ -466,8 +463,31 @@ impl InnerLoop<'_, '_> {
                 &p.periods,
             );
         }
-        ck.into_record(st.fingerprint.clone(), extra)
-            .write(&path, world)
+        let mut r = ck.into_record(st.fingerprint.clone(), extra);
+        // The node arrays by rows: each rank writes its owned nodes'.
+        r.node_rows = Some(checkpoint::NodeRows::of(local));
+        let mut rows: Vec<(&str, usize, Vec<f64>)> = vec![
+            ("coords", dim, local.coords[..no * dim].to_vec()),
+            ("velocity", dim, u),
+            ("pressure", 1, pr),
+            ("phi", 1, self.tr.owned_node_values()?),
+            ("inner/displacement", dim, d),
+            ("inner/structure_velocity", dim, vs),
+        ];
+        let sums = [&p.sum.flux, &p.sum.normal_stress, &p.sum.shear_stress];
+        rows.extend(
+            checkpoint::SUM_NAMES
+                .iter()
+                .zip(sums)
+                .map(|(name, v)| (*name, 1, v.clone())),
+        );
+        for (name, nc, v) in rows {
+            r.put_node_rows(name, nc, v);
+        }
+        if let Some(f) = self.fsi.as_ref() {
+            put_previous_level(&mut r, local, &f.layout, f.previous_level());
+        }
+        r.write(&path, world)
             .map_err(|e| Error::runtime(format!("writing {}: {}", path.display(), e.0)))?;
         timers.io += tio.elapsed().as_secs_f64();
         Ok(Error::interrupted(format!(

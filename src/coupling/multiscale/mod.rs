@@ -1077,11 +1077,7 @@ fn save_growth_step(
     let mut r = ck.into_record(st.fingerprint.clone(), st.extra_record());
     // The node arrays by rows: each rank writes its owned nodes'.
     let no = local.n_owned_nodes;
-    r.node_rows = Some(checkpoint::NodeRows {
-        total: local.n_global_nodes(),
-        at: local.node_offsets[local.rank],
-        ids: local.node_original[..no].to_vec(),
-    });
+    r.node_rows = Some(checkpoint::NodeRows::of(local));
     r.put_node_rows("coords", d, local.coords[..no * d].to_vec());
     r.put_node_rows("velocity", d, st.velocity.clone());
     r.put_node_rows("pressure", 1, st.pressure.clone());
