@@ -2,7 +2,7 @@
 //! numbering (independent of the partition), and back: what checkpoints
 //! store, so that a restart finds every value at its node on any rank.
 
-use crate::fem::DofLayout;
+use crate::fem::{DofLayout, FieldDofs};
 use crate::mesh::LocalMesh;
 use mpi::collective::SystemOperation;
 use mpi::topology::SimpleCommunicator;
@@ -53,15 +53,19 @@ pub fn gather_layout(
     layout
         .fields
         .iter()
-        .map(|f| {
-            let nc = f.ncomp;
-            let owned: Vec<f64> = (0..mesh.n_owned_nodes)
-                .flat_map(|l| match f.node_local[l] {
-                    k if k >= 0 => local[k as usize..k as usize + nc].to_vec(),
-                    _ => vec![-0.0; nc],
-                })
-                .collect();
-            gather_nodes(comm, mesh, &owned, nc, n_nodes)
+        .map(|f| gather_nodes(comm, mesh, &owned_field(mesh, f, local), f.ncomp, n_nodes))
+        .collect()
+}
+
+/// The values of field `f` at the owned nodes of `mesh` (`ncomp` each)
+/// from a local (ghosted) vector of its layout; −0.0 where the field does
+/// not live (the identity of the sum that gathers them).
+pub fn owned_field(mesh: &LocalMesh, f: &FieldDofs, local: &[f64]) -> Vec<f64> {
+    let nc = f.ncomp;
+    (0..mesh.n_owned_nodes)
+        .flat_map(|l| match f.node_local[l] {
+            k if k >= 0 => local[k as usize..k as usize + nc].to_vec(),
+            _ => vec![-0.0; nc],
         })
         .collect()
 }

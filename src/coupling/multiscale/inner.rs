@@ -14,15 +14,8 @@ pub(super) fn put_previous_level(
 ) {
     let Some((before, dt)) = previous else { return };
     for f in &layout.fields {
-        // This rank's rows (−0.0 where the field does not live).
-        let nc = f.ncomp;
-        let owned: Vec<f64> = (0..local.n_owned_nodes)
-            .flat_map(|l| match f.node_local[l] {
-                k if k >= 0 => before[k as usize..k as usize + nc].to_vec(),
-                _ => vec![-0.0; nc],
-            })
-            .collect();
-        r.put_node_rows(&format!("inner/previous/{}", f.name), nc, owned);
+        let owned = dense::owned_field(local, f, &before);
+        r.put_node_rows(&format!("inner/previous/{}", f.name), f.ncomp, owned);
     }
     r.put_scalar("inner/previous_dt", dt);
 }

@@ -113,7 +113,7 @@ fn quality_over_ranks(local: &LocalMesh, moved: &[f64], world: &SimpleCommunicat
 
 /// The nodal values `owned` (by owned node, `ncomp` per node, the one
 /// field of `layout`) at every local node, ghosts included. Collective.
-pub(super) fn with_ghosts(world: &SimpleCommunicator, layout: &DofLayout, owned: &[f64]) -> Result<Vec<f64>> {
+fn with_ghosts(world: &SimpleCommunicator, layout: &DofLayout, owned: &[f64]) -> Result<Vec<f64>> {
     let f = &layout.fields[0];
     let nc = f.ncomp;
     let mut v = GhostedVector::new(world, layout.n_owned, &layout.ghosts)?;
