@@ -111,6 +111,41 @@ fn turek_hron_fsi3_flaps_at_the_benchmark_frequencies() {
     assert!(turned < 0.85 * unturned, "{turned} vs {unturned} fresh Jacobians");
 }
 
+/// The Newton tolerance of a time step is relative to |R| at the step's
+/// start (`fsi.newton_reference = "step-start"`): then the predictor, which
+/// puts the first iterate 20 times closer in |R| once the flag bends
+/// smoothly, saves iterations. Relative to the predicted first iterate
+/// ("first-iterate") the same tolerance is tighter in absolute terms, and
+/// the iterations stay. FSI2 on the coarsest mesh (H = 0.016, Δt = 5 ms),
+/// the first 1.5 s, 2 ranks.
+#[test]
+fn a_newton_tolerance_relative_to_the_step_start_saves_iterations() {
+    let coarse = ["mesh.file=\"meshes/turek-hron-fsi-H16.msh\"", "time.t_end=1.5"];
+    let run = |name: &str, reference: &str| {
+        let mut sets = coarse.to_vec();
+        let key = format!("fsi.newton_reference=\"{reference}\"");
+        sets.push(&key);
+        run_fresh(name, "turek-hron-fsi2.toml", 2, &sets).1
+    };
+    let start = run("fsi2-coarse-step-start", "step-start");
+    let first = run("fsi2-coarse-first-iterate", "first-iterate");
+    let (a, b) = (
+        num(&start, "newton_iterations_total"),
+        num(&first, "newton_iterations_total"),
+    );
+    eprintln!("FSI2 H16 to t = 1.5 s: {a} Newton iterations relative to the step start, {b} to the first iterate");
+    assert!(a < 0.9 * b, "{a} vs {b} Newton iterations");
+    // Every step stops at |R| ≤ 1e-8 of its start: over 300 steps the two
+    // stay within 1e-6 of the displacement and force scales (measured:
+    // 2e-11 m in u_x(A) and 3e-12 m in u_y(A) = 2.4e-4 m, 3e-7 N of lift
+    // against a drag of 136 N).
+    let (uy, drag) = (num(&start, "uy_A").abs(), num(&start, "drag"));
+    for (key, scale) in [("ux_A", uy), ("uy_A", uy), ("drag", drag), ("lift", drag)] {
+        let d = (num(&start, key) - num(&first, key)).abs();
+        assert!(d <= 1e-6 * scale, "{key}: {} vs {}", num(&start, key), num(&first, key));
+    }
+}
+
 /// Coarse FSI1 (H = 0.008): 1 and 2 ranks agree.
 #[test]
 fn fsi1_one_and_two_ranks_agree() {

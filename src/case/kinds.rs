@@ -109,6 +109,18 @@ named!(
 );
 
 named!(
+    /// What the FSI Newton tolerance of a time step is relative to
+    /// (`fsi.newton_reference`).
+    NewtonReference, "fsi.newton_reference" {
+        /// |R| at the old level with the new boundary values: the same for
+        /// any predictor, so a better one saves iterations.
+        StepStart = "step-start",
+        /// |R| at the predicted first iterate (SNES's own rtol).
+        FirstIterate = "first-iterate",
+    }
+);
+
+named!(
     /// The FSI fluid mesh model (`ale.model`).
     AleModel, "ale.model" {
         Linear = "linear",
@@ -289,6 +301,9 @@ mod tests {
 
     #[test]
     fn names_round_trip_and_unknown_names_are_explained() {
+        for &n in NewtonReference::NAMES {
+            assert_eq!(NewtonReference::try_from(n.to_owned()).unwrap().name(), n);
+        }
         for &n in FsiSolver::NAMES {
             assert_eq!(FsiSolver::try_from(n.to_owned()).unwrap().name(), n);
         }

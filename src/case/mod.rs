@@ -255,6 +255,11 @@ pub struct FsiSection {
     /// rotation since it was assembled (the structure laws are objective),
     /// so that it stays close to the current Jacobian for longer.
     pub corotate: bool,
+    /// Transient runs: Newton stops at `solver.newton_rtol` times |R| at
+    /// the step's start ("step-start": the old level with the new boundary
+    /// values) or at the predicted first iterate ("first-iterate"),
+    /// whichever is larger.
+    pub newton_reference: NewtonReference,
 }
 
 fn default_periods() -> usize {
@@ -285,6 +290,7 @@ impl Default for FsiSection {
             jacobian_reuse_contraction: default_jacobian_reuse(),
             anderson_depth: default_anderson_depth(),
             corotate: true,
+            newton_reference: NewtonReference::StepStart,
         }
     }
 }

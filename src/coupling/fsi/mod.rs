@@ -27,7 +27,7 @@
 
 mod newton;
 
-use crate::case::{AleModel, BoundaryField, BoundaryKind, FsiSolver, LoadedCase, ViscousForm};
+use crate::case::{AleModel, BoundaryField, BoundaryKind, FsiSolver, LoadedCase, NewtonReference, ViscousForm};
 use crate::error::{Error, Result};
 use crate::expr::Expr;
 use crate::fem::dual::{Dual, Scalar};
@@ -336,6 +336,11 @@ pub struct Fsi<'m> {
     pub state: GhostedVector,
     pub(super) dirichlet_rows: Vec<Int>,
     pub(super) newton_rtol: f64,
+    /// Newton's tolerance in a time step is relative to |R| at the step's
+    /// start too (`fsi.newton_reference = "step-start"`), which is then
+    /// kept here for the coming step.
+    pub(super) relative_to_start: bool,
+    pub(super) start_norm: Option<f64>,
     pub(super) newton_max: usize,
     /// When the preconditioner (LU factors, or the splits' blocks and AMG
     /// hierarchies) is kept for the next Newton iteration.
@@ -463,6 +468,8 @@ impl<'m> Fsi<'m> {
             state,
             dirichlet_rows: Vec::new(),
             newton_rtol: c.solver.newton_rtol,
+            relative_to_start: c.fsi.newton_reference == NewtonReference::StepStart,
+            start_norm: None,
             newton_max: c.solver.newton_max_iterations,
             reuse: Reuse::of_case(c),
             fresh_iterations: 0,

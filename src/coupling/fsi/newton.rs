@@ -41,6 +41,9 @@ pub(super) struct FsiStep<'a, 'm> {
     norm: f64,
     first: f64,
     before_update: f64,
+    /// |R| at the step's start (transient runs): the tolerance is
+    /// `newton_rtol` times it, or times `first` if that is larger.
+    start: Option<f64>,
     /// |R| and the iteration where the current Jacobian took over.
     base: (f64, usize),
     iteration: usize,
@@ -104,6 +107,7 @@ impl<'a, 'm> FsiStep<'a, 'm> {
         let (idx, val) = fsi.dirichlet_entries(t_new);
         let constrained = crate::physics::owned_values_of(&fsi.dirichlet_rows, &idx, &val);
         let anderson = crate::coupling::anderson::Anderson::new(fsi.anderson_depth);
+        let start = fsi.start_norm.take();
         FsiStep {
             fsi,
             dt,
@@ -111,6 +115,7 @@ impl<'a, 'm> FsiStep<'a, 'm> {
             norm: f64::INFINITY,
             first: 0.0,
             before_update: f64::INFINITY,
+            start,
             base: (f64::INFINITY, 0),
             iteration: 0,
             kept: false,
@@ -142,6 +147,17 @@ impl<'a, 'm> FsiStep<'a, 'm> {
     fn residual_at(&mut self, x: &Vector, f: &mut Vector) -> Result<std::result::Result<f64, String>> {
         self.load(x)?;
         self.residual_of_loaded(x, f)
+    }
+
+    /// |R| at `x` (residual into `f`), None when `x` is not admissible.
+    pub(super) fn residual_norm(&mut self, x: &Vector, f: &mut Vector) -> Result<Option<f64>> {
+        Ok(self.residual_at(x, f)?.ok())
+    }
+
+    /// The |R| Newton stops at: `newton_rtol` times the larger of the
+    /// step's start and its first iterate.
+    fn target(&self) -> f64 {
+        self.fsi.newton_rtol * self.first.max(self.start.unwrap_or(0.0))
     }
 
     /// [`Self::residual_at`] for the `x` that [`Self::load`] has just loaded.
@@ -184,7 +200,7 @@ impl<'a, 'm> FsiStep<'a, 'm> {
         let left = f.newton_max.saturating_sub(self.iteration);
         let slow = (since >= 2 && average > c)
             || self.norm > 0.5 * self.before_update
-            || (since >= 1 && !chord_keeps_pace(average, self.norm, f.newton_rtol * self.first, left));
+            || (since >= 1 && !chord_keeps_pace(average, self.norm, self.target(), left));
         !slow
     }
 
@@ -378,7 +394,7 @@ impl<'a, 'm> FsiStep<'a, 'm> {
                 return Ok(None);
             }
         };
-        if self.kept && norm > fnorm && norm > self.fsi.newton_rtol * self.first {
+        if self.kept && norm > fnorm && norm > self.target() {
             // A stale Jacobian's update that raised |R| is undone; the next
             // Jacobian is fresh.
             crate::log::debug("fsi: the kept Jacobian's update raised |R|; undone");
@@ -425,6 +441,11 @@ impl NonlinearProblem for FsiStep<'_, '_> {
     fn observe_norm(&mut self, fnorm: f64) {
         if self.iteration == 0 {
             self.first = fnorm;
+            if let Some(start) = self.start {
+                crate::log::debug(&format!(
+                    "fsi: |R| {start:.3e} at the step's start, {fnorm:.3e} at the predicted first iterate"
+                ));
+            }
         }
         self.norm = fnorm;
     }
@@ -451,7 +472,8 @@ impl NonlinearProblem for FsiStep<'_, '_> {
     }
 
     fn absolute_tolerance(&self) -> Option<f64> {
-        Some((ROUND_OFF * self.fsi.residual_scale).max(f64::MIN_POSITIVE))
+        let start = self.fsi.newton_rtol * self.start.unwrap_or(0.0);
+        Some((ROUND_OFF * self.fsi.residual_scale).max(start).max(f64::MIN_POSITIVE))
     }
 
     fn line_search(

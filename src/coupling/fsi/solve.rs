@@ -22,6 +22,9 @@ impl<'m> Fsi<'m> {
         let tr = self.transient.as_mut().expect("a transient FSI run");
         self.state.read_local_into(&mut tr.old)?;
         let t_new = self.time + tr.dt;
+        if self.relative_to_start {
+            self.start_norm = self.start_residual_norm(t_new)?;
+        }
         self.predict()?;
         let report = self.newton(t_new)?;
         // vⁿ⁺¹ = (d − dⁿ)/(θΔt) − (1 − θ)/θ vⁿ on the displacement slots.
@@ -40,6 +43,25 @@ impl<'m> Fsi<'m> {
         tr.previous = Some((tr.old.clone(), tr.dt));
         self.time = t_new;
         Ok(report)
+    }
+
+    /// |R| at the step's start: the old level with the boundary values of
+    /// `t_new` (None when that is not admissible). Newton's tolerance is
+    /// relative to it rather than to the predicted first iterate's |R|
+    /// alone, so that a better predictor saves iterations instead of
+    /// tightening the tolerance (in FSI2's flapping the predicted first |R|
+    /// is about 20 times smaller than this one).
+    fn start_residual_norm(&mut self, t_new: f64) -> Result<Option<f64>> {
+        let mut x = Vector::new(self.comm, self.layout.n_owned)?;
+        x.copy_from(self.state.vector())?;
+        let (idx, val) = self.dirichlet_entries(t_new);
+        x.set_values(&idx, &val)?;
+        x.assemble()?;
+        let mut f = x.duplicate()?;
+        self.prepare_structure_step();
+        let norm = newton::FsiStep::new(self, t_new, false).residual_norm(&x, &mut f);
+        self.forget_structure_step();
+        norm
     }
 
     /// The first Newton iterate of a step. Displacement: the θ-scheme's
