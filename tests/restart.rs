@@ -475,9 +475,10 @@ fn a_checkpoint_of_another_case_or_mesh_or_a_damaged_one_is_refused() {
     let mut other_mesh = heat.to_vec();
     other_mesh.push("mesh.x={points=[0.0,1.0],cells=[31]}");
     refused(&other_mesh, &ck, &["another mesh"]);
-    // One flipped bit in the data of Φ: found by its checksum.
+    // One flipped bit in the data of Φ (node rows, written in parallel):
+    // found by the file's digest.
     let bytes = std::fs::read(&ck).unwrap();
-    let phi = H5File::open(&ck).unwrap().read_f64("/real/phi").unwrap().1;
+    let phi = H5File::open(&ck).unwrap().read_f64("/node/phi").unwrap().1;
     let probe = phi[phi.len() / 2].to_le_bytes();
     let at = bytes
         .windows(8)

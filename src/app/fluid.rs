@@ -161,7 +161,7 @@ impl Problem for FluidRun<'_> {
     }
 
     fn save(&self, r: &mut Record) -> Result<()> {
-        restart::put_layout(r, "state", self.cx.s, self.cx.world, &self.fluid.local_state()?);
+        restart::put_layout(r, "state", self.cx.s, &self.fluid.local_state()?);
         Ok(())
     }
 

@@ -215,19 +215,19 @@ impl Problem for FsiRun<'_> {
 
     fn save(&self, r: &mut Record) -> Result<()> {
         let snap = self.fsi.snapshot()?;
-        let (s, world) = (self.cx.s, self.cx.world);
-        restart::put_layout(r, "state", s, world, &snap.state);
-        restart::put_layout(r, "node_velocity", s, world, &snap.velocity);
+        let s = self.cx.s;
+        restart::put_layout(r, "state", s, &snap.state);
+        restart::put_layout(r, "node_velocity", s, &snap.velocity);
         if let Some((before, dt)) = &snap.previous {
-            restart::put_layout(r, "previous", s, world, before);
+            restart::put_layout(r, "previous", s, before);
             r.put_scalar("previous_dt", *dt);
         }
         r.put_ints("refactor", vec![i64::from(snap.refactor)]);
         r.put_scalar("factored_dt", snap.factored_dt);
         r.put_ints("fresh_iterations", vec![snap.fresh_iterations as i64]);
         if let Some(j) = &snap.factored_at {
-            restart::put_layout(r, "jacobian/iterate", s, world, &j.iterate);
-            restart::put_layout(r, "jacobian/old", s, world, &j.old);
+            restart::put_layout(r, "jacobian/iterate", s, &j.iterate);
+            restart::put_layout(r, "jacobian/old", s, &j.old);
             r.put_scalar("jacobian/dt", j.dt);
         }
         let totals = [

@@ -199,11 +199,17 @@ pub fn read_state(path: &Path, kind: &str, fingerprint: &Fingerprint) -> Result<
 }
 
 /// A local vector of the set-up's layout (or an owned dof array: only
-/// owned entries are read), one whole-mesh array per field. Collective.
-pub fn put_layout(r: &mut Record, name: &str, s: &Setup, world: &SimpleCommunicator, local: &[f64]) {
-    let dense = dense::gather_layout(world, &s.mesh, &s.layout, local, s.global_nodes);
-    for (f, values) in s.layout.fields.iter().zip(dense) {
-        r.put(&format!("{name}/{}", f.name), f.ncomp, values);
+/// owned entries are read), one array of node rows per field: each rank
+/// holds and writes its owned nodes' rows, and no rank a whole-mesh array
+/// (reading puts the rows back by mesh id).
+pub fn put_layout(r: &mut Record, name: &str, s: &Setup, local: &[f64]) {
+    r.node_rows.get_or_insert_with(|| checkpoint::NodeRows::of(&s.mesh));
+    for f in &s.layout.fields {
+        r.put_node_rows(
+            &format!("{name}/{}", f.name),
+            f.ncomp,
+            dense::owned_field(&s.mesh, f, local),
+        );
     }
 }
 

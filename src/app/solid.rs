@@ -213,10 +213,10 @@ impl Problem for Dynamics<'_> {
 
     fn save(&self, r: &mut Record) -> Result<()> {
         let [u, v, res] = self.solid.dynamic_state()?;
-        let (s, world) = (self.cx.s, self.cx.world);
-        restart::put_layout(r, "displacement", s, world, &u);
-        restart::put_layout(r, "velocity", s, world, &v);
-        restart::put_layout(r, "residual", s, world, &res);
+        let s = self.cx.s;
+        restart::put_layout(r, "displacement", s, &u);
+        restart::put_layout(r, "velocity", s, &v);
+        restart::put_layout(r, "residual", s, &res);
         restart::put_totals(r, &[("energy_initial", self.energy_initial), ("drift", self.drift)]);
         Ok(())
     }

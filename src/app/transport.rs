@@ -252,10 +252,11 @@ impl Problem for TransportRun<'_> {
     }
 
     fn save(&self, r: &mut Record) -> Result<()> {
-        let (s, world) = (self.cx.s, self.cx.world);
-        let phi = self.solver.owned_node_values()?;
-        let dense = crate::io::dense::gather_nodes(world, &s.mesh, &phi, 1, s.global_nodes);
-        r.put("phi", 1, dense);
+        let s = self.cx.s;
+        // Each rank writes its owned nodes' rows (see `restart::put_layout`).
+        r.node_rows
+            .get_or_insert_with(|| crate::io::checkpoint::NodeRows::of(&s.mesh));
+        r.put_node_rows("phi", 1, self.solver.owned_node_values()?);
         r.put("hidden", 1, self.solver.hidden_state().to_vec());
         restart::put_totals(r, &self.balance.named());
         Ok(())

@@ -41,22 +41,6 @@ pub fn scatter_nodes(mesh: &LocalMesh, dense: &[f64], ncomp: usize, ghosts: bool
         .collect()
 }
 
-/// A local (ghosted) vector of `layout` as one whole-mesh array per field
-/// (`ncomp` per node, zero where the field does not live). Collective.
-pub fn gather_layout(
-    comm: &SimpleCommunicator,
-    mesh: &LocalMesh,
-    layout: &DofLayout,
-    local: &[f64],
-    n_nodes: usize,
-) -> Vec<Vec<f64>> {
-    layout
-        .fields
-        .iter()
-        .map(|f| gather_nodes(comm, mesh, &owned_field(mesh, f, local), f.ncomp, n_nodes))
-        .collect()
-}
-
 /// The values of field `f` at the owned nodes of `mesh` (`ncomp` each)
 /// from a local (ghosted) vector of its layout; −0.0 where the field does
 /// not live (the identity of the sum that gathers them).
