@@ -94,3 +94,40 @@ def write_section(name, body, doc="performance.md"):
     tmp = doc.with_suffix(".md.tmp")
     tmp.write_text(text)
     tmp.replace(doc)
+
+
+def crossings(t, y):
+    """Upward crossings of the mean of the second half (the signal must have
+    been a twentieth of its range below it since the last one, so that
+    ripples do not count), interpolated in time: (index, time)."""
+    half = len(y) // 2
+    level = sum(y[half:]) / (len(y) - half)
+    band = 0.05 * (max(y[half:]) - min(y[half:]))
+    out, armed = [], False
+    for k in range(1, len(y)):
+        armed |= y[k - 1] < level - band
+        if armed and y[k - 1] < level <= y[k]:
+            out.append((k, t[k - 1] + (level - y[k - 1]) / (y[k] - y[k - 1]) * (t[k] - t[k - 1])))
+            armed = False
+    return out
+
+
+def periodic_of_rows(rows, t_from, periods=2):
+    """The twelve quantities as Turek & Hron define them, from time-series
+    rows (dicts of the CSV columns): over the last period of each signal,
+    mean = (max + min)/2 and amplitude = (max - min)/2; the frequency over
+    the last `periods` periods. Only the rows after `t_from` (the settled
+    window) are used."""
+    t_all = [float(r["time"]) for r in rows]
+    out = {}
+    for q in ("ux_A", "uy_A", "drag", "lift"):
+        t = [x for x in t_all if x >= t_from]
+        y = [float(r[q]) for r, x in zip(rows, t_all) if x >= t_from]
+        c = crossings(t, y)
+        if len(c) < periods + 1:
+            continue
+        last = y[c[-2][0]:c[-1][0] + 1]
+        out[f"{q}_mean"] = 0.5 * (max(last) + min(last))
+        out[f"{q}_amplitude"] = 0.5 * (max(last) - min(last))
+        out[f"{q}_frequency"] = periods / (c[-1][1] - c[-1 - periods][1])
+    return out

@@ -135,10 +135,11 @@ fn a_newton_tolerance_relative_to_the_step_start_saves_iterations() {
     );
     eprintln!("FSI2 H16 to t = 1.5 s: {a} Newton iterations relative to the step start, {b} to the first iterate");
     assert!(a < 0.9 * b, "{a} vs {b} Newton iterations");
-    // Every step stops at |R| ≤ 1e-8 of its start: over 300 steps the two
-    // stay within 1e-6 of the displacement and force scales (measured:
-    // 2e-11 m in u_x(A) and 3e-12 m in u_y(A) = 2.4e-4 m, 3e-7 N of lift
-    // against a drag of 136 N).
+    // Every step stops at |R| ≤ 1e-8 of its start's |R| (or of the first
+    // iterate's, if larger; before, of the first iterate's alone): over
+    // 300 steps the two stay within 1e-6 of the displacement and force
+    // scales (measured: 2e-11 m in u_x(A) and 3e-12 m in u_y(A) = 2.4e-4 m,
+    // 3e-7 N of lift against a drag of 136 N).
     let (uy, drag) = (num(&start, "uy_A").abs(), num(&start, "drag"));
     for (key, scale) in [("ux_A", uy), ("uy_A", uy), ("drag", drag), ("lift", drag)] {
         let d = (num(&start, key) - num(&first, key)).abs();

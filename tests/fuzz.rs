@@ -10,7 +10,7 @@
 
 mod common;
 use biofilm::expr::Expr;
-use biofilm::io::checkpoint::{Fingerprint, Record};
+use biofilm::io::checkpoint::{Fingerprint, NodeRows, Record};
 use common::*;
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -267,7 +267,13 @@ fn sample_checkpoint(path: &Path) {
             mesh: "2D, 25 nodes, 16 cells, digest 0123456789abcdef".into(),
         },
     );
-    r.put("phi", 1, (0..25).map(|i| (i as f64 * 0.37).sin()).collect());
+    // Node arrays by rows, each row with its mesh id (here in reverse).
+    r.node_rows = Some(NodeRows {
+        total: 25,
+        at: 0,
+        ids: (0..25).rev().collect(),
+    });
+    r.put_node_rows("phi", 1, (0..25).map(|i| (i as f64 * 0.37).sin()).collect());
     r.put("series", 3, (0..30).map(|i| i as f64 / 7.0).collect());
     r.put_ints("loop/step", vec![10]);
     r.put_ints("loop/ranks", vec![1]);
@@ -281,7 +287,9 @@ fn the_checkpoint_reader_survives_damaged_files() {
     let dir = out_dir("fuzz-checkpoint");
     let original = dir.join("original.h5");
     sample_checkpoint(&original);
-    assert!(Record::read(&original).is_ok(), "the sample reads back");
+    let back = Record::read(&original).expect("the sample reads back");
+    let phi = back.reals("phi", 25).expect("the node rows back by mesh id");
+    assert_eq!(phi[24], 0.0f64.sin(), "row 0 holds mesh id 24");
     let seeds = vec![read(&original)];
     let words = ["\0", "\u{ff}", "HDF", "biofilm-sealed-hdf5 1 0\n"];
     let damaged = dir.join("damaged.h5");

@@ -47,6 +47,11 @@ fn flatten(prefix: &str, v: &toml::Value, out: &mut Vec<String>) {
     }
 }
 
+/// Keys added after checkpoints were first written, with the value that
+/// does what the code did before the key existed: a checkpoint without the
+/// key matches a case with that value (and the refusal of one says so).
+const BEFORE_THE_KEY: [(&str, &str); 2] = [("fsi.corotate", "false"), ("fsi.newton_reference", "\"first-iterate\"")];
+
 /// The first difference between two fingerprints, as "key: was → is".
 pub fn first_difference(saved: &str, now: &str) -> Option<String> {
     let split = |s: &str| -> std::collections::BTreeMap<String, String> {
@@ -59,6 +64,12 @@ pub fn first_difference(saved: &str, now: &str) -> Option<String> {
     let keys: std::collections::BTreeSet<&String> = a.keys().chain(b.keys()).collect();
     let found = keys.into_iter().find_map(|k| {
         let (x, y) = (a.get(k), b.get(k));
+        let before = BEFORE_THE_KEY.iter().find(|(key, _)| key == k).map(|(_, v)| *v);
+        if let (None, Some(y), Some(before)) = (x, y, before) {
+            return (y != before).then(|| {
+                format!("{k} is not in the checkpoint (written before the key existed, as with {k} = {before}), {} in this case; set {k} = {before} to continue it", crate::error::clip(y, 40))
+            });
+        }
         (x != y).then(|| {
             let show = |v: Option<&String>| v.map_or("(unset)".to_string(), |v| crate::error::clip(v, 40));
             format!("{k} = {} in the checkpoint, {} in this case", show(x), show(y))
@@ -70,6 +81,21 @@ pub fn first_difference(saved: &str, now: &str) -> Option<String> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_checkpoint_from_before_a_key_matches_the_value_that_was_the_behaviour() {
+        let saved = "time.dt = 0.01";
+        let legacy = "fsi.newton_reference = \"first-iterate\"\ntime.dt = 0.01";
+        assert_eq!(first_difference(saved, legacy), None);
+        let now = "fsi.newton_reference = \"step-start\"\ntime.dt = 0.01";
+        let d = first_difference(saved, now).unwrap();
+        assert!(
+            d.contains("set fsi.newton_reference = \"first-iterate\" to continue it"),
+            "{d}"
+        );
+        // A key the code does not list stays a difference.
+        assert!(first_difference(saved, "fsi.other = 1\ntime.dt = 0.01").is_some());
+    }
 
     #[test]
     fn differences_name_the_key_and_free_keys_are_ignored() {

@@ -186,11 +186,7 @@ impl Record {
         }
         let written = (|| {
             let f = opened?;
-            let ids: Vec<i64> = rows.ids.iter().map(|&m| m as i64).collect();
-            f.write_rows_i64("/node_ids", rows.total, 1, rows.at, &ids)?;
-            for (name, (cols, v)) in &self.node_reals {
-                f.write_rows_f64(&format!("/node/{name}"), rows.total, *cols, rows.at, v)?;
-            }
+            self.write_node_rows(&f, rows)?;
             // Written last: a file without it was not finished.
             let me = if comm.rank() == 0 { &[FORMAT_ROWS][..] } else { &[] };
             f.write_rows_i64("/complete", 1, 1, 0, me)?;
@@ -201,15 +197,42 @@ impl Record {
         on_rank_0(comm, path, || finish(&tmp, path))
     }
 
+    /// This process's rows of the node arrays and their mesh ids.
+    fn write_node_rows(&self, f: &H5File, rows: &NodeRows) -> Result<(), H5Error> {
+        let ids: Vec<i64> = rows.ids.iter().map(|&m| m as i64).collect();
+        f.write_rows_i64("/node_ids", rows.total, 1, rows.at, &ids)?;
+        for (name, (cols, v)) in &self.node_reals {
+            f.write_rows_f64(&format!("/node/{name}"), rows.total, *cols, rows.at, v)?;
+        }
+        Ok(())
+    }
+
     /// Write the file by this process alone (what rank 0 does in
-    /// [`Record::write`]).
+    /// [`Record::write`]); node rows only when this process holds them all.
     pub fn write_file(&self, path: &Path) -> Result<(), H5Error> {
+        if let Some(rows) = &self.node_rows {
+            if rows.at != 0 || rows.ids.len() != rows.total {
+                return Err(H5Error(format!(
+                    "{}: this process holds {} of the {} node rows; a record of one rank's part is written by all ranks together",
+                    path.display(),
+                    rows.ids.len(),
+                    rows.total
+                )));
+            }
+        }
         let tmp = super::run_dir::temporary_name(path);
         self.write_contents(&tmp)?;
         {
             let f = H5File::reopen_serial(&tmp)?;
+            let format = match &self.node_rows {
+                Some(rows) => {
+                    self.write_node_rows(&f, rows)?;
+                    FORMAT_ROWS
+                }
+                None => FORMAT,
+            };
             // Written last: a file without it was not finished.
-            f.write_rows_i64("/complete", 1, 1, 0, &[FORMAT])?;
+            f.write_rows_i64("/complete", 1, 1, 0, &[format])?;
             f.flush()?;
         }
         finish(&tmp, path)
@@ -562,6 +585,35 @@ mod tests {
         let mut r = ck.into_record(Fingerprint::default(), Record::default());
         r.put_ints("growth_step", vec![step]);
         r
+    }
+
+    #[test]
+    fn one_process_writes_node_rows_only_when_it_holds_them_all() {
+        let dir = std::env::temp_dir().join(format!("biofilm-rows-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let fp = Fingerprint::default();
+        let mut r = Record::new("fsi", fp);
+        r.node_rows = Some(NodeRows {
+            total: 3,
+            at: 0,
+            ids: vec![2, 0, 1],
+        });
+        r.put_node_rows("u", 2, vec![2.0, 2.5, 0.0, 0.5, 1.0, 1.5]);
+        let whole = dir.join("whole.h5");
+        r.write_file(&whole).unwrap();
+        let back = Record::read(&whole).unwrap();
+        assert_eq!(back.reals("u", 6).unwrap(), &[0.0, 0.5, 1.0, 1.5, 2.0, 2.5]);
+        // One rank's part of a mesh: refused, nothing written.
+        r.node_rows = Some(NodeRows {
+            total: 6,
+            at: 0,
+            ids: vec![2, 0, 1],
+        });
+        let part = dir.join("part.h5");
+        let e = r.write_file(&part).unwrap_err();
+        assert!(e.0.contains("3 of the 6 node rows"), "{}", e.0);
+        assert!(!part.exists());
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]

@@ -22,11 +22,13 @@ impl<'m> Fsi<'m> {
         let tr = self.transient.as_mut().expect("a transient FSI run");
         self.state.read_local_into(&mut tr.old)?;
         let t_new = self.time + tr.dt;
+        let mut start_seconds = 0.0;
         if self.relative_to_start {
-            self.start_norm = self.start_residual_norm(t_new)?;
+            (self.start_norm, start_seconds) = self.start_residual_norm(t_new)?;
         }
         self.predict()?;
-        let report = self.newton(t_new)?;
+        let mut report = self.newton(t_new)?;
+        report.residual_seconds += start_seconds;
         // vⁿ⁺¹ = (d − dⁿ)/(θΔt) − (1 − θ)/θ vⁿ on the displacement slots.
         let mut now = Vec::new();
         self.state.read_local_into(&mut now)?;
@@ -51,7 +53,8 @@ impl<'m> Fsi<'m> {
     /// alone, so that a better predictor saves iterations instead of
     /// tightening the tolerance (in FSI2's flapping the predicted first |R|
     /// is about 20 times smaller than this one).
-    fn start_residual_norm(&mut self, t_new: f64) -> Result<Option<f64>> {
+    /// Also the seconds its assembly took.
+    fn start_residual_norm(&mut self, t_new: f64) -> Result<(Option<f64>, f64)> {
         let mut x = Vector::new(self.comm, self.layout.n_owned)?;
         x.copy_from(self.state.vector())?;
         let (idx, val) = self.dirichlet_entries(t_new);
@@ -59,9 +62,12 @@ impl<'m> Fsi<'m> {
         x.assemble()?;
         let mut f = x.duplicate()?;
         self.prepare_structure_step();
-        let norm = newton::FsiStep::new(self, t_new, false).residual_norm(&x, &mut f);
+        let mut step = newton::FsiStep::new(self, t_new, false);
+        let norm = step.residual_norm(&x, &mut f);
+        let seconds = step.report.residual_seconds;
+        drop(step);
         self.forget_structure_step();
-        norm
+        Ok((norm?, seconds))
     }
 
     /// The first Newton iterate of a step. Displacement: the θ-scheme's
