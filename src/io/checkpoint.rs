@@ -292,6 +292,8 @@ impl Record {
                 mesh: text("/fingerprint/mesh")?,
             },
         );
+        // The mesh id of each node row, read once for all node arrays.
+        let mut ids: Option<Vec<i64>> = None;
         for line in text("/index")?.lines() {
             let Some((kind, key)) = line.split_once(' ') else {
                 return Err(damaged("a damaged index".into()));
@@ -310,8 +312,11 @@ impl Record {
                 }
                 "node" => {
                     let (dims, rows) = f.read_f64(&format!("/node/{key}")).map_err(|e| damaged(e.0))?;
-                    let (_, ids) = f.read_i64("/node_ids").map_err(|e| damaged(e.0))?;
-                    let whole = by_mesh_id(&ids, dims.get(1).copied().unwrap_or(1), &rows)
+                    if ids.is_none() {
+                        ids = Some(f.read_i64("/node_ids").map_err(|e| damaged(e.0))?.1);
+                    }
+                    let ids = ids.as_deref().unwrap_or_default();
+                    let whole = by_mesh_id(ids, dims.get(1).copied().unwrap_or(1), &rows)
                         .ok_or_else(|| damaged(format!("the rows of {key} do not fit its node ids")))?;
                     r.put(key, dims.get(1).copied().unwrap_or(1), whole);
                 }
