@@ -167,15 +167,18 @@ pub const FIELDSPLIT_OPTIONS: &str = "-fsi_ksp_type fgmres -fsi_ksp_gmres_restar
 
 /// Added to [`FIELDSPLIT_OPTIONS`] on 3D meshes. Each block is applied
 /// once per outer iteration (one AMG V-cycle on the displacement block, one
-/// Schur-complement sweep on the fluid block) and FGMRES absorbs the
-/// inexactness: on `fsi-block-3d` the outer iterations per Newton step grow
-/// from 20 to 31 between 1.1e4 and 5.4e5 unknowns, and a step costs
-/// less than half of what inner GMRES solves to 1e-6 cost
-/// (`scripts/bench-fsi-3d`). Aggressive coarsening cuts the cost of the
+/// Schur-complement sweep on the fluid block) and the outer Krylov method
+/// absorbs the inexactness: on `fsi-block-3d` a step costs less than half
+/// of what inner GMRES solves to 1e-6 cost (`scripts/bench-fsi-3d`). Aggressive coarsening cuts the cost of the
 /// 27-point vector stencils' V-cycles (measured with the inner solves, 1.4e5
 /// unknowns, 1 rank: 62 s per step instead of 101 s without it); in 2D
-/// (FSI1 H4, H2) it gained nothing measurable.
-pub const FIELDSPLIT_OPTIONS_3D: &str = "-fsi_fieldsplit_displacement_ksp_type preonly \
+/// (FSI1 H4, H2) it gained nothing measurable. The outer solve is inexact
+/// (relative tolerance 2e-3: an inexact Newton method with a fixed forcing
+/// term): on `fsi-block-3d` Newton takes 4 iterations instead of 3, but the
+/// outer iterations of a step halve (88 to about 42 at 5.4e5 unknowns) and
+/// grow less with the mesh; 3e-3 took 5 Newton iterations at 3.3e4
+/// unknowns. Newton's own tolerance is unchanged.
+pub const FIELDSPLIT_OPTIONS_3D: &str = "-fsi_ksp_rtol 2e-3 -fsi_fieldsplit_displacement_ksp_type preonly \
 -fsi_fieldsplit_fluid_ksp_type preonly \
 -fsi_fieldsplit_displacement_pc_hypre_boomeramg_agg_nl 1 \
 -fsi_fieldsplit_displacement_pc_hypre_boomeramg_P_max 4 \
