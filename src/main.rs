@@ -97,7 +97,47 @@ enum Command {
     },
 }
 
+/// The x86 features the build needs (`.cargo/config.toml` builds for
+/// x86-64-v3) that `has` says the CPU lacks.
+fn missing_cpu_features(has: impl Fn(&str) -> bool) -> Vec<&'static str> {
+    let needed: &[&'static str] = if cfg!(all(target_arch = "x86_64", target_feature = "avx2")) {
+        &["avx2", "fma", "bmi2"]
+    } else {
+        &[]
+    };
+    needed.iter().copied().filter(|f| !has(f)).collect()
+}
+
+#[cfg(target_arch = "x86_64")]
+fn cpu_has(feature: &str) -> bool {
+    match feature {
+        "avx2" => std::arch::is_x86_feature_detected!("avx2"),
+        "fma" => std::arch::is_x86_feature_detected!("fma"),
+        "bmi2" => std::arch::is_x86_feature_detected!("bmi2"),
+        _ => false,
+    }
+}
+
+#[cfg(not(target_arch = "x86_64"))]
+fn cpu_has(_feature: &str) -> bool {
+    true
+}
+
+/// Exit 2 with a clear error on a CPU without the build's instructions.
+fn exit_unless_the_cpu_runs_this_build() {
+    let missing = missing_cpu_features(cpu_has);
+    if !missing.is_empty() {
+        eprintln!(
+            "error: this build of biofilm uses {} instructions, which this CPU lacks (.cargo/config.toml builds for \
+             x86-64-v3); rebuild for this CPU: RUSTFLAGS=\"-C target-cpu=native\" cargo build --release",
+            missing.join(", ")
+        );
+        std::process::exit(2);
+    }
+}
+
 fn main() {
+    exit_unless_the_cpu_runs_this_build();
     let cli = Cli::parse();
     if cli.version {
         println!("biofilm {}", env!("CARGO_PKG_VERSION"));
@@ -244,5 +284,19 @@ fn run_sweep(command: &Command) {
         };
         eprintln!("{label}: {msg}");
         std::process::exit(code);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::missing_cpu_features;
+
+    #[test]
+    fn a_cpu_without_the_builds_instructions_is_named() {
+        assert!(missing_cpu_features(|_| true).is_empty());
+        if cfg!(all(target_arch = "x86_64", target_feature = "avx2")) {
+            assert_eq!(missing_cpu_features(|f| f != "fma"), vec!["fma"]);
+            assert_eq!(missing_cpu_features(|_| false), vec!["avx2", "fma", "bmi2"]);
+        }
     }
 }

@@ -316,9 +316,10 @@ fn a_one_layer_3d_slab_with_slip_faces_runs_on_two_ranks_and_matches_the_plane_p
 }
 
 /// The 3D fieldsplit preset (one V-cycle or Schur sweep per block inside
-/// FGMRES) on the coarse block, three steps on 2 ranks: the LU answer, and
-/// the preconditioner kept over Newton iterations and steps gives the
-/// answer of one built at every iteration. The Newton loop stops with an
+/// GMRES) on the coarse block, three steps on 2 ranks: the LU answer, and
+/// the preconditioner kept over Newton iterations and steps, with the
+/// Jacobian kept over the later Newton iterations of a step, gives the
+/// answer of a Jacobian and a preconditioner built at every iteration. The Newton loop stops with an
 /// error if PETSc rebuilt or kept the preconditioner against its
 /// bookkeeping, so the counts checked here are PETSc's.
 #[test]
@@ -346,6 +347,12 @@ fn the_3d_fieldsplit_solver_keeps_its_preconditioner_and_gives_the_lu_solution()
         "the preconditioner is kept ({built} built, {jacobians} Jacobians)"
     );
     assert_eq!(num(&fresh, "factorisations"), num(&fresh, "jacobians"));
+    let newton = num(&kept, "newton_iterations_total");
+    assert!(
+        jacobians < newton && jacobians >= 3.0,
+        "the Jacobian is kept within a step, fresh at each step's start ({jacobians} for {newton} iterations)"
+    );
+    assert_eq!(num(&fresh, "jacobians"), num(&fresh, "newton_iterations_total"));
     assert!(numbers(&kept, "ksp_iterations").iter().all(|&i| i <= 60.0));
 }
 

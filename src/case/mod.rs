@@ -238,15 +238,18 @@ pub struct FsiSection {
     /// solve that needs more stops there and is redone with a new one); 0
     /// builds it at every iteration.
     pub fieldsplit_reuse_growth: f64,
-    /// Transient runs with "lu": keep the Jacobian itself with its
-    /// factorisation (a Newton iteration is then one residual and one
-    /// triangular solve) while the iterations since it was assembled reduce
-    /// |R| at least by this factor each, on average; otherwise the next
-    /// iteration assembles and factors a fresh one (so does an iteration
+    /// Transient runs: keep the Jacobian itself (with "lu" with its
+    /// factorisation, a Newton iteration is then one residual and one
+    /// triangular solve; with "fieldsplit" within a step, the preconditioner
+    /// following `fieldsplit_reuse_growth`) while the iterations since it was
+    /// assembled reduce |R| at least by this factor each, on average;
+    /// otherwise the next iteration assembles (and with "lu" factors) a
+    /// fresh one (so does an iteration
     /// that contracts by less than 0.5, and one from which the tolerance is
     /// not reachable at that rate within `solver.newton_max_iterations`).
     /// 0: a fresh Jacobian at every iteration, preconditioned by the kept
-    /// factorisation (see `lu_reuse_iterations`).
+    /// factorisation (see `lu_reuse_iterations`). Default 0.3, with
+    /// "fieldsplit" [`FIELDSPLIT_JACOBIAN_REUSE`].
     pub jacobian_reuse_contraction: f64,
     /// With a kept Jacobian: Anderson acceleration of the Newton-chord
     /// iterations over this many past iterations (0: plain chord).
@@ -270,6 +273,24 @@ fn default_lu_reuse() -> usize {
 }
 fn default_jacobian_reuse() -> f64 {
     0.3
+}
+/// `fsi.jacobian_reuse_contraction` with "fieldsplit" when the case does
+/// not set it: there a fresh Jacobian costs less than one outer solve, so
+/// a kept one must contract |R| much faster to pay (at 5.4e5 unknowns in
+/// 3D, 0.03 took 5 Newton iterations and 2 Jacobians, 0.3 took 8 and 1).
+pub const FIELDSPLIT_JACOBIAN_REUSE: f64 = 0.03;
+
+/// Defaults that depend on other values: `fsi.jacobian_reuse_contraction`
+/// with the fieldsplit solver, unless `table` (the case as given, with
+/// `--set`) sets it.
+fn resolve_dependent_defaults(case: &mut Case, table: &toml::Table) {
+    let given = table
+        .get("fsi")
+        .and_then(|f| f.as_table())
+        .is_some_and(|f| f.contains_key("jacobian_reuse_contraction"));
+    if !given && case.fsi.solver == FsiSolver::Fieldsplit {
+        case.fsi.jacobian_reuse_contraction = FIELDSPLIT_JACOBIAN_REUSE;
+    }
 }
 fn default_anderson_depth() -> usize {
     5
@@ -756,12 +777,13 @@ pub fn parse(text: &str, path: &Path, overrides: &[String]) -> Result<LoadedCase
         apply_override(&mut value, o).map_err(|e| format!("{file}: --set {}: {e}", clip(o, 80)))?;
     }
     finite::check_table(&file, &value)?;
-    let case: Case = if overrides.is_empty() {
+    let mut case: Case = if overrides.is_empty() {
         toml::from_str(&text).map_err(|e| toml_error(&file, &text, &e))?
     } else {
         let merged = toml::to_string(&value).map_err(|e| format!("{file}: {e}"))?;
         toml::from_str(&merged).map_err(|e| format!("{file} (after --set): {}", one_line(e.message())))?
     };
+    resolve_dependent_defaults(&mut case, &value);
     let dir = path
         .parent()
         .map(Path::to_path_buf)
@@ -836,5 +858,28 @@ impl LoadedCase {
 
     pub fn mesh_file(&self) -> Option<PathBuf> {
         self.case.mesh.file.as_ref().map(|f| self.dir.join(f))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn contraction(sets: &[&str]) -> f64 {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("cases/fsi-block-3d.toml");
+        let sets: Vec<String> = sets.iter().map(|s| s.to_string()).collect();
+        load(&path, &sets)
+            .expect("the case loads")
+            .case
+            .fsi
+            .jacobian_reuse_contraction
+    }
+
+    #[test]
+    fn the_kept_jacobians_contraction_defaults_by_solver_unless_set() {
+        assert_eq!(contraction(&[]), default_jacobian_reuse());
+        assert_eq!(contraction(&["fsi.solver=\"fieldsplit\""]), FIELDSPLIT_JACOBIAN_REUSE);
+        let both = ["fsi.solver=\"fieldsplit\"", "fsi.jacobian_reuse_contraction=0.3"];
+        assert_eq!(contraction(&both), 0.3);
     }
 }

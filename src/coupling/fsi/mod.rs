@@ -63,10 +63,15 @@ pub const DEFAULT_OPTIONS: &str = "-fsi_ksp_type gmres -fsi_ksp_pc_side right -f
 /// is always that of the operator, so no Krylov iterations are needed.
 pub const CHORD_OPTIONS: &str = "-fsi_ksp_type preonly";
 
-/// The contraction that keeps the Jacobian: transient runs with "lu" and
-/// factorisation reuse only (0: off).
+/// The contraction that keeps the Jacobian: transient runs that keep their
+/// preconditioner (LU factors, or the fieldsplit blocks' AMG hierarchies)
+/// only (0: off).
 fn chord_contraction(c: &crate::case::Case) -> f64 {
-    if c.fsi.solver == FsiSolver::Lu && !c.time.steady && c.fsi.lu_reuse_iterations > 0 {
+    let keeps_preconditioner = match c.fsi.solver {
+        FsiSolver::Lu => c.fsi.lu_reuse_iterations > 0,
+        FsiSolver::Fieldsplit => c.fsi.fieldsplit_reuse_growth > 0.0,
+    };
+    if !c.time.steady && keeps_preconditioner {
         c.fsi.jacobian_reuse_contraction
     } else {
         0.0
@@ -102,6 +107,14 @@ impl Reuse {
 
     pub(super) fn enabled(self) -> bool {
         self != Reuse::Never
+    }
+
+    /// The kept Jacobian is the factored one (LU): every fresh Jacobian is
+    /// factored, and a kept one carries over to the next step. Otherwise
+    /// (fieldsplit) the preconditioner follows its own rule and a kept
+    /// Jacobian serves the rest of its step only.
+    pub(super) fn factors_every_jacobian(self) -> bool {
+        matches!(self, Reuse::Iterations(_))
     }
 
     /// Whether a solve of `iterations` calls for a new preconditioner; the
@@ -830,7 +843,7 @@ fn monolithic_solver(
     if c.fsi.solver == FsiSolver::Fieldsplit && dim == 3 {
         Options::insert_defaults(FIELDSPLIT_OPTIONS_3D)?;
     }
-    if chord_contraction(c) > 0.0 {
+    if chord_contraction(c) > 0.0 && c.fsi.solver == FsiSolver::Lu {
         // The kept Jacobian is always the factored one: one triangular
         // solve is the exact Newton-chord update.
         Options::insert_defaults(CHORD_OPTIONS)?;

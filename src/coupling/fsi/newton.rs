@@ -187,6 +187,11 @@ impl<'a, 'm> FsiStep<'a, 'm> {
         if c <= 0.0 || f.refactor || self.dt != f.factored_dt || self.force_fresh {
             return false;
         }
+        if self.iteration == 0 && !f.reuse.factors_every_jacobian() {
+            // A checkpoint keeps the inputs of a kept preconditioner, not of
+            // a kept fieldsplit Jacobian: each step starts with a fresh one.
+            return false;
+        }
         let (base_norm, base_iteration) = self.base;
         let since = self.iteration - base_iteration;
         let average = if since > 0 {
@@ -243,8 +248,8 @@ impl<'a, 'm> FsiStep<'a, 'm> {
             self.load(x)?;
             let local = self.local.clone();
             let clock = Instant::now();
-            if self.fsi.jacobian_reuse_contraction > 0.0 {
-                // A fresh Jacobian of the chord mode is always factored.
+            if self.fsi.jacobian_reuse_contraction > 0.0 && self.fsi.reuse.factors_every_jacobian() {
+                // A fresh Jacobian of the LU chord mode is always factored.
                 self.fsi.refactor = true;
             }
             // A kept preconditioner keeps its PCD operators too.
