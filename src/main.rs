@@ -97,15 +97,20 @@ enum Command {
     },
 }
 
-/// The x86 features the build needs (`.cargo/config.toml` builds for
-/// x86-64-v3) that `has` says the CPU lacks.
+/// The x86 features the build was compiled with (`.cargo/config.toml`
+/// builds for x86-64-v3) that `has` says the CPU lacks.
 fn missing_cpu_features(has: impl Fn(&str) -> bool) -> Vec<&'static str> {
-    let needed: &[&'static str] = if cfg!(all(target_arch = "x86_64", target_feature = "avx2")) {
-        &["avx2", "fma", "bmi2"]
-    } else {
-        &[]
-    };
-    needed.iter().copied().filter(|f| !has(f)).collect()
+    let built_with = [
+        ("avx2", cfg!(target_feature = "avx2")),
+        ("fma", cfg!(target_feature = "fma")),
+        ("bmi2", cfg!(target_feature = "bmi2")),
+        ("avx512f", cfg!(target_feature = "avx512f")),
+    ];
+    built_with
+        .iter()
+        .filter(|(f, used)| *used && !has(f))
+        .map(|(f, _)| *f)
+        .collect()
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -114,6 +119,7 @@ fn cpu_has(feature: &str) -> bool {
         "avx2" => std::arch::is_x86_feature_detected!("avx2"),
         "fma" => std::arch::is_x86_feature_detected!("fma"),
         "bmi2" => std::arch::is_x86_feature_detected!("bmi2"),
+        "avx512f" => std::arch::is_x86_feature_detected!("avx512f"),
         _ => false,
     }
 }
@@ -294,9 +300,9 @@ mod tests {
     #[test]
     fn a_cpu_without_the_builds_instructions_is_named() {
         assert!(missing_cpu_features(|_| true).is_empty());
-        if cfg!(all(target_arch = "x86_64", target_feature = "avx2")) {
+        if cfg!(all(target_feature = "avx2", target_feature = "fma")) {
             assert_eq!(missing_cpu_features(|f| f != "fma"), vec!["fma"]);
-            assert_eq!(missing_cpu_features(|_| false), vec!["avx2", "fma", "bmi2"]);
+            assert!(missing_cpu_features(|_| false).starts_with(&["avx2", "fma"]));
         }
     }
 }

@@ -188,9 +188,9 @@ pub const FIELDSPLIT_OPTIONS: &str = "-fsi_ksp_type fgmres -fsi_ksp_gmres_restar
 /// (FSI1 H4, H2) it gained nothing measurable. The outer solve is inexact
 /// (relative tolerance 2e-3: an inexact Newton method with a fixed forcing
 /// term): on `fsi-block-3d` Newton takes 4 iterations instead of 3, but the
-/// outer iterations of a step halve (88 to about 42 at 5.4e5 unknowns) and
-/// grow less with the mesh; 3e-3 took 5 Newton iterations at 3.3e4
-/// unknowns. Newton's own tolerance is unchanged.
+/// outer iterations of a step halve (88 to 42 at 5.4e5 unknowns with 3e-3)
+/// and grow less with the mesh; 3e-3 took 5 Newton iterations at 3.3e4
+/// unknowns, 2e-3 takes 4. Newton's own tolerance is unchanged.
 pub const FIELDSPLIT_OPTIONS_3D: &str = "-fsi_ksp_rtol 2e-3 -fsi_fieldsplit_displacement_ksp_type preonly \
 -fsi_fieldsplit_fluid_ksp_type preonly \
 -fsi_fieldsplit_displacement_pc_hypre_boomeramg_agg_nl 1 \

@@ -3,8 +3,9 @@
 //!
 //! SNES runs the Newton iteration and decides convergence. The Jacobian
 //! callback decides whether to assemble a fresh Jacobian or keep the last
-//! one with its factorisation (a kept matrix is not touched, so the
-//! preconditioner keeps its LU and one triangular solve is the update):
+//! one (a kept matrix is not touched, so the preconditioner is kept: with
+//! LU one triangular solve is the update; with fieldsplit, within a step,
+//! one outer solve with the kept blocks):
 //! it is kept while the iterations since its assembly contract |R| by at
 //! least `fsi.jacobian_reuse_contraction` on average, no single iteration
 //! stalls, and the tolerance stays within reach. The problem's own line
@@ -219,7 +220,9 @@ impl<'a, 'm> FsiStep<'a, 'm> {
         self.keep_next = self.keep_jacobian();
         self.decided = true;
         let turn = self.keep_next && self.fsi.corotate && self.own_search;
-        self.corotation = match (&self.fsi.factored_at, turn) {
+        // The kept Jacobian's own state (with LU also the factored one; a
+        // kept fieldsplit preconditioner may be older than the Jacobian).
+        self.corotation = match (&self.fsi.assembled_at, turn) {
             (Some(kept), true) => Corotation::between(self.fsi, &kept.iterate, &self.local),
             _ => Corotation::default(),
         };
