@@ -182,8 +182,9 @@ pub const FIELDSPLIT_OPTIONS: &str = "-fsi_ksp_type fgmres -fsi_ksp_gmres_restar
 /// once per outer iteration (one AMG V-cycle on the displacement block, one
 /// Schur-complement sweep on the fluid block) and the outer Krylov method
 /// absorbs the inexactness: on `fsi-block-3d` a step costs less than half
-/// of what inner GMRES solves to 1e-6 cost (`scripts/bench-fsi-3d`). Aggressive coarsening cuts the cost of the
-/// 27-point vector stencils' V-cycles (measured with the inner solves, 1.4e5
+/// of what inner GMRES solves to 1e-6 cost (`scripts/bench-fsi-3d`).
+/// Aggressive coarsening cuts the cost of the 27-point vector stencils'
+/// V-cycles (measured with the inner solves, 1.4e5
 /// unknowns, 1 rank: 62 s per step instead of 101 s without it); in 2D
 /// (FSI1 H4, H2) it gained nothing measurable. The outer solve is inexact
 /// (relative tolerance 2e-3: an inexact Newton method with a fixed forcing
