@@ -248,19 +248,32 @@ impl Buckets {
     }
 }
 
-/// Q1 shape function values of cell `c` at physical point `p` (Newton on
-/// the reference coordinates), and how far the reference point lies
-/// outside [−1, 1]^dim.
+/// Q1 shape function values of cell `c` at physical point `p`, and how far
+/// the point lies outside the cell in reference units (`shape_at_corners`).
 fn shape_at(mesh: &Mesh, c: usize, p: &[f64]) -> ([f64; 8], f64) {
-    let dim = mesh.dim;
-    let nodes = mesh.cell(c);
+    let mut corners = [[0.0; 3]; 8];
+    for (a, &m) in mesh.cell(c).iter().enumerate().take(1 << mesh.dim) {
+        corners[a][..mesh.dim].copy_from_slice(mesh.node(m));
+    }
+    shape_at_corners(mesh.dim, &corners, p)
+}
+
+/// Q1 shape function values at physical point `p` of the cell with
+/// `corners` (Newton on the reference coordinates), and how far the
+/// reference point lies outside [−1, 1]^dim. Outside a distorted cell the
+/// bilinear map may have no inverse, and Newton then stops anywhere,
+/// inside the cell as well: such a cell is reported infinitely far, so
+/// that the search keeps looking for the cell that does contain `p`.
+fn shape_at_corners(dim: usize, corners: &[[f64; 3]; 8], p: &[f64]) -> ([f64; 8], f64) {
     let mut xi = [0.0; 3];
+    // The last Newton update: near round-off it stalls at about
+    // ε |x| / h (1.8e-14 for a cell of 0.05 at x = 2), far above ε.
+    let mut last_step = f64::INFINITY;
     for _ in 0..30 {
         let (n, dn) = q1(dim, &xi);
         // Residual x(ξ) − p and the Jacobian dx/dξ.
         let (mut r, mut j) = ([0.0; 3], [[0.0; 3]; 3]);
-        for (a, &m) in nodes.iter().enumerate() {
-            let x = mesh.node(m);
+        for (a, x) in corners.iter().enumerate().take(1 << dim) {
             for i in 0..dim {
                 r[i] += n[a] * x[i];
                 for k in 0..dim {
@@ -279,11 +292,16 @@ fn shape_at(mesh: &Mesh, c: usize, p: &[f64]) -> ([f64; 8], f64) {
             // Far outside: the cell is not the one.
             xi[k] = xi[k].clamp(-10.0, 10.0);
         }
+        last_step = size;
         if size < 1e-14 {
             break;
         }
     }
-    let excess = xi[..dim].iter().map(|&v| (v.abs() - 1.0).max(0.0)).fold(0.0, f64::max);
+    let excess = if last_step < 1e-10 {
+        xi[..dim].iter().map(|&v| (v.abs() - 1.0).max(0.0)).fold(0.0, f64::max)
+    } else {
+        f64::INFINITY
+    };
     let mut w = [0.0; 8];
     // Outside the cell (round-off at the outline): the nearest point of it.
     let mut clamped = xi;
@@ -387,6 +405,35 @@ mod tests {
         let orders: Vec<f64> = errors.windows(2).map(|e| (e[0] / e[1]).log2()).collect();
         eprintln!("transfer errors {errors:?}, observed orders {orders:?}");
         assert!(orders.iter().all(|&p| p > 1.8), "errors {errors:?}, orders {orders:?}");
+    }
+
+    /// A point below a skewed cell (taken from a remeshed finger), where
+    /// Newton on the bilinear map does not converge: the cell is not
+    /// reported as containing it.
+    #[test]
+    fn a_point_outside_a_distorted_cell_is_not_placed_inside_it() {
+        let corners = [
+            [2.243038377705208e-4, 8.997756639858676e-5, 0.0],
+            [2.2843922979888024e-4, 8.239123256255941e-5, 0.0],
+            [2.3439899278769713e-4, 8.115792062388424e-5, 0.0],
+            [2.3202935072441893e-4, 8.972939218888505e-5, 0.0],
+        ];
+        let mut all = [[0.0; 3]; 8];
+        all[..4].copy_from_slice(&corners);
+        let p = [2.244951417833224e-4, 7.788352276367967e-5];
+        let (w, excess) = shape_at_corners(2, &all, &p);
+        let at: Vec<f64> = (0..2).map(|i| (0..4).map(|a| w[a] * corners[a][i]).sum()).collect();
+        eprintln!("weights {:?}, excess {excess:e}, interpolated point {at:?}", &w[..4]);
+        // p lies below every corner: whatever the weights, it is outside.
+        assert!(excess > 0.1, "a point outside the cell reported at excess {excess}");
+        // A point inside is found with its weights.
+        let centre = [
+            0.25 * corners.iter().map(|c| c[0]).sum::<f64>(),
+            0.25 * corners.iter().map(|c| c[1]).sum::<f64>(),
+        ];
+        let (w, excess) = shape_at_corners(2, &all, &centre);
+        let at: Vec<f64> = (0..2).map(|i| (0..4).map(|a| w[a] * corners[a][i]).sum()).collect();
+        assert!(excess == 0.0 && (at[0] - centre[0]).abs() < 1e-18 && (at[1] - centre[1]).abs() < 1e-18);
     }
 
     #[test]
