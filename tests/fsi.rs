@@ -1,5 +1,5 @@
 //! Monolithic FSI: Turek–Hron FSI1, the full Jacobian against finite
-//! differences, and rank-count independence.
+//! differences, the order in time, and rank-count independence.
 
 mod common;
 use common::*;
@@ -194,6 +194,51 @@ fn transient_fsi_has_an_exact_jacobian_and_reaches_the_steady_state() {
         1e-6,
         "transient monolithic Jacobian vs central differences",
     );
+}
+
+/// The coupled scheme is second order in time (θ = 0.5): `fsi-tiny` with
+/// its inflow ramped up smoothly, (1 − cos(πt/0.4))/2, from rest to
+/// t = 0.4 at Δt = 0.02, 0.01, 0.005, 0.0025 on one rank. The maximum nodal
+/// difference between successive Δt of the displacement and the fluid
+/// velocity falls four-fold per halving; the pressure, which the scheme
+/// gives at level n+θ, converges to p(t) at first order. With the
+/// continuity equation and the stabilisation at level n+1 instead of n+θ,
+/// all three are first order here (orders 0.96–1.04).
+#[test]
+fn monolithic_fsi_is_second_order_in_time() {
+    let text = std::fs::read_to_string(case("fsi-tiny.toml")).unwrap();
+    let inflow = "\"4*y*(0.5 - y)/0.25\"";
+    assert!(text.contains(inflow), "the inflow of fsi-tiny.toml changed");
+    let ramped = text.replace(inflow, "\"4*y*(0.5 - y)/0.25*(1 - cos(pi*t/0.4))/2\"");
+    let path = out_dir("fsi-tiny-order-case").join("fsi-tiny-ramped.toml");
+    std::fs::write(&path, ramped).unwrap();
+    let mut fields = [vec![], vec![], vec![]];
+    for dt in [0.02, 0.01, 0.005, 0.0025] {
+        let sets = [
+            "verification.check_jacobian=false",
+            "time.steady=false",
+            "time.theta=0.5",
+            "time.t_end=0.4",
+            &format!("time.dt={dt}"),
+        ];
+        let out = out_dir(&format!("fsi-tiny-order-{dt}"));
+        let s = run_case(&path, 1, &out, &sets);
+        assert!((num(&s, "final_time") - 0.4).abs() < 1e-12);
+        for (k, f) in ["displacement", "velocity", "pressure"].iter().enumerate() {
+            fields[k].push(read_field(&out, f).values);
+        }
+    }
+    for (k, (name, least)) in [("displacement", 1.8), ("velocity", 1.8), ("pressure", 0.9)]
+        .iter()
+        .enumerate()
+    {
+        let diffs: Vec<f64> = fields[k].windows(2).map(|w| rel_diff(&w[1], &w[0])).collect();
+        let orders: Vec<f64> = diffs.windows(2).map(|d| (d[0] / d[1]).log2()).collect();
+        eprintln!("{name}: successive differences {diffs:?}, orders {orders:?}");
+        for order in orders {
+            assert!(order >= *least, "{name} order in time {order} (at least {least})");
+        }
+    }
 }
 
 /// Transient LU runs keep the factorisation (as GMRES's preconditioner for
