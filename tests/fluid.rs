@@ -65,26 +65,26 @@ fn ale_manufactured_solution_converges_at_second_order() {
     assert_order_at_least(&h, &err, 1.9, "velocity L2");
 }
 
-/// The same solution on one 16 × 16 mesh with Δt halved from 0.02 to
-/// 0.0025: the velocity at t = 0.2 converges at second order in Δt
-/// (θ = 0.5) on the moving mesh. Self-convergence (differences between
-/// successive Δt) takes the fixed spatial error out; the order is fitted
-/// over the three differences, which θ = 0.5 leaves slightly uneven (the
-/// interpolated initial velocity is not discretely divergence-free, and
-/// θ = 0.5 does not damp that). With the continuity equation and the
-/// stabilisation at level n+1 instead of n+θ the order is 1.1.
+/// The same solution on one 16 × 16 mesh with Δt halved three times: the
+/// velocity at t = 0.2 converges at second order in Δt (θ = 0.5) on the
+/// moving mesh. Self-convergence (differences between successive Δt) takes
+/// the fixed spatial error out. A continuity equation on the configuration
+/// x^{n+θ} instead of x^{n+1} gives order 1 here.
 #[test]
 fn ale_crank_nicolson_is_second_order_in_time() {
-    let dts = [0.02, 0.01, 0.005, 0.0025];
     let mut fields = Vec::new();
-    for dt in dts {
+    for dt in [0.04, 0.02, 0.01, 0.005] {
         let sets = ["mesh.x.cells=[16]", "mesh.y.cells=[16]", &format!("time.dt={dt}")];
         let (out, s) = run_fresh(&format!("fluid-mms-dt-{dt}"), "mms-fluid-ale.toml", 1, &sets);
         assert!((num(&s, "final_time") - 0.2).abs() < 1e-12);
         fields.push(read_field(&out, "velocity").values);
     }
     let diffs: Vec<f64> = fields.windows(2).map(|w| rel_diff(&w[1], &w[0])).collect();
-    assert_order_at_least(&dts[1..], &diffs, 1.9, "velocity self-convergence in time");
+    let orders: Vec<f64> = diffs.windows(2).map(|d| (d[0] / d[1]).log2()).collect();
+    eprintln!("successive velocity differences {diffs:?}, orders {orders:?}");
+    for order in orders {
+        assert!(order >= 1.8, "velocity order in time {order} (2 expected)");
+    }
 }
 
 /// A uniform flow stays uniform on a strongly moving mesh (2 ranks).

@@ -4,18 +4,17 @@
 //! velocity-dependent stabilisation parameters).
 //!
 //! Unknowns per node `a`: velocity `up[a*(D+1)+i]`, pressure `up[a*(D+1)+D]`.
-//! One-step-θ on the configuration of the step (x^{n+θ}); the pressure is
-//! implicit (level n+1) and acts as the pressure of level n+θ. The whole
-//! continuity row is taken at level n+θ, the Galerkin ∇·u as
-//! θ ∇·uⁿ⁺¹ + (1−θ) ∇·uⁿ like the PSPG residual next to it: with ∇·uⁿ⁺¹
-//! alone the two parts of the row sit at different levels, which leaves
-//! an O(τ_M Δt) inconsistency, first order in time for θ = 0.5.
+//! One-step-θ on the configuration of the step (x^{n+θ}); the pressure and
+//! the continuity equation are implicit (level n+1), and the continuity
+//! equation and LSIC's ∇·u are taken on the configuration of level n+1,
+//! x^{n+1} = x^{n+θ} + (1−θ)Δt u_G, where u^{n+1} lives. (On x^{n+θ}, ∇·u^{n+1}
+//! is off by O(Δt |∇u_G|), which makes the scheme first order in time on a
+//! moving mesh; the momentum terms' shifts cancel between the θ levels.)
 //!
 //! ```text
 //! r_w = ∫ ρ(u−uⁿ)/Δt·w + θ a(u;w) + (1−θ) a(uⁿ;w) − ∫ p ∇·w          (Galerkin)
-//!     + ∫ τ_M ρ (c·∇w)·R_M + ∫ τ_C (∇·u^θ)(∇·w)                       (SUPG, LSIC)
-//! r_q = ∫ q ∇·u^θ + ∫ τ_M ∇q·R_M                                        (PSPG)
-//! ∇·u^θ = θ ∇·u + (1−θ) ∇·uⁿ
+//!     + ∫ τ_M ρ (c·∇w)·R_M + ∫ τ_C (∇·u)(∇·w)                         (SUPG, LSIC)
+//! r_q = ∫ q ∇·u + ∫ τ_M ∇q·R_M                                          (PSPG)
 //! a(u;w) = ∫ ρ(c·∇)u·w + μ-term − f·w,   c = u − u_G
 //! R_M = ρ(u−uⁿ)/Δt + θ(ρ(c·∇)u − f) + (1−θ)(ρ(cⁿ·∇)uⁿ − fⁿ) + ∇p
 //! ```
@@ -65,6 +64,8 @@ pub struct CellData<'a, T, const D: usize> {
 /// The unknowns and known data interpolated at one quadrature point.
 struct Point<T, const D: usize> {
     u: [T; D],
+    /// ∂u/∂ξ (reference gradient).
+    ru: [[T; D]; D],
     gu: [[T; D]; D],
     p: T,
     gp: [T; D],
@@ -90,6 +91,7 @@ fn interpolate<T: Scalar, const D: usize, const N: usize>(
     let zero = T::from_f64(0.0);
     let mut pt = Point {
         u: [zero; D],
+        ru: [[zero; D]; D],
         gu: [[zero; D]; D],
         p: zero,
         gp: [zero; D],
@@ -130,7 +132,39 @@ fn interpolate<T: Scalar, const D: usize, const N: usize>(
             pt.gp[j] += rp[k] * ikj;
         }
     }
+    pt.ru = ru;
     pt
+}
+
+/// ∇·u at quadrature point `q` on the configuration of level n+1, reached
+/// from the step's configuration by moving the nodes `shift` u_G
+/// (shift = (1−θ)Δt), and that configuration's weight det J · w_q.
+#[inline(always)]
+fn divergence_at_step_end<T: Scalar, const D: usize, const N: usize>(
+    e: &Q1<D, N>,
+    q: usize,
+    cell: &CellData<T, D>,
+    ru: &[[T; D]; D],
+    shift: f64,
+) -> (T, T) {
+    let rg = &e.ref_grads[q];
+    let mut jac = [[T::from_f64(0.0); D]; D];
+    for a in 0..N {
+        for i in 0..D {
+            let xa = cell.x[a * D + i] + cell.grid_velocity[a * D + i] * shift;
+            for j in 0..D {
+                jac[i][j] += xa * rg[a][j];
+            }
+        }
+    }
+    let (det, inv) = invert(&jac);
+    let mut div = T::from_f64(0.0);
+    for i in 0..D {
+        for k in 0..D {
+            div += ru[i][k] * inv[k][i];
+        }
+    }
+    (div, det * e.rule.weights[q])
 }
 
 /// The cell's size and the constant parts of τ_M.
@@ -225,6 +259,8 @@ pub fn cell_residual<T: Scalar, const D: usize, const N: usize>(
         Some(dt) => (k.theta, 1.0 / dt),
         None => (1.0, 0.0),
     };
+    // With θ = 1 (or steady) the step's configuration is that of level n+1.
+    let end_shift = k.dt.filter(|_| theta != 1.0).map(|dt| (1.0 - theta) * dt);
     // No 2ρ/Δt term: with it τ → Δt/2ρ for small steps, and the dropped
     // viscous part of R_M would leave an O(Δt) inconsistency as h → 0.
     let viscous = T::from_f64(12.0 * mu) / h2;
@@ -238,21 +274,22 @@ pub fn cell_residual<T: Scalar, const D: usize, const N: usize>(
         let (inv, w) = (&inverses[q], weights[q]);
         let (shape, rg) = (&e.values[q], &e.ref_grads[q]);
         let pt = interpolate((shape, rg), inv, cell, up);
-        // c at level n+1 for the Galerkin convection; the stabilisation
-        // (τ and SUPG's c·∇w) at level n+θ, like the residual R_M it weights.
         let mut c = [zero; D];
-        let mut c_theta = [zero; D];
         let mut cc = zero;
         for j in 0..D {
             c[j] = pt.u[j] - pt.ug[j];
-            c_theta[j] = pt.u[j] * theta + pt.uo[j] * (1.0 - theta) - pt.ug[j];
-            cc += c_theta[j] * c_theta[j];
+            cc += c[j] * c[j];
         }
-        // ∇·u at level n+θ, the level of the PSPG residual.
-        let mut div = zero;
-        for i in 0..D {
-            div += pt.gu[i][i] * theta + pt.guo[i][i] * (1.0 - theta);
-        }
+        let (div, div_weight) = match end_shift {
+            Some(shift) => divergence_at_step_end(e, q, cell, &pt.ru, shift),
+            None => {
+                let mut div = zero;
+                for i in 0..D {
+                    div += pt.gu[i][i];
+                }
+                (div, w)
+            }
+        };
         // Time derivative plus θ-weighted convection and force: the Galerkin
         // "mass" part, which is also the strong residual without ∇p.
         let mut inertia = [zero; D];
@@ -280,25 +317,26 @@ pub fn cell_residual<T: Scalar, const D: usize, const N: usize>(
         for i in 0..D {
             let tau_strong = strong[i] * supg;
             for j in 0..D {
-                g[i][j] = flux[i][j] + c_theta[j] * tau_strong;
+                g[i][j] = flux[i][j] + c[j] * tau_strong;
             }
             g[i][i] += graddiv - pt.p;
             g[D][i] = tau_m * strong[i];
         }
-        mass_and_gradient_terms::<T, D, N>((shape, rg), (inv, w), (&g, inertia, div), r);
+        mass_and_gradient_terms::<T, D, N>((shape, rg), (inv, w), (&g, inertia, div * div_weight), r);
     }
 }
 
 /// Add to `r` one quadrature point's Σ_a [m_row N_a + g_row,j ∂N_a/∂x_j]
-/// for the rows' mass coefficients `m` (inertia, then div) and gradient
-/// coefficients `g`, weighted by `w`. As ∂N_a/∂x_j = Σ_k ∂N_a/∂ξ_k inv[k][j],
+/// for the rows' mass coefficients `m` (inertia weighted by `w`, then the
+/// continuity's ∇·u already weighted) and gradient coefficients `g`,
+/// weighted by `w`. As ∂N_a/∂x_j = Σ_k ∂N_a/∂ξ_k inv[k][j],
 /// the coefficients are mapped to reference gradients once; the node loop
 /// is then sums of coefficients times constants.
 #[inline(always)]
 fn mass_and_gradient_terms<T: Scalar, const D: usize, const N: usize>(
     (shape, rg): (&[f64; N], &[[f64; D]; N]),
     (inv, w): (&[[T; D]; D], T),
-    (g, inertia, div): (&[[T; D]; 4], [T; D], T),
+    (g, inertia, weighted_div): (&[[T; D]; 4], [T; D], T),
     r: &mut [T],
 ) {
     let nv = D + 1;
@@ -323,7 +361,7 @@ fn mass_and_gradient_terms<T: Scalar, const D: usize, const N: usize>(
     for i in 0..D {
         mass[i] = inertia[i] * w;
     }
-    mass[D] = div * w;
+    mass[D] = weighted_div;
     for a in 0..N {
         let na = shape[a];
         for row in 0..nv {
