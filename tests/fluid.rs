@@ -115,12 +115,13 @@ fn channel_obstacle_3d_one_and_two_ranks_agree() {
 /// on this problem).
 #[test]
 fn transient_3d_channel_with_the_default_preconditioner_on_two_ranks() {
-    let text = std::fs::read_to_string(case("channel-obstacle-3d.toml")).unwrap();
-    let inflow = "\"16*Um*y*z*(H - y)*(H - z)/H^4\"";
-    assert!(text.contains(inflow), "the inflow of channel-obstacle-3d.toml changed");
-    let ramped = text.replace(inflow, "\"16*Um*y*z*(H - y)*(H - z)/H^4*min(t/0.05, 1)\"");
-    let path = out_dir("fluid-3d-transient-case").join("channel-obstacle-3d-ramped.toml");
-    std::fs::write(&path, ramped).unwrap();
+    let path = edited_case(
+        "channel-obstacle-3d.toml",
+        "\"16*Um*y*z*(H - y)*(H - z)/H^4\"",
+        "\"16*Um*y*z*(H - y)*(H - z)/H^4*min(t/0.05, 1)\"",
+        "fluid-3d-transient-case",
+        "channel-obstacle-3d-ramped.toml",
+    );
     let sets = ["time.steady=false", "time.dt=0.01", "time.t_end=0.05"];
     let [(a, s1), (b, s2)] = run_on_one_and_two_ranks(&path, "fluid-3d-transient", &sets);
     assert_fields_agree(&a, &b, &["velocity", "pressure"], 1e-8);

@@ -207,12 +207,13 @@ fn transient_fsi_has_an_exact_jacobian_and_reaches_the_steady_state() {
 #[test]
 #[ignore = "first order in time: PSPG's residual and the continuity equation sit at different time levels (docs/fluid.md)"]
 fn monolithic_fsi_is_second_order_in_time() {
-    let text = std::fs::read_to_string(case("fsi-tiny.toml")).unwrap();
-    let inflow = "\"4*y*(0.5 - y)/0.25\"";
-    assert!(text.contains(inflow), "the inflow of fsi-tiny.toml changed");
-    let ramped = text.replace(inflow, "\"4*y*(0.5 - y)/0.25*(1 - cos(pi*t/0.4))/2\"");
-    let path = out_dir("fsi-tiny-order-case").join("fsi-tiny-ramped.toml");
-    std::fs::write(&path, ramped).unwrap();
+    let path = edited_case(
+        "fsi-tiny.toml",
+        "\"4*y*(0.5 - y)/0.25\"",
+        "\"4*y*(0.5 - y)/0.25*(1 - cos(pi*t/0.4))/2\"",
+        "fsi-tiny-order-case",
+        "fsi-tiny-ramped.toml",
+    );
     let mut fields = [vec![], vec![], vec![]];
     for dt in [0.02, 0.01, 0.005, 0.0025] {
         let sets = [

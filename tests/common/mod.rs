@@ -58,6 +58,17 @@ pub fn run_case(case_path: &Path, ranks: usize, out: &Path, sets: &[&str]) -> Va
     read_summary(out)
 }
 
+/// The committed case `case_name` with its text `from` replaced by `to`,
+/// written as `file` into a fresh `out_dir(dir)`: its path. Panics if the
+/// case no longer contains `from`.
+pub fn edited_case(case_name: &str, from: &str, to: &str, dir: &str, file: &str) -> PathBuf {
+    let text = std::fs::read_to_string(case(case_name)).unwrap();
+    assert!(text.contains(from), "{case_name} no longer contains {from}");
+    let path = out_dir(dir).join(file);
+    std::fs::write(&path, text.replace(from, to)).unwrap();
+    path
+}
+
 /// `run_case` of the committed case `case_name` into a fresh `out_dir(name)`:
 /// that directory and the summary.
 pub fn run_fresh(name: &str, case_name: &str, ranks: usize, sets: &[&str]) -> (PathBuf, Value) {
