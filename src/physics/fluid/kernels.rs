@@ -9,7 +9,9 @@
 //! equation and LSIC's ∇·u are taken on the configuration of level n+1,
 //! x^{n+1} = x^{n+θ} + (1−θ)Δt u_G, where u^{n+1} lives. (On x^{n+θ}, ∇·u^{n+1}
 //! is off by O(Δt |∇u_G|), which makes the scheme first order in time on a
-//! moving mesh; the momentum terms' shifts cancel between the θ levels.)
+//! moving mesh; the momentum terms' shifts cancel between the θ levels.
+//! PSPG's residual is still of level n+θ, which leaves a first-order term
+//! of size O(τ_M Δt): docs/fluid.md, "Order in time".)
 //!
 //! ```text
 //! r_w = ∫ ρ(u−uⁿ)/Δt·w + θ a(u;w) + (1−θ) a(uⁿ;w) − ∫ p ∇·w          (Galerkin)
