@@ -454,6 +454,7 @@ impl<'a, 'm, const D: usize, const N: usize, const M: usize> Assembly<'a, 'm, D,
             dt,
             theta,
             laplacian: s.laplacian,
+            mesh_moves: true,
         };
         self.fluid_dofs(c);
         let (e, w) = (&self.e, &mut self.w);

@@ -178,6 +178,7 @@ pub(super) fn assemble<const D: usize, const N: usize, const NF: usize, const M:
             dt: s.dt,
             theta: s.theta,
             laplacian: s.laplacian,
+            mesh_moves: s.moves(),
         };
         if jacobian {
             for j in 0..M {

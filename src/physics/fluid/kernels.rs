@@ -46,6 +46,10 @@ pub struct Coefficients {
     pub theta: f64,
     /// μ∇u:∇w instead of 2μ ε(u):ε(w).
     pub laplacian: bool,
+    /// The mesh moves (or may: FSI), so the configuration of level n+1
+    /// differs from the step's; on a fixed mesh the continuity equation
+    /// reuses the step's mapping.
+    pub mesh_moves: bool,
 }
 
 /// Known data of one cell. Coordinates and grid velocity have the number
@@ -261,8 +265,11 @@ pub fn cell_residual<T: Scalar, const D: usize, const N: usize>(
         Some(dt) => (k.theta, 1.0 / dt),
         None => (1.0, 0.0),
     };
-    // With θ = 1 (or steady) the step's configuration is that of level n+1.
-    let end_shift = k.dt.filter(|_| theta != 1.0).map(|dt| (1.0 - theta) * dt);
+    // With θ = 1 (or steady, or a fixed mesh) the step's configuration is
+    // that of level n+1.
+    let end_shift =
+        k.dt.filter(|_| theta != 1.0 && k.mesh_moves)
+            .map(|dt| (1.0 - theta) * dt);
     // No 2ρ/Δt term: with it τ → Δt/2ρ for small steps, and the dropped
     // viscous part of R_M would leave an O(Δt) inconsistency as h → 0.
     let viscous = T::from_f64(12.0 * mu) / h2;
@@ -430,6 +437,7 @@ mod tests {
                 dt,
                 theta: 0.66,
                 laplacian,
+                mesh_moves: true,
             };
             let zd: Vec<Dual<M>> = z.iter().enumerate().map(|(j, &v)| Dual::variable(v, j)).collect();
             let cell = cell_of(&zd, (nu, nx), &old, &force);
@@ -495,6 +503,7 @@ mod tests {
             dt: Some(0.1),
             theta: 0.5,
             laplacian: false,
+            mesh_moves: true,
         };
         let mut r = [0.0; 12];
         cell_residual(&e, &cell, &k, &up, &mut r);
